@@ -1,0 +1,1 @@
+"""The mtcm-viz command line (typer): parse, call one library function, print."""

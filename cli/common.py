@@ -1,0 +1,49 @@
+"""Shared CLI helpers: one-line errors, progress bars, choices."""
+
+from __future__ import annotations
+
+import contextlib
+import sys
+from collections.abc import Iterator
+from enum import Enum
+
+import typer
+
+
+class Lang(str, Enum):
+    en = "en"
+    ja = "ja"
+
+
+def fail(message: str, code: int = 1) -> typer.Exit:
+    """Print a one-line error on stderr; return the Exit to raise."""
+    typer.echo(f"error: {' '.join(str(message).split())}", err=True)
+    return typer.Exit(code=code)
+
+
+@contextlib.contextmanager
+def user_errors() -> Iterator[None]:
+    """Turn the library's UserError (and ValueError from configs) into a one-line error, exit 1."""
+    from mtcm_viz.errors import UserError
+
+    try:
+        yield
+    except UserError as e:
+        raise fail(str(e)) from None
+    except KeyboardInterrupt:
+        typer.echo("interrupted: nothing was written at the output path", err=True)
+        raise typer.Exit(code=130) from None
+
+
+@contextlib.contextmanager
+def progress_bar(description: str, total: int | None) -> Iterator:
+    """A rich progress bar on stderr; yields ``advance(n)``."""
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    console = Console(stderr=True)
+    with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+                  TimeElapsedColumn(), console=console, transient=not sys.stderr.isatty(),
+                  disable=not console.is_terminal) as prog:
+        task = prog.add_task(description, total=total)
+        yield lambda n=1: prog.advance(task, n)

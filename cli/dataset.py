@@ -1,0 +1,118 @@
+"""`mtcm-viz dataset`: synthesise, summarise and view data sets."""
+
+from __future__ import annotations
+
+import json
+from enum import Enum
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from cli.common import Lang, fail, progress_bar, user_errors
+
+app = typer.Typer(no_args_is_help=True, help="Synthesise, summarise and view data sets.")
+
+
+class Layout(str, Enum):
+    bins = "bins"
+    wrs = "wrs"
+
+
+DataArg = Annotated[Path, typer.Argument(help="Data set folder in the PFN-PIC layout.")]
+SkipOpt = Annotated[bool, typer.Option("--skip-invalid", help="Skip malformed lines, report them.")]
+
+
+@app.command()
+def synth(
+    out: Annotated[Path, typer.Argument(help="Folder to write the benchmark into.")],
+    scenes: Annotated[int, typer.Option(min=1, help="Training images.")] = 40,
+    val_scenes: Annotated[int, typer.Option(min=1, help="Validation images (20 = PFN-PIC size).")] = 10,
+    seed: Annotated[int, typer.Option(help="Random seed; same seed, same bytes.")] = 0,
+    layout: Annotated[Layout, typer.Option(help="bins: four bins (PFN-PIC); wrs: furniture.")] = Layout.bins,
+) -> None:
+    """Write a synthetic benchmark in the PFN-PIC layout.
+
+    Example: mtcm-viz dataset synth data/synth --val-scenes 20
+    """
+    from mtcm_viz.data.synth import generate
+
+    if out.exists() and not out.is_dir():
+        raise fail(f"{out}: exists and is not a folder")
+    counts = generate(out, scenes=scenes, val_scenes=val_scenes, seed=seed, layout=layout.value)
+    typer.echo(f"wrote {counts['train']} train and {counts['validation']} validation images to {out}")
+
+
+def _load(data: Path, split: str, lang: Lang, skip_invalid: bool):
+    from mtcm_viz.data import load_split
+
+    ds = load_split(data, split, lang=lang.value, skip_invalid=skip_invalid)
+    for msg in ds.skipped:
+        typer.echo(f"skipped: {msg}", err=True)
+    if ds.skipped:
+        typer.echo(f"skipped {len(ds.skipped)} invalid line(s) in {split}", err=True)
+    return ds
+
+
+@app.command()
+def stats(
+    data: DataArg,
+    split: Annotated[Optional[list[str]], typer.Option(help="Split(s); default: all present.")] = None,
+    lang: Annotated[Lang, typer.Option(help="Instruction language.")] = Lang.en,
+    json_out: Annotated[Optional[Path], typer.Option("--json", help="Also write the numbers as JSON.")] = None,
+    skip_invalid: SkipOpt = False,
+) -> None:
+    """Print per-split statistics: images, candidates, instructions, words, tags.
+
+    Example: mtcm-viz dataset stats data/synth --json stats.json
+    """
+    from rich.console import Console
+    from rich.table import Table
+
+    from mtcm_viz.data.pfnpic import available_splits
+    from mtcm_viz.data.stats import split_stats
+    from mtcm_viz.io import write_text_atomic
+
+    with user_errors():
+        splits = split or available_splits(data, lang.value)
+        if not splits:
+            raise fail(f"{data}: no {lang.value}.*.jsonl files")
+        rows = [split_stats(_load(data, s, lang, skip_invalid)) for s in splits]
+        table = Table(title=f"{data} ({lang.value})")
+        for col in ("split", "images", "candidates", "instructions", "words/instr", "cand/image"):
+            table.add_column(col, justify="left" if col == "split" else "right")
+        for r in rows:
+            table.add_row(r["split"], str(r["images"]), str(r["candidates"]), str(r["instructions"]),
+                          f"{r['mean_words_per_instruction']:.1f}", f"{r['candidates_per_image']:.1f}")
+        tags = Table(title="tags (instructions)")
+        tags.add_column("tag")
+        for r in rows:
+            tags.add_column(r["split"], justify="right")
+        for tag in sorted({t for r in rows for t in r["tags"]}):
+            tags.add_row(tag, *(str(r["tags"].get(tag, 0)) for r in rows))
+        console = Console()
+        console.print(table)
+        console.print(tags)
+        if json_out:
+            write_text_atomic(json_out, json.dumps({"data": str(data), "lang": lang.value, "splits": rows}, indent=2))
+
+
+@app.command()
+def view(
+    data: DataArg,
+    save: Annotated[Path, typer.Option(help="Recording to write (.rrd).")],
+    split: Annotated[str, typer.Option(help="Split to view.")] = "validation",
+    lang: Annotated[Lang, typer.Option(help="Instruction language.")] = Lang.en,
+    skip_invalid: SkipOpt = False,
+) -> None:
+    """Log a split's ground truth to a Rerun recording on a `sample` timeline.
+
+    Example: mtcm-viz dataset view data/synth --save data.rrd
+    """
+    from mtcm_viz.viz.dataset_view import view_dataset
+
+    with user_errors():
+        ds = _load(data, split, lang, skip_invalid)
+        with progress_bar("logging", len(ds.samples)) as advance:
+            out = view_dataset(ds, save, progress=advance)
+    typer.echo(f"wrote {len(ds.samples)} samples to {out}; open it with: mtcm-viz open {out}")

@@ -1,0 +1,1 @@
+"""PyTorch models of Magassouba et al.: MTCM, MTCM-GAN and the Classic baseline."""

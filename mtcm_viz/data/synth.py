@@ -1,0 +1,270 @@
+"""The synthetic tabletop benchmark, written in exactly the PFN-PIC layout.
+
+``bins``: a top view of four bins (tl, tr, bl, br), like PFN-PIC; sources are derived from the box
+centre, so the JSONL carries no source keys. ``wrs``: furniture sources (shelf, table, sofa, ...)
+with their own boxes, written with the WRS-VS-style ``sources`` / ``source`` keys.
+Deterministic for a seed: the same seed writes byte-identical files.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+import random
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Final
+
+from PIL import Image, ImageDraw, ImageFilter
+
+from mtcm_viz.data.grammar import (
+    CATEGORIES,
+    COLOURS,
+    FURNITURE,
+    PATTERNS,
+    SIZES,
+    Desc,
+    InstructionSpec,
+    Obj,
+    Realiser,
+    describe,
+    matches,
+    misspell,
+)
+from mtcm_viz.data.schema import BIN_NAMES
+
+WIDTH: Final = 400
+HEIGHT: Final = 300
+OBJ_PX: Final = {"small": 26, "large": 40}
+LAYOUTS: Final = ("bins", "wrs")
+
+
+@dataclass
+class SynthScene:
+    image_file: str
+    source_names: list[str]
+    source_boxes: list[tuple[float, float, float, float]]
+    objects: list[Obj]
+    instructions: list[list[InstructionSpec]]  # per object
+    unmatched: list[InstructionSpec]
+    png: bytes
+
+
+def generate(out: Path | str, *, scenes: int = 40, val_scenes: int = 10, seed: int = 0,
+             layout: str = "bins") -> dict[str, int]:
+    """Write ``en.train.jsonl``, ``en.validation.jsonl`` and ``image_file/`` under ``out``."""
+    if layout not in LAYOUTS:
+        raise ValueError(f"layout must be one of {LAYOUTS}, got {layout!r}")
+    if scenes < 1 or val_scenes < 1:
+        raise ValueError(f"scenes and val_scenes must be >= 1, got {scenes} and {val_scenes}")
+    out = Path(out)
+    (out / "image_file").mkdir(parents=True, exist_ok=True)
+    rng = random.Random(seed)
+    counts = {}
+    n = 0
+    for split, count in (("train", scenes), ("validation", val_scenes)):
+        lines = []
+        for _ in range(count):
+            n += 1
+            sc = make_scene(random.Random(rng.getrandbits(64)), f"{n}.png", layout)
+            (out / "image_file" / sc.image_file).write_bytes(sc.png)
+            lines.append(json.dumps(to_record(sc, layout), ensure_ascii=False))
+        (out / f"en.{split}.jsonl").write_text("\n".join(lines) + "\n", encoding="utf-8")
+        counts[split] = count
+    return counts
+
+
+def to_record(sc: SynthScene, layout: str) -> dict:
+    """The PFN-PIC JSON line of a scene."""
+    rec: dict = {"image_file": sc.image_file, "pcd_file": sc.image_file.replace(".png", ".pcd")}
+    if layout == "wrs":
+        rec["sources"] = [{"name": n, "bbox": _bbox(b)} for n, b in zip(sc.source_names, sc.source_boxes)]
+    objects = []
+    for o, specs in zip(sc.objects, sc.instructions):
+        entry: dict = {"bbox": _bbox(o.box), "dest_box": specs[0].destination or "tl",
+                       "instructions": [s.text for s in specs]}
+        if layout == "wrs":
+            entry["source"] = o.source
+        entry["instruction_tags"] = [sorted(s.tags) for s in specs]
+        objects.append(entry)
+    rec["objects"] = objects
+    if sc.unmatched:
+        rec["unmatched_instructions"] = [{"instruction": s.text, "tags": sorted(s.tags)} for s in sc.unmatched]
+    return rec
+
+
+def _bbox(b: tuple[float, float, float, float]) -> dict[str, float]:
+    return {"x": round(b[0], 1), "y": round(b[1], 1), "width": round(b[2], 1), "height": round(b[3], 1)}
+
+
+# --- scenes -----------------------------------------------------------------------------------
+
+
+def make_scene(rng: random.Random, image_file: str, layout: str) -> SynthScene:
+    if layout == "bins":
+        names = list(BIN_NAMES)
+        m = 10
+        boxes = [(m, m, WIDTH / 2 - 1.5 * m, HEIGHT / 2 - 1.5 * m),
+                 (WIDTH / 2 + m / 2, m, WIDTH / 2 - 1.5 * m, HEIGHT / 2 - 1.5 * m),
+                 (m, HEIGHT / 2 + m / 2, WIDTH / 2 - 1.5 * m, HEIGHT / 2 - 1.5 * m),
+                 (WIDTH / 2 + m / 2, HEIGHT / 2 + m / 2, WIDTH / 2 - 1.5 * m, HEIGHT / 2 - 1.5 * m)]
+        per_source = (3, 6)
+    else:
+        names = rng.sample(sorted(FURNITURE), 3)
+        boxes = [(10, 20, 180, 120), (210, 20, 180, 120), (60, 160, 280, 125)]
+        per_source = (2, 5)
+    objs: list[Obj] = []
+    for k, sb in enumerate(boxes):
+        for _ in range(rng.randint(*per_source)):
+            if rng.random() < 0.3 and objs:  # a deliberate near-duplicate of an earlier object
+                base = rng.choice(objs)
+                attrs = dict(category=base.category, colour=base.colour,
+                             size=base.size if rng.random() < 0.7 else rng.choice(sorted(SIZES)),
+                             pattern=base.pattern)
+            else:
+                attrs = dict(category=rng.choice(sorted(CATEGORIES)), colour=rng.choice(sorted(COLOURS)),
+                             size=rng.choice(sorted(SIZES)),
+                             pattern=rng.choice(("plain", "plain", "plain", "striped", "dotted")))
+            box = _place(rng, sb, OBJ_PX[attrs["size"]], attrs["category"], [o.box for o in objs])
+            if box is not None:
+                objs.append(Obj(source=k, box=box, **attrs))
+    png = render(rng, layout, names, boxes, objs)
+    sc = SynthScene(image_file, names, boxes, objs, [], [], png)
+    real = Realiser(rng, names, layout)
+    for t in range(len(objs)):
+        n_ins = 3 if rng.random() < 0.6 else 2
+        sc.instructions.append([_instruction(rng, real, objs, t) for _ in range(n_ins)])
+    for _ in range(rng.choice((0, 1, 1, 2))):
+        spec = _absent(rng, real, objs)
+        if spec is not None:
+            sc.unmatched.append(spec)
+    return sc
+
+
+def _place(rng, sb, size, category, taken) -> tuple[float, float, float, float] | None:
+    w, h = size, size
+    if category in ("bottle", "book"):
+        w = size * 0.55
+    elif category == "sandal":
+        h = size * 0.5
+        w = size * 1.1
+    w += rng.uniform(-2, 2)
+    h += rng.uniform(-2, 2)
+    for _ in range(40):
+        x = rng.uniform(sb[0] + 4, sb[0] + sb[2] - w - 4)
+        y = rng.uniform(sb[1] + 4, sb[1] + sb[3] - h - 4)
+        if all(x + w + 3 < tx or tx + tw + 3 < x or y + h + 3 < ty or ty + th + 3 < y
+               for tx, ty, tw, th in taken):
+            return (x, y, w, h)
+    return None
+
+
+def _instruction(rng: random.Random, real: Realiser, objs: list[Obj], t: int) -> InstructionSpec:
+    o = objs[t]
+    dest = rng.choice([b for b in BIN_NAMES]) if rng.random() < 0.7 else None
+    tags: list[str] = []
+    roll = rng.random()
+    twins = [j for j in matches(Desc(category=o.category, colour=o.colour), objs) if j != t]
+    if roll < 0.1 and twins:
+        desc = Desc(category=o.category, colour=o.colour)  # the words fit the twins too
+    elif 0.1 <= roll < 0.16 and len(set(x.source for x in objs)) > 1:
+        desc = describe(rng, objs, t, with_source=False)
+        wrong = [k for k in range(len(real.source_names))
+                 if k != o.source and not matches(replace(desc, source=k), objs)]
+        if wrong and matches(desc, objs) == [t]:
+            desc = replace(desc, source=rng.choice(wrong))
+            tags.append("wrong_source")
+        else:
+            desc = describe(rng, objs, t)
+    else:
+        desc = describe(rng, objs, t, with_source=True if rng.random() < 0.4 else None)
+    if "wrong_source" not in tags and len(matches(desc, objs)) > 1:
+        tags.append("ambiguous")
+    text = real.sentence(desc, dest)
+    if rng.random() < 0.12:
+        bad = misspell(rng, text)
+        if bad is not None:
+            text = bad
+            tags.append("misspelled")
+    return InstructionSpec(text, t, desc, tags, dest)
+
+
+def _absent(rng: random.Random, real: Realiser, objs: list[Obj]) -> InstructionSpec | None:
+    for _ in range(30):
+        desc = Desc(category=rng.choice(sorted(CATEGORIES)), colour=rng.choice(sorted(COLOURS)))
+        if not matches(desc, objs):
+            dest = rng.choice(BIN_NAMES)
+            return InstructionSpec(real.sentence(desc, dest), None, desc, ["absent"], dest)
+    return None
+
+
+# --- rendering --------------------------------------------------------------------------------
+
+
+def render(rng: random.Random, layout: str, names: list[str], boxes, objs: list[Obj]) -> bytes:
+    """A top view: floor, sources, objects; PNG bytes (deterministic)."""
+    img = Image.new("RGB", (WIDTH, HEIGHT), (196, 188, 172))
+    d = ImageDraw.Draw(img)
+    for name, (x, y, w, h) in zip(names, boxes):
+        if layout == "bins":
+            d.rectangle([x, y, x + w, y + h], fill=(222, 214, 196), outline=(110, 90, 60), width=4)
+        else:
+            d.rectangle([x, y, x + w, y + h], fill=FURNITURE[name][0], outline=(70, 60, 50), width=3)
+    for o in objs:
+        _draw_object(img, o)
+    buf = io.BytesIO()
+    img.save(buf, format="PNG", optimize=False, compress_level=6)
+    return buf.getvalue()
+
+
+def _draw_object(img: Image.Image, o: Obj) -> None:
+    x, y, w, h = o.box
+    W, H = int(math.ceil(w)) + 1, int(math.ceil(h)) + 1
+    mask = Image.new("L", (W, H), 0)
+    md = ImageDraw.Draw(mask)
+    c = o.category
+    if c in ("can", "cup", "ball"):
+        md.ellipse([0, 0, w, h], fill=255)
+        if c == "cup":
+            md.rectangle([w * 0.75, h * 0.4, w, h * 0.6], fill=255)
+    elif c == "bottle":
+        md.rounded_rectangle([0, h * 0.15, w, h], radius=w * 0.3, fill=255)
+        md.rectangle([w * 0.3, 0, w * 0.7, h * 0.2], fill=255)
+    elif c == "sandal":
+        md.ellipse([0, 0, w, h], fill=255)
+    elif c == "toy":
+        cx, cy, r = w / 2, h / 2, min(w, h) / 2
+        pts = [(cx + (r if k % 2 == 0 else r * 0.45) * math.cos(math.pi * k / 5 - math.pi / 2),
+                cy + (r if k % 2 == 0 else r * 0.45) * math.sin(math.pi * k / 5 - math.pi / 2))
+               for k in range(10)]
+        md.polygon(pts, fill=255)
+    else:  # box, book
+        md.rectangle([0, 0, w, h], fill=255)
+    rgb = COLOURS[o.colour]
+    layer = Image.new("RGB", (W, H), rgb)
+    ld = ImageDraw.Draw(layer)
+    contrast = (20, 20, 20) if sum(rgb) > 380 else (235, 235, 235)
+    if o.pattern == "striped":
+        for k in range(-H, W, 7):
+            ld.line([k, 0, k + H, H], fill=contrast, width=2)
+    elif o.pattern == "dotted":
+        for yy in range(3, H, 7):
+            for xx in range(3, W, 7):
+                ld.ellipse([xx - 1.5, yy - 1.5, xx + 1.5, yy + 1.5], fill=contrast)
+    if c == "box":
+        ld.line([0, H / 2, W, H / 2], fill=(150, 120, 80), width=3)
+    elif c == "book":
+        ld.line([3, 0, 3, H], fill=contrast, width=2)
+    elif c == "can":
+        ld.ellipse([W * 0.2, H * 0.2, W * 0.8, H * 0.8], outline=contrast, width=1)
+    elif c == "bottle":
+        ld.rectangle([W * 0.3, 0, W * 0.7, H * 0.2], fill=(40, 40, 40) if sum(rgb) > 200 else (200, 200, 200))
+    elif c == "sandal":
+        ld.line([W * 0.35, 0, W * 0.35, H], fill=contrast, width=2)
+    edge = Image.new("RGB", (W, H), tuple(int(v * 0.6) for v in rgb))
+    at = (int(round(x)), int(round(y)))
+    img.paste(layer, at, mask)
+    img.paste(edge, at, mask.filter(ImageFilter.FIND_EDGES))
+
+__all__ = ["generate", "make_scene", "to_record", "LAYOUTS", "PATTERNS"]

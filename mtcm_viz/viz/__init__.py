@@ -1,0 +1,1 @@
+"""Rerun logging: data set views, prediction recordings and their reading back."""

@@ -1,0 +1,82 @@
+"""The synthetic benchmark: layout, determinism, and that its tags are true."""
+
+from __future__ import annotations
+
+import random
+
+from mtcm_viz.data import load_split
+from mtcm_viz.data.grammar import CATEGORIES, COLOUR_WORDS, MISSPELLINGS, matches
+from mtcm_viz.data.synth import generate, make_scene
+
+
+def _files(root):
+    return {p.relative_to(root).as_posix(): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+def test_same_seed_same_bytes_other_seed_other_bytes(tmp_path):
+    generate(tmp_path / "a", scenes=3, val_scenes=2, seed=7)
+    generate(tmp_path / "b", scenes=3, val_scenes=2, seed=7)
+    generate(tmp_path / "c", scenes=3, val_scenes=2, seed=8)
+    a, b, c = _files(tmp_path / "a"), _files(tmp_path / "b"), _files(tmp_path / "c")
+    assert set(a) == {"en.train.jsonl", "en.validation.jsonl", *(f"image_file/{i}.png" for i in range(1, 6))}
+    assert a == b
+    assert a["en.train.jsonl"] != c["en.train.jsonl"]
+
+
+def test_loads_with_the_pfnpic_loader(synth_data):
+    tr = load_split(synth_data, "train")
+    va = load_split(synth_data, "validation")
+    assert len(tr.scenes) == 6 and len(va.scenes) == 3
+    assert all(s.scene.n_candidates >= 8 for s in va.samples)
+    # bins layout writes no source keys: the loader's derived bin must equal the generator's bin
+    line = (synth_data / "en.train.jsonl").read_text().splitlines()[0]
+    assert '"source"' not in line
+
+
+def test_bins_derived_source_matches_generator():
+    sc = make_scene(random.Random(5), "1.png", "bins")
+    from mtcm_viz.data.schema import Box, derive_bin
+
+    assert all(derive_bin(Box(*o.box), 400, 300) == o.source for o in sc.objects)
+
+
+def _words_in(text: str, words) -> bool:
+    low = text.lower()
+    return any(w in low or MISSPELLINGS.get(w, "\0") in low for w in words)
+
+
+def test_tags_are_true_by_the_words():
+    seen = set()
+    for seed in range(12):
+        for layout in ("bins", "wrs"):
+            sc = make_scene(random.Random(seed), "1.png", layout)
+            for t, specs in enumerate(sc.instructions):
+                for spec in specs:
+                    d = spec.desc
+                    assert _words_in(spec.text, CATEGORIES[d.category])
+                    if d.colour:
+                        assert _words_in(spec.text, COLOUR_WORDS[d.colour])
+                    fit = matches(d, sc.objects)
+                    seen.update(spec.tags)
+                    if "wrong_source" in spec.tags:
+                        assert fit == [] and sc.objects[t].source != d.source
+                        from dataclasses import replace
+                        assert matches(replace(d, source=None), sc.objects) == [t]
+                    elif "ambiguous" in spec.tags:
+                        assert len(fit) >= 2 and t in fit
+                    else:
+                        assert fit == [t], spec.text
+                    if "misspelled" in spec.tags:
+                        assert any(bad in spec.text.lower() for bad in MISSPELLINGS.values())
+            for spec in sc.unmatched:
+                assert spec.tags == ["absent"] and matches(spec.desc, sc.objects) == []
+    assert seen >= {"ambiguous", "wrong_source", "misspelled"}
+
+
+def test_validation_sized_split_is_one_flag_away(tmp_path):
+    generate(tmp_path, scenes=1, val_scenes=20, seed=0)
+    va = load_split(tmp_path, "validation")
+    n_boxes = sum(s.n_candidates for s in va.scenes)
+    assert len(va.scenes) == 20
+    assert 300 <= n_boxes <= 420
+    assert 750 <= len(va.samples) <= 1100
