@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import typer
 
-from cli import dataset
+from cli import dataset, evaluate, features, train
 
 app = typer.Typer(
     no_args_is_help=True,
@@ -12,6 +12,9 @@ app = typer.Typer(
     help="MTCM / MTCM-GAN target-source classification with Rerun recordings for error triage.",
 )
 app.add_typer(dataset.app, name="dataset")
+app.add_typer(features.app, name="features")
+app.command()(train.train)
+app.command()(evaluate.evaluate)
 
 
 def _stub(name: str) -> None:
@@ -24,7 +27,7 @@ def _stub(name: str) -> None:
                                         "allow_extra_args": True})(command)
 
 
-for _name in ("train", "evaluate", "predict", "triage", "features", "open"):
+for _name in ("predict", "triage", "open"):
     _stub(_name)
 
 

@@ -1,0 +1,66 @@
+"""`mtcm-viz evaluate`: the paper's protocol on one split."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from cli.common import Lang, fail, user_errors
+from cli.train import CacheOpt, Device
+
+
+def evaluate(
+    run_dir: Annotated[Path, typer.Argument(help="Checkpoint folder written by train.")],
+    data: Annotated[Path, typer.Argument(help="Data set folder (PFN-PIC layout).")],
+    split: Annotated[str, typer.Option(help="Split to evaluate.")] = "validation",
+    gammas: Annotated[str, typer.Option(help="Comma-separated gamma values.")] = "1,2,4,5,10",
+    trials: Annotated[int, typer.Option(help="Trials (seeds of negative sampling).")] = 5,
+    threshold: Annotated[float, typer.Option(help="Likely when likelihood >= threshold.")] = 0.5,
+    json_out: Annotated[Optional[Path], typer.Option("--json", help="Write the results as JSON.")] = None,
+    lang: Annotated[Lang, typer.Option(help="Instruction language.")] = Lang.en,
+    device: Annotated[Device, typer.Option(help="cpu or cuda.")] = Device.cpu,
+    cache_dir: CacheOpt = None,
+) -> None:
+    """Top-1, region-wise accuracy per gamma, F1, ROC AUC and source accuracy (mean +- std).
+
+    Example: mtcm-viz evaluate runs/mtcm data/synth --json results.json
+    """
+    from mtcm_viz.evaluate import evaluate as run_eval
+    from mtcm_viz.io import write_text_atomic
+
+    try:
+        gamma_list = [int(g) for g in gammas.split(",") if g.strip()]
+    except ValueError:
+        raise fail(f"--gammas: expected comma-separated integers, got {gammas!r}") from None
+    with user_errors():
+        res = run_eval(run_dir, data, split=split, lang=lang.value, gammas=gamma_list, trials=trials,
+                       threshold=threshold, device=device.value, cache_dir=cache_dir)
+        print_table(res)
+        if json_out:
+            write_text_atomic(json_out, json.dumps(res, indent=2))
+
+
+def print_table(res: dict) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    g = list(res["region"])
+    t = Table(title=f"{res['model']} ({res['preset']}) on {res['data']} [{res['split']}], "
+                    f"{res['samples']} samples, {res['trials']} trials")
+    t.add_column("metric")
+    t.add_column("top-1", justify="right")
+    for x in g:
+        t.add_column(f"gamma={x}", justify="right")
+    pct = lambda d: "-" if d["mean"] is None else f"{100 * d['mean']:.1f}±{100 * d['std']:.2f}"
+    t.add_row("region-wise [%]", f"{100 * res['top1']:.1f}", *(pct(res["region"][x]) for x in g))
+    t.add_row("F1 [%]", "", *(pct(res["f1"][x]) for x in g))
+    t.add_row("ROC AUC [%]", "", *(pct(res["auc"][x]) for x in g))
+    Console().print(t)
+    extra = f"source accuracy {100 * res['source_accuracy']:.1f} %" if res["source_accuracy"] is not None else "no source head"
+    absent = res["absent_rejection"]
+    if absent is not None:
+        extra += f"; target-absent instructions rejected {100 * absent:.1f} %"
+    typer.echo(extra)

@@ -1,0 +1,100 @@
+"""`mtcm-viz train`: train MTCM, MTCM-GAN or Classic on a data set."""
+
+from __future__ import annotations
+
+from enum import Enum
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from cli.common import Lang, progress_bar, user_errors
+
+
+class ModelName(str, Enum):
+    mtcm = "mtcm"
+    mtcm_gan = "mtcm-gan"
+    classic = "classic"
+
+
+class Preset(str, Enum):
+    paper = "paper"
+    demo = "demo"
+
+
+class Device(str, Enum):
+    cpu = "cpu"
+    cuda = "cuda"
+
+
+TextEncOpt = Annotated[str, typer.Option(
+    help="minilm (offline default), any Hugging Face model name or folder (bert-large-uncased "
+         "is the paper's), or word (word-level tokens, the paper's Classic).")]
+ImageEncOpt = Annotated[str, typer.Option(help="efficientnet-lite0 (offline default), vgg16 (paper), tiny (tests).")]
+TextLayerOpt = Annotated[str, typer.Option(help="contextual (last hidden states) or embeddings (input table).")]
+CacheOpt = Annotated[Optional[Path], typer.Option(help="Feature cache folder (default ~/.cache/mtcm-viz).")]
+
+
+def spec(text_encoder: str, image_encoder: str, text_layer: str):
+    from mtcm_viz.features.encoders import EncoderSpec
+
+    try:
+        return EncoderSpec(text_encoder=text_encoder, image_encoder=image_encoder, text_layer=text_layer)
+    except ValueError as e:
+        from mtcm_viz.errors import UserError
+
+        raise UserError(str(e)) from None
+
+
+def train(
+    data: Annotated[Path, typer.Argument(help="Data set folder (PFN-PIC layout).")],
+    out: Annotated[Path, typer.Option(help="Run folder for the checkpoint.")],
+    model: Annotated[ModelName, typer.Option(help="Which model.")] = ModelName.mtcm,
+    preset: Annotated[Preset, typer.Option(help="paper: Table I; demo: small, CPU.")] = Preset.demo,
+    seed: Annotated[int, typer.Option(help="Random seed.")] = 0,
+    epochs: Annotated[Optional[int], typer.Option(min=0, help="Epochs (default: the preset's).")] = None,
+    gamma: Annotated[Optional[int], typer.Option(min=1, help="Incorrect pairs per correct pair.")] = None,
+    train_fraction: Annotated[float, typer.Option(help="Use this share of the training samples.")] = 1.0,
+    device: Annotated[Device, typer.Option(help="cpu or cuda.")] = Device.cpu,
+    resume: Annotated[bool, typer.Option("--resume", help="Continue from the checkpoint in --out.")] = False,
+    rrd: Annotated[Optional[Path], typer.Option(help="Log losses and validation metrics to this .rrd.")] = None,
+    text_encoder: TextEncOpt = "minilm",
+    image_encoder: ImageEncOpt = "efficientnet-lite0",
+    text_layer: TextLayerOpt = "contextual",
+    no_source_head: Annotated[bool, typer.Option("--no-source-head", help="Ablation: no MLP-S / J_src.")] = False,
+    no_conditioning: Annotated[bool, typer.Option("--no-conditioning", help="MTCM-GAN: G sees z only.")] = False,
+    lang: Annotated[Lang, typer.Option(help="Instruction language.")] = Lang.en,
+    cache_dir: CacheOpt = None,
+) -> None:
+    """Train a model; writes model.safetensors + config.json + optimizer state to --out.
+
+    Example: mtcm-viz train data/synth --model mtcm-gan --out runs/gan
+    Two processes: torchrun --nproc-per-node 2 --no-python mtcm-viz train data/synth --out runs/ddp
+    """
+    from mtcm_viz.training.trainer import TrainOptions
+    from mtcm_viz.training.trainer import train as run_train
+
+    with user_errors():
+        opts = TrainOptions(model=model.value, preset=preset.value, seed=seed, epochs=epochs, gamma=gamma,
+                            train_fraction=train_fraction, device=device.value, resume=resume, rrd=rrd,
+                            encoders=spec(text_encoder, image_encoder, text_layer),
+                            source_head=not no_source_head, conditioning=not no_conditioning,
+                            lang=lang.value, cache_dir=cache_dir)
+        bars = []
+
+        def progress(desc: str, total: int):
+            ctx = progress_bar(desc, total)
+            bars.append(ctx)
+            return ctx.__enter__()
+
+        try:
+            res = run_train(data, out, opts, progress=progress)
+        finally:
+            for ctx in reversed(bars):
+                ctx.__exit__(None, None, None)
+    if res.history:
+        last = res.history[-1]
+        typer.echo(f"epoch {last['epoch']}: loss {last.get('loss', float('nan')):.4f}  "
+                   f"val top-1 {last['val_top1']:.3f}  region (gamma=1) {last['val_region_g1']:.3f}  "
+                   f"source {last['val_source_acc']:.3f}")
+    typer.echo(f"checkpoint: {out} ({res.steps} steps, {res.seconds:.0f} s)")

@@ -1,0 +1,45 @@
+"""Classic: the similarity-based baseline of the appendix (Yu et al. / Hatori et al. style).
+
+g1 (text) and g2 (visual) networks, cosine similarity f, hinge loss
+J_sim = sum_i max(0, l_M + f(g1(i), g2(j)) - f(g1(i), g2(i))) + max(0, l_M + f(g1(k), g2(i)) - f(g1(i), g2(i))),
+j, k random other candidates of the same image. Top-1 is the candidate of highest similarity;
+the likelihood reported per pair is (1 + f) / 2. With ``source_head`` it is "Classic + Source".
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+from mtcm_model.configuration_mtcm import MTCMConfig
+from mtcm_model.modeling_common import Backbone, Output, SourceHead, source_loss
+
+
+class Classic(nn.Module):
+    def __init__(self, cfg: MTCMConfig) -> None:
+        super().__init__()
+        self.cfg = cfg
+        self.backbone = Backbone(cfg)  # mlp_i is g1, mlp_v is g2
+        self.src_head = SourceHead(cfg) if cfg.source_head else None
+
+    def forward(self, batch: dict[str, torch.Tensor]) -> Output:
+        g1, g2 = self.backbone(batch)  # (P, d), (P, d)
+        f = F.cosine_similarity(g1, g2, dim=-1)  # (P,)
+        src_logits = self.src_head(g1, g2) if self.src_head is not None else None
+        out = Output(y_targ=(1 + f) / 2, y_src=src_logits.softmax(-1) if src_logits is not None else None)
+        if "triplets" in batch:
+            t = batch["triplets"]  # (H, 3): pair index of (i, i), (i, j), (k, i); -1 when no k
+            pos, neg_v, neg_t = f[t[:, 0]], f[t[:, 1]], f[t[:, 2].clamp(min=0)]
+            has_k = (t[:, 2] >= 0).float()
+            m = self.cfg.margin
+            j_sim = (F.relu(m + neg_v - pos) + has_k * F.relu(m + neg_t - pos)).mean()
+            loss = j_sim
+            out.losses["J_sim"] = float(j_sim.detach())
+            j_src = source_loss(src_logits, batch) if src_logits is not None else None
+            if j_src is not None:
+                loss = loss + self.cfg.lambda2 * j_src
+                out.losses["J_src"] = float(j_src.detach())
+            out.loss = loss
+            out.losses["loss"] = float(loss.detach())
+        return out

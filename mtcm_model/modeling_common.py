@@ -1,0 +1,98 @@
+"""Building blocks shared by MTCM, MTCM-GAN and Classic: MLPs, the Bi-LSTM text encoder, MLP-V."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import torch
+from torch import nn
+from torch.nn.utils.rnn import pack_padded_sequence
+
+from mtcm_model.configuration_mtcm import MTCMConfig
+
+
+def make_mlp(dims: list[int] | tuple[int, ...], *, norm: bool = True, last_act: bool = True,
+             dropout: float = 0.0) -> nn.Sequential:
+    """Linear layers dims[0] -> dims[1] -> ...; BN + ReLU after each (after the last if last_act)."""
+    layers: list[nn.Module] = []
+    for k in range(len(dims) - 1):
+        layers.append(nn.Linear(dims[k], dims[k + 1]))
+        is_last = k == len(dims) - 2
+        if not is_last or last_act:
+            if norm:
+                layers.append(nn.BatchNorm1d(dims[k + 1]))
+            layers.append(nn.ReLU(inplace=True))
+            if dropout > 0:
+                layers.append(nn.Dropout(dropout))
+    return nn.Sequential(*layers)
+
+
+@dataclass
+class Output:
+    """What every model returns: likelihoods per pair and, with labels, the loss."""
+
+    y_targ: torch.Tensor  # (P,) likelihood that the pair's candidate is the target
+    y_src: torch.Tensor | None = None  # (P, S) source probabilities
+    loss: torch.Tensor | None = None  # scalar, the loss to minimise (J_D for MTCM-GAN)
+    losses: dict[str, float] = field(default_factory=dict)  # named parts, for logging
+
+
+class TextEncoder(nn.Module):
+    """x_ins -> multi-layer Bi-LSTM -> final forward and backward states, (U, 2 * lstm_hidden)."""
+
+    def __init__(self, cfg: MTCMConfig) -> None:
+        super().__init__()
+        self.word_mode = cfg.text_mode == "word"
+        in_dim = cfg.word_dim if self.word_mode else cfg.text_dim
+        if self.word_mode:
+            self.embed = nn.Embedding(cfg.vocab_size, cfg.word_dim, padding_idx=0)
+        self.lstm = nn.LSTM(in_dim, cfg.lstm_hidden, num_layers=cfg.lstm_layers, batch_first=True,
+                            bidirectional=True)
+        self.out_dim = 2 * cfg.lstm_hidden
+
+    def forward(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+        x = self.embed(batch["tokens"]) if self.word_mode else batch["text"]  # (U, T, D)
+        lengths = batch["text_len"].clamp(min=1).cpu()
+        packed = pack_padded_sequence(x, lengths, batch_first=True, enforce_sorted=False)
+        _, (h_n, _) = self.lstm(packed)  # h_n: (layers * 2, U, H)
+        return torch.cat([h_n[-2], h_n[-1]], dim=-1)  # (U, 2H)
+
+
+class Backbone(nn.Module):
+    """Text encoder + MLP-I -> o_I per instruction; MLP-V on (CNN features, x_rel) -> o_V per pair."""
+
+    def __init__(self, cfg: MTCMConfig) -> None:
+        super().__init__()
+        self.text = TextEncoder(cfg)
+        self.mlp_i = make_mlp([self.text.out_dim, *cfg.mlp_i], dropout=cfg.dropout)
+        self.mlp_v = make_mlp([cfg.img_dim + cfg.rel_dim, *cfg.mlp_v], dropout=cfg.dropout)
+
+    def visual(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+        return self.mlp_v(torch.cat([batch["img"], batch["rel"]], dim=-1))  # (P, d_V)
+
+    def forward(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+        o_I = self.mlp_i(self.text(batch))[batch["pair_text"]]  # (P, d_I)
+        return o_I, self.visual(batch)
+
+
+class SourceHead(nn.Module):
+    """MLP-S: (o_V, o_I) -> source logits; softmax gives y_src."""
+
+    def __init__(self, cfg: MTCMConfig) -> None:
+        super().__init__()
+        self.mlp_s = nn.Sequential(make_mlp([cfg.o_dim, *cfg.mlp_s], norm=False),
+                                   nn.Linear(cfg.mlp_s[-1], cfg.n_sources))
+
+    def forward(self, o_I: torch.Tensor, o_V: torch.Tensor) -> torch.Tensor:
+        return self.mlp_s(torch.cat([o_V, o_I], dim=-1))  # (P, S)
+
+
+def source_loss(logits: torch.Tensor, batch: dict[str, torch.Tensor]) -> torch.Tensor | None:
+    """J_src: cross-entropy on pairs whose instruction has a known source (y_src >= 0)."""
+    y = batch.get("y_src")
+    if y is None:
+        return None
+    keep = y >= 0
+    if not bool(keep.any()):
+        return logits.sum() * 0.0
+    return nn.functional.cross_entropy(logits[keep], y[keep])

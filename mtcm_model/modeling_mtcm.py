@@ -1,0 +1,42 @@
+"""MTCM: multimodal target-source classifier (paper §IV-C), region-wise classification."""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from mtcm_model.configuration_mtcm import MTCMConfig
+from mtcm_model.modeling_common import Backbone, Output, SourceHead, make_mlp, source_loss
+
+
+class MTCM(nn.Module):
+    """Each (instruction, candidate) pair is classified likely / unlikely on its own.
+
+    y_targ = softmax(head(o_I, o_V)); y_src = softmax(MLP-S(o_V, o_I));
+    J_MTCM = lambda1 * J_targ + lambda2 * J_src.
+    """
+
+    def __init__(self, cfg: MTCMConfig) -> None:
+        super().__init__()
+        self.cfg = cfg
+        self.backbone = Backbone(cfg)
+        self.targ_head = make_mlp([cfg.o_dim, cfg.targ_hidden, 2], last_act=False)
+        self.src_head = SourceHead(cfg) if cfg.source_head else None
+
+    def forward(self, batch: dict[str, torch.Tensor]) -> Output:
+        o_I, o_V = self.backbone(batch)  # (P, d_I), (P, d_V)
+        logits = self.targ_head(torch.cat([o_I, o_V], dim=-1))  # (P, 2)
+        src_logits = self.src_head(o_I, o_V) if self.src_head is not None else None  # (P, S)
+        out = Output(y_targ=logits.softmax(-1)[:, 1],
+                     y_src=src_logits.softmax(-1) if src_logits is not None else None)
+        if "y_targ" in batch:
+            j_targ = nn.functional.cross_entropy(logits, batch["y_targ"])
+            loss = self.cfg.lambda1 * j_targ
+            out.losses["J_targ"] = float(j_targ.detach())
+            j_src = source_loss(src_logits, batch) if src_logits is not None else None
+            if j_src is not None:
+                loss = loss + self.cfg.lambda2 * j_src
+                out.losses["J_src"] = float(j_src.detach())
+            out.loss = loss
+            out.losses["loss"] = float(loss.detach())
+        return out

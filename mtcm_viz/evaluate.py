@@ -1,0 +1,61 @@
+"""`evaluate`: the paper's protocol (Table II shape) on one split, mean +- sample std over trials."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from mtcm_viz.errors import UserError
+from mtcm_viz.inference import Inference, prepare_inference
+from mtcm_viz.metrics import absent_rejection, accuracy, f1, mean_std, region_pairs, roc_auc, source_accuracy, top1
+from mtcm_viz.scoring import Scores
+
+
+def evaluate_scores(sc: Scores, targets: list, sources: list, *, gammas: list[int], trials: int,
+                    threshold: float) -> dict:
+    """Metrics from likelihood tables; each trial samples the incorrect pairs with its own seed."""
+    if trials < 1:
+        raise UserError(f"--trials must be >= 1, got {trials}")
+    if any(g < 1 for g in gammas):
+        raise UserError(f"--gammas must be >= 1, got {gammas}")
+    res: dict = {"top1": top1(sc.likelihood, targets),
+                 "source_accuracy": source_accuracy(sc.source, targets, sources),
+                 "absent_rejection": absent_rejection(sc.likelihood, targets, threshold),
+                 "threshold": threshold, "trials": trials, "region": {}, "f1": {}, "auc": {}}
+    for g in gammas:
+        accs, f1s, aucs = [], [], []
+        for trial in range(trials):
+            scores, labels = region_pairs(sc.likelihood, targets, g, np.random.default_rng([trial, g]))
+            accs.append(accuracy(scores, labels, threshold))
+            f1s.append(f1(scores, labels, threshold))
+            aucs.append(roc_auc(scores, labels))
+        for key, vals in (("region", accs), ("f1", f1s), ("auc", aucs)):
+            m, s = mean_std(vals)
+            res[key][str(g)] = {"mean": m, "std": s, "values": vals}
+    return _no_nan(res)
+
+
+def _no_nan(x):
+    """NaN (a metric that does not apply, e.g. no source head) becomes null in JSON."""
+    if isinstance(x, dict):
+        return {k: _no_nan(v) for k, v in x.items()}
+    if isinstance(x, list):
+        return [_no_nan(v) for v in x]
+    return None if isinstance(x, float) and x != x else x
+
+
+def evaluate(run_dir: Path, data: Path, *, split: str = "validation", lang: str = "en",
+             gammas: list[int] = (1, 2, 4, 5, 10), trials: int = 5, threshold: float = 0.5,
+             device: str = "cpu", cache_dir: Path | None = None, progress=None,
+             inference: Inference | None = None) -> dict:
+    inf = inference or prepare_inference(run_dir, data, split=split, lang=lang, device=device,
+                                         cache_dir=cache_dir, progress=progress)
+    sc = inf.score()
+    ds = inf.ds
+    res = evaluate_scores(sc, [s.target for s in ds.samples], [s.target_source for s in ds.samples],
+                          gammas=list(gammas), trials=trials, threshold=threshold)
+    res.update(checkpoint=str(inf.ck.path), model=inf.ck.model_config.model, preset=inf.ck.model_config.preset,
+               data=str(data), split=split, lang=lang, data_hash=ds.content_hash,
+               samples=len(ds.samples), targets=sum(s.target is not None for s in ds.samples))
+    return res

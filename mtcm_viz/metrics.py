@@ -1,0 +1,85 @@
+"""The paper's evaluation protocol: top-1, region-wise accuracy per gamma, F1, ROC AUC, source accuracy."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def top1(likelihoods: list[np.ndarray], targets: list[int | None]) -> float:
+    """Share of samples with a target whose highest-likelihood candidate is the target."""
+    hits = [int(np.argmax(lik) == t) for lik, t in zip(likelihoods, targets) if t is not None]
+    return float(np.mean(hits)) if hits else float("nan")
+
+
+def region_pairs(likelihoods: list[np.ndarray], targets: list[int | None], gamma: int,
+                 rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """R(i) = R+(i) with gamma R-(i): each target's correct pair plus gamma incorrect pairs.
+
+    The incorrect candidates j != i are drawn at random (with replacement) from the same image.
+    Returns (scores, labels) over all pairs.
+    """
+    scores, labels = [], []
+    for lik, t in zip(likelihoods, targets):
+        if t is None or len(lik) < 2:
+            continue
+        others = np.delete(np.arange(len(lik)), t)
+        scores.append(lik[t])
+        labels.append(1)
+        js = rng.choice(others, size=gamma, replace=True)
+        scores.extend(lik[js])
+        labels.extend([0] * gamma)
+    return np.asarray(scores, dtype=np.float64), np.asarray(labels, dtype=np.int64)
+
+
+def accuracy(scores: np.ndarray, labels: np.ndarray, threshold: float = 0.5) -> float:
+    """E_r: share of pairs whose likelihood lies on the right side of the threshold."""
+    return float(np.mean((scores >= threshold).astype(np.int64) == labels)) if len(labels) else float("nan")
+
+
+def f1(scores: np.ndarray, labels: np.ndarray, threshold: float = 0.5) -> float:
+    pred = scores >= threshold
+    tp = int(np.sum(pred & (labels == 1)))
+    fp = int(np.sum(pred & (labels == 0)))
+    fn = int(np.sum(~pred & (labels == 1)))
+    return 2 * tp / (2 * tp + fp + fn) if tp + fp + fn else float("nan")
+
+
+def roc_auc(scores: np.ndarray, labels: np.ndarray) -> float:
+    """Probability that a random positive scores above a random negative (ties count one half)."""
+    pos, neg = scores[labels == 1], scores[labels == 0]
+    if len(pos) == 0 or len(neg) == 0:
+        return float("nan")
+    order = np.argsort(np.concatenate([pos, neg]), kind="mergesort")
+    allv = np.concatenate([pos, neg])[order]
+    ranks = np.empty(len(allv))
+    i = 0
+    while i < len(allv):  # average ranks over ties
+        j = i
+        while j + 1 < len(allv) and allv[j + 1] == allv[i]:
+            j += 1
+        ranks[i:j + 1] = (i + j) / 2 + 1
+        i = j + 1
+    r = np.empty(len(allv))
+    r[order] = ranks
+    r_pos = r[: len(pos)].sum()
+    return float((r_pos - len(pos) * (len(pos) + 1) / 2) / (len(pos) * len(neg)))
+
+
+def source_accuracy(src_probs: list[np.ndarray | None], targets: list[int | None],
+                    target_sources: list[int | None]) -> float:
+    """Share of samples with a target whose predicted source (at the target's pair) is right."""
+    hits = [int(np.argmax(p[t]) == s) for p, t, s in zip(src_probs, targets, target_sources)
+            if p is not None and t is not None and s is not None]
+    return float(np.mean(hits)) if hits else float("nan")
+
+
+def absent_rejection(likelihoods: list[np.ndarray], targets: list[int | None], threshold: float = 0.5) -> float:
+    """Share of target-absent samples where every candidate is below the threshold."""
+    hits = [int(np.max(lik) < threshold) for lik, t in zip(likelihoods, targets) if t is None]
+    return float(np.mean(hits)) if hits else float("nan")
+
+
+def mean_std(values: list[float]) -> tuple[float, float]:
+    """Mean and sample standard deviation (ddof=1; 0 for one value)."""
+    v = np.asarray(values, dtype=np.float64)
+    return float(v.mean()), float(v.std(ddof=1)) if len(v) > 1 else 0.0
