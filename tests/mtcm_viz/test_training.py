@@ -1,0 +1,156 @@
+"""Feature cache, training, checkpoints (no pickle), resume, determinism, DDP with 2 processes."""
+
+from __future__ import annotations
+
+import json
+import os
+import pickle
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+from typer.testing import CliRunner
+
+from cli.main import app
+from mtcm_viz.checkpoint import load_checkpoint
+from mtcm_viz.errors import UserError
+from mtcm_viz.evaluate import evaluate
+
+runner = CliRunner()
+
+
+@pytest.fixture(scope="module")
+def cache(tmp_path_factory) -> Path:
+    return tmp_path_factory.mktemp("cache")
+
+
+def _train(data, out, cache, *extra):
+    args = ["train", str(data), "--out", str(out), "--image-encoder", "tiny", "--epochs", "2",
+            "--cache-dir", str(cache), *extra]
+    res = runner.invoke(app, args)
+    assert res.exit_code == 0, res.output
+    return res
+
+
+def test_feature_cache_is_reused_and_keyed(synth_data, cache):
+    from mtcm_viz.data import load_split
+    from mtcm_viz.features.cache import cache_key, get_features
+    from mtcm_viz.features.encoders import EncoderSpec
+
+    ds = load_split(synth_data, "validation")
+    spec = EncoderSpec(image_encoder="tiny")
+    a = get_features(ds, spec, cache_dir=cache)
+    path = cache / "features" / f"{a.key}.safetensors"
+    assert path.is_file()
+    mtime = path.stat().st_mtime_ns
+    b = get_features(ds, spec, cache_dir=cache)
+    assert path.stat().st_mtime_ns == mtime  # read, not recomputed
+    assert torch.allclose(a.img, b.img, atol=1e-2) and len(b.text) == len(ds.samples)
+    assert a.img.shape == (sum(s.n_candidates for s in ds.scenes), 128)
+    assert cache_key(ds, EncoderSpec(image_encoder="tiny", text_layer="embeddings")) != a.key
+
+
+@pytest.mark.parametrize("model", ["mtcm", "mtcm-gan", "classic"])
+def test_train_cli_writes_safetensors_checkpoint(synth_data, cache, tmp_path, model):
+    out = tmp_path / model
+    extra = ["--text-encoder", "word"] if model == "classic" else []
+    res = _train(synth_data, out, cache, "--model", model, "--rrd", str(tmp_path / "train.rrd"), *extra)
+    assert "checkpoint:" in res.output
+    assert sorted(p.name for p in out.iterdir()) == ["config.json", "model.safetensors", "optimizer.safetensors"]
+    meta = json.loads((out / "config.json").read_text())
+    assert meta["model_config"]["model"] == model and meta["encoders"]["image_encoder"] == "tiny"
+    assert meta["info"]["train_hash"] and len(meta["info"]["history"]) == 2
+    from rerun.chunk import RrdReader
+
+    cols = {c.name for c in RrdReader(tmp_path / "train.rrd").stream().collect().schema()}
+    assert any(c.startswith("/train/loss") for c in cols) and any(c.startswith("/validation/top1") for c in cols)
+
+
+def test_checkpoint_round_trip_gives_identical_outputs(synth_data, cache, tmp_path):
+    out = tmp_path / "run"
+    _train(synth_data, out, cache)
+    a = evaluate(out, synth_data, gammas=[1, 2], trials=2, cache_dir=cache)
+    b = evaluate(out, synth_data, gammas=[1, 2], trials=2, cache_dir=cache)
+    assert a["region"] == b["region"] and a["top1"] == b["top1"]
+    ck = load_checkpoint(out)
+    m1, m2 = ck.build(), ck.build()
+    for (k, v1), v2 in zip(m1.state_dict().items(), m2.state_dict().values()):
+        assert torch.equal(v1, v2), k
+
+
+def test_same_seed_same_metrics_other_seed_differs(synth_data, cache, tmp_path):
+    _train(synth_data, tmp_path / "a", cache, "--seed", "3")
+    _train(synth_data, tmp_path / "b", cache, "--seed", "3")
+    _train(synth_data, tmp_path / "c", cache, "--seed", "4")
+    ev = lambda p: evaluate(p, synth_data, gammas=[1], trials=2, cache_dir=cache)
+    a, b, c = ev(tmp_path / "a"), ev(tmp_path / "b"), ev(tmp_path / "c")
+    assert a["region"] == b["region"] and a["top1"] == b["top1"]
+    assert a["region"] != c["region"] or a["top1"] != c["top1"]
+
+
+def test_resume_continues_from_the_saved_epoch(synth_data, cache, tmp_path):
+    out = tmp_path / "r"
+    _train(synth_data, out, cache)
+    _train(synth_data, out, cache, "--resume", "--epochs", "3")
+    meta = json.loads((out / "config.json").read_text())
+    assert meta["info"]["epoch"] == 3 and [h["epoch"] for h in meta["info"]["history"]] == [1, 2, 3]
+
+
+class _Boom:
+    def __reduce__(self):
+        return (os.system, (f"touch {MARKER}",))
+
+
+MARKER = Path("/tmp/mtcm_viz_pickle_ran")
+
+
+def test_pickle_payloads_are_refused_and_never_run(synth_data, cache, tmp_path):
+    MARKER.unlink(missing_ok=True)
+    payload = pickle.dumps(_Boom())
+    run = tmp_path / "evil"
+    _train(synth_data, run, cache)
+    for name in ("model.pt", "model.pkl", "model.bin"):
+        (tmp_path / name).write_bytes(payload)
+        with pytest.raises(UserError, match="pickles and are refused"):
+            load_checkpoint(tmp_path / name)
+        res = runner.invoke(app, ["evaluate", str(tmp_path / name), str(synth_data), "--cache-dir", str(cache)])
+        assert res.exit_code == 1 and "refused" in res.stderr and "Traceback" not in res.output
+    (run / "model.safetensors").write_bytes(payload)  # a pickle under the right name
+    with pytest.raises(UserError, match="pickle.*refused"):
+        load_checkpoint(run)
+    torch.save({"w": torch.zeros(2)}, run / "model.safetensors")  # torch.save zip under the right name
+    with pytest.raises(UserError, match="refused"):
+        load_checkpoint(run)
+    (run / "model.safetensors").write_bytes(b"garbage that is not safetensors")
+    with pytest.raises(UserError, match="not a valid safetensors file"):
+        load_checkpoint(run)
+    assert not MARKER.exists()
+
+
+def test_checkpoint_that_does_not_fit_the_data(synth_data, cache, tmp_path):
+    out = tmp_path / "run"
+    _train(synth_data, out, cache)
+    meta = json.loads((out / "config.json").read_text())
+    meta["encoders"]["image_encoder"] = "efficientnet-lite0"  # features would be 1280-d, model wants 128
+    (out / "config.json").write_text(json.dumps(meta))
+    res = runner.invoke(app, ["evaluate", str(out), str(synth_data), "--cache-dir", str(cache)])
+    assert res.exit_code == 1 and "does not fit" in res.stderr and "1280-d" in res.stderr
+
+
+def test_torchrun_two_cpu_processes(synth_data, cache, tmp_path):
+    exe = shutil.which("mtcm-viz") or str(Path(sys.executable).parent / "mtcm-viz")
+    out = tmp_path / "ddp"
+    _train(synth_data, tmp_path / "warm", cache)  # features cached
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node", "2",
+           "--no-python", exe, "train", str(synth_data), "--out", str(out), "--image-encoder", "tiny",
+           "--epochs", "1", "--cache-dir", str(cache)]
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=300,
+                         env={**os.environ, "OMP_NUM_THREADS": "1"})
+    assert res.returncode == 0, res.stderr[-3000:]
+    meta = json.loads((out / "config.json").read_text())
+    assert meta["info"]["world_size"] == 2
+    ck = load_checkpoint(out)
+    assert ck.build() is not None
