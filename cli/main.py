@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import typer
 
-from cli import dataset, evaluate, features, train
+from cli import dataset, evaluate, features, predict, train
 
 app = typer.Typer(
     no_args_is_help=True,
@@ -15,6 +15,8 @@ app.add_typer(dataset.app, name="dataset")
 app.add_typer(features.app, name="features")
 app.command()(train.train)
 app.command()(evaluate.evaluate)
+app.command()(predict.predict)
+app.command("open")(predict.open_)
 
 
 def _stub(name: str) -> None:
@@ -27,7 +29,7 @@ def _stub(name: str) -> None:
                                         "allow_extra_args": True})(command)
 
 
-for _name in ("predict", "triage", "open"):
+for _name in ("triage",):
     _stub(_name)
 
 

@@ -1,0 +1,89 @@
+"""`mtcm-viz predict` and `mtcm-viz open`: the main job and its viewer."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+from enum import Enum
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from cli.common import Lang, fail, progress_bar, user_errors
+from cli.train import CacheOpt, Device
+
+
+class Only(str, Enum):
+    errors = "errors"
+
+
+def predict(
+    checkpoint: Annotated[Optional[Path], typer.Option(help="Run folder (default: the embedded demo).")] = None,
+    data: Annotated[Optional[Path], typer.Option(help="Data set folder (default: the demo split).")] = None,
+    split: Annotated[str, typer.Option(help="Split to predict.")] = "validation",
+    lang: Annotated[Lang, typer.Option(help="Instruction language.")] = Lang.en,
+    save: Annotated[Optional[Path], typer.Option(help="Write the recording to this .rrd file.")] = None,
+    spawn: Annotated[bool, typer.Option("--spawn", help="Stream to a new Rerun viewer.")] = False,
+    connect: Annotated[Optional[str], typer.Option(help="Stream to a running viewer (gRPC URL).")] = None,
+    serve_web: Annotated[bool, typer.Option("--serve-web", help="Serve a web viewer.")] = False,
+    threshold: Annotated[float, typer.Option(help="A candidate is likely when likelihood >= threshold.")] = 0.5,
+    limit: Annotated[Optional[int], typer.Option(min=1, help="Only the first N samples.")] = None,
+    only: Annotated[Optional[Only], typer.Option(help="errors: log only the samples triage calls errors.")] = None,
+    device: Annotated[Device, typer.Option(help="cpu or cuda.")] = Device.cpu,
+    cache_dir: CacheOpt = None,
+) -> None:
+    """Predict a split and log it to a Rerun recording (TP/FP/TN/FN boxes, sources, triage).
+
+    Example: mtcm-viz predict --save run.rrd
+    """
+    from mtcm_viz.predict import predict as run_predict
+    from mtcm_viz.viz.predict_log import Sink
+
+    if sum([save is not None, spawn, connect is not None, serve_web]) != 1:
+        raise fail("choose exactly one of --save FILE, --spawn, --connect URL, --serve-web")
+    with user_errors():
+        bars = []
+
+        def progress(desc, total):
+            ctx = progress_bar(desc, total)
+            bars.append(ctx)
+            return ctx.__enter__()
+
+        try:
+            res = run_predict(checkpoint=checkpoint, data=data, sink=Sink(save, spawn, connect, serve_web),
+                              split=split, lang=lang.value, threshold=threshold, limit=limit,
+                              only_errors=only is Only.errors, device=device.value, cache_dir=cache_dir,
+                              progress=progress, log_progress=progress("logging", None))
+        finally:
+            for ctx in reversed(bars):
+                ctx.__exit__(None, None, None)
+    m = res.metrics
+    pct = lambda v: "-" if v is None else f"{100 * v:.1f} %"
+    typer.echo(f"{res.logged} samples over {res.scenes} scenes: top-1 {pct(m['top1'])}, region-wise "
+               f"(all pairs) {pct(m['region_accuracy'])}, source {pct(m['source_accuracy'])}")
+    typer.echo("categories: " + ", ".join(f"{c} {n}" for c, n in res.categories.items() if n))
+    if save is not None:
+        typer.echo(f"wrote {save.resolve()}")
+        typer.echo(f"open it with: mtcm-viz open {save}   (or: rerun {save})")
+
+
+def open_(
+    recording: Annotated[Path, typer.Argument(help="A .rrd recording.", exists=True, dir_okay=False)],
+) -> None:
+    """Open a recording in the Rerun viewer that ships with rerun-sdk.
+
+    Example: mtcm-viz open run.rrd
+    """
+    import rerun
+
+    exe = shutil.which("rerun") or str(Path(sys.executable).parent / "rerun")
+    if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        raise fail(f"no display here (DISPLAY is not set): copy {recording} to a machine with a screen and "
+                   f"run `rerun {recording.name}` (rerun-sdk {rerun.__version__}), or stream with "
+                   f"`mtcm-viz predict --serve-web`")
+    if not Path(exe).exists():
+        raise fail(f"the rerun viewer is not installed beside this Python (pip install rerun-sdk=={rerun.__version__})")
+    raise typer.Exit(subprocess.call([exe, str(recording)]))

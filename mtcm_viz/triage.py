@@ -1,0 +1,90 @@
+"""Error triage: one category per sample from its likelihoods, the threshold and the ground truth.
+
+The paper triaged its errors by hand (Fig. 5); this does it automatically. Categories, checked
+in this priority order (the first that holds wins):
+
+Samples whose target is in the scene ("likely" = likelihood >= threshold):
+1. ``correct``       -- the target is the only likely candidate.
+2. ``ambiguous``     -- two or more candidates are likely, the target among them.
+3. ``none_likely``   -- no candidate is likely: the target is a false negative.
+4. ``wrong_source``  -- the top false positive lies in another source than the target's and the
+                        predicted source is wrong.
+5. ``misclassified`` -- any other error (a false positive elsewhere, the target missed).
+
+Samples whose target is absent from the scene:
+- ``correct_reject`` -- no candidate is likely;
+- ``false_accept``   -- some candidate is likely.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Final
+
+import numpy as np
+
+CATEGORIES: Final = ("correct", "ambiguous", "none_likely", "wrong_source", "misclassified",
+                     "correct_reject", "false_accept")
+ERROR_CATEGORIES: Final = ("ambiguous", "none_likely", "wrong_source", "misclassified", "false_accept")
+OUTCOMES: Final = ("TP", "TN", "FP", "FN")  # class ids 0..3 of the candidate boxes
+
+
+@dataclass
+class SampleTriage:
+    category: str
+    outcomes: list[int]  # per candidate, index into OUTCOMES
+    target_likelihood: float | None
+    top_fp_likelihood: float | None  # highest likelihood among non-target candidates
+    top_candidate: int
+    predicted_source: int | None  # argmax of y_src at the top candidate (its own source without MLP-S)
+    top1_correct: bool | None
+
+
+def outcomes(likelihood: np.ndarray, target: int | None, threshold: float) -> list[int]:
+    """TP / TN / FP / FN of every candidate (class ids 0..3)."""
+    out = []
+    for k, lik in enumerate(likelihood):
+        likely = lik >= threshold
+        is_t = k == target
+        out.append(0 if likely and is_t else 2 if likely else 3 if is_t else 1)
+    return out
+
+
+def categorize(likelihood: np.ndarray, target: int | None, threshold: float, *,
+               candidate_sources: list[int], target_source: int | None,
+               source_probs: np.ndarray | None = None) -> SampleTriage:
+    """The category of one sample (see the module docstring for the priority order)."""
+    lik = np.asarray(likelihood, dtype=np.float64)
+    likely = set(np.flatnonzero(lik >= threshold).tolist())
+    top = int(np.argmax(lik))
+    pred_src = int(np.argmax(source_probs[top])) if source_probs is not None else int(candidate_sources[top])
+    others = [k for k in range(len(lik)) if k != target]
+    top_fp = max(others, key=lambda k: lik[k]) if others else None
+    oc = outcomes(lik, target, threshold)
+    if target is None:
+        cat = "correct_reject" if not likely else "false_accept"
+        return SampleTriage(cat, oc, None, float(lik[top]), top, pred_src, None)
+    if likely == {target}:
+        cat = "correct"
+    elif target in likely:
+        cat = "ambiguous"
+    elif not likely:
+        cat = "none_likely"
+    else:
+        fp = max(likely, key=lambda k: lik[k])
+        cat = ("wrong_source" if candidate_sources[fp] != target_source and pred_src != target_source
+               else "misclassified")
+    return SampleTriage(cat, oc, float(lik[target]), float(lik[top_fp]) if top_fp is not None else None,
+                        top, pred_src, bool(top == target))
+
+
+def agreement(categories: list[str], tags: list[tuple[str, ...]], category: str | tuple[str, ...],
+              tag: str) -> dict[str, float | int | None]:
+    """Precision and recall of a category (or set of categories) against a data set tag."""
+    cats = (category,) if isinstance(category, str) else tuple(category)
+    pred = np.array([c in cats for c in categories])
+    true = np.array([tag in t for t in tags])
+    tp = int(np.sum(pred & true))
+    return {"tp": tp, "predicted": int(pred.sum()), "tagged": int(true.sum()),
+            "precision": tp / int(pred.sum()) if pred.any() else None,
+            "recall": tp / int(true.sum()) if true.any() else None}

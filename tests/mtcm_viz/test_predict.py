@@ -1,0 +1,184 @@
+"""`predict` recordings, read back with Rerun's own reader; safe writing; the real viewer."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from cli.main import app
+from mtcm_viz.errors import UserError
+from mtcm_viz.inference import prepare_inference
+from mtcm_viz.triage import outcomes
+
+runner = CliRunner()
+
+
+@pytest.fixture(scope="module")
+def run(synth_data, tmp_path_factory):
+    """A small trained checkpoint (tiny CNN) and its cache."""
+    root = tmp_path_factory.mktemp("pred")
+    cache, out = root / "cache", root / "run"
+    res = runner.invoke(app, ["train", str(synth_data), "--out", str(out), "--image-encoder", "tiny",
+                              "--epochs", "3", "--cache-dir", str(cache)])
+    assert res.exit_code == 0, res.output
+    return out, cache
+
+
+def _predict(run, synth_data, path, *extra):
+    out, cache = run
+    res = runner.invoke(app, ["predict", "--checkpoint", str(out), "--data", str(synth_data), "--save", str(path),
+                              "--cache-dir", str(cache), *extra])
+    assert res.exit_code == 0, res.output
+    return res
+
+
+def _table(path, contents):
+    from rerun.chunk import RrdReader
+
+    return RrdReader(path).stream().collect().reader(index="sample", contents=contents).to_arrow_table().to_pylist()
+
+
+def test_recording_content(run, synth_data, tmp_path):
+    path = tmp_path / "run.rrd"
+    res = _predict(run, synth_data, path, "--threshold", "0.4")
+    assert "open it with: mtcm-viz open" in res.output and str(path.resolve()) in res.output
+    inf = prepare_inference(run[0], synth_data, cache_dir=run[1])
+    sc = inf.score()
+    n = len(inf.ds.samples)
+    rows = _table(path, "/scene/candidates")
+    assert [r["sample"] for r in rows] == list(range(n))  # one step per instruction, in order (by scene)
+    for r, s, lik in zip(rows, inf.ds.samples, sc.likelihood):
+        assert r["/scene/candidates:Boxes2D:class_ids"] == outcomes(lik, s.target, 0.4)
+        radii = np.array(r["/scene/candidates:Boxes2D:radii"])
+        assert np.array_equal(radii < -2, lik >= 0.4)  # predicted-positive boxes drawn thicker
+    images = [r for r in _table(path, "/scene/image") if r.get("/scene/image:EncodedImage:blob") is not None]
+    assert len(images) == len(inf.ds.scenes)  # logged once per scene, not per sample
+    samples = _table(path, "/samples")
+    assert {r["/samples:category"][0] for r in samples} <= {
+        "correct", "ambiguous", "none_likely", "wrong_source", "misclassified", "correct_reject", "false_accept"}
+    np.testing.assert_allclose([r["/samples:top_likelihood"][0] for r in samples],
+                               [float(np.max(l)) for l in sc.likelihood], rtol=1e-5)
+    texts = _table(path, "/instruction")
+    assert inf.ds.samples[0].instruction.split()[0] in texts[0]["/instruction:TextDocument:text"][0]
+    from rerun.chunk import RrdReader
+
+    assert RrdReader(path).blueprints(), "the default blueprint must be stored in the file"
+    cols = {c.name for c in RrdReader(path).stream().collect().schema()}
+    assert {"/metrics/top1:Scalars:scalars", "property:summary:top1", "property:run:checkpoint"} <= cols
+    rerun_exe = shutil.which("rerun") or str(Path(sys.executable).parent / "rerun")
+    verify = subprocess.run([rerun_exe, "rrd", "verify", str(path)], capture_output=True, text=True, timeout=120)
+    assert verify.returncode == 0, verify.stderr
+
+
+def test_only_errors_and_limit(run, synth_data, tmp_path):
+    path = tmp_path / "err.rrd"
+    _predict(run, synth_data, path, "--only", "errors", "--limit", "40")
+    cats = [r["/samples:category"][0] for r in _table(path, "/samples")]
+    assert len(cats) <= 40 and "correct" not in cats and "correct_reject" not in cats
+
+
+def test_interrupted_write_leaves_nothing_at_the_path(run, synth_data, tmp_path):
+    from mtcm_viz.viz.predict_log import Sink, log_predictions
+
+    inf = prepare_inference(run[0], synth_data, cache_dir=run[1])
+    sc = inf.score()
+    path = tmp_path / "torn.rrd"
+    seen = []
+
+    def boom(_):
+        seen.append(1)
+        if len(seen) == 5:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        log_predictions(inf, sc, Sink(save=path), progress=boom)
+    assert not path.exists() and list(tmp_path.iterdir()) == []
+
+
+def test_sigterm_during_predict(run, synth_data, tmp_path):
+    path = tmp_path / "killed.rrd"
+    code = ("import time, mtcm_viz.viz.predict_log as p\n"
+            "orig = p._log_sample\n"
+            "def slow(*a, **k):\n    time.sleep(0.05)\n    return orig(*a, **k)\n"
+            "p._log_sample = slow\n"
+            "import sys\nfrom cli.main import main\nsys.argv = ['mtcm-viz'] + sys.argv[1:]\nmain()\n")
+    proc = subprocess.Popen([sys.executable, "-c", code, "predict", "--checkpoint", str(run[0]), "--data",
+                             str(synth_data), "--save", str(path), "--cache-dir", str(run[1])],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 120
+    while not list(tmp_path.glob(".killed.rrd.*.partial")) and time.time() < deadline:
+        time.sleep(0.02)
+    time.sleep(0.2)
+    proc.terminate()
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode != 0
+    assert "interrupted" in err and "nothing was written" in err
+    assert not path.exists() and not list(tmp_path.glob("*.partial")) and not list(tmp_path.glob(".*partial"))
+
+
+def test_bad_outputs_and_inputs(run, synth_data, tmp_path):
+    out, cache = run
+    res = runner.invoke(app, ["predict", "--checkpoint", str(out), "--data", str(synth_data),
+                              "--save", "/nonexistent/dir/run.rrd", "--cache-dir", str(cache)])
+    assert res.exit_code == 1 and "folder /nonexistent/dir does not exist" in res.stderr
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    (empty / "en.validation.jsonl").write_text("\n\n")
+    res = runner.invoke(app, ["predict", "--checkpoint", str(out), "--data", str(empty), "--save",
+                              str(tmp_path / "e.rrd"), "--cache-dir", str(cache)])
+    assert res.exit_code == 1 and "no valid samples" in res.stderr and "Traceback" not in res.output
+    res = runner.invoke(app, ["predict", "--save", str(tmp_path / "a.rrd"), "--spawn"])
+    assert res.exit_code == 1 and "exactly one of" in res.stderr
+    with pytest.raises(UserError, match="--threshold"):
+        from mtcm_viz.predict import predict
+        from mtcm_viz.viz.predict_log import Sink
+
+        predict(checkpoint=out, data=synth_data, sink=Sink(save=tmp_path / "t.rrd"), threshold=1.5)
+
+
+def test_open_without_display_says_how(tmp_path, monkeypatch):
+    f = tmp_path / "x.rrd"
+    f.write_bytes(b"")
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    res = runner.invoke(app, ["open", str(f)])
+    assert res.exit_code == 1 and "no display" in res.stderr and "rerun x.rrd" in res.stderr
+
+
+def _xvfb_ready():
+    return shutil.which("Xvfb") is not None
+
+
+@pytest.mark.skipif(not _xvfb_ready() and os.environ.get("CI") != "true", reason="Xvfb not installed")
+def test_real_viewer_renders_the_recording(run, synth_data, tmp_path):
+    from PIL import Image
+
+    path = tmp_path / "view.rrd"
+    _predict(run, synth_data, path, "--limit", "20")
+    display = ":97"
+    xvfb = subprocess.Popen(["Xvfb", display, "-screen", "0", "1280x720x24"], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    try:
+        time.sleep(1.0)
+        shot = tmp_path / "shot.png"
+        rerun_exe = shutil.which("rerun") or str(Path(sys.executable).parent / "rerun")
+        env = {**os.environ, "DISPLAY": display, "WGPU_BACKEND": "vulkan", "RERUN_TELEMETRY_ENABLED": "false"}
+        res = subprocess.run([rerun_exe, str(path), "--screenshot-to", str(shot), "--window-size", "1280x720"],
+                             env=env, capture_output=True, text=True, timeout=240)
+        assert shot.is_file(), res.stderr[-3000:]
+        img = np.asarray(Image.open(shot).convert("RGB"), dtype=np.int32)
+        assert img.shape[0] >= 600 and img.shape[1] >= 1000
+        assert img.std() > 10  # not blank
+        colours = {tuple(c) for c in img.reshape(-1, 3)[::37]}
+        assert len(colours) > 50
+    finally:
+        xvfb.terminate()
+        xvfb.wait(timeout=10)
