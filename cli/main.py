@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import typer
 
-from cli import dataset, evaluate, features, predict, train
+from cli import dataset, evaluate, features, predict, train, triage
 
 app = typer.Typer(
     no_args_is_help=True,
@@ -17,20 +17,7 @@ app.command()(train.train)
 app.command()(evaluate.evaluate)
 app.command()(predict.predict)
 app.command("open")(predict.open_)
-
-
-def _stub(name: str) -> None:
-    def command() -> None:
-        typer.echo(f"error: `mtcm-viz {name}` is not implemented yet", err=True)
-        raise typer.Exit(code=1)
-
-    command.__doc__ = f"({name}: not implemented yet)"
-    app.command(name, context_settings={"ignore_unknown_options": True,
-                                        "allow_extra_args": True})(command)
-
-
-for _name in ("triage",):
-    _stub(_name)
+app.command()(triage.triage)
 
 
 def main() -> None:

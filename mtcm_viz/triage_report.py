@@ -1,0 +1,92 @@
+"""Triage reports from recordings: counts per category and tag, cross-tab, agreement, run comparison."""
+
+from __future__ import annotations
+
+import csv
+import io
+from collections import Counter
+from typing import Any, Final
+
+from mtcm_viz.errors import UserError
+from mtcm_viz.triage import CATEGORIES, agreement
+from mtcm_viz.viz.readback import RunRecord
+
+ROW_FIELDS: Final = ("index", "scene", "instruction", "category", "tags", "target_likelihood",
+                     "top_fp_likelihood", "predicted_source")
+AGREEMENT: Final = (("ambiguous", "ambiguous"), ("wrong_source", "wrong_source"),
+                    (("none_likely", "correct_reject"), "absent"))
+NO_TAG: Final = "(no tag)"
+
+
+def report(rec: RunRecord, *, category: str | None = None) -> dict[str, Any]:
+    samples = rec.samples
+    if category is not None and category not in CATEGORIES:
+        raise UserError(f"--category: unknown category {category!r} (choose from {', '.join(CATEGORIES)})")
+    n = len(samples)
+    cats = Counter(s["category"] for s in samples)
+    tags = Counter(t for s in samples for t in s["tags"])
+    cross: dict[str, dict[str, int]] = {}
+    for s in samples:
+        for t in s["tags"] or [NO_TAG]:
+            cross.setdefault(s["category"], {}).setdefault(t, 0)
+            cross[s["category"]][t] += 1
+    share = lambda c: c / n if n else 0.0
+    out = {
+        "recording": str(rec.path), "run": rec.run, "samples": n,
+        "categories": {c: {"count": cats.get(c, 0), "share": share(cats.get(c, 0))} for c in CATEGORIES},
+        "tags": {t: {"count": c, "share": share(c)} for t, c in sorted(tags.items())},
+        "crosstab": {c: dict(sorted(cross[c].items())) for c in CATEGORIES if c in cross},
+        "agreement": {f"{'+'.join(c) if isinstance(c, tuple) else c} vs tag {t}":
+                      agreement([s["category"] for s in samples], [tuple(s["tags"]) for s in samples], c, t)
+                      for c, t in AGREEMENT},
+        "rows": [{f: (",".join(s[f]) if f == "tags" else s[f]) for f in ROW_FIELDS} for s in samples],
+    }
+    if category is not None:
+        out["selected"] = {"category": category,
+                           "samples": [{"step": s["step"], "index": s["index"], "instruction": s["instruction"]}
+                                       for s in samples if s["category"] == category]}
+    return out
+
+
+def to_csv(rep: dict[str, Any]) -> str:
+    """The report's numbers as one CSV: summary rows (kind=category/tag/crosstab) then sample rows."""
+    buf = io.StringIO()
+    cols = ["kind", "name", "tag", "count", "share", *ROW_FIELDS]
+    w = csv.DictWriter(buf, fieldnames=cols)
+    w.writeheader()
+    for c, v in rep["categories"].items():
+        w.writerow({"kind": "category", "name": c, "count": v["count"], "share": f"{v['share']:.6f}"})
+    for t, v in rep["tags"].items():
+        w.writerow({"kind": "tag", "name": t, "count": v["count"], "share": f"{v['share']:.6f}"})
+    for c, row in rep["crosstab"].items():
+        for t, k in row.items():
+            w.writerow({"kind": "crosstab", "name": c, "tag": t, "count": k})
+    for r in rep["rows"]:
+        w.writerow({"kind": "sample", **r})
+    return buf.getvalue()
+
+
+def compare(a: RunRecord, b: RunRecord) -> dict[str, Any]:
+    """Categories side by side and the samples fixed / broken from run A to run B."""
+    for key in ("data_hash", "split"):
+        if a.run.get(key) != b.run.get(key):
+            raise UserError(f"{a.path} and {b.path} are over different data ({key}: "
+                            f"{a.run.get(key)} vs {b.run.get(key)}); compare runs on the same split")
+    ia = {s["index"]: s for s in a.samples}
+    ib = {s["index"]: s for s in b.samples}
+    if set(ia) != set(ib):
+        raise UserError(f"{a.path} and {b.path} logged different samples (--limit / --only differ?)")
+    ok = lambda s: s["category"] in ("correct", "correct_reject")
+    fixed = [_pair(ia[i], ib[i]) for i in sorted(ia) if not ok(ia[i]) and ok(ib[i])]
+    broken = [_pair(ia[i], ib[i]) for i in sorted(ia) if ok(ia[i]) and not ok(ib[i])]
+    ca, cb = Counter(s["category"] for s in a.samples), Counter(s["category"] for s in b.samples)
+    return {"a": {"recording": str(a.path), "model": a.run.get("model"), "checkpoint": a.run.get("checkpoint")},
+            "b": {"recording": str(b.path), "model": b.run.get("model"), "checkpoint": b.run.get("checkpoint")},
+            "samples": len(ia),
+            "categories": {c: {"a": ca.get(c, 0), "b": cb.get(c, 0)} for c in CATEGORIES},
+            "fixed": fixed, "broken": broken}
+
+
+def _pair(sa: dict, sb: dict) -> dict:
+    return {"index": sa["index"], "step_a": sa["step"], "step_b": sb["step"], "instruction": sa["instruction"],
+            "category_a": sa["category"], "category_b": sb["category"]}

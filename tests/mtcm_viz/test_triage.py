@@ -1,0 +1,143 @@
+"""Triage categories on hand-made likelihood tables, reports, comparison, and bad recordings."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from cli.main import app
+from mtcm_viz.triage import agreement, categorize
+
+runner = CliRunner()
+SRC = [0, 0, 1, 2]  # candidate sources
+
+
+def cat(lik, target, target_source=0, source_probs=None, threshold=0.5):
+    return categorize(np.array(lik), target, threshold, candidate_sources=SRC, target_source=target_source,
+                      source_probs=None if source_probs is None else np.array(source_probs)).category
+
+
+def test_every_branch():
+    assert cat([0.9, 0.1, 0.2, 0.3], 0) == "correct"
+    assert cat([0.9, 0.8, 0.2, 0.3], 0) == "ambiguous"
+    assert cat([0.2, 0.1, 0.2, 0.3], 0) == "none_likely"
+    # top FP (candidate 2, source 1) in another source than the target's (0); predicted source wrong
+    assert cat([0.2, 0.1, 0.9, 0.3], 0) == "wrong_source"
+    # top FP in the target's own source -> misclassified
+    assert cat([0.2, 0.9, 0.1, 0.3], 0) == "misclassified"
+    # FP in another source but MLP-S predicted the right source -> misclassified
+    probs = [[1, 0, 0, 0]] * 4
+    assert cat([0.2, 0.1, 0.9, 0.3], 0, source_probs=probs) == "misclassified"
+    assert cat([0.2, 0.1, 0.9, 0.3], 0, source_probs=[[0, 0, 1, 0]] * 4) == "wrong_source"
+    assert cat([0.2, 0.1, 0.3, 0.3], None, target_source=None) == "correct_reject"
+    assert cat([0.2, 0.1, 0.7, 0.3], None, target_source=None) == "false_accept"
+
+
+def test_priority_order():
+    # ambiguous wins over wrong_source: target likely and a likely FP in another source
+    assert cat([0.6, 0.1, 0.9, 0.3], 0) == "ambiguous"
+    # the threshold decides likely-ness: same table, other threshold
+    assert cat([0.6, 0.1, 0.4, 0.3], 0, threshold=0.5) == "correct"
+    assert cat([0.6, 0.1, 0.4, 0.3], 0, threshold=0.7) == "none_likely"
+    t = categorize(np.array([0.6, 0.1, 0.9, 0.3]), 0, 0.5, candidate_sources=SRC, target_source=0)
+    assert t.outcomes == [0, 1, 2, 1] and t.top_fp_likelihood == pytest.approx(0.9)
+
+
+def test_agreement_precision_recall():
+    a = agreement(["ambiguous", "ambiguous", "correct", "none_likely"],
+                  [("ambiguous",), (), ("ambiguous",), ()], "ambiguous", "ambiguous")
+    assert (a["tp"], a["precision"], a["recall"]) == (1, 0.5, 0.5)
+
+
+@pytest.fixture(scope="module")
+def two_runs(synth_data, tmp_path_factory):
+    root = tmp_path_factory.mktemp("tri")
+    cache = root / "cache"
+    paths = []
+    for seed in ("1", "2"):
+        out = root / f"run{seed}"
+        res = runner.invoke(app, ["train", str(synth_data), "--out", str(out), "--image-encoder", "tiny",
+                                  "--epochs", "2", "--seed", seed, "--cache-dir", str(cache)])
+        assert res.exit_code == 0, res.output
+        rrd = root / f"run{seed}.rrd"
+        res = runner.invoke(app, ["predict", "--checkpoint", str(out), "--data", str(synth_data), "--save",
+                                  str(rrd), "--cache-dir", str(cache)])
+        assert res.exit_code == 0, res.output
+        paths.append(rrd)
+    return paths, root, cache
+
+
+def test_triage_read_back_equals_what_predict_computed(two_runs, synth_data, tmp_path):
+    from mtcm_viz.inference import prepare_inference
+    from mtcm_viz.viz.predict_log import triage_all
+
+    (a, _), root, cache = two_runs
+    res = runner.invoke(app, ["triage", str(a), "--json", str(tmp_path / "t.json"), "--csv", str(tmp_path / "t.csv"),
+                              "--category", "correct"])
+    assert res.exit_code == 0, res.output
+    rep = json.loads((tmp_path / "t.json").read_text())
+    inf = prepare_inference(root / "run1", synth_data, cache_dir=cache)
+    tri = triage_all(inf, inf.score(), 0.5)
+    assert [r["category"] for r in rep["rows"]] == [t.category for t in tri]
+    assert [r["index"] for r in rep["rows"]] == list(range(len(tri)))
+    assert sum(v["count"] for v in rep["categories"].values()) == rep["samples"] == len(tri)
+    assert rep["tags"]["absent"]["count"] == sum("absent" in s.tags for s in inf.ds.samples)
+    assert len(rep["selected"]["samples"]) == rep["categories"]["correct"]["count"]
+    assert set(rep["rows"][0]) == {"index", "scene", "instruction", "category", "tags", "target_likelihood",
+                                   "top_fp_likelihood", "predicted_source"}
+    rows = list(csv.DictReader(io.StringIO((tmp_path / "t.csv").read_text())))
+    by_kind = {}
+    for r in rows:
+        by_kind.setdefault(r["kind"], []).append(r)
+    assert len(by_kind["sample"]) == len(tri)
+    assert {r["name"]: int(r["count"]) for r in by_kind["category"]} == {
+        c: v["count"] for c, v in rep["categories"].items()}
+    assert [r["category"] for r in by_kind["sample"]] == [t.category for t in tri]
+
+
+def test_compare_two_runs(two_runs, tmp_path):
+    from mtcm_viz.viz.readback import read_run
+
+    (a, b), _, _ = two_runs
+    res = runner.invoke(app, ["triage", str(a), "--compare", str(b), "--json", str(tmp_path / "c.json")])
+    assert res.exit_code == 0, res.output
+    cmp = json.loads((tmp_path / "c.json").read_text())
+    ra, rb = read_run(a), read_run(b)
+    ok = lambda s: s["category"] in ("correct", "correct_reject")
+    expect_fixed = [s["index"] for s, t in zip(ra.samples, rb.samples) if not ok(s) and ok(t)]
+    expect_broken = [s["index"] for s, t in zip(ra.samples, rb.samples) if ok(s) and not ok(t)]
+    assert [r["index"] for r in cmp["fixed"]] == expect_fixed
+    assert [r["index"] for r in cmp["broken"]] == expect_broken
+    assert sum(v["a"] for v in cmp["categories"].values()) == len(ra.samples)
+
+
+def test_compare_refuses_different_data(two_runs, tmp_path, synth_data):
+    (a, _), root, cache = two_runs
+    other = tmp_path / "other.rrd"
+    res = runner.invoke(app, ["predict", "--checkpoint", str(root / "run1"), "--data", str(synth_data),
+                              "--split", "train", "--limit", "30", "--save", str(other), "--cache-dir", str(cache)])
+    assert res.exit_code == 0, res.output
+    res = runner.invoke(app, ["triage", str(a), "--compare", str(other)])
+    assert res.exit_code == 1 and "different data" in res.stderr
+
+
+def test_bad_recordings_one_line_error(two_runs, tmp_path, pfn):
+    (a, _), _, _ = two_runs
+    not_rrd = tmp_path / "x.rrd"
+    not_rrd.write_text("hello")
+    trunc = tmp_path / "t.rrd"
+    trunc.write_bytes(a.read_bytes()[: len(a.read_bytes()) // 2])
+    gt = tmp_path / "gt.rrd"
+    assert runner.invoke(app, ["dataset", "view", str(pfn), "--save", str(gt)]).exit_code == 0
+    for path, msg in ((not_rrd, "not a readable Rerun recording"), (trunc, "not a readable Rerun recording"),
+                      (gt, "not an mtcm-viz predict recording"), (tmp_path / "nope.rrd", "no such file")):
+        res = runner.invoke(app, ["triage", str(path)])
+        assert res.exit_code == 1, (path, res.output)
+        assert msg in res.stderr and len(res.stderr.strip().splitlines()) == 1 and "Traceback" not in res.output
+    res = runner.invoke(app, ["triage", str(a), "--category", "nonsense"])
+    assert res.exit_code == 1 and "unknown category" in res.stderr
