@@ -26,7 +26,7 @@ SkipOpt = Annotated[bool, typer.Option("--skip-invalid", help="Skip malformed li
 @app.command()
 def synth(
     out: Annotated[Path, typer.Argument(help="Folder to write the benchmark into.")],
-    scenes: Annotated[int, typer.Option(min=1, help="Training images.")] = 40,
+    scenes: Annotated[int, typer.Option(min=1, help="Training images.")] = 80,
     val_scenes: Annotated[int, typer.Option(min=1, help="Validation images (20 = PFN-PIC size).")] = 10,
     seed: Annotated[int, typer.Option(help="Random seed; same seed, same bytes.")] = 0,
     layout: Annotated[Layout, typer.Option(help="bins: four bins (PFN-PIC); wrs: furniture.")] = Layout.bins,

@@ -8,7 +8,16 @@ import numpy as np
 
 from mtcm_viz.errors import UserError
 from mtcm_viz.inference import Inference, prepare_inference
-from mtcm_viz.metrics import absent_rejection, accuracy, f1, mean_std, region_pairs, roc_auc, source_accuracy, top1
+from mtcm_viz.metrics import (
+    absent_rejection,
+    accuracy,
+    f1,
+    mean_std,
+    region_pairs,
+    roc_auc,
+    source_accuracy,
+    top1,
+)
 from mtcm_viz.scoring import Scores
 
 

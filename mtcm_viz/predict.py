@@ -24,7 +24,7 @@ def demo_data(ck_info: dict):
     """The synthetic benchmark the demo checkpoint was trained on, generated on the fly."""
     from mtcm_viz.data.synth import generate
 
-    synth = ck_info.get("synth", {"scenes": 40, "val_scenes": 10, "seed": 0, "layout": "bins"})
+    synth = ck_info.get("synth") or {"scenes": 80, "val_scenes": 10, "seed": 0, "layout": "bins"}
     with tempfile.TemporaryDirectory(prefix="mtcm-viz-demo-") as tmp:
         generate(tmp, **synth)
         yield Path(tmp)

@@ -38,6 +38,7 @@ WIDTH: Final = 400
 HEIGHT: Final = 300
 OBJ_PX: Final = {"small": 26, "large": 40}
 LAYOUTS: Final = ("bins", "wrs")
+MANIFEST: Final = "synth.json"  # generator parameters (the loader ignores this file)
 
 
 @dataclass
@@ -51,7 +52,7 @@ class SynthScene:
     png: bytes
 
 
-def generate(out: Path | str, *, scenes: int = 40, val_scenes: int = 10, seed: int = 0,
+def generate(out: Path | str, *, scenes: int = 80, val_scenes: int = 10, seed: int = 0,
              layout: str = "bins") -> dict[str, int]:
     """Write ``en.train.jsonl``, ``en.validation.jsonl`` and ``image_file/`` under ``out``."""
     if layout not in LAYOUTS:
@@ -72,7 +73,19 @@ def generate(out: Path | str, *, scenes: int = 40, val_scenes: int = 10, seed: i
             lines.append(json.dumps(to_record(sc, layout), ensure_ascii=False))
         (out / f"en.{split}.jsonl").write_text("\n".join(lines) + "\n", encoding="utf-8")
         counts[split] = count
+    manifest = {"generator": "mtcm-viz dataset synth", "scenes": scenes, "val_scenes": val_scenes,
+                "seed": seed, "layout": layout}
+    (out / MANIFEST).write_text(json.dumps(manifest, indent=1) + "\n", encoding="utf-8")
     return counts
+
+
+def read_manifest(root: Path) -> dict | None:
+    """The generator parameters of a synthetic benchmark folder (None for other data sets)."""
+    try:
+        m = json.loads((Path(root) / MANIFEST).read_text(encoding="utf-8"))
+        return {k: m[k] for k in ("scenes", "val_scenes", "seed", "layout")}
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
 
 
 def to_record(sc: SynthScene, layout: str) -> dict:

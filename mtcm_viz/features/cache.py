@@ -14,7 +14,12 @@ import numpy as np
 import torch
 
 from mtcm_viz.data.schema import Dataset
-from mtcm_viz.features.encoders import IMAGE_ENCODERS, EncoderSpec, load_text_encoder
+from mtcm_viz.features.encoders import (
+    IMAGE_ENCODERS,
+    EncoderSpec,
+    load_image_encoder,
+    load_text_encoder,
+)
 from mtcm_viz.io import atomic_path
 
 log = logging.getLogger(__name__)
@@ -149,7 +154,7 @@ def extract_images(ds: Dataset, encoder: str, *, device: str = "cpu", batch_size
     from PIL import Image
 
     enc = IMAGE_ENCODERS[encoder]
-    net = enc.build().eval().to(device)
+    net = load_image_encoder(encoder).to(device)
     mean = torch.tensor(enc.mean, device=device).view(1, 3, 1, 1)
     std = torch.tensor(enc.std, device=device).view(1, 3, 1, 1)
     pending: list[np.ndarray] = []

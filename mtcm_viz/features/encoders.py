@@ -10,6 +10,7 @@ Image: ``efficientnet-lite0`` (ImageNet weights from the PyPI package
 
 from __future__ import annotations
 
+import functools
 import os
 import re
 from dataclasses import asdict, dataclass
@@ -63,12 +64,15 @@ def text_model_path(name: str) -> tuple[str, bool]:
     return name, os.environ.get("MTCM_VIZ_ALLOW_DOWNLOAD", "") != "1"
 
 
+@functools.lru_cache(maxsize=2)
 def load_text_encoder(name: str):
-    """(tokenizer, model) in eval mode; never reaches a hub unless MTCM_VIZ_ALLOW_DOWNLOAD=1."""
+    """(tokenizer, model) in eval mode, loaded once per process; never reaches a hub unless
+    MTCM_VIZ_ALLOW_DOWNLOAD=1."""
     import transformers
 
     path, local_only = text_model_path(name)
     transformers.logging.set_verbosity_error()
+    transformers.utils.logging.disable_progress_bar()
     try:
         tok = transformers.AutoTokenizer.from_pretrained(path, local_files_only=local_only)
         model = transformers.AutoModel.from_pretrained(path, local_files_only=local_only)
@@ -187,6 +191,12 @@ def _tiny():
         for p in net.parameters():
             p.copy_(torch.randn(p.shape, generator=gen) * 0.3)
     return net
+
+
+@functools.lru_cache(maxsize=2)
+def load_image_encoder(name: str):
+    """The CNN of a registered image encoder, built once per process, in eval mode."""
+    return IMAGE_ENCODERS[name].build().eval()
 
 
 IMAGE_ENCODERS: Final[dict[str, ImageEncoder]] = {

@@ -17,13 +17,20 @@ from mtcm_model import PRESETS, build_model
 from mtcm_viz.checkpoint import OPTIM_FILE, load_checkpoint, load_optimizers, save_checkpoint
 from mtcm_viz.data import load_split
 from mtcm_viz.data.schema import BIN_NAMES, Dataset
+from mtcm_viz.data.synth import read_manifest
 from mtcm_viz.errors import UserError
 from mtcm_viz.features.cache import get_features
 from mtcm_viz.features.encoders import EncoderSpec, build_vocab
 from mtcm_viz.io import atomic_path
 from mtcm_viz.metrics import accuracy, region_pairs, source_accuracy, top1
 from mtcm_viz.scoring import score_all
-from mtcm_viz.training.pairs import SRC_REL_DIM, FeatureSet, build_feature_set, make_batch, training_pairs
+from mtcm_viz.training.pairs import (
+    SRC_REL_DIM,
+    FeatureSet,
+    build_feature_set,
+    make_batch,
+    training_pairs,
+)
 
 log = logging.getLogger(__name__)
 
@@ -62,14 +69,13 @@ def has_explicit_sources(ds: Dataset) -> bool:
     return any([s.name for s in sc.sources] != list(BIN_NAMES) for sc in ds.scenes)
 
 
-def prepare(data: Path, split: str, opts: TrainOptions, *, vocab=None, source_context=None,
-            progress=None) -> tuple[Dataset, FeatureSet, bool]:
-    """Load a split and its (cached) features as a FeatureSet."""
-    ds = load_split(data, split, lang=opts.lang)
+def prepare(ds: Dataset, opts: TrainOptions, *, vocab=None, source_context=None,
+            progress=None) -> tuple[FeatureSet, bool]:
+    """A split's (cached) features as a FeatureSet; source context when the scenes name sources."""
     feats = get_features(ds, opts.encoders, cache_dir=opts.cache_dir, device=opts.device, progress=progress)
     sc = has_explicit_sources(ds) if source_context is None else source_context
-    return ds, build_feature_set(ds, feats, source_context=sc, vocab=vocab,
-                                 max_tokens=opts.encoders.max_tokens), sc
+    return build_feature_set(ds, feats, source_context=sc, vocab=vocab,
+                             max_tokens=opts.encoders.max_tokens), sc
 
 
 def quick_metrics(model: torch.nn.Module, fs: FeatureSet, ds: Dataset, device: str) -> dict[str, float]:
@@ -112,9 +118,10 @@ def train(data: Path, out: Path, opts: TrainOptions,
     word = opts.encoders.text_encoder == "word"
     train_ds = load_split(data, "train", lang=opts.lang)
     vocab = build_vocab([s.instruction for s in train_ds.samples]) if word else None
-    _, fs, source_context = prepare(data, "train", opts, vocab=vocab, progress=progress if rank == 0 else None)
-    val_ds, val_fs, _ = prepare(data, "validation", opts, vocab=vocab, source_context=source_context,
-                                progress=progress if rank == 0 else None)
+    val_ds = load_split(data, "validation", lang=opts.lang)
+    fs, source_context = prepare(train_ds, opts, vocab=vocab, progress=progress if rank == 0 else None)
+    val_fs, _ = prepare(val_ds, opts, vocab=vocab, source_context=source_context,
+                        progress=progress if rank == 0 else None)
     if rank == 0 and world > 1:
         torch.distributed.barrier()
 
@@ -147,7 +154,8 @@ def train(data: Path, out: Path, opts: TrainOptions,
     steps = 0
     data_s = model_s = 0.0
     info = {"seed": opts.seed, "train_hash": train_ds.content_hash, "validation_hash": val_ds.content_hash,
-            "data": str(data), "train_samples": int(len(train_idx)), "world_size": world, "lang": opts.lang}
+            "data": str(data), "train_samples": int(len(train_idx)), "world_size": world, "lang": opts.lang,
+            "synth": read_manifest(data), "preset": cfg.preset, "model": cfg.model}
     rec_ctx = _recording(opts.rrd, cfg) if (opts.rrd and rank == 0) else contextlib.nullcontext(None)
     with rec_ctx as rec:
         n_batches = len(range(0, len(train_idx), per_batch)) // world

@@ -26,7 +26,7 @@ from mtcm_viz.data.schema import Sample
 from mtcm_viz.inference import Inference
 from mtcm_viz.io import atomic_path
 from mtcm_viz.scoring import Scores
-from mtcm_viz.triage import CATEGORIES, ERROR_CATEGORIES, SampleTriage, categorize
+from mtcm_viz.triage import CATEGORIES, ERROR_CATEGORIES, OUTCOMES, SampleTriage, categorize
 from mtcm_viz.viz.dataset_view import _md
 
 APP_ID: Final = "mtcm-viz"
@@ -66,7 +66,6 @@ class PredictSummary:
 
 
 def blueprint():
-    import rerun as rr
     import rerun.blueprint as rrb
 
     return rrb.Blueprint(
@@ -101,7 +100,8 @@ def log_predictions(inf: Inference, scores: Scores, sink: Sink, *, threshold: fl
 
     tri = triage_all(inf, scores, threshold)
     chosen = [i for i, t in enumerate(tri) if not only_errors or t.category in ERROR_CATEGORIES]
-    order = sorted(chosen, key=lambda i: (_scene_rank(inf, i), i))  # samples ordered by scene
+    scene_rank = {id(sc): k for k, sc in enumerate(inf.ds.scenes)}
+    order = sorted(chosen, key=lambda i: (scene_rank[id(inf.ds.samples[i].scene)], i))  # by scene
     run = {"checkpoint": str(inf.ck.path), "model": inf.ck.model_config.model, "dataset": str(inf.ds.root),
            "split": inf.ds.split, "lang": inf.ds.lang, "data_hash": inf.ds.content_hash,
            "threshold": str(threshold), "only_errors": str(only_errors), **(properties or {})}
@@ -147,12 +147,6 @@ def log_predictions(inf: Inference, scores: Scores, sink: Sink, *, threshold: fl
     return PredictSummary(sink.save, len(order), scenes, metrics.values(), counts)
 
 
-def _scene_rank(inf: Inference, i: int) -> int:
-    if not hasattr(inf, "_scene_rank"):
-        inf._scene_rank = {id(sc): k for k, sc in enumerate(inf.ds.scenes)}  # type: ignore[attr-defined]
-    return inf._scene_rank[id(inf.ds.samples[i].scene)]  # type: ignore[attr-defined]
-
-
 @contextlib.contextmanager
 def _target(sink: Sink):
     """A temporary file for --save (renamed when complete); SIGTERM cleans up like Ctrl-C."""
@@ -193,7 +187,7 @@ def _log_sample(rr, rec, i: int, s: Sample, t: SampleTriage, scores: Scores, thr
         array=np.array([b.as_xywh() for b in sc.candidates], dtype=np.float32),
         array_format=rr.Box2DFormat.XYWH, class_ids=np.array(t.outcomes, dtype=np.uint16),
         radii=np.where(likely, LIKELY_RADIUS, UNLIKELY_RADIUS).astype(np.float32),
-        labels=[f"{OUT[o]} {v:.2f}" for o, v in zip(t.outcomes, lik)],
+        labels=[f"{OUTCOMES[o]} {v:.2f}" for o, v in zip(t.outcomes, lik)],
         show_labels=False,
     ))
     src_probs = scores.source[i][t.top_candidate] if scores.source[i] is not None else None
@@ -220,9 +214,6 @@ def _log_sample(rr, rec, i: int, s: Sample, t: SampleTriage, scores: Scores, thr
         predicted_source=src_name(t.predicted_source), target_source=src_name(s.target_source),
     ))
     rec.log(f"triage/{t.category}", rr.TextLog(f"#{i} {s.instruction}"))
-
-
-OUT: Final = ("TP", "TN", "FP", "FN")
 
 
 def _markdown(i, s: Sample, t: SampleTriage, lik, threshold, src_name) -> str:

@@ -6,8 +6,16 @@ import numpy as np
 import pytest
 
 from mtcm_viz.evaluate import evaluate_scores
-from mtcm_viz.metrics import (absent_rejection, accuracy, f1, mean_std, region_pairs, roc_auc,
-                              source_accuracy, top1)
+from mtcm_viz.metrics import (
+    absent_rejection,
+    accuracy,
+    f1,
+    mean_std,
+    region_pairs,
+    roc_auc,
+    source_accuracy,
+    top1,
+)
 from mtcm_viz.scoring import Scores
 
 

@@ -1,0 +1,71 @@
+"""Speed and size of `predict` (issue: predict / Rerun recordings). Prints ratios measured side by side.
+
+- .rrd bytes / (bytes of the unique scene images + 2 KiB per sample)      target <= 1.2
+- predict wall / evaluate wall, same split and checkpoint, warm caches      target <= 1.3
+- `mtcm-viz --help` / `python -c "import typer"`                             target <= 1.5
+- the embedded demo `predict --save` with a cold feature cache, seconds     target < 60
+
+Usage: python bench/bench_predict.py
+"""
+
+from __future__ import annotations
+
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+BIN = Path(sys.executable).parent
+
+
+def wall(cmd: list[str], env=None, repeat: int = 1) -> float:
+    times = []
+    for _ in range(repeat):
+        t = time.perf_counter()
+        subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
+        times.append(time.perf_counter() - t)
+    return statistics.median(times)
+
+
+def main() -> None:
+    from mtcm_viz.data import load_split
+    from mtcm_viz.data.synth import generate
+    from mtcm_viz.predict import demo_checkpoint_path
+
+    exe = str(BIN / "mtcm-viz")
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        cache = tmp / "cache"
+        env = {**os.environ, "MTCM_VIZ_CACHE": str(cache)}
+        # 1. the demo on a cold cache (what a fresh clone runs)
+        t_demo = wall([exe, "predict", "--save", str(tmp / "demo.rrd")], env=env)
+        # 2. predict vs evaluate on the same split and checkpoint, warm caches
+        data = tmp / "data"
+        generate(data, scenes=40, val_scenes=10, seed=0)
+        ck = str(demo_checkpoint_path())
+        wall([exe, "evaluate", ck, str(data)], env=env)  # warm the feature cache
+        t_eval = wall([exe, "evaluate", ck, str(data)], env=env, repeat=3)
+        t_pred = wall([exe, "predict", "--checkpoint", ck, "--data", str(data), "--save", str(tmp / "p.rrd")],
+                      env=env, repeat=3)
+        # 3. size
+        ds = load_split(data, "validation")
+        img_bytes = sum(sc.image_path.stat().st_size for sc in ds.scenes)
+        budget = img_bytes + 2048 * len(ds.samples)
+        rrd = (tmp / "p.rrd").stat().st_size
+        # 4. --help vs import typer
+        t_help = wall([exe, "--help"], repeat=7)
+        t_typer = wall([sys.executable, "-c", "import typer"], repeat=7)
+    print(f"rrd size: {rrd:,} B for {len(ds.samples)} samples, {len(ds.scenes)} images ({img_bytes:,} B)")
+    print(f"  ratio rrd / (images + 2 KiB per sample) = {rrd / budget:.2f}   (target <= 1.2)")
+    print(f"predict {t_pred:.2f} s vs evaluate {t_eval:.2f} s (warm cache, median of 3)")
+    print(f"  ratio predict / evaluate = {t_pred / t_eval:.2f}   (target <= 1.3)")
+    print(f"mtcm-viz --help {t_help * 1000:.0f} ms vs import typer {t_typer * 1000:.0f} ms (median of 7)")
+    print(f"  ratio = {t_help / t_typer:.2f}   (target <= 1.5)")
+    print(f"demo predict, cold feature cache: {t_demo:.1f} s   (target < 60 s)")
+
+
+if __name__ == "__main__":
+    main()

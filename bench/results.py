@@ -1,0 +1,118 @@
+"""The README's results: the paper's ablation (top-1) and MTCM vs MTCM-GAN (region-wise, F1, AUC),
+at full and reduced training size, mean +- sample std over training seeds, on the synthetic
+benchmark. Also writes one predict recording per model for the triage agreement numbers.
+
+Usage: python bench/results.py [--out bench/out] [--seeds 0 1 2] [--epochs 15]
+Writes OUT/results.json and prints markdown tables. Takes about half an hour on 2 CPU cores.
+The benchmark (seed 7) is neither the demo's data (seed 0) nor the data used to choose the demo
+preset (seed 123); nothing here is tuned on the validation split it reports.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+ABLATION = [  # name, model, text encoder, source head  (paper Table "Ablation study of the MTCM")
+    ("Classic", "classic", "word", False),
+    ("Classic + sub-word", "classic", "minilm", False),
+    ("Classic + Source", "classic", "word", True),
+    ("MTCM (sub-word + Source)", "mtcm", "minilm", True),
+]
+REGION = [  # name, model, conditioning
+    ("MTCM", "mtcm", True),
+    ("MTCM-GAN w/o conditioning", "mtcm-gan", False),
+    ("MTCM-GAN w/ conditioning", "mtcm-gan", True),
+]
+GAMMAS = [1, 2, 4, 5, 10]
+
+
+def run_one(data, out, cache, *, model, text, source_head, conditioning, seed, epochs, fraction):
+    from mtcm_viz.evaluate import evaluate
+    from mtcm_viz.features.encoders import EncoderSpec
+    from mtcm_viz.training.trainer import TrainOptions, train
+
+    opts = TrainOptions(model=model, preset="demo", seed=seed, epochs=epochs, train_fraction=fraction,
+                        encoders=EncoderSpec(text_encoder=text), source_head=source_head,
+                        conditioning=conditioning, cache_dir=cache)
+    t = time.perf_counter()
+    train(data, out, opts)
+    res = evaluate(out, data, gammas=GAMMAS, trials=5, cache_dir=cache)
+    res["train_seconds"] = time.perf_counter() - t
+    return res
+
+
+def agg(values):
+    v = np.asarray([x for x in values if x is not None], dtype=float)
+    if len(v) == 0:
+        return None
+    return {"mean": float(v.mean()), "std": float(v.std(ddof=1)) if len(v) > 1 else 0.0, "n": int(len(v))}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--out", type=Path, default=Path("bench/out"))
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    ap.add_argument("--epochs", type=int, default=15)
+    ap.add_argument("--scenes", type=int, default=40)
+    ap.add_argument("--fractions", type=float, nargs="+", default=[1.0, 0.1])
+    args = ap.parse_args()
+    from mtcm_viz.data.synth import generate
+
+    out = args.out
+    data, cache = out / "data", out / "cache"
+    if not (data / "en.train.jsonl").is_file():
+        generate(data, scenes=args.scenes, val_scenes=20, seed=7)
+    results: dict = {"config": vars(args) | {"out": str(out)}, "ablation": {}, "region": {}}
+    for name, model, text, src in ABLATION:
+        runs = [run_one(data, out / "runs" / f"abl-{model}-{text}-{int(src)}-s{s}", cache, model=model, text=text,
+                        source_head=src, conditioning=True, seed=s, epochs=args.epochs, fraction=1.0)
+                for s in args.seeds]
+        results["ablation"][name] = {"top1": agg([r["top1"] for r in runs]),
+                                     "seconds": agg([r["train_seconds"] for r in runs])}
+        print(name, results["ablation"][name], flush=True)
+    for frac in args.fractions:
+        for name, model, cond in REGION:
+            if model == "mtcm" and frac == 1.0:
+                runs_dir = [out / "runs" / f"abl-mtcm-minilm-1-s{s}" for s in args.seeds]
+                from mtcm_viz.evaluate import evaluate
+
+                runs = [evaluate(p, data, gammas=GAMMAS, trials=5, cache_dir=cache) for p in runs_dir]
+            else:
+                runs = [run_one(data, out / "runs" / f"reg-{model}-{int(cond)}-f{frac}-s{s}", cache, model=model,
+                                text="minilm", source_head=True, conditioning=cond, seed=s, epochs=args.epochs,
+                                fraction=frac) for s in args.seeds]
+            entry = {"top1": agg([r["top1"] for r in runs]),
+                     "source_accuracy": agg([r["source_accuracy"] for r in runs]),
+                     "absent_rejection": agg([r["absent_rejection"] for r in runs])}
+            for key in ("region", "f1", "auc"):
+                entry[key] = {str(g): agg([r[key][str(g)]["mean"] for r in runs]) for g in GAMMAS}
+            results["region"].setdefault(str(frac), {})[name] = entry
+            print(frac, name, {k: entry["region"][k]["mean"] for k in entry["region"]}, flush=True)
+    (out / "results.json").write_text(json.dumps(results, indent=2))
+    print_tables(results)
+
+
+def fmt(d, scale=100.0):
+    return "–" if d is None else f"{scale * d['mean']:.1f} ± {scale * d['std']:.1f}"
+
+
+def print_tables(results) -> None:
+    print("\n| Method | Top-1 [%] |\n|---|---|")
+    for name, e in results["ablation"].items():
+        print(f"| {name} | {fmt(e['top1'])} |")
+    for frac, block in results["region"].items():
+        print(f"\nTraining size {float(frac):.0%}:\n")
+        print("| Method | Top-1 | " + " | ".join(f"γ={g}" for g in GAMMAS) + " | F1 γ=1 | AUC γ=1 |")
+        print("|---|---|" + "---|" * len(GAMMAS) + "---|---|")
+        for name, e in block.items():
+            cells = " | ".join(fmt(e["region"][str(g)]) for g in GAMMAS)
+            print(f"| {name} | {fmt(e['top1'])} | {cells} | {fmt(e['f1']['1'])} | {fmt(e['auc']['1'])} |")
+
+
+if __name__ == "__main__":
+    main()
