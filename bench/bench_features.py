@@ -38,17 +38,18 @@ def main() -> None:
         enc = IMAGE_ENCODERS["efficientnet-lite0"]
         net = enc.build().eval()
         x = torch.randn(args.batch, 3, enc.size, enc.size)
-        with torch.inference_mode():
-            net(x)  # warm up
-            t = time.perf_counter()
-            reps = max(1, n_crops // args.batch)
-            for _ in range(reps):
-                net(x)
-            raw_img = reps * args.batch / (time.perf_counter() - t)
         extract_images(ds, "efficientnet-lite0", batch_size=args.batch)  # warm up (build, caches)
-        t = time.perf_counter()
-        extract_images(ds, "efficientnet-lite0", batch_size=args.batch)
-        ours_img = n_crops / (time.perf_counter() - t)  # includes building the CNN once
+        raw_img = ours_img = 0.0
+        reps = max(1, n_crops // args.batch)
+        for _ in range(3):  # alternate, best of 3 each: both see the same machine state
+            with torch.inference_mode():
+                t = time.perf_counter()
+                for _ in range(reps):
+                    net(x)
+                raw_img = max(raw_img, reps * args.batch / (time.perf_counter() - t))
+            t = time.perf_counter()
+            extract_images(ds, "efficientnet-lite0", batch_size=args.batch)
+            ours_img = max(ours_img, n_crops / (time.perf_counter() - t))
         texts = [s.instruction for s in ds.samples]
         tok, model = load_text_encoder("minilm")
         enc_t = tok(texts[: args.batch], padding=True, return_tensors="pt")
@@ -65,7 +66,7 @@ def main() -> None:
         extract_text(texts, spec, batch_size=args.batch)
         t = time.perf_counter()
         extract_text(texts, spec, batch_size=args.batch)
-        ours_txt = len(texts) / (time.perf_counter() - t)  # includes loading the model once
+        ours_txt = len(texts) / (time.perf_counter() - t)  # sorted by length: shorter padding than raw
         res = train(tmp / "d", tmp / "run", TrainOptions(model="mtcm", preset="demo", epochs=3,
                                                          cache_dir=tmp / "cache"))
     print(f"image crops: ours {ours_img:.1f}/s vs raw forward {raw_img:.1f}/s (batch {args.batch})")

@@ -11,7 +11,7 @@ import typer
 
 from cli.common import Lang, fail, progress_bar, user_errors
 
-app = typer.Typer(no_args_is_help=True, help="Synthesise, summarise and view data sets.")
+app = typer.Typer(no_args_is_help=True, rich_markup_mode=None, help="Synthesise, summarise and view data sets.")
 
 
 class Layout(str, Enum):

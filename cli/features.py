@@ -10,7 +10,7 @@ import typer
 from cli.common import Lang, progress_bar, user_errors
 from cli.train import CacheOpt, Device, ImageEncOpt, TextEncOpt, TextLayerOpt, spec
 
-app = typer.Typer(no_args_is_help=True, help="Compute and cache encoder features.")
+app = typer.Typer(no_args_is_help=True, rich_markup_mode=None, help="Compute and cache encoder features.")
 
 
 @app.command()

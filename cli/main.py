@@ -9,6 +9,7 @@ from cli import dataset, evaluate, features, predict, train, triage
 app = typer.Typer(
     no_args_is_help=True,
     pretty_exceptions_enable=False,
+    rich_markup_mode=None,  # plain click help: `mtcm-viz --help` stays as fast as importing typer
     help="MTCM / MTCM-GAN target-source classification with Rerun recordings for error triage.",
 )
 app.add_typer(dataset.app, name="dataset")

@@ -2,10 +2,6 @@
 
 from __future__ import annotations
 
-import os
-import shutil
-import subprocess
-import sys
 from enum import Enum
 from pathlib import Path
 from typing import Annotated, Optional
@@ -77,6 +73,11 @@ def open_(
 
     Example: mtcm-viz open run.rrd
     """
+    import os
+    import shutil
+    import subprocess
+    import sys
+
     import rerun
 
     exe = shutil.which("rerun") or str(Path(sys.executable).parent / "rerun")
