@@ -93,8 +93,30 @@ def main() -> None:
                 entry[key] = {str(g): agg([r[key][str(g)]["mean"] for r in runs]) for g in GAMMAS}
             results["region"].setdefault(str(frac), {})[name] = entry
             print(frac, name, {k: entry["region"][k]["mean"] for k in entry["region"]}, flush=True)
+    results["triage_agreement"] = triage_agreement(data, out, cache, args.seeds)
     (out / "results.json").write_text(json.dumps(results, indent=2))
     print_tables(results)
+
+
+def triage_agreement(data, out, cache, seeds):
+    """Precision / recall of triage categories against the benchmark's tags, per model, over seeds."""
+    from mtcm_viz.predict import predict
+    from mtcm_viz.triage_report import report
+    from mtcm_viz.viz.predict_log import Sink
+    from mtcm_viz.viz.readback import read_run
+
+    models = {"MTCM": "abl-mtcm-minilm-1-s{}", "MTCM-GAN w/ conditioning": "reg-mtcm-gan-1-f1.0-s{}"}
+    res = {}
+    for name, pattern in models.items():
+        per_seed = []
+        for s in seeds:
+            rrd = out / f"{pattern.format(s)}.rrd"
+            predict(checkpoint=out / "runs" / pattern.format(s), data=data, sink=Sink(save=rrd), cache_dir=cache)
+            per_seed.append(report(read_run(rrd))["agreement"])
+        res[name] = {k: {m: agg([p[k][m] for p in per_seed]) for m in ("precision", "recall")}
+                     for k in per_seed[0]}
+        print(name, res[name], flush=True)
+    return res
 
 
 def fmt(d, scale=100.0):
@@ -112,6 +134,10 @@ def print_tables(results) -> None:
         for name, e in block.items():
             cells = " | ".join(fmt(e["region"][str(g)]) for g in GAMMAS)
             print(f"| {name} | {fmt(e['top1'])} | {cells} | {fmt(e['f1']['1'])} | {fmt(e['auc']['1'])} |")
+    print("\n| Model | category vs tag | precision [%] | recall [%] |\n|---|---|---|---|")
+    for name, block in results.get("triage_agreement", {}).items():
+        for k, v in block.items():
+            print(f"| {name} | {k} | {fmt(v['precision'])} | {fmt(v['recall'])} |")
 
 
 if __name__ == "__main__":
