@@ -182,3 +182,23 @@ def test_real_viewer_renders_the_recording(run, synth_data, tmp_path):
     finally:
         xvfb.terminate()
         xvfb.wait(timeout=10)
+
+
+def test_embedded_demo_runs_with_no_arguments(tmp_path, monkeypatch):
+    """The Quickstart's main job: the shipped checkpoint on the demo split, real offline encoders."""
+    monkeypatch.setenv("MTCM_VIZ_CACHE", str(tmp_path / "cache"))
+    monkeypatch.chdir(tmp_path)
+    res = runner.invoke(app, ["predict", "--save", "run.rrd"])
+    assert res.exit_code == 0, res.output
+    assert (tmp_path / "run.rrd").is_file() and "open it with: mtcm-viz open run.rrd" in res.output
+    rows = _table(tmp_path / "run.rrd", "/samples")
+    from mtcm_viz.data.synth import generate
+    from mtcm_viz.data import load_split
+    from mtcm_viz.predict import demo_checkpoint_path
+    from mtcm_viz.checkpoint import load_checkpoint
+
+    synth = load_checkpoint(demo_checkpoint_path()).info["synth"]
+    generate(tmp_path / "d", **synth)
+    assert len(rows) == len(load_split(tmp_path / "d", "validation").samples)
+    top1 = float(res.output.split("top-1 ")[1].split(" %")[0])
+    assert top1 > 20  # far above chance (1 in ~18 candidates): the shipped weights are trained
