@@ -63,6 +63,7 @@ def train(
     text_layer: TextLayerOpt = "contextual",
     no_source_head: Annotated[bool, typer.Option("--no-source-head", help="Ablation: no MLP-S / J_src.")] = False,
     no_conditioning: Annotated[bool, typer.Option("--no-conditioning", help="MTCM-GAN: G sees z only.")] = False,
+    finetune_text: Annotated[bool, typer.Option("--finetune-text", help="Fine-tune the sub-word encoder too.")] = False,
     lang: Annotated[Lang, typer.Option(help="Instruction language.")] = Lang.en,
     cache_dir: CacheOpt = None,
 ) -> None:
@@ -79,6 +80,7 @@ def train(
                             train_fraction=train_fraction, device=device.value, resume=resume, rrd=rrd,
                             encoders=spec(text_encoder, image_encoder, text_layer),
                             source_head=not no_source_head, conditioning=not no_conditioning,
+                            text_finetune=finetune_text,
                             lang=lang.value, cache_dir=cache_dir)
         bars = []
 

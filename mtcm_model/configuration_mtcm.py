@@ -24,6 +24,8 @@ class MTCMConfig:
     text_mode: str = "subword"  # subword: BERT features; word: word-level tokens + learned embedding
     vocab_size: int = 0  # word-level vocabulary size (text_mode == "word")
     word_dim: int = 300  # word-level embedding size
+    text_finetune: bool = False  # fine-tune the sub-word encoder with the model (paper §IV-C)
+    text_layer: str = "contextual"  # with text_finetune: contextual outputs or the input-embedding table
 
     # --- text encoder ---
     lstm_layers: int = 3  # Bi-LSTM layers, Table I
@@ -80,6 +82,10 @@ class MTCMConfig:
             raise ValueError(f"epochs must be >= 0, got {self.epochs}")
         if self.gamma < 1:
             raise ValueError(f"gamma must be >= 1, got {self.gamma}")
+        if self.text_finetune and self.text_mode != "subword":
+            raise ValueError("text_finetune needs text_mode 'subword'")
+        if self.text_layer not in ("contextual", "embeddings"):
+            raise ValueError(f"text_layer must be contextual or embeddings, got {self.text_layer!r}")
         if self.text_mode == "word" and self.vocab_size < 2:
             raise ValueError(f"vocab_size must be >= 2 for word-level text, got {self.vocab_size}")
         for name in ("mlp_i", "mlp_v", "mlp_s", "g_hidden", "d_hidden"):

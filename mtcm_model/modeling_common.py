@@ -38,11 +38,18 @@ class Output:
 
 
 class TextEncoder(nn.Module):
-    """x_ins -> multi-layer Bi-LSTM -> final forward and backward states, (U, 2 * lstm_hidden)."""
+    """x_ins -> multi-layer Bi-LSTM -> final forward and backward states, (U, 2 * lstm_hidden).
+
+    Inputs: cached sub-word features ``text`` (U, T, D); word ids ``tokens`` (U, T); or, with
+    ``text_finetune``, sub-word ids ``input_ids`` / ``attention_mask`` run through ``self.bert``
+    (a Hugging Face encoder handed in with ``attach_bert``), trained with the rest.
+    """
 
     def __init__(self, cfg: MTCMConfig) -> None:
         super().__init__()
+        self.cfg = cfg
         self.word_mode = cfg.text_mode == "word"
+        self.bert: nn.Module | None = None
         in_dim = cfg.word_dim if self.word_mode else cfg.text_dim
         if self.word_mode:
             self.embed = nn.Embedding(cfg.vocab_size, cfg.word_dim, padding_idx=0)
@@ -50,8 +57,22 @@ class TextEncoder(nn.Module):
                             bidirectional=True)
         self.out_dim = 2 * cfg.lstm_hidden
 
+    def attach_bert(self, bert: nn.Module) -> None:
+        """Register the sub-word encoder to fine-tune (its weights become part of the model)."""
+        self.bert = bert
+
     def forward(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
-        x = self.embed(batch["tokens"]) if self.word_mode else batch["text"]  # (U, T, D)
+        if self.word_mode:
+            x = self.embed(batch["tokens"])  # (U, T, word_dim)
+        elif "input_ids" in batch:
+            if self.bert is None:
+                raise RuntimeError("text_finetune: attach_bert() before forward")
+            if self.cfg.text_layer == "embeddings":
+                x = self.bert.get_input_embeddings()(batch["input_ids"])  # (U, T, D)
+            else:
+                x = self.bert(input_ids=batch["input_ids"], attention_mask=batch["attention_mask"]).last_hidden_state
+        else:
+            x = batch["text"]  # (U, T, D) cached features
         lengths = batch["text_len"].clamp(min=1).cpu()
         packed = pack_padded_sequence(x, lengths, batch_first=True, enforce_sorted=False)
         _, (h_n, _) = self.lstm(packed)  # h_n: (layers * 2, U, H)

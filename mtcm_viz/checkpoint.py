@@ -35,6 +35,12 @@ class Checkpoint:
         from safetensors.torch import load_file
 
         model = build_model(self.model_config)
+        if self.model_config.text_finetune:  # the fine-tuned encoder's architecture, then its weights
+            import copy
+
+            from mtcm_viz.features.encoders import load_text_encoder
+
+            model.backbone.text.attach_bert(copy.deepcopy(load_text_encoder(self.encoders.text_encoder)[1]))
         state = load_file(str(self.path / MODEL_FILE), device="cpu")
         try:
             model.load_state_dict(state, strict=True)

@@ -44,12 +44,18 @@ def prepare_inference(checkpoint: Path | Checkpoint, data: Path, *, split: str =
     ds = load_split(data, split, lang=lang, skip_invalid=skip_invalid)
     if limit is not None:
         ds = _limit(ds, limit)
-    feats = get_features(ds, ck.encoders, cache_dir=cache_dir, device=device, progress=progress)
-    fs = build_feature_set(ds, feats, source_context=ck.source_context, vocab=ck.vocab,
-                           max_tokens=ck.encoders.max_tokens)
     cfg = ck.model_config
+    tok = None
+    if cfg.text_finetune:
+        from mtcm_viz.features.encoders import load_text_encoder
+
+        tok = load_text_encoder(ck.encoders.text_encoder)[0]
+    feats = get_features(ds, ck.encoders, cache_dir=cache_dir, device=device, progress=progress,
+                         with_text=tok is None)
+    fs = build_feature_set(ds, feats, source_context=ck.source_context, vocab=ck.vocab, tokenizer=tok,
+                           max_tokens=ck.encoders.max_tokens)
     where = f"checkpoint {ck.path} does not fit {data} ({split})"
-    if cfg.text_mode == "subword" and fs.text[0].shape[-1] != cfg.text_dim:
+    if fs.text_kind == "features" and fs.text[0].shape[-1] != cfg.text_dim:
         raise UserError(f"{where}: text features are {fs.text[0].shape[-1]}-d, the model expects {cfg.text_dim}-d")
     if fs.img.shape[1] != cfg.img_dim:
         raise UserError(f"{where}: image features are {fs.img.shape[1]}-d, the model expects {cfg.img_dim}-d")

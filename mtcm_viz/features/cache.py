@@ -52,26 +52,29 @@ class Features:
         return int(self.img.shape[-1])
 
 
-def cache_key(ds: Dataset, spec: EncoderSpec) -> str:
+def cache_key(ds: Dataset, spec: EncoderSpec, with_text: bool = True) -> str:
     blob = json.dumps({"v": CACHE_VERSION, "data": ds.content_hash, "split": ds.split, "lang": ds.lang,
-                       "n": len(ds.samples), "spec": spec.to_dict()}, sort_keys=True)
+                       "n": len(ds.samples), "spec": spec.to_dict(), "text": with_text}, sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()[:24]
 
 
 def get_features(ds: Dataset, spec: EncoderSpec, *, cache_dir: Path | None = None, device: str = "cpu",
                  batch_size: int = 64, progress: Callable[[str, int], Progress] | None = None,
-                 use_cache: bool = True) -> Features:
-    """Features of a split: from the cache when the data and encoders are unchanged, else computed."""
+                 use_cache: bool = True, with_text: bool = True) -> Features:
+    """Features of a split: from the cache when the data and encoders are unchanged, else computed.
+
+    ``with_text=False`` skips the text features (when the text encoder is fine-tuned).
+    """
     from safetensors.torch import load_file, save_file
 
-    key = cache_key(ds, spec)
+    key = cache_key(ds, spec, with_text)
     path = (cache_dir or default_cache_dir()) / "features" / f"{key}.safetensors"
     if use_cache and path.is_file():
         try:
             return _unpack(key, spec, load_file(path))
         except Exception as e:  # a torn or foreign file: recompute
             log.warning("ignoring unreadable feature cache %s (%s)", path, e)
-    text = None if spec.text_encoder == "word" else extract_text(
+    text = None if spec.text_encoder == "word" or not with_text else extract_text(
         [s.instruction for s in ds.samples], spec, device=device, batch_size=batch_size,
         progress=progress("text features", len(ds.samples)) if progress else None)
     img, src_img, cand_off, src_off = extract_images(

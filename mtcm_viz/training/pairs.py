@@ -18,8 +18,8 @@ SRC_REL_DIM = 4  # candidate box relative to its source box, for source_context
 class FeatureSet:
     """Everything a model needs from a split, as tensors indexed by sample and global candidate."""
 
-    text: list[torch.Tensor]  # per sample: (T, D) float, or (T,) token ids for word-level text
-    word_level: bool
+    text: list[torch.Tensor]  # per sample: (T, D) features, or (T,) word / sub-word token ids
+    text_kind: str  # "features" | "word" (word ids) | "subword" (sub-word ids, fine-tuning)
     sample_scene: np.ndarray  # (n_samples,) scene index
     sample_target: np.ndarray  # (n_samples,) global candidate index, -1 when absent
     sample_source: np.ndarray  # (n_samples,) source index of the target, -1 when absent
@@ -38,7 +38,9 @@ class FeatureSet:
 
 
 def build_feature_set(ds: Dataset, feats: Features, *, source_context: bool = False,
-                      vocab: dict[str, int] | None = None, max_tokens: int = 64) -> FeatureSet:
+                      vocab: dict[str, int] | None = None, max_tokens: int = 64,
+                      tokenizer=None) -> FeatureSet:
+    """With ``vocab``: word ids; with ``tokenizer`` (fine-tuning): sub-word ids; else cached features."""
     scene_index = {id(sc): k for k, sc in enumerate(ds.scenes)}
     rels, src_rows = [], []
     for k, sc in enumerate(ds.scenes):
@@ -58,14 +60,20 @@ def build_feature_set(ds: Dataset, feats: Features, *, source_context: bool = Fa
         unk = vocab["<unk>"]
         text = [torch.tensor([vocab.get(w, unk) for w in word_tokens(s.instruction)][:max_tokens] or [unk])
                 for s in ds.samples]
+        kind = "word"
+    elif tokenizer is not None:
+        enc = tokenizer([s.instruction for s in ds.samples], truncation=True, max_length=max_tokens)
+        text = [torch.tensor(ids, dtype=torch.long) for ids in enc["input_ids"]]
+        kind = "subword"
     else:
+        kind = "features"
         assert feats.text is not None
         text = feats.text
     scenes = np.array([scene_index[id(s.scene)] for s in ds.samples], dtype=np.int64)
     targets = np.array([-1 if s.target is None else int(feats.cand_offset[scenes[i]]) + s.target
                         for i, s in enumerate(ds.samples)], dtype=np.int64)
     sources = np.array([-1 if s.target_source is None else s.target_source for s in ds.samples], dtype=np.int64)
-    return FeatureSet(text, vocab is not None, scenes, targets, sources, feats.cand_offset, img,
+    return FeatureSet(text, kind, scenes, targets, sources, feats.cand_offset, img,
                       torch.from_numpy(np.concatenate(rels)), max(len(sc.sources) for sc in ds.scenes))
 
 
@@ -78,9 +86,12 @@ def make_batch(fs: FeatureSet, pair_sample: np.ndarray, pair_cand: np.ndarray, *
     lens = torch.tensor([len(t) for t in seqs])
     padded = torch.nn.utils.rnn.pad_sequence(seqs, batch_first=True)  # (U, T[, D])
     cand = torch.from_numpy(np.asarray(pair_cand, dtype=np.int64))
-    batch = {"tokens" if fs.word_level else "text": padded, "text_len": lens,
+    key = {"features": "text", "word": "tokens", "subword": "input_ids"}[fs.text_kind]
+    batch = {key: padded, "text_len": lens,
              "pair_text": torch.from_numpy(pair_text.astype(np.int64)),
              "img": fs.img[cand], "rel": fs.rel[cand]}
+    if fs.text_kind == "subword":  # pad id 0 is masked out
+        batch["attention_mask"] = (torch.arange(padded.shape[1])[None] < lens[:, None]).long()
     if y_targ is not None:
         batch["y_targ"] = torch.from_numpy(np.asarray(y_targ, dtype=np.int64))
     if y_src is not None:

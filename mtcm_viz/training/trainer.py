@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import copy
 import logging
 import os
 import time
@@ -20,7 +21,7 @@ from mtcm_viz.data.schema import BIN_NAMES, Dataset
 from mtcm_viz.data.synth import read_manifest
 from mtcm_viz.errors import UserError
 from mtcm_viz.features.cache import get_features
-from mtcm_viz.features.encoders import EncoderSpec, build_vocab
+from mtcm_viz.features.encoders import EncoderSpec, build_vocab, load_text_encoder
 from mtcm_viz.io import atomic_path
 from mtcm_viz.metrics import accuracy, region_pairs, source_accuracy, top1
 from mtcm_viz.scoring import score_all
@@ -49,6 +50,7 @@ class TrainOptions:
     encoders: EncoderSpec = field(default_factory=EncoderSpec)
     source_head: bool = True
     conditioning: bool = True
+    text_finetune: bool = False  # fine-tune the sub-word encoder (features are not cached then)
     lang: str = "en"
     cache_dir: Path | None = None
     overrides: dict[str, Any] = field(default_factory=dict)  # extra MTCMConfig fields
@@ -69,12 +71,13 @@ def has_explicit_sources(ds: Dataset) -> bool:
     return any([s.name for s in sc.sources] != list(BIN_NAMES) for sc in ds.scenes)
 
 
-def prepare(ds: Dataset, opts: TrainOptions, *, vocab=None, source_context=None,
+def prepare(ds: Dataset, opts: TrainOptions, *, vocab=None, source_context=None, tokenizer=None,
             progress=None) -> tuple[FeatureSet, bool]:
     """A split's (cached) features as a FeatureSet; source context when the scenes name sources."""
-    feats = get_features(ds, opts.encoders, cache_dir=opts.cache_dir, device=opts.device, progress=progress)
+    feats = get_features(ds, opts.encoders, cache_dir=opts.cache_dir, device=opts.device, progress=progress,
+                         with_text=tokenizer is None)
     sc = has_explicit_sources(ds) if source_context is None else source_context
-    return build_feature_set(ds, feats, source_context=sc, vocab=vocab,
+    return build_feature_set(ds, feats, source_context=sc, vocab=vocab, tokenizer=tokenizer,
                              max_tokens=opts.encoders.max_tokens), sc
 
 
@@ -116,25 +119,36 @@ def train(data: Path, out: Path, opts: TrainOptions,
     if rank != 0:
         torch.distributed.barrier()
     word = opts.encoders.text_encoder == "word"
+    if word and opts.text_finetune:
+        raise UserError("--finetune-text needs a sub-word text encoder, not --text-encoder word")
     train_ds = load_split(data, "train", lang=opts.lang)
     vocab = build_vocab([s.instruction for s in train_ds.samples]) if word else None
+    tok = bert = None
+    if opts.text_finetune:
+        tok, shared = load_text_encoder(opts.encoders.text_encoder)
+        bert = copy.deepcopy(shared).train()  # the cached encoder stays pristine
     val_ds = load_split(data, "validation", lang=opts.lang)
-    fs, source_context = prepare(train_ds, opts, vocab=vocab, progress=progress if rank == 0 else None)
-    val_fs, _ = prepare(val_ds, opts, vocab=vocab, source_context=source_context,
+    fs, source_context = prepare(train_ds, opts, vocab=vocab, tokenizer=tok, progress=progress if rank == 0 else None)
+    val_fs, _ = prepare(val_ds, opts, vocab=vocab, source_context=source_context, tokenizer=tok,
                         progress=progress if rank == 0 else None)
     if rank == 0 and world > 1:
         torch.distributed.barrier()
 
     base = PRESETS[opts.preset]
     cfg = base.replace(
-        model=opts.model, text_dim=1 if word else int(fs.text[0].shape[-1]),
+        model=opts.model,
+        text_dim=1 if word else int(bert.config.hidden_size) if bert is not None else int(fs.text[0].shape[-1]),
+        text_finetune=opts.text_finetune, text_layer=opts.encoders.text_layer,
         img_dim=int(fs.img.shape[1]), rel_dim=int(fs.rel.shape[1]), n_sources=fs.n_sources,
         text_mode="word" if word else "subword", vocab_size=len(vocab) if vocab else 0,
         source_head=opts.source_head, conditioning=opts.conditioning,
         epochs=opts.epochs if opts.epochs is not None else base.epochs,
         gamma=opts.gamma if opts.gamma is not None else base.gamma, **opts.overrides)
     torch.manual_seed(opts.seed)
-    model = build_model(cfg).to(device)
+    model = build_model(cfg)
+    if bert is not None:
+        model.backbone.text.attach_bert(bert)
+    model = model.to(device)
     optimizers = _optimizers(model, cfg)
     start_epoch, history = 0, []
     if opts.resume:

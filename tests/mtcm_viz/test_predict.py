@@ -192,10 +192,10 @@ def test_embedded_demo_runs_with_no_arguments(tmp_path, monkeypatch):
     assert res.exit_code == 0, res.output
     assert (tmp_path / "run.rrd").is_file() and "open it with: mtcm-viz open run.rrd" in res.output
     rows = _table(tmp_path / "run.rrd", "/samples")
-    from mtcm_viz.data.synth import generate
-    from mtcm_viz.data import load_split
-    from mtcm_viz.predict import demo_checkpoint_path
     from mtcm_viz.checkpoint import load_checkpoint
+    from mtcm_viz.data import load_split
+    from mtcm_viz.data.synth import generate
+    from mtcm_viz.predict import demo_checkpoint_path
 
     synth = load_checkpoint(demo_checkpoint_path()).info["synth"]
     generate(tmp_path / "d", **synth)

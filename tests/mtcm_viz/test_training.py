@@ -154,3 +154,20 @@ def test_torchrun_two_cpu_processes(synth_data, cache, tmp_path):
     assert meta["info"]["world_size"] == 2
     ck = load_checkpoint(out)
     assert ck.build() is not None
+
+
+def test_finetune_text_encoder_end_to_end(synth_data, cache, tmp_path):
+    """--finetune-text trains the MiniLM weights with the model; the checkpoint carries them."""
+    from mtcm_viz.features.encoders import load_text_encoder
+
+    out = tmp_path / "ft"
+    _train(synth_data, out, cache, "--finetune-text", "--epochs", "1")
+    ck = load_checkpoint(out)
+    assert ck.model_config.text_finetune and ck.model_config.text_dim == 384
+    model = ck.build()
+    pretrained = load_text_encoder("minilm")[1].state_dict()
+    tuned = model.backbone.text.bert.state_dict()
+    changed = [k for k in pretrained if not torch.equal(pretrained[k], tuned[k])]
+    assert len(changed) > 10  # the encoder itself was trained
+    res = evaluate(out, synth_data, gammas=[1], trials=1, cache_dir=cache)
+    assert 0 <= res["region"]["1"]["mean"] <= 1
