@@ -13,7 +13,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from mtcm_model.configuration_mtcm import MTCMConfig
-from mtcm_model.modeling_common import Backbone, Output, SourceHead, source_loss
+from mtcm_model.modeling_common import Backbone, Output, SourceHead, add_source_loss
 
 
 class Classic(nn.Module):
@@ -36,10 +36,5 @@ class Classic(nn.Module):
             j_sim = (F.relu(m + neg_v - pos) + has_k * F.relu(m + neg_t - pos)).mean()
             loss = j_sim
             out.losses["J_sim"] = float(j_sim.detach())
-            j_src = source_loss(src_logits, batch) if src_logits is not None else None
-            if j_src is not None:
-                loss = loss + self.cfg.lambda2 * j_src
-                out.losses["J_src"] = float(j_src.detach())
-            out.loss = loss
-            out.losses["loss"] = float(loss.detach())
+            add_source_loss(out, loss, src_logits, batch, self.cfg)
         return out

@@ -117,3 +117,15 @@ def source_loss(logits: torch.Tensor, batch: dict[str, torch.Tensor]) -> torch.T
     if not bool(keep.any()):
         return logits.sum() * 0.0
     return nn.functional.cross_entropy(logits[keep], y[keep])
+
+
+def add_source_loss(out: Output, loss: torch.Tensor, src_logits: torch.Tensor | None,
+                    batch: dict[str, torch.Tensor], cfg: MTCMConfig) -> Output:
+    """Add lambda2 * J_src (with a source head and labels), set the total loss and log its parts."""
+    j_src = source_loss(src_logits, batch) if src_logits is not None else None
+    if j_src is not None:
+        loss = loss + cfg.lambda2 * j_src
+        out.losses["J_src"] = float(j_src.detach())
+    out.loss = loss
+    out.losses["loss"] = float(loss.detach())
+    return out

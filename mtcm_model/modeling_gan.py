@@ -15,7 +15,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from mtcm_model.configuration_mtcm import MTCMConfig
-from mtcm_model.modeling_common import Backbone, Output, SourceHead, make_mlp, source_loss
+from mtcm_model.modeling_common import Backbone, Output, SourceHead, add_source_loss, make_mlp
 
 
 class Generator(nn.Module):
@@ -82,10 +82,5 @@ class MTCMGAN(nn.Module):
             j_mtcm = F.cross_entropy(self.targ_head(torch.cat([o_I, o_V], dim=-1)), batch["y_targ"])
             loss = j_s + self.cfg.gan_lambda * j + self.cfg.lambda1 * j_mtcm
             out.losses.update(J_S=float(j_s.detach()), J_targ=float(j.detach()), J_mtcm=float(j_mtcm.detach()))
-            j_src = source_loss(src_logits, batch) if src_logits is not None else None
-            if j_src is not None:
-                loss = loss + self.cfg.lambda2 * j_src
-                out.losses["J_src"] = float(j_src.detach())
-            out.loss = loss
-            out.losses["loss"] = float(loss.detach())
+            add_source_loss(out, loss, src_logits, batch, self.cfg)
         return out

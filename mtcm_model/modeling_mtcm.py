@@ -6,7 +6,7 @@ import torch
 from torch import nn
 
 from mtcm_model.configuration_mtcm import MTCMConfig
-from mtcm_model.modeling_common import Backbone, Output, SourceHead, make_mlp, source_loss
+from mtcm_model.modeling_common import Backbone, Output, SourceHead, add_source_loss, make_mlp
 
 
 class MTCM(nn.Module):
@@ -33,10 +33,5 @@ class MTCM(nn.Module):
             j_targ = nn.functional.cross_entropy(logits, batch["y_targ"])
             loss = self.cfg.lambda1 * j_targ
             out.losses["J_targ"] = float(j_targ.detach())
-            j_src = source_loss(src_logits, batch) if src_logits is not None else None
-            if j_src is not None:
-                loss = loss + self.cfg.lambda2 * j_src
-                out.losses["J_src"] = float(j_src.detach())
-            out.loss = loss
-            out.losses["loss"] = float(loss.detach())
+            add_source_loss(out, loss, src_logits, batch, self.cfg)
         return out
