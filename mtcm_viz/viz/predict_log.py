@@ -74,8 +74,9 @@ def blueprint():
             rrb.Vertical(
                 rrb.TextDocumentView(name="instruction", origin="instruction"),
                 rrb.TimeSeriesView(name="metrics", origin="metrics"),
-                rrb.DataframeView(name="samples", origin="samples",
-                                  query=rrb.archetypes.DataframeQuery(timeline="sample")),
+                # no explicit DataframeQuery: building one imports pandas (~0.5 s); the only
+                # timeline in the file is `sample`, which the view then uses
+                rrb.DataframeView(name="samples", origin="samples"),
                 row_shares=[2, 1, 2],
             ),
             column_shares=[3, 2],
@@ -121,22 +122,21 @@ def log_predictions(inf: Inference, scores: Scores, sink: Sink, *, threshold: fl
         rec.log("scene/candidates", rr.AnnotationContext(CANDIDATE_CLASSES), static=True)
         rec.log("scene/sources", rr.AnnotationContext(SOURCE_CLASSES), static=True)
         metrics = _Running()
+        cols = _Columns()
         last_scene = None
         scenes = 0
         for step, i in enumerate(order):
             s, t = inf.ds.samples[i], tri[i]
-            rec.set_time("sample", sequence=step)
             if s.scene.scene_id != last_scene:
-                rec.log("scene/image", _encoded_image(rr, s.scene.image_path))
+                cols.image(step, s.scene.image_path)
                 last_scene = s.scene.scene_id
                 scenes += 1
-            _log_sample(rr, rec, i, s, t, scores, threshold)
+            cols.add(step, i, s, t, scores, threshold)
             metrics.add(s, t, scores.likelihood[i], threshold)
-            for k, v in metrics.values().items():
-                if v is not None:
-                    rec.log(f"metrics/{k}", rr.Scalars(v))
+            cols.metrics(step, metrics.values())
             if progress:
                 progress(1)
+        cols.send(rr, rec)
         counts = {c: sum(1 for i in order if tri[i].category == c) for c in CATEGORIES}
         summary = {k: (v if v is not None else float("nan")) for k, v in metrics.values().items()}
         rec.send_property("run", rr.AnyValues(**run))
@@ -165,55 +165,111 @@ def _target(sink: Sink):
         signal.signal(signal.SIGTERM, old)
 
 
-def _encoded_image(rr, path: Path):
+def _encoded_image(path: Path) -> tuple[bytes, str]:
     data = path.read_bytes()
     if data[:8] == b"\x89PNG\r\n\x1a\n":
-        return rr.EncodedImage(contents=data, media_type="image/png")
+        return data, "image/png"
     if data[:3] == b"\xff\xd8\xff":
-        return rr.EncodedImage(contents=data, media_type="image/jpeg")
+        return data, "image/jpeg"
     from PIL import Image
 
     buf = io.BytesIO()
     with Image.open(path) as im:
         im.convert("RGB").save(buf, format="PNG")
-    return rr.EncodedImage(contents=buf.getvalue(), media_type="image/png")
+    return buf.getvalue(), "image/png"
 
 
-def _log_sample(rr, rec, i: int, s: Sample, t: SampleTriage, scores: Scores, threshold: float) -> None:
-    sc = s.scene
-    lik = scores.likelihood[i]
-    likely = lik >= threshold
-    rec.log("scene/candidates", rr.Boxes2D(
-        array=np.array([b.as_xywh() for b in sc.candidates], dtype=np.float32),
-        array_format=rr.Box2DFormat.XYWH, class_ids=np.array(t.outcomes, dtype=np.uint16),
-        radii=np.where(likely, LIKELY_RADIUS, UNLIKELY_RADIUS).astype(np.float32),
-        labels=[f"{OUTCOMES[o]} {v:.2f}" for o, v in zip(t.outcomes, lik)],
-        show_labels=False,
-    ))
-    src_probs = scores.source[i][t.top_candidate] if scores.source[i] is not None else None
-    src_ids = []
-    for k in range(len(sc.sources)):
-        src_ids.append((1 if k == t.predicted_source else 0) + (2 if k == s.target_source else 0))
-    rec.log("scene/sources", rr.Boxes2D(
-        array=np.array([x.box.as_xywh() for x in sc.sources], dtype=np.float32),
-        array_format=rr.Box2DFormat.XYWH, class_ids=np.array(src_ids, dtype=np.uint16),
-        radii=np.array([-2.0 if c else -0.5 for c in src_ids], dtype=np.float32),
-        labels=[f"{x.name} {src_probs[k]:.2f}" if src_probs is not None and k < len(src_probs) else x.name
-                for k, x in enumerate(sc.sources)],
-    ))
-    src_name = lambda k: sc.sources[k].name if k is not None and k < len(sc.sources) else "-"
-    rec.log("instruction", rr.TextDocument(_markdown(i, s, t, lik, threshold, src_name), media_type=rr.MediaType.MARKDOWN))
-    nan = float("nan")
-    rec.log("samples", rr.AnyValues(
-        index=i, scene=sc.scene_id, instruction=s.instruction, category=t.category,
-        tags=",".join(s.tags), target=-1 if s.target is None else s.target,
-        target_likelihood=nan if t.target_likelihood is None else t.target_likelihood,
-        top_likelihood=float(lik[t.top_candidate]),
-        top_fp_likelihood=nan if t.top_fp_likelihood is None else t.top_fp_likelihood,
-        top_candidate=t.top_candidate, correct=t.category in ("correct", "correct_reject"),
-        predicted_source=src_name(t.predicted_source), target_source=src_name(s.target_source),
-    ))
-    rec.log(f"triage/{t.category}", rr.TextLog(f"#{i} {s.instruction}"))
+class _Columns:
+    """Everything a run logs, gathered per entity and sent with one ``send_columns`` each."""
+
+    def __init__(self) -> None:
+        self.img_steps: list[int] = []
+        self.img_blobs: list[bytes] = []
+        self.img_types: list[str] = []
+        self.steps: list[int] = []
+        self.cand: dict[str, list] = {k: [] for k in ("centers", "half_sizes", "class_ids", "radii", "labels", "n")}
+        self.src: dict[str, list] = {k: [] for k in ("centers", "half_sizes", "class_ids", "radii", "labels", "n")}
+        self.text: list[str] = []
+        self.values: dict[str, list] = {}
+        self.triage: dict[str, tuple[list[int], list[str]]] = {}
+        self.metric: dict[str, tuple[list[int], list[float]]] = {}
+
+    def image(self, step: int, path: Path) -> None:
+        blob, media = _encoded_image(path)
+        self.img_steps.append(step)
+        self.img_blobs.append(blob)
+        self.img_types.append(media)
+
+    @staticmethod
+    def _boxes(into: dict[str, list], xywh: np.ndarray, class_ids, radii, labels) -> None:
+        into["centers"].append(xywh[:, :2] + xywh[:, 2:] / 2)
+        into["half_sizes"].append(xywh[:, 2:] / 2)
+        into["class_ids"].append(np.asarray(class_ids, dtype=np.uint16))
+        into["radii"].append(np.asarray(radii, dtype=np.float32))
+        into["labels"].extend(labels)
+        into["n"].append(len(xywh))
+
+    def add(self, step: int, i: int, s: Sample, t: SampleTriage, scores: Scores, threshold: float) -> None:
+        sc = s.scene
+        lik = scores.likelihood[i]
+        self.steps.append(step)
+        self._boxes(self.cand, np.array([b.as_xywh() for b in sc.candidates], dtype=np.float32), t.outcomes,
+                    np.where(lik >= threshold, LIKELY_RADIUS, UNLIKELY_RADIUS),
+                    [f"{OUTCOMES[o]} {v:.2f}" for o, v in zip(t.outcomes, lik)])
+        src_probs = scores.source[i][t.top_candidate] if scores.source[i] is not None else None
+        src_ids = [(1 if k == t.predicted_source else 0) + (2 if k == s.target_source else 0)
+                   for k in range(len(sc.sources))]
+        self._boxes(self.src, np.array([x.box.as_xywh() for x in sc.sources], dtype=np.float32), src_ids,
+                    [-2.0 if c else -0.5 for c in src_ids],
+                    [f"{x.name} {src_probs[k]:.2f}" if src_probs is not None and k < len(src_probs) else x.name
+                     for k, x in enumerate(sc.sources)])
+
+        def src_name(k):
+            return sc.sources[k].name if k is not None and k < len(sc.sources) else "-"
+
+        self.text.append(_markdown(i, s, t, lik, threshold, src_name))
+        nan = float("nan")
+        row = dict(
+            index=i, scene=sc.scene_id, instruction=s.instruction, category=t.category,
+            tags=",".join(s.tags), target=-1 if s.target is None else s.target,
+            target_likelihood=nan if t.target_likelihood is None else t.target_likelihood,
+            top_likelihood=float(lik[t.top_candidate]),
+            top_fp_likelihood=nan if t.top_fp_likelihood is None else t.top_fp_likelihood,
+            top_candidate=t.top_candidate, correct=t.category in ("correct", "correct_reject"),
+            predicted_source=src_name(t.predicted_source), target_source=src_name(s.target_source),
+        )
+        for k, v in row.items():
+            self.values.setdefault(k, []).append(v)
+        steps, texts = self.triage.setdefault(t.category, ([], []))
+        steps.append(step)
+        texts.append(f"#{i} {s.instruction}")
+
+    def metrics(self, step: int, values: dict[str, float | None]) -> None:
+        for k, v in values.items():
+            if v is not None:
+                steps, vals = self.metric.setdefault(k, ([], []))
+                steps.append(step)
+                vals.append(v)
+
+    def send(self, rr, rec) -> None:
+        seq = lambda steps: [rr.TimeColumn("sample", sequence=steps)]
+        if self.img_steps:
+            rec.send_columns("scene/image", indexes=seq(self.img_steps),
+                             columns=rr.EncodedImage.columns(blob=self.img_blobs, media_type=self.img_types))
+        if not self.steps:
+            return
+        for entity, d in (("scene/candidates", self.cand), ("scene/sources", self.src)):
+            rec.send_columns(entity, indexes=seq(self.steps), columns=rr.Boxes2D.columns(
+                centers=np.concatenate(d["centers"]), half_sizes=np.concatenate(d["half_sizes"]),
+                class_ids=np.concatenate(d["class_ids"]), radii=np.concatenate(d["radii"]),
+                labels=d["labels"]).partition(d["n"]))
+        rec.send_columns("instruction", indexes=seq(self.steps), columns=rr.TextDocument.columns(
+            text=self.text, media_type=[rr.MediaType.MARKDOWN] * len(self.text)))
+        rec.send_columns("samples", indexes=seq(self.steps), columns=rr.AnyValues.columns(**self.values))
+        for cat, (steps, texts) in self.triage.items():
+            rec.send_columns(f"triage/{cat}", indexes=seq(steps), columns=rr.TextLog.columns(text=texts))
+        for k, (steps, vals) in self.metric.items():
+            rec.send_columns(f"metrics/{k}", indexes=seq(steps), columns=rr.Scalars.columns(scalars=vals))
 
 
 def _markdown(i, s: Sample, t: SampleTriage, lik, threshold, src_name) -> str:

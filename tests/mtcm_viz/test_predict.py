@@ -106,9 +106,9 @@ def test_interrupted_write_leaves_nothing_at_the_path(run, synth_data, tmp_path)
 def test_sigterm_during_predict(run, synth_data, tmp_path):
     path = tmp_path / "killed.rrd"
     code = ("import time, mtcm_viz.viz.predict_log as p\n"
-            "orig = p._log_sample\n"
+            "orig = p._Columns.add\n"
             "def slow(*a, **k):\n    time.sleep(0.05)\n    return orig(*a, **k)\n"
-            "p._log_sample = slow\n"
+            "p._Columns.add = slow\n"
             "import sys\nfrom cli.main import main\nsys.argv = ['mtcm-viz'] + sys.argv[1:]\nmain()\n")
     proc = subprocess.Popen([sys.executable, "-c", code, "predict", "--checkpoint", str(run[0]), "--data",
                              str(synth_data), "--save", str(path), "--cache-dir", str(run[1])],
