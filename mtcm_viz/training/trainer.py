@@ -26,7 +26,6 @@ from mtcm_viz.io import atomic_path
 from mtcm_viz.metrics import accuracy, region_pairs, source_accuracy, top1
 from mtcm_viz.scoring import score_all
 from mtcm_viz.training.pairs import (
-    SRC_REL_DIM,
     FeatureSet,
     build_feature_set,
     make_batch,
@@ -288,4 +287,4 @@ def _recording(path: Path, cfg):
         rec.disconnect()
 
 
-__all__ = ["TrainOptions", "TrainResult", "train", "prepare", "quick_metrics", "SRC_REL_DIM"]
+__all__ = ["TrainOptions", "TrainResult", "train", "prepare", "quick_metrics"]

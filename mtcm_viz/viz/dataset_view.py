@@ -61,14 +61,14 @@ def _log_sample(rr, rec, s: Sample) -> None:
     target = "absent from the scene" if s.target is None else f"candidate {s.target}"
     tags = ", ".join(s.tags) or "none"
     rec.log("instruction", rr.TextDocument(
-        f"**{_md(s.instruction)}**\n\n- scene: `{sc.scene_id}`\n- target: {target}\n"
+        f"**{md_escape(s.instruction)}**\n\n- scene: `{sc.scene_id}`\n- target: {target}\n"
         f"- source: {sc.sources[s.target_source].name if s.target_source is not None else '-'}\n"
         f"- destination: {s.destination or '-'}\n- tags: {tags}\n",
         media_type=rr.MediaType.MARKDOWN,
     ))
 
 
-def _md(text: str) -> str:
+def md_escape(text: str) -> str:
     """Escape markdown control characters in user text."""
     for ch in "\\`*_[]<>#|":
         text = text.replace(ch, "\\" + ch)

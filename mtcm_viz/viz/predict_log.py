@@ -27,7 +27,7 @@ from mtcm_viz.inference import Inference
 from mtcm_viz.io import atomic_path
 from mtcm_viz.scoring import Scores
 from mtcm_viz.triage import CATEGORIES, ERROR_CATEGORIES, OUTCOMES, SampleTriage, categorize
-from mtcm_viz.viz.dataset_view import _md
+from mtcm_viz.viz.dataset_view import md_escape
 
 APP_ID: Final = "mtcm-viz"
 CANDIDATE_CLASSES: Final = [  # the paper's Fig. 5 scheme
@@ -283,7 +283,7 @@ def _markdown(i, s: Sample, t: SampleTriage, lik, threshold, src_name) -> str:
             ("predicted source", src_name(t.predicted_source)), ("threshold", f"{threshold:g}"),
             ("sample", f"#{i}, scene `{s.scene.scene_id}`, line {s.line}")]
     table = "\n".join(f"| {k} | {v} |" for k, v in rows)
-    return f"### {_md(s.instruction)}\n\n| | |\n|---|---|\n{table}\n"
+    return f"### {md_escape(s.instruction)}\n\n| | |\n|---|---|\n{table}\n"
 
 
 class _Running:
