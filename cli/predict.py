@@ -64,6 +64,15 @@ def predict(
     if save is not None:
         typer.echo(f"wrote {save.resolve()}")
         typer.echo(f"open it with: mtcm-viz open {save}   (or: rerun {save})")
+    if res.stream is not None:
+        import time
+
+        typer.echo("serving the web viewer at http://localhost:9090 (Ctrl-C to stop)")
+        try:
+            while True:
+                time.sleep(1)
+        except KeyboardInterrupt:
+            res.stream.disconnect()
 
 
 def open_(

@@ -63,6 +63,7 @@ class PredictSummary:
     scenes: int
     metrics: dict[str, float | None]
     categories: dict[str, int]
+    stream: object | None = None  # the RecordingStream still serving (--serve-web)
 
 
 def blueprint():
@@ -117,7 +118,7 @@ def log_predictions(inf: Inference, scores: Scores, sink: Sink, *, threshold: fl
             rec.connect_grpc(sink.connect, default_blueprint=blueprint())
         else:
             uri = rec.serve_grpc(default_blueprint=blueprint())
-            rr.serve_web_viewer(connect_to=uri)
+            rr.serve_web_viewer(connect_to=uri, open_browser=False)
         rec.send_recording_name(f"{run['model']} on {Path(run['dataset']).name}/{run['split']}")
         rec.log("scene/candidates", rr.AnnotationContext(CANDIDATE_CLASSES), static=True)
         rec.log("scene/sources", rr.AnnotationContext(SOURCE_CLASSES), static=True)
@@ -143,8 +144,10 @@ def log_predictions(inf: Inference, scores: Scores, sink: Sink, *, threshold: fl
         rec.send_property("summary", rr.AnyValues(samples=len(order), scenes=scenes, **summary,
                                                   **{f"n_{c}": n for c, n in counts.items()}))
         rec.flush()
-        rec.disconnect()
-    return PredictSummary(sink.save, len(order), scenes, metrics.values(), counts)
+        if not sink.serve_web:  # a served recording lives as long as the stream: the caller holds it
+            rec.disconnect()
+    return PredictSummary(sink.save, len(order), scenes, metrics.values(), counts,
+                          stream=rec if sink.serve_web else None)
 
 
 @contextlib.contextmanager
