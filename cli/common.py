@@ -47,3 +47,10 @@ def progress_bar(description: str, total: int | None) -> Iterator:
                   disable=not console.is_terminal) as prog:
         task = prog.add_task(description, total=total)
         yield lambda n=1: prog.advance(task, n)
+
+
+@contextlib.contextmanager
+def progress_bars(prefix: str = "") -> Iterator:
+    """Yield ``progress(description, total) -> advance`` that opens a bar per call; all close on exit."""
+    with contextlib.ExitStack() as stack:
+        yield lambda desc, total: stack.enter_context(progress_bar(f"{prefix}{desc}", total))

@@ -7,7 +7,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from cli.common import Lang, progress_bar, user_errors
+from cli.common import Lang, progress_bars, user_errors
 from cli.train import CacheOpt, Device, ImageEncOpt, TextEncOpt, TextLayerOpt, spec
 
 app = typer.Typer(no_args_is_help=True, rich_markup_mode=None, help="Compute and cache encoder features.")
@@ -42,19 +42,9 @@ def extract(
         for sp in split or available_splits(data, lang.value):
             ds = load_split(data, sp, lang=lang.value)
             t0 = time.perf_counter()
-            bars = []
-
-            def progress(desc, total):
-                ctx = progress_bar(f"{sp}: {desc}", total)
-                bars.append(ctx)
-                return ctx.__enter__()
-
-            try:
+            with progress_bars(f"{sp}: ") as progress:
                 get_features(ds, s, cache_dir=cache_dir, device=device.value, batch_size=batch_size,
                              progress=progress)
-            finally:
-                for ctx in reversed(bars):
-                    ctx.__exit__(None, None, None)
             where = (cache_dir or default_cache_dir()) / "features" / f"{cache_key(ds, s)}.safetensors"
             typer.echo(f"{sp}: {len(ds.samples)} instructions, {sum(x.n_candidates for x in ds.scenes)} "
                        f"candidates -> {where} ({time.perf_counter() - t0:.1f} s)")

@@ -8,7 +8,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from cli.common import Lang, fail, progress_bar, user_errors
+from cli.common import Lang, fail, progress_bars, user_errors
 from cli.train import CacheOpt, Device
 
 
@@ -41,21 +41,11 @@ def predict(
     if sum([save is not None, spawn, connect is not None, serve_web]) != 1:
         raise fail("choose exactly one of --save FILE, --spawn, --connect URL, --serve-web")
     with user_errors():
-        bars = []
-
-        def progress(desc, total):
-            ctx = progress_bar(desc, total)
-            bars.append(ctx)
-            return ctx.__enter__()
-
-        try:
+        with progress_bars() as progress:
             res = run_predict(checkpoint=checkpoint, data=data, sink=Sink(save, spawn, connect, serve_web),
                               split=split, lang=lang.value, threshold=threshold, limit=limit,
                               only_errors=only is Only.errors, device=device.value, cache_dir=cache_dir,
                               progress=progress, log_progress=progress("logging", None))
-        finally:
-            for ctx in reversed(bars):
-                ctx.__exit__(None, None, None)
     m = res.metrics
     pct = lambda v: "-" if v is None else f"{100 * v:.1f} %"
     typer.echo(f"{res.logged} samples over {res.scenes} scenes: top-1 {pct(m['top1'])}, region-wise "

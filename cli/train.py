@@ -8,7 +8,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from cli.common import Lang, progress_bar, user_errors
+from cli.common import Lang, progress_bars, user_errors
 
 
 class ModelName(str, Enum):
@@ -82,18 +82,8 @@ def train(
                             source_head=not no_source_head, conditioning=not no_conditioning,
                             text_finetune=finetune_text,
                             lang=lang.value, cache_dir=cache_dir)
-        bars = []
-
-        def progress(desc: str, total: int):
-            ctx = progress_bar(desc, total)
-            bars.append(ctx)
-            return ctx.__enter__()
-
-        try:
+        with progress_bars() as progress:
             res = run_train(data, out, opts, progress=progress)
-        finally:
-            for ctx in reversed(bars):
-                ctx.__exit__(None, None, None)
     if res.history:
         last = res.history[-1]
         typer.echo(f"epoch {last['epoch']}: loss {last.get('loss', float('nan')):.4f}  "
