@@ -36,9 +36,10 @@ def run_one(data, out, cache, *, model, text, source_head, conditioning, seed, e
     from mtcm_viz.features.encoders import EncoderSpec
     from mtcm_viz.training.trainer import TrainOptions, train
 
-    opts = TrainOptions(model=model, preset="demo", seed=seed, epochs=epochs, train_fraction=fraction,
-                        encoders=EncoderSpec(text_encoder=text), source_head=source_head,
-                        conditioning=conditioning, cache_dir=cache)
+    arch = {"source_head": source_head} | ({"conditioning": conditioning} if model == "mtcm-gan" else {})
+    opts = TrainOptions(model=model, preset="demo", encoders=EncoderSpec(text_encoder=text), cache_dir=cache,
+                        train_overrides={"seed": seed, "epochs": epochs, "train_fraction": fraction},
+                        model_overrides=arch)
     t = time.perf_counter()
     train(data, out, opts)
     res = evaluate(out, data, gammas=GAMMAS, trials=5, cache_dir=cache)
@@ -102,7 +103,7 @@ def triage_agreement(data, out, cache, seeds):
     """Precision / recall of triage categories against the benchmark's tags, per model, over seeds."""
     from mtcm_viz.predict import predict
     from mtcm_viz.triage_report import report
-    from mtcm_viz.viz.predict_log import Sink
+    from mtcm_viz.viz.stream import Sink
     from mtcm_viz.viz.readback import read_run
 
     models = {"MTCM": "abl-mtcm-minilm-1-s{}", "MTCM-GAN w/ conditioning": "reg-mtcm-gan-1-f1.0-s{}"}

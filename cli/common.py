@@ -1,18 +1,13 @@
-"""Shared CLI helpers: one-line errors, progress bars, choices."""
+"""Shared CLI helpers: one-line errors, interruption, progress bars."""
 
 from __future__ import annotations
 
 import contextlib
+import signal
 import sys
 from collections.abc import Iterator
-from enum import Enum
 
 import typer
-
-
-class Lang(str, Enum):
-    en = "en"
-    ja = "ja"
 
 
 def fail(message: str, code: int = 1) -> typer.Exit:
@@ -23,9 +18,13 @@ def fail(message: str, code: int = 1) -> typer.Exit:
 
 @contextlib.contextmanager
 def user_errors() -> Iterator[None]:
-    """Turn the library's UserError (and ValueError from configs) into a one-line error, exit 1."""
+    """The library's UserError becomes a one-line error, exit 1; Ctrl-C and SIGTERM exit 130 after cleanup."""
     from mtcm_viz.errors import UserError
 
+    def on_term(signum, frame):  # a kill cleans up (temporary files) like Ctrl-C
+        raise KeyboardInterrupt
+
+    old = signal.signal(signal.SIGTERM, on_term)
     try:
         yield
     except UserError as e:
@@ -33,6 +32,8 @@ def user_errors() -> Iterator[None]:
     except KeyboardInterrupt:
         typer.echo("interrupted: nothing was written at the output path", err=True)
         raise typer.Exit(code=130) from None
+    finally:
+        signal.signal(signal.SIGTERM, old)
 
 
 @contextlib.contextmanager

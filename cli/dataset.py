@@ -9,7 +9,8 @@ from typing import Annotated, Optional
 
 import typer
 
-from cli.common import Lang, fail, progress_bar, user_errors
+from cli.common import fail, progress_bars, user_errors
+from cli.options import DataArg, Lang, LangOpt, SkipOpt
 
 app = typer.Typer(no_args_is_help=True, rich_markup_mode=None, help="Synthesise, summarise and view data sets.")
 
@@ -17,10 +18,6 @@ app = typer.Typer(no_args_is_help=True, rich_markup_mode=None, help="Synthesise,
 class Layout(str, Enum):
     bins = "bins"
     wrs = "wrs"
-
-
-DataArg = Annotated[Path, typer.Argument(help="Data set folder in the PFN-PIC layout.")]
-SkipOpt = Annotated[bool, typer.Option("--skip-invalid", help="Skip malformed lines, report them.")]
 
 
 @app.command()
@@ -43,22 +40,18 @@ def synth(
     typer.echo(f"wrote {counts['train']} train and {counts['validation']} validation images to {out}")
 
 
-def _load(data: Path, split: str, lang: Lang, skip_invalid: bool):
-    from mtcm_viz.data import load_split
-
-    ds = load_split(data, split, lang=lang.value, skip_invalid=skip_invalid)
+def _report_skipped(ds) -> None:
     for msg in ds.skipped:
         typer.echo(f"skipped: {msg}", err=True)
     if ds.skipped:
-        typer.echo(f"skipped {len(ds.skipped)} invalid line(s) in {split}", err=True)
-    return ds
+        typer.echo(f"skipped {len(ds.skipped)} invalid line(s) in {ds.split}", err=True)
 
 
 @app.command()
 def stats(
     data: DataArg,
     split: Annotated[Optional[list[str]], typer.Option(help="Split(s); default: all present.")] = None,
-    lang: Annotated[Lang, typer.Option(help="Instruction language.")] = Lang.en,
+    lang: LangOpt = Lang.en,
     json_out: Annotated[Optional[Path], typer.Option("--json", help="Also write the numbers as JSON.")] = None,
     skip_invalid: SkipOpt = False,
 ) -> None:
@@ -69,15 +62,13 @@ def stats(
     from rich.console import Console
     from rich.table import Table
 
-    from mtcm_viz.data.pfnpic import available_splits
-    from mtcm_viz.data.stats import split_stats
+    from mtcm_viz.data.stats import dataset_stats
     from mtcm_viz.io import write_text_atomic
 
     with user_errors():
-        splits = split or available_splits(data, lang.value)
-        if not splits:
-            raise fail(f"{data}: no {lang.value}.*.jsonl files")
-        rows = [split_stats(_load(data, s, lang, skip_invalid)) for s in splits]
+        rows, loaded = dataset_stats(data, splits=split, lang=lang.value, skip_invalid=skip_invalid)
+        for ds in loaded:
+            _report_skipped(ds)
         table = Table(title=f"{data} ({lang.value})")
         for col in ("split", "images", "candidates", "instructions", "words/instr", "cand/image"):
             table.add_column(col, justify="left" if col == "split" else "right")
@@ -102,17 +93,17 @@ def view(
     data: DataArg,
     save: Annotated[Path, typer.Option(help="Recording to write (.rrd).")],
     split: Annotated[str, typer.Option(help="Split to view.")] = "validation",
-    lang: Annotated[Lang, typer.Option(help="Instruction language.")] = Lang.en,
+    lang: LangOpt = Lang.en,
     skip_invalid: SkipOpt = False,
 ) -> None:
     """Log a split's ground truth to a Rerun recording on a `sample` timeline.
 
     Example: mtcm-viz dataset view data/synth --save data.rrd
     """
-    from mtcm_viz.viz.dataset_view import view_dataset
+    from mtcm_viz.viz.dataset_view import view_split
 
     with user_errors():
-        ds = _load(data, split, lang, skip_invalid)
-        with progress_bar("logging", len(ds.samples)) as advance:
-            out = view_dataset(ds, save, progress=advance)
-    typer.echo(f"wrote {len(ds.samples)} samples to {out}; open it with: mtcm-viz open {out}")
+        with progress_bars() as progress:
+            ds = view_split(data, save, split=split, lang=lang.value, skip_invalid=skip_invalid, progress=progress)
+        _report_skipped(ds)
+    typer.echo(f"wrote {len(ds.samples)} samples to {save}; open it with: mtcm-viz open {save}")

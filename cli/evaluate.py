@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Annotated, Optional
 
 import typer
 
-from cli.common import Lang, fail, user_errors
-from cli.train import CacheOpt, Device
+from cli.common import fail, user_errors
+from cli.options import CacheOpt, Device, DeviceOpt, Lang, LangOpt
 
 
 def evaluate(
@@ -20,8 +19,8 @@ def evaluate(
     trials: Annotated[int, typer.Option(help="Trials (seeds of negative sampling).")] = 5,
     threshold: Annotated[float, typer.Option(help="Likely when likelihood >= threshold.")] = 0.5,
     json_out: Annotated[Optional[Path], typer.Option("--json", help="Write the results as JSON.")] = None,
-    lang: Annotated[Lang, typer.Option(help="Instruction language.")] = Lang.en,
-    device: Annotated[Device, typer.Option(help="cpu or cuda.")] = Device.cpu,
+    lang: LangOpt = Lang.en,
+    device: DeviceOpt = Device.cpu,
     cache_dir: CacheOpt = None,
 ) -> None:
     """Top-1, region-wise accuracy per gamma, F1, ROC AUC and source accuracy (mean +- std).
@@ -29,7 +28,6 @@ def evaluate(
     Example: mtcm-viz evaluate runs/mtcm data/synth --json results.json
     """
     from mtcm_viz.evaluate import evaluate as run_eval
-    from mtcm_viz.io import write_text_atomic
 
     try:
         gamma_list = [int(g) for g in gammas.split(",") if g.strip()]
@@ -37,10 +35,8 @@ def evaluate(
         raise fail(f"--gammas: expected comma-separated integers, got {gammas!r}") from None
     with user_errors():
         res = run_eval(run_dir, data, split=split, lang=lang.value, gammas=gamma_list, trials=trials,
-                       threshold=threshold, device=device.value, cache_dir=cache_dir)
-        print_table(res)
-        if json_out:
-            write_text_atomic(json_out, json.dumps(res, indent=2))
+                       threshold=threshold, device=device.value, cache_dir=cache_dir, json_out=json_out)
+    print_table(res)
 
 
 def print_table(res: dict) -> None:

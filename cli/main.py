@@ -19,6 +19,7 @@ app.command()(evaluate.evaluate)
 app.command()(predict.predict)
 app.command("open")(predict.open_)
 app.command()(triage.triage)
+app.command()(triage.compare)
 
 
 def main() -> None:

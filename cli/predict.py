@@ -8,8 +8,8 @@ from typing import Annotated, Optional
 
 import typer
 
-from cli.common import Lang, fail, progress_bars, user_errors
-from cli.train import CacheOpt, Device
+from cli.common import fail, progress_bars, user_errors
+from cli.options import CacheOpt, Device, DeviceOpt, Lang, LangOpt
 
 
 class Only(str, Enum):
@@ -20,7 +20,7 @@ def predict(
     checkpoint: Annotated[Optional[Path], typer.Option(help="Run folder (default: the embedded demo).")] = None,
     data: Annotated[Optional[Path], typer.Option(help="Data set folder (default: the demo split).")] = None,
     split: Annotated[str, typer.Option(help="Split to predict.")] = "validation",
-    lang: Annotated[Lang, typer.Option(help="Instruction language.")] = Lang.en,
+    lang: LangOpt = Lang.en,
     save: Annotated[Optional[Path], typer.Option(help="Write the recording to this .rrd file.")] = None,
     spawn: Annotated[bool, typer.Option("--spawn", help="Stream to a new Rerun viewer.")] = False,
     connect: Annotated[Optional[str], typer.Option(help="Stream to a running viewer (gRPC URL).")] = None,
@@ -28,7 +28,7 @@ def predict(
     threshold: Annotated[float, typer.Option(help="A candidate is likely when likelihood >= threshold.")] = 0.5,
     limit: Annotated[Optional[int], typer.Option(min=1, help="Only the first N samples.")] = None,
     only: Annotated[Optional[Only], typer.Option(help="errors: log only the samples triage calls errors.")] = None,
-    device: Annotated[Device, typer.Option(help="cpu or cuda.")] = Device.cpu,
+    device: DeviceOpt = Device.cpu,
     cache_dir: CacheOpt = None,
 ) -> None:
     """Predict a split and log it to a Rerun recording (TP/FP/TN/FN boxes, sources, triage).
@@ -36,7 +36,7 @@ def predict(
     Example: mtcm-viz predict --save run.rrd
     """
     from mtcm_viz.predict import predict as run_predict
-    from mtcm_viz.viz.predict_log import Sink
+    from mtcm_viz.viz.stream import Sink
 
     if sum([save is not None, spawn, connect is not None, serve_web]) != 1:
         raise fail("choose exactly one of --save FILE, --spawn, --connect URL, --serve-web")

@@ -8,7 +8,9 @@ from typing import Annotated, Optional
 
 import typer
 
-from cli.common import Lang, progress_bars, user_errors
+from cli.common import progress_bars, user_errors
+from cli.options import CacheOpt, DataArg, Device, DeviceOpt, ImageEncOpt, Lang, LangOpt, TextEncOpt, TextLayerOpt, \
+    encoder_spec
 
 
 class ModelName(str, Enum):
@@ -22,32 +24,8 @@ class Preset(str, Enum):
     demo = "demo"
 
 
-class Device(str, Enum):
-    cpu = "cpu"
-    cuda = "cuda"
-
-
-TextEncOpt = Annotated[str, typer.Option(
-    help="minilm (offline default), any Hugging Face model name or folder (bert-large-uncased "
-         "is the paper's), or word (word-level tokens, the paper's Classic).")]
-ImageEncOpt = Annotated[str, typer.Option(help="efficientnet-lite0 (offline default), vgg16 (paper), tiny (tests).")]
-TextLayerOpt = Annotated[str, typer.Option(help="contextual (last hidden states) or embeddings (input table).")]
-CacheOpt = Annotated[Optional[Path], typer.Option(help="Feature cache folder (default ~/.cache/mtcm-viz).")]
-
-
-def spec(text_encoder: str, image_encoder: str, text_layer: str):
-    from mtcm_viz.features.encoders import EncoderSpec
-
-    try:
-        return EncoderSpec(text_encoder=text_encoder, image_encoder=image_encoder, text_layer=text_layer)
-    except ValueError as e:
-        from mtcm_viz.errors import UserError
-
-        raise UserError(str(e)) from None
-
-
 def train(
-    data: Annotated[Path, typer.Argument(help="Data set folder (PFN-PIC layout).")],
+    data: DataArg,
     out: Annotated[Path, typer.Option(help="Run folder for the checkpoint.")],
     model: Annotated[ModelName, typer.Option(help="Which model.")] = ModelName.mtcm,
     preset: Annotated[Preset, typer.Option(help="paper: Table I; demo: small, CPU.")] = Preset.demo,
@@ -55,7 +33,7 @@ def train(
     epochs: Annotated[Optional[int], typer.Option(min=0, help="Epochs (default: the preset's).")] = None,
     gamma: Annotated[Optional[int], typer.Option(min=1, help="Incorrect pairs per correct pair.")] = None,
     train_fraction: Annotated[float, typer.Option(help="Use this share of the training samples.")] = 1.0,
-    device: Annotated[Device, typer.Option(help="cpu or cuda.")] = Device.cpu,
+    device: DeviceOpt = Device.cpu,
     resume: Annotated[bool, typer.Option("--resume", help="Continue from the checkpoint in --out.")] = False,
     rrd: Annotated[Optional[Path], typer.Option(help="Log losses and validation metrics to this .rrd.")] = None,
     text_encoder: TextEncOpt = "minilm",
@@ -64,7 +42,7 @@ def train(
     no_source_head: Annotated[bool, typer.Option("--no-source-head", help="Ablation: no MLP-S / J_src.")] = False,
     no_conditioning: Annotated[bool, typer.Option("--no-conditioning", help="MTCM-GAN: G sees z only.")] = False,
     finetune_text: Annotated[bool, typer.Option("--finetune-text", help="Fine-tune the sub-word encoder too.")] = False,
-    lang: Annotated[Lang, typer.Option(help="Instruction language.")] = Lang.en,
+    lang: LangOpt = Lang.en,
     cache_dir: CacheOpt = None,
 ) -> None:
     """Train a model; writes model.safetensors + config.json + optimizer state to --out.
@@ -75,13 +53,16 @@ def train(
     from mtcm_viz.training.trainer import TrainOptions
     from mtcm_viz.training.trainer import train as run_train
 
+    given = lambda **kw: {k: v for k, v in kw.items() if v is not None}
     with user_errors():
-        opts = TrainOptions(model=model.value, preset=preset.value, seed=seed, epochs=epochs, gamma=gamma,
-                            train_fraction=train_fraction, device=device.value, resume=resume, rrd=rrd,
-                            encoders=spec(text_encoder, image_encoder, text_layer),
-                            source_head=not no_source_head, conditioning=not no_conditioning,
-                            text_finetune=finetune_text,
-                            lang=lang.value, cache_dir=cache_dir)
+        opts = TrainOptions(
+            model=model.value, preset=preset.value,
+            train_overrides=given(seed=seed, epochs=epochs, gamma=gamma, train_fraction=train_fraction),
+            model_overrides=given(source_head=False if no_source_head else None,
+                                  conditioning=False if no_conditioning else None,
+                                  text_finetune=True if finetune_text else None),
+            encoders=encoder_spec(text_encoder, image_encoder, text_layer), device=device.value, resume=resume,
+            rrd=rrd, lang=lang.value, cache_dir=cache_dir)
         with progress_bars() as progress:
             res = run_train(data, out, opts, progress=progress)
     if res.history:

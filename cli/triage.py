@@ -1,8 +1,7 @@
-"""`mtcm-viz triage`: error analysis read back from predict recordings."""
+"""`mtcm-viz triage` and `mtcm-viz compare`: error analysis read back from predict recordings."""
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Annotated, Optional
 
@@ -10,79 +9,88 @@ import typer
 
 from cli.common import user_errors
 
+RecordingArg = Annotated[Path, typer.Argument(help="A recording written by predict.")]
+JsonOpt = Annotated[Optional[Path], typer.Option("--json", help="Write the report as JSON.")]
+
 
 def triage(
-    recording: Annotated[Path, typer.Argument(help="A recording written by predict.")],
-    compare: Annotated[Optional[Path], typer.Option(help="A second recording on the same split.")] = None,
+    recording: RecordingArg,
     category: Annotated[Optional[str], typer.Option(help="List the samples of this category.")] = None,
-    json_out: Annotated[Optional[Path], typer.Option("--json", help="Write the report as JSON.")] = None,
+    json_out: JsonOpt = None,
     csv_out: Annotated[Optional[Path], typer.Option("--csv", help="Write the report as CSV.")] = None,
 ) -> None:
-    """Count and share per category and tag, the category x tag table; or compare two runs.
+    """Count and share per category and tag, the category x tag table, tag agreement.
 
     Example: mtcm-viz triage run.rrd --category ambiguous
     """
     from rich.console import Console
     from rich.table import Table
 
-    from mtcm_viz.io import write_text_atomic
-    from mtcm_viz.triage_report import compare as run_compare
-    from mtcm_viz.triage_report import report, to_csv
-    from mtcm_viz.viz.readback import read_run
+    from mtcm_viz.triage_report import triage_recording
 
-    console = Console()
     with user_errors():
-        rec = read_run(recording)
-        if compare is not None:
-            cmp = run_compare(rec, read_run(compare))
-            t = Table(title=f"{cmp['samples']} samples: A = {cmp['a']['model']} ({recording.name}), "
-                            f"B = {cmp['b']['model']} ({compare.name})")
-            for col in ("category", "A", "B", "B - A"):
-                t.add_column(col, justify="left" if col == "category" else "right")
-            for c, v in cmp["categories"].items():
-                t.add_row(c, str(v["a"]), str(v["b"]), f"{v['b'] - v['a']:+d}")
-            console.print(t)
-            for name in ("fixed", "broken"):
-                rows = cmp[name]
-                console.print(f"[bold]{name}[/bold] ({len(rows)}): " + ("" if rows else "none"))
-                for r in rows[:30]:
-                    console.print(f"  step {r['step_b']:>4}  {r['category_a']} -> {r['category_b']}  "
-                                  f"{r['instruction']}", markup=False, highlight=False)
-                if len(rows) > 30:
-                    console.print(f"  ... {len(rows) - 30} more (see --json)")
-            if json_out:
-                write_text_atomic(json_out, json.dumps(cmp, indent=2, ensure_ascii=False))
-            return
-        rep = report(rec, category=category)
-        t = Table(title=f"{recording.name}: {rep['samples']} samples ({rep['run'].get('model', '?')} on "
-                        f"{rep['run'].get('split', '?')})")
-        t.add_column("category")
-        t.add_column("count", justify="right")
-        t.add_column("share", justify="right")
-        for c, v in rep["categories"].items():
-            t.add_row(c, str(v["count"]), f"{100 * v['share']:.1f} %")
-        console.print(t)
-        if rep["tags"]:
-            tags = list(rep["tags"]) + ["(no tag)"]
-            x = Table(title="category x dataset tag")
-            x.add_column("category")
-            for tag in tags:
-                x.add_column(tag, justify="right")
-            for c, row in rep["crosstab"].items():
-                x.add_row(c, *(str(row.get(tag, 0)) for tag in tags))
-            x.add_row("[bold]all (tag count)[/bold]", *(str(rep["tags"][tag]["count"]) if tag in rep["tags"] else "" for tag in tags))
-            console.print(x)
-        for name, a in rep["agreement"].items():
-            p = "-" if a["precision"] is None else f"{100 * a['precision']:.1f} %"
-            r = "-" if a["recall"] is None else f"{100 * a['recall']:.1f} %"
-            console.print(f"{name}: precision {p}, recall {r} ({a['tp']} of {a['predicted']} predicted, "
-                          f"{a['tagged']} tagged)", markup=False, highlight=False)
-        if category is not None:
-            sel = rep["selected"]["samples"]
-            console.print(f"[bold]{category}[/bold]: {len(sel)} samples (step on the `sample` timeline, instruction)")
-            for s in sel:
-                console.print(f"  {s['step']:>5}  {s['instruction']}", markup=False, highlight=False)
-        if json_out:
-            write_text_atomic(json_out, json.dumps(rep, indent=2, ensure_ascii=False))
-        if csv_out:
-            write_text_atomic(csv_out, to_csv(rep))
+        rep = triage_recording(recording, category=category, json_out=json_out, csv_out=csv_out)
+    console = Console()
+    t = Table(title=f"{recording.name}: {rep['samples']} samples ({rep['run'].get('model', '?')} on "
+                    f"{rep['run'].get('split', '?')})")
+    t.add_column("category")
+    t.add_column("count", justify="right")
+    t.add_column("share", justify="right")
+    for c, v in rep["categories"].items():
+        t.add_row(c, str(v["count"]), f"{100 * v['share']:.1f} %")
+    console.print(t)
+    if rep["tags"]:
+        tags = list(rep["tags"]) + ["(no tag)"]
+        x = Table(title="category x dataset tag")
+        x.add_column("category")
+        for tag in tags:
+            x.add_column(tag, justify="right")
+        for c, row in rep["crosstab"].items():
+            x.add_row(c, *(str(row.get(tag, 0)) for tag in tags))
+        x.add_row("[bold]all (tag count)[/bold]",
+                  *(str(rep["tags"][tag]["count"]) if tag in rep["tags"] else "" for tag in tags))
+        console.print(x)
+    for name, a in rep["agreement"].items():
+        p = "-" if a["precision"] is None else f"{100 * a['precision']:.1f} %"
+        r = "-" if a["recall"] is None else f"{100 * a['recall']:.1f} %"
+        console.print(f"{name}: precision {p}, recall {r} ({a['tp']} of {a['predicted']} predicted, "
+                      f"{a['tagged']} tagged)", markup=False, highlight=False)
+    if category is not None:
+        sel = rep["selected"]["samples"]
+        console.print(f"[bold]{category}[/bold]: {len(sel)} samples (step on the `sample` timeline, instruction)")
+        for s in sel:
+            console.print(f"  {s['step']:>5}  {s['instruction']}", markup=False, highlight=False)
+
+
+def compare(
+    a: Annotated[Path, typer.Argument(help="Recording A (written by predict).")],
+    b: Annotated[Path, typer.Argument(help="Recording B, on the same split.")],
+    json_out: JsonOpt = None,
+) -> None:
+    """Categories of two runs side by side and the samples B fixed or broke.
+
+    Example: mtcm-viz compare mtcm.rrd gan.rrd --json cmp.json
+    """
+    from rich.console import Console
+    from rich.table import Table
+
+    from mtcm_viz.triage_report import compare_recordings
+
+    with user_errors():
+        cmp = compare_recordings(a, b, json_out=json_out)
+    console = Console()
+    t = Table(title=f"{cmp['samples']} samples: A = {cmp['a']['model']} ({a.name}), "
+                    f"B = {cmp['b']['model']} ({b.name})")
+    for col in ("category", "A", "B", "B - A"):
+        t.add_column(col, justify="left" if col == "category" else "right")
+    for c, v in cmp["categories"].items():
+        t.add_row(c, str(v["a"]), str(v["b"]), f"{v['b'] - v['a']:+d}")
+    console.print(t)
+    for name in ("fixed", "broken"):
+        rows = cmp[name]
+        console.print(f"[bold]{name}[/bold] ({len(rows)}): " + ("" if rows else "none"))
+        for r in rows[:30]:
+            console.print(f"  step {r['step_b']:>4}  {r['category_a']} -> {r['category_b']}  "
+                          f"{r['instruction']}", markup=False, highlight=False)
+        if len(rows) > 30:
+            console.print(f"  ... {len(rows) - 30} more (see --json)")

@@ -1,18 +1,13 @@
-"""PyTorch models of Magassouba et al.: MTCM, MTCM-GAN and the Classic baseline."""
+"""PyTorch models of Magassouba et al.: MTCM, MTCM-GAN and the Classic baseline, with their configs."""
 
 from __future__ import annotations
 
-from mtcm_model.configuration_mtcm import DEMO, MODELS, PAPER, PRESETS, MTCMConfig
+from mtcm_model.configuration_classic import ClassicConfig
+from mtcm_model.configuration_gan import MTCMGANConfig
+from mtcm_model.configuration_mtcm import MTCMConfig
+from mtcm_model.configuration_train import TrainConfig
+from mtcm_model.presets import DEMO, PAPER, PRESETS, Preset
+from mtcm_model.registry import MODEL_TYPES, ModelConfig, build_model, config_class
 
-
-def build_model(cfg: MTCMConfig):
-    """The model a config names (an explicit registry)."""
-    from mtcm_model.modeling_classic import Classic
-    from mtcm_model.modeling_gan import MTCMGAN
-    from mtcm_model.modeling_mtcm import MTCM
-
-    registry = {"mtcm": MTCM, "mtcm-gan": MTCMGAN, "classic": Classic}
-    return registry[cfg.model](cfg)
-
-
-__all__ = ["DEMO", "MODELS", "PAPER", "PRESETS", "MTCMConfig", "build_model"]
+__all__ = ["DEMO", "MODEL_TYPES", "PAPER", "PRESETS", "ClassicConfig", "MTCMConfig", "MTCMGANConfig", "ModelConfig",
+           "Preset", "TrainConfig", "build_model", "config_class"]

@@ -8,33 +8,35 @@ the likelihood reported per pair is (1 + f) / 2. With ``source_head`` it is "Cla
 
 from __future__ import annotations
 
-import torch
-from torch import nn
+from typing import ClassVar
+
 from torch.nn import functional as F
 
-from mtcm_model.configuration_mtcm import MTCMConfig
-from mtcm_model.modeling_common import Backbone, Output, SourceHead, add_source_loss
+from mtcm_model.batch import Batch
+from mtcm_model.configuration_classic import ClassicConfig
+from mtcm_model.modeling_common import Backbone, Output, SourceHead, TargetSourceModel, add_source_loss
 
 
-class Classic(nn.Module):
-    def __init__(self, cfg: MTCMConfig) -> None:
+class Classic(TargetSourceModel):
+    pair_sampling: ClassVar[str] = "triplets"
+
+    def __init__(self, cfg: ClassicConfig) -> None:
         super().__init__()
         self.cfg = cfg
         self.backbone = Backbone(cfg)  # mlp_i is g1, mlp_v is g2
         self.src_head = SourceHead(cfg) if cfg.source_head else None
 
-    def forward(self, batch: dict[str, torch.Tensor]) -> Output:
+    def forward(self, batch: Batch) -> Output:
         g1, g2 = self.backbone(batch)  # (P, d), (P, d)
         f = F.cosine_similarity(g1, g2, dim=-1)  # (P,)
-        src_logits = self.src_head(g1, g2) if self.src_head is not None else None
+        src_logits = self.src_head(g1, g2) if self.src_head is not None else None  # (P, S)
         out = Output(y_targ=(1 + f) / 2, y_src=src_logits.softmax(-1) if src_logits is not None else None)
-        if "triplets" in batch:
-            t = batch["triplets"]  # (H, 3): pair index of (i, i), (i, j), (k, i); -1 when no k
+        if batch.triplets is not None:
+            t = batch.triplets  # (H, 3): pair index of (i, i), (i, j), (k, i); -1 when no k
             pos, neg_v, neg_t = f[t[:, 0]], f[t[:, 1]], f[t[:, 2].clamp(min=0)]
             has_k = (t[:, 2] >= 0).float()
             m = self.cfg.margin
             j_sim = (F.relu(m + neg_v - pos) + has_k * F.relu(m + neg_t - pos)).mean()
-            loss = j_sim
-            out.losses["J_sim"] = float(j_sim.detach())
-            add_source_loss(out, loss, src_logits, batch, self.cfg)
+            out.losses["J_sim"] = j_sim.detach()
+            add_source_loss(out, j_sim, src_logits, batch, self.cfg)
         return out

@@ -1,14 +1,19 @@
-"""Building blocks shared by MTCM, MTCM-GAN and Classic: MLPs, the Bi-LSTM text encoder, MLP-V."""
+"""Building blocks shared by MTCM, MTCM-GAN and Classic: MLPs, the Bi-LSTM text encoder, MLP-V, MLP-S,
+and the base class that gives every model its optimisers and its training step."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 import torch
 from torch import nn
 from torch.nn.utils.rnn import pack_padded_sequence
 
+from mtcm_model.batch import Batch
 from mtcm_model.configuration_mtcm import MTCMConfig
+from mtcm_model.configuration_train import TrainConfig
 
 
 def make_mlp(dims: list[int] | tuple[int, ...], *, norm: bool = True, last_act: bool = True,
@@ -27,22 +32,30 @@ def make_mlp(dims: list[int] | tuple[int, ...], *, norm: bool = True, last_act: 
     return nn.Sequential(*layers)
 
 
+def token_features(encoder: nn.Module, input_ids: torch.Tensor, attention_mask: torch.Tensor,
+                   layer: str) -> torch.Tensor:
+    """Sub-word features of a Hugging Face encoder, (U, T, D): contextual outputs or the input-embedding table."""
+    if layer == "embeddings":
+        return encoder.get_input_embeddings()(input_ids)
+    return encoder(input_ids=input_ids, attention_mask=attention_mask).last_hidden_state
+
+
 @dataclass
 class Output:
-    """What every model returns: likelihoods per pair and, with labels, the loss."""
+    """What every model returns: likelihoods per pair and, with labels, the loss and its parts."""
 
     y_targ: torch.Tensor  # (P,) likelihood that the pair's candidate is the target
     y_src: torch.Tensor | None = None  # (P, S) source probabilities
     loss: torch.Tensor | None = None  # scalar, the loss to minimise (J_D for MTCM-GAN)
-    losses: dict[str, float] = field(default_factory=dict)  # named parts, for logging
+    losses: dict[str, torch.Tensor] = field(default_factory=dict)  # named parts, detached scalars, for logging
 
 
 class TextEncoder(nn.Module):
     """x_ins -> multi-layer Bi-LSTM -> final forward and backward states, (U, 2 * lstm_hidden).
 
-    Inputs: cached sub-word features ``text`` (U, T, D); word ids ``tokens`` (U, T); or, with
-    ``text_finetune``, sub-word ids ``input_ids`` / ``attention_mask`` run through ``self.bert``
-    (a Hugging Face encoder handed in with ``attach_bert``), trained with the rest.
+    Inputs by the config's text mode: word ids ``tokens``; with ``text_finetune`` sub-word ids
+    ``input_ids`` / ``attention_mask`` run through ``self.bert`` (a Hugging Face encoder handed in
+    with ``attach_bert``, trained with the rest); else cached sub-word features ``text``.
     """
 
     def __init__(self, cfg: MTCMConfig) -> None:
@@ -61,22 +74,26 @@ class TextEncoder(nn.Module):
         """Register the sub-word encoder to fine-tune (its weights become part of the model)."""
         self.bert = bert
 
-    def forward(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+    def forward(self, batch: Batch) -> torch.Tensor:
         if self.word_mode:
-            x = self.embed(batch["tokens"])  # (U, T, word_dim)
-        elif "input_ids" in batch:
+            x = self.embed(_required(batch.tokens, "tokens"))  # (U, T, word_dim)
+        elif self.cfg.text_finetune:
             if self.bert is None:
                 raise RuntimeError("text_finetune: attach_bert() before forward")
-            if self.cfg.text_layer == "embeddings":
-                x = self.bert.get_input_embeddings()(batch["input_ids"])  # (U, T, D)
-            else:
-                x = self.bert(input_ids=batch["input_ids"], attention_mask=batch["attention_mask"]).last_hidden_state
+            x = token_features(self.bert, _required(batch.input_ids, "input_ids"),
+                               _required(batch.attention_mask, "attention_mask"), self.cfg.text_layer)  # (U, T, D)
         else:
-            x = batch["text"]  # (U, T, D) cached features
-        lengths = batch["text_len"].clamp(min=1).cpu()
+            x = _required(batch.text, "text")  # (U, T, D) cached features
+        lengths = batch.text_len.clamp(min=1).cpu()
         packed = pack_padded_sequence(x, lengths, batch_first=True, enforce_sorted=False)
         _, (h_n, _) = self.lstm(packed)  # h_n: (layers * 2, U, H)
         return torch.cat([h_n[-2], h_n[-1]], dim=-1)  # (U, 2H)
+
+
+def _required(t: torch.Tensor | None, name: str) -> torch.Tensor:
+    if t is None:
+        raise ValueError(f"this model's text mode reads batch.{name}, which is not set")
+    return t
 
 
 class Backbone(nn.Module):
@@ -88,11 +105,11 @@ class Backbone(nn.Module):
         self.mlp_i = make_mlp([self.text.out_dim, *cfg.mlp_i], dropout=cfg.dropout)
         self.mlp_v = make_mlp([cfg.img_dim + cfg.rel_dim, *cfg.mlp_v], dropout=cfg.dropout)
 
-    def visual(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
-        return self.mlp_v(torch.cat([batch["img"], batch["rel"]], dim=-1))  # (P, d_V)
+    def visual(self, batch: Batch) -> torch.Tensor:
+        return self.mlp_v(torch.cat([batch.img, batch.rel], dim=-1))  # (P, d_V)
 
-    def forward(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
-        o_I = self.mlp_i(self.text(batch))[batch["pair_text"]]  # (P, d_I)
+    def forward(self, batch: Batch) -> tuple[torch.Tensor, torch.Tensor]:
+        o_I = self.mlp_i(self.text(batch))[batch.pair_text]  # (P, d_I)
         return o_I, self.visual(batch)
 
 
@@ -108,9 +125,9 @@ class SourceHead(nn.Module):
         return self.mlp_s(torch.cat([o_V, o_I], dim=-1))  # (P, S)
 
 
-def source_loss(logits: torch.Tensor, batch: dict[str, torch.Tensor]) -> torch.Tensor | None:
+def source_loss(logits: torch.Tensor, batch: Batch) -> torch.Tensor | None:
     """J_src: cross-entropy on pairs whose instruction has a known source (y_src >= 0)."""
-    y = batch.get("y_src")
+    y = batch.y_src
     if y is None:
         return None
     keep = y >= 0
@@ -119,13 +136,41 @@ def source_loss(logits: torch.Tensor, batch: dict[str, torch.Tensor]) -> torch.T
     return nn.functional.cross_entropy(logits[keep], y[keep])
 
 
-def add_source_loss(out: Output, loss: torch.Tensor, src_logits: torch.Tensor | None,
-                    batch: dict[str, torch.Tensor], cfg: MTCMConfig) -> Output:
-    """Add lambda2 * J_src (with a source head and labels), set the total loss and log its parts."""
+def add_source_loss(out: Output, loss: torch.Tensor, src_logits: torch.Tensor | None, batch: Batch,
+                    cfg: MTCMConfig) -> Output:
+    """Add lambda2 * J_src (with a source head and labels), set the total loss and record its parts."""
     j_src = source_loss(src_logits, batch) if src_logits is not None else None
     if j_src is not None:
         loss = loss + cfg.lambda2 * j_src
-        out.losses["J_src"] = float(j_src.detach())
+        out.losses["J_src"] = j_src.detach()
     out.loss = loss
-    out.losses["loss"] = float(loss.detach())
+    out.losses["loss"] = loss.detach()
     return out
+
+
+Forward = Callable[..., Output]  # the model itself, or its DistributedDataParallel wrapper
+
+
+class TargetSourceModel(nn.Module):
+    """Base of every model: ``forward(batch) -> Output``, its optimisers and its training step."""
+
+    pair_sampling: ClassVar[str] = "pairs"  # "pairs": (i, i) + gamma (i, j); "triplets": also (k, i) (Classic)
+    ddp_find_unused_parameters: ClassVar[bool] = False  # some parameters sit out a phase (MTCM-GAN)
+
+    def attach_text_encoder(self, bert: nn.Module) -> None:
+        """Hand in the Hugging Face encoder to fine-tune (``text_finetune``)."""
+        self.backbone.text.attach_bert(bert)
+
+    def configure_optimizers(self, train: TrainConfig) -> dict[str, torch.optim.Optimizer]:
+        """One Adam over all parameters (Table I)."""
+        return {"model": torch.optim.Adam(self.parameters(), lr=train.lr, betas=train.betas)}
+
+    def training_step(self, forward: Forward, batch: Batch,
+                      optimizers: dict[str, torch.optim.Optimizer]) -> dict[str, torch.Tensor]:
+        """One optimisation step on a labelled batch; returns the detached loss parts."""
+        opt = optimizers["model"]
+        opt.zero_grad(set_to_none=True)
+        out = forward(batch)
+        out.loss.backward()
+        opt.step()
+        return out.losses

@@ -1,7 +1,7 @@
 """MTCM-GAN: latent-space data augmentation and classification at once (paper §IV-D).
 
-The MTCM part (Bi-LSTM, MLP-I, MLP-V, its target head and MLP-S) is trained with J_MTCM as in
-MTCM; its pairs x_real = (o_I, o_V) feed the GAN. G(z, o_V) generates fake pairs; D takes real
+The MTCM part (an ``MTCM``: Bi-LSTM, MLP-I, MLP-V, its target head and MLP-S) is trained with J_MTCM
+as in MTCM; its pairs x_real = (o_I, o_V) feed the GAN. G(z, o_V) generates fake pairs; D takes real
 or fake pairs and outputs p_D(S = real) and the target likelihood p_D(y_targ).
 J_D = J_S + lambda * J (J on real pairs, whose labels are known; its gradient also reaches the
 MTCM part), J_G = -J_S (non-saturating form). Real pairs pass through tanh so that real and
@@ -10,19 +10,26 @@ generated features share G's tanh range. At inference the target likelihood come
 
 from __future__ import annotations
 
+from typing import Any, ClassVar
+
 import torch
 from torch import nn
 from torch.nn import functional as F
 
-from mtcm_model.configuration_mtcm import MTCMConfig
-from mtcm_model.modeling_common import Backbone, Output, SourceHead, add_source_loss, make_mlp
+from mtcm_model.batch import Batch
+from mtcm_model.configuration_gan import MTCMGANConfig
+from mtcm_model.configuration_train import TrainConfig
+from mtcm_model.modeling_common import Forward, Output, TargetSourceModel, add_source_loss, make_mlp
+from mtcm_model.modeling_mtcm import MTCM
+
+LEGACY_PREFIXES = ("backbone.", "targ_head.", "src_head.")  # checkpoint format 1 kept the MTCM part at the top
 
 
 class Generator(nn.Module):
-    def __init__(self, cfg: MTCMConfig) -> None:
+    def __init__(self, cfg: MTCMGANConfig) -> None:
         super().__init__()
         self.cfg = cfg
-        in_dim = cfg.z_dim + (cfg.mlp_v[-1] if cfg.conditioning else 0)  # 1124 in the paper
+        in_dim = cfg.z_dim + (cfg.mtcm.mlp_v[-1] if cfg.conditioning else 0)  # 1124 in the paper
         self.net = nn.Sequential(make_mlp([in_dim, *cfg.g_hidden]), nn.Linear(cfg.g_hidden[-1], cfg.o_dim),
                                  nn.Tanh())
 
@@ -33,7 +40,7 @@ class Generator(nn.Module):
 
 
 class Discriminator(nn.Module):
-    def __init__(self, cfg: MTCMConfig) -> None:
+    def __init__(self, cfg: MTCMGANConfig) -> None:
         super().__init__()
         self.body = make_mlp([cfg.o_dim, *cfg.d_hidden])
         self.head_s = nn.Linear(cfg.d_hidden[-1], 2)  # real / fake
@@ -44,43 +51,71 @@ class Discriminator(nn.Module):
         return self.head_s(h), self.head_targ(h)  # (P, 2), (P, 2)
 
 
-class MTCMGAN(nn.Module):
+class MTCMGAN(TargetSourceModel):
     """``forward(batch)`` gives D's likelihoods and J_D; ``forward(batch, phase="g")`` gives J_G."""
 
-    def __init__(self, cfg: MTCMConfig) -> None:
+    ddp_find_unused_parameters: ClassVar[bool] = True  # G sits out the D phase, the MTCM part the G phase
+
+    def __init__(self, cfg: MTCMGANConfig) -> None:
         super().__init__()
         self.cfg = cfg
-        self.backbone = Backbone(cfg)
-        self.targ_head = make_mlp([cfg.o_dim, cfg.targ_hidden, 2], last_act=False)  # MTCM's own head
-        self.src_head = SourceHead(cfg) if cfg.source_head else None
+        self.mtcm = MTCM(cfg.mtcm)
         self.G = Generator(cfg)
         self.D = Discriminator(cfg)
 
-    def d_parameters(self) -> list[nn.Parameter]:
-        return [p for n, p in self.named_parameters() if not n.startswith("G.")]
+    def attach_text_encoder(self, bert: nn.Module) -> None:
+        self.mtcm.attach_text_encoder(bert)
 
-    def forward(self, batch: dict[str, torch.Tensor], phase: str = "d") -> Output:
+    def configure_optimizers(self, train: TrainConfig) -> dict[str, torch.optim.Optimizer]:
+        """D's phase steps the MTCM part (its own lr) and D; G's phase steps G (Table I)."""
+        return {
+            "d": torch.optim.Adam([{"params": list(self.mtcm.parameters()), "lr": train.lr, "betas": train.betas},
+                                   {"params": list(self.D.parameters()), "lr": train.gan_lr,
+                                    "betas": train.gan_betas}]),
+            "g": torch.optim.Adam(self.G.parameters(), lr=train.gan_lr, betas=train.gan_betas),
+        }
+
+    def training_step(self, forward: Forward, batch: Batch,
+                      optimizers: dict[str, torch.optim.Optimizer]) -> dict[str, torch.Tensor]:
+        """D phase (J_D + lambda1 J_MTCM + lambda2 J_src), then G phase (J_G)."""
+        opt_d, opt_g = optimizers["d"], optimizers["g"]
+        opt_d.zero_grad(set_to_none=True)
+        out = forward(batch)
+        out.loss.backward()
+        opt_d.step()
+        opt_g.zero_grad(set_to_none=True)
+        out_g = forward(batch, phase="g")
+        out_g.loss.backward()
+        opt_g.step()
+        return {**out.losses, **out_g.losses}
+
+    def load_state_dict(self, state_dict: dict[str, Any], strict: bool = True, assign: bool = False):
+        """Also reads format-1 checkpoints, which stored the MTCM part's weights without the ``mtcm.`` prefix."""
+        state = {(f"mtcm.{k}" if k.startswith(LEGACY_PREFIXES) else k): v for k, v in state_dict.items()}
+        return super().load_state_dict(state, strict=strict, assign=assign)
+
+    def forward(self, batch: Batch, phase: str = "d") -> Output:
         if phase == "g":  # J_G = -log D(S = real | G(z, o_V)); D is not stepped on this loss
-            o_V = self.backbone.visual(batch).detach()
+            o_V = self.mtcm.backbone.visual(batch).detach()
             s_fake, _ = self.D(self.G(o_V))
             real = torch.ones(s_fake.shape[0], dtype=torch.long, device=s_fake.device)
             j_g = F.cross_entropy(s_fake, real)
-            return Output(y_targ=s_fake.softmax(-1)[:, 1], loss=j_g, losses={"J_G": float(j_g.detach())})
-        o_I, o_V = self.backbone(batch)
+            return Output(y_targ=s_fake.softmax(-1)[:, 1], loss=j_g, losses={"J_G": j_g.detach()})
+        o_I, o_V = self.mtcm.backbone(batch)  # (P, d_I), (P, d_V)
         x_real = torch.tanh(torch.cat([o_I, o_V], dim=-1))  # (P, dim(o_I) + dim(o_V))
         s_real, targ_logits = self.D(x_real)
-        src_logits = self.src_head(o_I, o_V) if self.src_head is not None else None
+        src_logits = self.mtcm.source_logits(o_I, o_V)  # (P, S)
         out = Output(y_targ=targ_logits.softmax(-1)[:, 1],
                      y_src=src_logits.softmax(-1) if src_logits is not None else None)
-        if "y_targ" in batch:
+        if batch.has_labels:
             x_fake = self.G(o_V.detach()).detach()
             s_fake, _ = self.D(x_fake)
             s_real_d, _ = self.D(x_real.detach())
             ones = torch.ones(s_real.shape[0], dtype=torch.long, device=s_real.device)
             j_s = 0.5 * F.cross_entropy(s_real_d, ones) + 0.5 * F.cross_entropy(s_fake, 0 * ones)
-            j = F.cross_entropy(targ_logits, batch["y_targ"])
-            j_mtcm = F.cross_entropy(self.targ_head(torch.cat([o_I, o_V], dim=-1)), batch["y_targ"])
-            loss = j_s + self.cfg.gan_lambda * j + self.cfg.lambda1 * j_mtcm
-            out.losses.update(J_S=float(j_s.detach()), J_targ=float(j.detach()), J_mtcm=float(j_mtcm.detach()))
-            add_source_loss(out, loss, src_logits, batch, self.cfg)
+            j = F.cross_entropy(targ_logits, batch.y_targ)
+            j_mtcm = F.cross_entropy(self.mtcm.target_logits(o_I, o_V), batch.y_targ)
+            loss = j_s + self.cfg.gan_lambda * j + self.cfg.mtcm.lambda1 * j_mtcm
+            out.losses.update(J_S=j_s.detach(), J_targ=j.detach(), J_mtcm=j_mtcm.detach())
+            add_source_loss(out, loss, src_logits, batch, self.cfg.mtcm)
         return out

@@ -5,11 +5,12 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from mtcm_model.batch import Batch
 from mtcm_model.configuration_mtcm import MTCMConfig
-from mtcm_model.modeling_common import Backbone, Output, SourceHead, add_source_loss, make_mlp
+from mtcm_model.modeling_common import Backbone, Output, SourceHead, TargetSourceModel, add_source_loss, make_mlp
 
 
-class MTCM(nn.Module):
+class MTCM(TargetSourceModel):
     """Each (instruction, candidate) pair is classified likely / unlikely on its own.
 
     y_targ = softmax(head(o_I, o_V)); y_src = softmax(MLP-S(o_V, o_I));
@@ -23,15 +24,20 @@ class MTCM(nn.Module):
         self.targ_head = make_mlp([cfg.o_dim, cfg.targ_hidden, 2], last_act=False)
         self.src_head = SourceHead(cfg) if cfg.source_head else None
 
-    def forward(self, batch: dict[str, torch.Tensor]) -> Output:
+    def source_logits(self, o_I: torch.Tensor, o_V: torch.Tensor) -> torch.Tensor | None:
+        return self.src_head(o_I, o_V) if self.src_head is not None else None  # (P, S)
+
+    def target_logits(self, o_I: torch.Tensor, o_V: torch.Tensor) -> torch.Tensor:
+        return self.targ_head(torch.cat([o_I, o_V], dim=-1))  # (P, 2)
+
+    def forward(self, batch: Batch) -> Output:
         o_I, o_V = self.backbone(batch)  # (P, d_I), (P, d_V)
-        logits = self.targ_head(torch.cat([o_I, o_V], dim=-1))  # (P, 2)
-        src_logits = self.src_head(o_I, o_V) if self.src_head is not None else None  # (P, S)
+        logits = self.target_logits(o_I, o_V)  # (P, 2)
+        src_logits = self.source_logits(o_I, o_V)  # (P, S)
         out = Output(y_targ=logits.softmax(-1)[:, 1],
                      y_src=src_logits.softmax(-1) if src_logits is not None else None)
-        if "y_targ" in batch:
-            j_targ = nn.functional.cross_entropy(logits, batch["y_targ"])
-            loss = self.cfg.lambda1 * j_targ
-            out.losses["J_targ"] = float(j_targ.detach())
-            add_source_loss(out, loss, src_logits, batch, self.cfg)
+        if batch.has_labels:
+            j_targ = nn.functional.cross_entropy(logits, batch.y_targ)
+            out.losses["J_targ"] = j_targ.detach()
+            add_source_loss(out, self.cfg.lambda1 * j_targ, src_logits, batch, self.cfg)
         return out

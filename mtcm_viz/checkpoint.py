@@ -1,7 +1,14 @@
-"""Checkpoints: a folder with model.safetensors + config.json (+ optimizer state). Never pickle."""
+"""Checkpoints: a folder with model.safetensors + config.json (+ optimizer state). Never pickle.
+
+config.json (format 2) holds the model type, its architecture config, the TrainConfig, the preset
+name, the encoders and provenance. Format-1 files (one flat config for every model, before the
+per-model configs) are migrated on read.
+"""
 
 from __future__ import annotations
 
+import copy
+import dataclasses
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -9,12 +16,13 @@ from typing import Any, Final
 
 import torch
 
-from mtcm_model import MTCMConfig, build_model
+from mtcm_model import ModelConfig, TrainConfig, build_model, config_class
 from mtcm_viz.errors import UserError
 from mtcm_viz.features.encoders import EncoderSpec
 from mtcm_viz.io import atomic_path, write_text_atomic
 
-FORMAT: Final = "mtcm-viz-checkpoint/1"
+FORMAT: Final = "mtcm-viz-checkpoint/2"
+FORMAT_V1: Final = "mtcm-viz-checkpoint/1"
 PICKLE_SUFFIXES: Final = (".pt", ".pth", ".pkl", ".pickle", ".bin", ".ckpt", ".tar")
 MODEL_FILE: Final = "model.safetensors"
 CONFIG_FILE: Final = "config.json"
@@ -23,31 +31,50 @@ OPTIM_FILE: Final = "optimizer.safetensors"
 
 @dataclass
 class Checkpoint:
+    """A run folder's configs and provenance; ``build()`` gives the trained model."""
+
     path: Path
-    model_config: MTCMConfig
+    model_config: ModelConfig
+    train_config: TrainConfig
+    preset: str
     encoders: EncoderSpec
     source_context: bool
     vocab: dict[str, int] | None
-    info: dict[str, Any] = field(default_factory=dict)  # epoch, seed, data hashes, metrics
+    info: dict[str, Any] = field(default_factory=dict)  # epoch, seed, data hashes, history
 
-    def build(self, device: str = "cpu") -> torch.nn.Module:
-        """The model with its trained weights, in eval mode."""
+    @property
+    def model_type(self) -> str:
+        return self.model_config.model_type
+
+    def with_info(self, **info: Any) -> Checkpoint:
+        return dataclasses.replace(self, info={**self.info, **info})
+
+    def load_weights(self, model: torch.nn.Module) -> torch.nn.Module:
+        """Load model.safetensors into ``model`` (strict); a one-line error when they do not fit."""
         from safetensors.torch import load_file
 
-        model = build_model(self.model_config)
-        if self.model_config.text_finetune:  # the fine-tuned encoder's architecture, then its weights
-            import copy
-
-            from mtcm_viz.features.encoders import load_text_encoder
-
-            model.backbone.text.attach_bert(copy.deepcopy(load_text_encoder(self.encoders.text_encoder)[1]))
         state = load_file(str(self.path / MODEL_FILE), device="cpu")
         try:
             model.load_state_dict(state, strict=True)
         except RuntimeError as e:
             first = str(e).splitlines()[0]
             raise UserError(f"{self.path / MODEL_FILE}: weights do not fit its config.json ({first})") from None
-        return model.to(device).eval()
+        return model
+
+    def build(self, device: str = "cpu") -> torch.nn.Module:
+        """The model with its trained weights, in eval mode."""
+        model = build_model(self.model_config)
+        if self.model_config.backbone_config.text_finetune:  # the fine-tuned encoder's architecture first
+            from mtcm_viz.features.encoders import load_text_encoder
+
+            model.attach_text_encoder(copy.deepcopy(load_text_encoder(self.encoders.text_encoder)[1]))
+        return self.load_weights(model).to(device).eval()
+
+    def to_json(self) -> dict[str, Any]:
+        return {"format": FORMAT, "model_type": self.model_type, "preset": self.preset,
+                "model_config": self.model_config.to_dict(), "train_config": self.train_config.to_dict(),
+                "encoders": self.encoders.to_dict(), "source_context": self.source_context, "vocab": self.vocab,
+                "info": self.info}
 
 
 def _check_safetensors(path: Path) -> None:
@@ -85,23 +112,56 @@ def load_checkpoint(path: Path | str) -> Checkpoint:
         meta = json.loads(cfg_path.read_text(encoding="utf-8"))
     except (UnicodeDecodeError, json.JSONDecodeError) as e:
         raise UserError(f"{cfg_path}: not valid JSON ({e})") from None
+    return checkpoint_from_json(meta, path, where=cfg_path)
+
+
+def checkpoint_from_json(meta: Any, path: Path, *, where: Path | str) -> Checkpoint:
+    """The Checkpoint that a config.json describes (format 1 migrated); one-line errors."""
+    if isinstance(meta, dict) and meta.get("format") == FORMAT_V1:
+        try:
+            meta = migrate_v1(meta)
+        except (KeyError, TypeError, AttributeError) as e:
+            raise UserError(f"{where}: model_config: cannot migrate a format-1 config ({e})") from None
     if not isinstance(meta, dict) or meta.get("format") != FORMAT:
-        raise UserError(f"{cfg_path}: not an mtcm-viz checkpoint config (expected format {FORMAT!r})")
+        raise UserError(f"{where}: not an mtcm-viz checkpoint config (expected format {FORMAT!r})")
     try:
-        cfg = MTCMConfig.from_dict(meta["model_config"])
+        cfg = config_class(meta["model_type"]).from_dict(meta["model_config"])
+        train = TrainConfig.from_dict(meta["train_config"])
         spec = EncoderSpec(**meta["encoders"])
     except (KeyError, TypeError, ValueError) as e:
-        raise UserError(f"{cfg_path}: model_config / encoders: {e}") from None
-    return Checkpoint(path, cfg, spec, bool(meta.get("source_context", False)), meta.get("vocab"),
-                      meta.get("info", {}))
+        raise UserError(f"{where}: model_config / train_config / encoders: {e}") from None
+    return Checkpoint(path, cfg, train, str(meta.get("preset", "")), spec, bool(meta.get("source_context", False)),
+                      meta.get("vocab"), meta.get("info", {}))
 
 
-def save_checkpoint(out: Path, model: torch.nn.Module, cfg: MTCMConfig, spec: EncoderSpec, *,
-                    source_context: bool, vocab: dict[str, int] | None, info: dict[str, Any],
+_TRAIN_V1: Final = ("epochs", "gamma", "lr", "betas", "gan_lr", "gan_betas")
+_GAN_V1: Final = ("conditioning", "z_dim", "g_hidden", "d_hidden", "gan_lambda")
+
+
+def migrate_v1(meta: dict[str, Any]) -> dict[str, Any]:
+    """Format 1 -> 2: split the one flat config into the model's architecture config and a TrainConfig."""
+    old = dict(meta["model_config"])
+    model_type = old.pop("model", "mtcm")
+    preset = old.pop("preset", "")
+    old.pop("extra", None)
+    train = {k: old.pop(k) for k in _TRAIN_V1 if k in old}
+    batch, gan_batch = old.pop("batch_size", 128), old.pop("gan_batch_size", 64)
+    train["batch_size"] = gan_batch if model_type == "mtcm-gan" else batch  # G and D had their own batch
+    train["seed"] = int(meta.get("info", {}).get("seed", 0))
+    gan = {k: old.pop(k) for k in _GAN_V1 if k in old}
+    margin = old.pop("margin", 0.1)
+    model = {"mtcm": old, **gan} if model_type == "mtcm-gan" else {**old, "margin": margin} \
+        if model_type == "classic" else old
+    return {**{k: v for k, v in meta.items() if k != "model_config"}, "format": FORMAT, "model_type": model_type,
+            "preset": preset, "model_config": model, "train_config": train}
+
+
+def save_checkpoint(ck: Checkpoint, model: torch.nn.Module,
                     optimizers: dict[str, torch.optim.Optimizer] | None = None) -> Path:
-    """Write model.safetensors, config.json and optimizer.safetensors (each atomically)."""
+    """Write model.safetensors, config.json and optimizer.safetensors to ``ck.path`` (each atomically)."""
     from safetensors.torch import save_file
 
+    out = ck.path
     out.mkdir(parents=True, exist_ok=True)
     state = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
     with atomic_path(out / MODEL_FILE) as tmp:
@@ -110,9 +170,7 @@ def save_checkpoint(out: Path, model: torch.nn.Module, cfg: MTCMConfig, spec: En
         tensors, groups = _flatten_optimizers(optimizers)
         with atomic_path(out / OPTIM_FILE) as tmp:
             save_file(tensors, str(tmp), metadata={"param_groups": json.dumps(groups)})
-    meta = {"format": FORMAT, "model_config": cfg.to_dict(), "encoders": spec.to_dict(),
-            "source_context": source_context, "vocab": vocab, "info": info}
-    write_text_atomic(out / CONFIG_FILE, json.dumps(meta, indent=1, ensure_ascii=False))
+    write_text_atomic(out / CONFIG_FILE, json.dumps(ck.to_json(), indent=1, ensure_ascii=False))
     return out
 
 

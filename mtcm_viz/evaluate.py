@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
 
 from mtcm_viz.errors import UserError
 from mtcm_viz.inference import Inference, prepare_inference
+from mtcm_viz.inputs import Scores
+from mtcm_viz.io import write_text_atomic
 from mtcm_viz.metrics import (
     absent_rejection,
     accuracy,
@@ -18,7 +21,6 @@ from mtcm_viz.metrics import (
     source_accuracy,
     top1,
 )
-from mtcm_viz.scoring import Scores
 
 
 def evaluate_scores(sc: Scores, targets: list, sources: list, *, gammas: list[int], trials: int,
@@ -57,14 +59,17 @@ def _no_nan(x):
 def evaluate(run_dir: Path, data: Path, *, split: str = "validation", lang: str = "en",
              gammas: list[int] = (1, 2, 4, 5, 10), trials: int = 5, threshold: float = 0.5,
              device: str = "cpu", cache_dir: Path | None = None, progress=None,
-             inference: Inference | None = None) -> dict:
+             inference: Inference | None = None, json_out: Path | None = None) -> dict:
+    """The paper's protocol for a checkpoint on one split (also written as JSON when asked)."""
     inf = inference or prepare_inference(run_dir, data, split=split, lang=lang, device=device,
                                          cache_dir=cache_dir, progress=progress)
     sc = inf.score()
     ds = inf.ds
     res = evaluate_scores(sc, [s.target for s in ds.samples], [s.target_source for s in ds.samples],
                           gammas=list(gammas), trials=trials, threshold=threshold)
-    res.update(checkpoint=str(inf.ck.path), model=inf.ck.model_config.model, preset=inf.ck.model_config.preset,
+    res.update(checkpoint=str(inf.ck.path), model=inf.ck.model_type, preset=inf.ck.preset,
                data=str(data), split=split, lang=lang, data_hash=ds.content_hash,
                samples=len(ds.samples), targets=sum(s.target is not None for s in ds.samples))
+    if json_out:
+        write_text_atomic(json_out, json.dumps(res, indent=2))
     return res

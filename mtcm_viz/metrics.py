@@ -83,3 +83,28 @@ def mean_std(values: list[float]) -> tuple[float, float]:
     """Mean and sample standard deviation (ddof=1; 0 for one value)."""
     v = np.asarray(values, dtype=np.float64)
     return float(v.mean()), float(v.std(ddof=1)) if len(v) > 1 else 0.0
+
+
+class RunningMetrics:
+    """Top-1, region-wise accuracy over all pairs, and source accuracy, updated one triaged sample at a time."""
+
+    def __init__(self) -> None:
+        self.top1 = [0, 0]
+        self.pairs = [0, 0]
+        self.src = [0, 0]
+
+    def add(self, *, has_target: bool, top1_correct: bool | None, outcomes: list[int],
+            predicted_source: int | None, target_source: int | None) -> None:
+        """One sample: its top-1 hit, its pairs' outcomes (TP / TN count as right) and its source."""
+        if has_target:
+            self.top1[0] += int(bool(top1_correct))
+            self.top1[1] += 1
+            if predicted_source is not None and target_source is not None:
+                self.src[0] += int(predicted_source == target_source)
+                self.src[1] += 1
+        self.pairs[0] += sum(1 for o in outcomes if o in (0, 1))
+        self.pairs[1] += len(outcomes)
+
+    def values(self) -> dict[str, float | None]:
+        r = lambda a: a[0] / a[1] if a[1] else None
+        return {"top1": r(self.top1), "region_accuracy": r(self.pairs), "source_accuracy": r(self.src)}

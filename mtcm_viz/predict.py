@@ -9,13 +9,16 @@ from typing import Final
 
 from mtcm_viz.checkpoint import load_checkpoint
 from mtcm_viz.errors import UserError
-from mtcm_viz.inference import prepare_inference
-from mtcm_viz.viz.predict_log import PredictSummary, Sink, log_predictions
+from mtcm_viz.inference import Inference, prepare_inference
+from mtcm_viz.triage import triage_samples
+from mtcm_viz.viz.predict_log import PredictSummary, log_predictions
+from mtcm_viz.viz.stream import Sink
 
 DEMO_DIR: Final = Path(__file__).parent / "demo"
 
 
 def demo_checkpoint_path() -> Path:
+    """The checkpoint shipped in the package."""
     return DEMO_DIR
 
 
@@ -34,6 +37,7 @@ def predict(*, checkpoint: Path | None, data: Path | None, sink: Sink, split: st
             lang: str = "en", threshold: float = 0.5, limit: int | None = None, only_errors: bool = False,
             device: str = "cpu", cache_dir: Path | None = None, progress=None,
             log_progress=None) -> PredictSummary:
+    """Score a split (default: the embedded demo on its regenerated split) and log it to ``sink``."""
     if not 0 < threshold < 1:
         raise UserError(f"--threshold must be in (0, 1), got {threshold}")
     ck = load_checkpoint(checkpoint or demo_checkpoint_path())
@@ -50,5 +54,13 @@ def predict(*, checkpoint: Path | None, data: Path | None, sink: Sink, split: st
         scores = inf.score()
         if data is None:
             props["dataset_note"] = "synthetic demo split, generated on the fly"
-        return log_predictions(inf, scores, sink, threshold=threshold, only_errors=only_errors,
-                               properties=props, progress=log_progress)
+        return log_predictions(inf.ds, scores, triage_samples(inf.ds.samples, scores, threshold), sink,
+                               run=run_properties(inf, threshold=threshold, only_errors=only_errors, **props),
+                               threshold=threshold, only_errors=only_errors, progress=log_progress)
+
+
+def run_properties(inf: Inference, *, threshold: float, only_errors: bool, **extra: str) -> dict[str, str]:
+    """What a recording says about its run: checkpoint, model, data set, split, data hash, threshold."""
+    return {"checkpoint": str(inf.ck.path), "model": inf.ck.model_type, "dataset": str(inf.ds.root),
+            "split": inf.ds.split, "lang": inf.ds.lang, "data_hash": inf.ds.content_hash,
+            "threshold": str(threshold), "only_errors": str(only_errors), **extra}

@@ -78,6 +78,18 @@ def categorize(likelihood: np.ndarray, target: int | None, threshold: float, *,
                         top, pred_src, bool(top == target))
 
 
+def triage_samples(samples: list, scores, threshold: float) -> list[SampleTriage]:
+    """The triage of every sample of a split from its scores (``inputs.Scores``)."""
+    return [categorize(scores.likelihood[i], s.target, threshold, candidate_sources=s.scene.candidate_sources,
+                       target_source=s.target_source, source_probs=scores.source[i])
+            for i, s in enumerate(samples)]
+
+
+def is_likely(outcome: int) -> bool:
+    """TP or FP: the candidate was predicted likely."""
+    return outcome in (0, 2)
+
+
 def agreement(categories: list[str], tags: list[tuple[str, ...]], category: str | tuple[str, ...],
               tag: str) -> dict[str, float | int | None]:
     """Precision and recall of a category (or set of categories) against a data set tag."""

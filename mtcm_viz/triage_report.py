@@ -4,21 +4,42 @@ from __future__ import annotations
 
 import csv
 import io
+import json
 from collections import Counter
+from pathlib import Path
 from typing import Any, Final
 
 from mtcm_viz.errors import UserError
+from mtcm_viz.io import write_text_atomic
 from mtcm_viz.triage import CATEGORIES, agreement
-from mtcm_viz.viz.readback import RunRecord
-
-ROW_FIELDS: Final = ("index", "scene", "instruction", "category", "tags", "target_likelihood",
-                     "top_fp_likelihood", "predicted_source")
+from mtcm_viz.viz.readback import RunRecord, read_run
+from mtcm_viz.viz.schema import REPORT_FIELDS as ROW_FIELDS
 AGREEMENT: Final = (("ambiguous", "ambiguous"), ("wrong_source", "wrong_source"),
                     (("none_likely", "correct_reject"), "absent"))
 NO_TAG: Final = "(no tag)"
 
 
+def triage_recording(path: Path, *, category: str | None = None, json_out: Path | None = None,
+                     csv_out: Path | None = None) -> dict[str, Any]:
+    """The triage report of a predict recording (see ``report``), also written as JSON / CSV when asked."""
+    rep = report(read_run(path), category=category)
+    if json_out:
+        write_text_atomic(json_out, json.dumps(rep, indent=2, ensure_ascii=False))
+    if csv_out:
+        write_text_atomic(csv_out, to_csv(rep))
+    return rep
+
+
+def compare_recordings(a: Path, b: Path, *, json_out: Path | None = None) -> dict[str, Any]:
+    """Two predict recordings of the same split compared (see ``compare``), also written as JSON when asked."""
+    cmp = compare(read_run(a), read_run(b))
+    if json_out:
+        write_text_atomic(json_out, json.dumps(cmp, indent=2, ensure_ascii=False))
+    return cmp
+
+
 def report(rec: RunRecord, *, category: str | None = None) -> dict[str, Any]:
+    """Counts and shares per category and tag, the category x tag table, tag agreement, one row per sample."""
     samples = rec.samples
     if category is not None and category not in CATEGORIES:
         raise UserError(f"--category: unknown category {category!r} (choose from {', '.join(CATEGORIES)})")

@@ -16,7 +16,7 @@ from safetensors.torch import load_file, save_file
 run, dest = Path(sys.argv[1]), Path("mtcm_viz/demo")
 dest.mkdir(exist_ok=True)
 state = {k: (v.half() if v.is_floating_point() else v).contiguous() for k, v in load_file(run / "model.safetensors").items()}
-save_file(state, str(dest / "model.safetensors"), metadata={"format": "mtcm-viz-checkpoint/1"})
+save_file(state, str(dest / "model.safetensors"), metadata={"format": "mtcm-viz-checkpoint/2"})
 meta = json.loads((run / "config.json").read_text())
 meta["info"]["data"] = "(regenerated on the fly: mtcm-viz dataset synth DIR --seed 0)"
 (dest / "config.json").write_text(json.dumps(meta, indent=1))

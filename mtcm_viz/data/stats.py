@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections import Counter
+from pathlib import Path
 
 from mtcm_viz.data.schema import Dataset
 
@@ -24,3 +25,16 @@ def split_stats(ds: Dataset) -> dict:
         "tags": dict(sorted(tags.items())),
         "skipped_lines": len(ds.skipped),
     }
+
+
+def dataset_stats(data: Path, *, splits: list[str] | None = None, lang: str = "en",
+                  skip_invalid: bool = False) -> tuple[list[dict], list[Dataset]]:
+    """``split_stats`` of each split (all present by default), with the loaded splits (for their skipped lines)."""
+    from mtcm_viz.data.pfnpic import available_splits, load_split
+    from mtcm_viz.errors import UserError
+
+    chosen = splits or available_splits(data, lang)
+    if not chosen:
+        raise UserError(f"{data}: no {lang}.*.jsonl files")
+    loaded = [load_split(data, s, lang=lang, skip_invalid=skip_invalid) for s in chosen]
+    return [split_stats(ds) for ds in loaded], loaded

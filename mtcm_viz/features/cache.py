@@ -13,6 +13,7 @@ from typing import Callable, Final
 import numpy as np
 import torch
 
+from mtcm_model.modeling_common import token_features
 from mtcm_viz.data.schema import Dataset
 from mtcm_viz.features.encoders import (
     IMAGE_ENCODERS,
@@ -25,6 +26,7 @@ from mtcm_viz.io import atomic_path
 log = logging.getLogger(__name__)
 CACHE_VERSION: Final = 2
 Progress = Callable[[int], None]
+ProgressFactory = Callable[[str, int], Progress]  # (description, total) -> advance(n)
 
 
 def default_cache_dir() -> Path:
@@ -58,8 +60,13 @@ def cache_key(ds: Dataset, spec: EncoderSpec, with_text: bool = True) -> str:
     return hashlib.sha256(blob.encode()).hexdigest()[:24]
 
 
+def cache_path(ds: Dataset, spec: EncoderSpec, *, cache_dir: Path | None = None, with_text: bool = True) -> Path:
+    """Where the features of a split under an encoder config are cached."""
+    return (cache_dir or default_cache_dir()) / "features" / f"{cache_key(ds, spec, with_text)}.safetensors"
+
+
 def get_features(ds: Dataset, spec: EncoderSpec, *, cache_dir: Path | None = None, device: str = "cpu",
-                 batch_size: int = 64, progress: Callable[[str, int], Progress] | None = None,
+                 batch_size: int = 64, progress: ProgressFactory | None = None,
                  use_cache: bool = True, with_text: bool = True) -> Features:
     """Features of a split: from the cache when the data and encoders are unchanged, else computed.
 
@@ -68,7 +75,7 @@ def get_features(ds: Dataset, spec: EncoderSpec, *, cache_dir: Path | None = Non
     from safetensors.torch import load_file, save_file
 
     key = cache_key(ds, spec, with_text)
-    path = (cache_dir or default_cache_dir()) / "features" / f"{key}.safetensors"
+    path = cache_path(ds, spec, cache_dir=cache_dir, with_text=with_text)
     if use_cache and path.is_file():
         try:
             return _unpack(key, spec, load_file(path))
@@ -123,10 +130,7 @@ def extract_text(texts: list[str], spec: EncoderSpec, *, device: str = "cpu", ba
             idx = order[start:start + batch_size]
             enc = tok([texts[i] for i in idx], padding=True, truncation=True, max_length=spec.max_tokens,
                       return_tensors="pt").to(device)
-            if spec.text_layer == "embeddings":
-                hidden = model.get_input_embeddings()(enc["input_ids"])
-            else:
-                hidden = model(**enc).last_hidden_state  # (B, T, D)
+            hidden = token_features(model, enc["input_ids"], enc["attention_mask"], spec.text_layer)  # (B, T, D)
             lens = enc["attention_mask"].sum(-1).tolist()
             for row, i in enumerate(idx):
                 out[i] = hidden[row, : lens[row]].float().cpu().clone()
@@ -195,3 +199,41 @@ def extract_images(ds: Dataset, encoder: str, *, device: str = "cpu", batch_size
     cand_off = np.cumsum([0] + [sc.n_candidates for sc in ds.scenes]).astype(np.int64)
     src_off = np.cumsum([0] + [len(sc.sources) for sc in ds.scenes]).astype(np.int64)
     return allf[cand_rows], allf[src_rows], cand_off, src_off
+
+
+# --- the `features extract` job ---------------------------------------------------------------
+
+
+@dataclass
+class Extracted:
+    """One split's features, cached: what `features extract` reports."""
+
+    split: str
+    instructions: int
+    candidates: int
+    path: Path
+    seconds: float
+
+
+def extract_splits(data: Path, spec: EncoderSpec, *, splits: list[str] | None = None, lang: str = "en",
+                   device: str = "cpu", batch_size: int = 64, cache_dir: Path | None = None,
+                   progress: ProgressFactory | None = None) -> list[Extracted]:
+    """Extract and cache the features of each split of DATA (all present splits by default)."""
+    import time
+
+    from mtcm_viz.data import load_split
+    from mtcm_viz.data.pfnpic import available_splits
+    from mtcm_viz.errors import UserError
+
+    chosen = splits or available_splits(data, lang)
+    if not chosen:
+        raise UserError(f"{data}: no {lang}.*.jsonl files")
+    done = []
+    for split in chosen:
+        ds = load_split(data, split, lang=lang)
+        t0 = time.perf_counter()
+        prefixed = (lambda desc, total, _s=split: progress(f"{_s}: {desc}", total)) if progress else None
+        get_features(ds, spec, cache_dir=cache_dir, device=device, batch_size=batch_size, progress=prefixed)
+        done.append(Extracted(split, len(ds.samples), sum(sc.n_candidates for sc in ds.scenes),
+                              cache_path(ds, spec, cache_dir=cache_dir), time.perf_counter() - t0))
+    return done

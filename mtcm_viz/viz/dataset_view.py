@@ -6,7 +6,7 @@ from pathlib import Path
 from typing import Callable
 
 from mtcm_viz.data.schema import Dataset, Sample
-from mtcm_viz.io import atomic_path
+from mtcm_viz.viz.stream import Sink, open_stream
 
 GT_CLASSES = [(0, "candidate", (150, 150, 150)), (1, "target", (40, 220, 60))]
 SOURCE_CLASSES = [(0, "source", (80, 120, 230)), (1, "target source", (80, 200, 255))]
@@ -25,9 +25,8 @@ def view_dataset(ds: Dataset, out: Path, *, progress: Callable[[int], None] | No
         ),
         collapse_panels=True,
     )
-    with atomic_path(out) as tmp:
-        rec = rr.RecordingStream("mtcm-viz-dataset", recording_id=f"dataset-{ds.content_hash}")
-        rec.save(tmp, default_blueprint=blueprint)
+    with open_stream(Sink(save=out), application_id="mtcm-viz-dataset", recording_id=f"dataset-{ds.content_hash}",
+                     blueprint=blueprint) as rec:
         rec.log("scene/candidates", rr.AnnotationContext(GT_CLASSES), static=True)
         rec.log("scene/sources", rr.AnnotationContext(SOURCE_CLASSES), static=True)
         rec.send_property("dataset", rr.AnyValues(root=str(ds.root), split=ds.split, lang=ds.lang,
@@ -41,8 +40,6 @@ def view_dataset(ds: Dataset, out: Path, *, progress: Callable[[int], None] | No
             _log_sample(rr, rec, s)
             if progress:
                 progress(1)
-        rec.flush()
-        rec.disconnect()
     return out
 
 
@@ -73,3 +70,13 @@ def md_escape(text: str) -> str:
     for ch in "\\`*_[]<>#|":
         text = text.replace(ch, "\\" + ch)
     return text
+
+
+def view_split(data: Path, out: Path, *, split: str = "validation", lang: str = "en", skip_invalid: bool = False,
+               progress: Callable[[str, int], Callable[[int], None]] | None = None) -> Dataset:
+    """Load a split and write its ground-truth recording to ``out``; returns the split (for its skipped lines)."""
+    from mtcm_viz.data import load_split
+
+    ds = load_split(data, split, lang=lang, skip_invalid=skip_invalid)
+    view_dataset(ds, out, progress=progress("logging", len(ds.samples)) if progress else None)
+    return ds

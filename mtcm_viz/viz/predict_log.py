@@ -1,35 +1,28 @@
 """Log predictions to a Rerun recording: TP / FP / TN / FN boxes, sources, instruction, triage.
 
-Entity tree (reads like the scene):
-    scene/image          encoded PNG/JPEG, logged once per scene
-    scene/candidates     all candidate boxes; class ids TP=0 TN=1 FP=2 FN=3 (static AnnotationContext)
-    scene/sources        source boxes; class ids other=0 predicted=1 ground truth=2 both=3
-    instruction          markdown: text, ground truth, prediction, likelihoods, category
-    samples              per-sample values (for the Dataframe view): category, tags, likelihoods...
-    triage/<category>    a text log entry only at the samples of that category
-    metrics/*            running top-1, region-wise accuracy (all pairs) and source accuracy
-on the ``sample`` timeline, one step per instruction, samples ordered by scene.
+The entity tree and the sample row are declared in ``viz/schema.py``; samples are logged on the
+``sample`` timeline, one step per instruction, ordered by scene. This module takes plain results
+(likelihoods and their triage) and knows nothing of models.
 """
 
 from __future__ import annotations
 
-import contextlib
 import io
-import signal
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Final
 
 import numpy as np
 
-from mtcm_viz.data.schema import Sample
-from mtcm_viz.inference import Inference
-from mtcm_viz.io import atomic_path
-from mtcm_viz.scoring import Scores
-from mtcm_viz.triage import CATEGORIES, ERROR_CATEGORIES, OUTCOMES, SampleTriage, categorize
+from mtcm_viz.data.schema import Dataset, Sample
+from mtcm_viz.inputs import Scores
+from mtcm_viz.metrics import RunningMetrics
+from mtcm_viz.triage import CATEGORIES, ERROR_CATEGORIES, OUTCOMES, SampleTriage, is_likely
+from mtcm_viz.viz import schema
 from mtcm_viz.viz.dataset_view import md_escape
+from mtcm_viz.viz.schema import SampleRow
+from mtcm_viz.viz.stream import Sink, open_stream
 
-APP_ID: Final = "mtcm-viz"
 CANDIDATE_CLASSES: Final = [  # the paper's Fig. 5 scheme
     (0, "TP", (0, 255, 0)),  # predicted likely, is the target: bright green
     (1, "TN", (0, 110, 40)),  # predicted unlikely, not the target: dark green
@@ -47,17 +40,9 @@ UNLIKELY_RADIUS: Final = -1.0  # predicted-negative boxes thin (the viewer has n
 
 
 @dataclass
-class Sink:
-    """Where the recording goes: a file (written atomically), a spawned viewer, a gRPC URL, the web."""
-
-    save: Path | None = None
-    spawn: bool = False
-    connect: str | None = None
-    serve_web: bool = False
-
-
-@dataclass
 class PredictSummary:
+    """Where the recording went and its summary numbers."""
+
     path: Path | None
     logged: int
     scenes: int
@@ -73,11 +58,11 @@ def blueprint():
         rrb.Horizontal(
             rrb.Spatial2DView(name="scene", origin="scene"),
             rrb.Vertical(
-                rrb.TextDocumentView(name="instruction", origin="instruction"),
-                rrb.TimeSeriesView(name="metrics", origin="metrics"),
+                rrb.TextDocumentView(name="instruction", origin=schema.INSTRUCTION),
+                rrb.TimeSeriesView(name="metrics", origin=schema.METRICS),
                 # no explicit DataframeQuery: building one imports pandas (~0.5 s); the only
                 # timeline in the file is `sample`, which the view then uses
-                rrb.DataframeView(name="samples", origin="samples"),
+                rrb.DataframeView(name="samples", origin=schema.SAMPLES),
                 row_shares=[2, 1, 2],
             ),
             column_shares=[3, 2],
@@ -88,84 +73,45 @@ def blueprint():
     )
 
 
-def triage_all(inf: Inference, scores: Scores, threshold: float) -> list[SampleTriage]:
-    return [categorize(scores.likelihood[i], s.target, threshold, candidate_sources=s.scene.candidate_sources,
-                       target_source=s.target_source, source_probs=scores.source[i])
-            for i, s in enumerate(inf.ds.samples)]
-
-
-def log_predictions(inf: Inference, scores: Scores, sink: Sink, *, threshold: float = 0.5,
-                    only_errors: bool = False, properties: dict[str, str] | None = None,
+def log_predictions(ds: Dataset, scores: Scores, triage: list[SampleTriage], sink: Sink, *, run: dict[str, str],
+                    threshold: float = 0.5, only_errors: bool = False,
                     progress: Callable[[int], None] | None = None) -> PredictSummary:
-    """Write one recording for the run; returns where it went and its summary numbers."""
+    """Write one recording of a split's predictions; ``run`` becomes its run properties."""
     import rerun as rr
 
-    tri = triage_all(inf, scores, threshold)
-    chosen = [i for i, t in enumerate(tri) if not only_errors or t.category in ERROR_CATEGORIES]
-    scene_rank = {id(sc): k for k, sc in enumerate(inf.ds.scenes)}
-    order = sorted(chosen, key=lambda i: (scene_rank[id(inf.ds.samples[i].scene)], i))  # by scene
-    run = {"checkpoint": str(inf.ck.path), "model": inf.ck.model_config.model, "dataset": str(inf.ds.root),
-           "split": inf.ds.split, "lang": inf.ds.lang, "data_hash": inf.ds.content_hash,
-           "threshold": str(threshold), "only_errors": str(only_errors), **(properties or {})}
-    rec_id = f"predict-{inf.ds.content_hash}-{inf.ck.model_config.model}"
-    with _target(sink) as tmp:
-        rec = rr.RecordingStream(APP_ID, recording_id=rec_id)
-        if tmp is not None:
-            rec.save(tmp, default_blueprint=blueprint())
-        elif sink.spawn:
-            rec.spawn(default_blueprint=blueprint())
-        elif sink.connect:
-            rec.connect_grpc(sink.connect, default_blueprint=blueprint())
-        else:
-            uri = rec.serve_grpc(default_blueprint=blueprint())
-            rr.serve_web_viewer(connect_to=uri, open_browser=False)
+    chosen = [i for i, t in enumerate(triage) if not only_errors or t.category in ERROR_CATEGORIES]
+    scene_rank = {id(sc): k for k, sc in enumerate(ds.scenes)}
+    order = sorted(chosen, key=lambda i: (scene_rank[id(ds.samples[i].scene)], i))  # by scene
+    bp = blueprint()
+    with open_stream(sink, application_id=schema.APP_ID, recording_id=f"predict-{run['data_hash']}-{run['model']}",
+                     blueprint=bp) as rec:
         rec.send_recording_name(f"{run['model']} on {Path(run['dataset']).name}/{run['split']}")
-        rec.log("scene/candidates", rr.AnnotationContext(CANDIDATE_CLASSES), static=True)
-        rec.log("scene/sources", rr.AnnotationContext(SOURCE_CLASSES), static=True)
-        metrics = _Running()
+        rec.log(schema.CANDIDATES, rr.AnnotationContext(CANDIDATE_CLASSES), static=True)
+        rec.log(schema.SOURCES, rr.AnnotationContext(SOURCE_CLASSES), static=True)
+        metrics = RunningMetrics()
         cols = _Columns()
         last_scene = None
         scenes = 0
         for step, i in enumerate(order):
-            s, t = inf.ds.samples[i], tri[i]
+            s, t = ds.samples[i], triage[i]
             if s.scene.scene_id != last_scene:
                 cols.image(step, s.scene.image_path)
                 last_scene = s.scene.scene_id
                 scenes += 1
             cols.add(step, i, s, t, scores, threshold)
-            metrics.add(s, t, scores.likelihood[i], threshold)
+            metrics.add(has_target=s.target is not None, top1_correct=t.top1_correct, outcomes=t.outcomes,
+                        predicted_source=t.predicted_source, target_source=s.target_source)
             cols.metrics(step, metrics.values())
             if progress:
                 progress(1)
         cols.send(rr, rec)
-        counts = {c: sum(1 for i in order if tri[i].category == c) for c in CATEGORIES}
+        counts = {c: sum(1 for i in order if triage[i].category == c) for c in CATEGORIES}
         summary = {k: (v if v is not None else float("nan")) for k, v in metrics.values().items()}
-        rec.send_property("run", rr.AnyValues(**run))
-        rec.send_property("summary", rr.AnyValues(samples=len(order), scenes=scenes, **summary,
-                                                  **{f"n_{c}": n for c, n in counts.items()}))
-        rec.flush()
-        if not sink.serve_web:  # a served recording lives as long as the stream: the caller holds it
-            rec.disconnect()
+        rec.send_property(schema.RUN_PROPERTY, rr.AnyValues(**run))
+        rec.send_property(schema.SUMMARY_PROPERTY, rr.AnyValues(samples=len(order), scenes=scenes, **summary,
+                                                                **{f"n_{c}": n for c, n in counts.items()}))
     return PredictSummary(sink.save, len(order), scenes, metrics.values(), counts,
                           stream=rec if sink.serve_web else None)
-
-
-@contextlib.contextmanager
-def _target(sink: Sink):
-    """A temporary file for --save (renamed when complete); SIGTERM cleans up like Ctrl-C."""
-    if sink.save is None:
-        yield None
-        return
-
-    def on_term(signum, frame):
-        raise KeyboardInterrupt
-
-    old = signal.signal(signal.SIGTERM, on_term)
-    try:
-        with atomic_path(sink.save) as tmp:
-            yield tmp
-    finally:
-        signal.signal(signal.SIGTERM, old)
 
 
 def _encoded_image(path: Path) -> tuple[bytes, str]:
@@ -217,7 +163,7 @@ class _Columns:
         lik = scores.likelihood[i]
         self.steps.append(step)
         self._boxes(self.cand, np.array([b.as_xywh() for b in sc.candidates], dtype=np.float32), t.outcomes,
-                    np.where(lik >= threshold, LIKELY_RADIUS, UNLIKELY_RADIUS),
+                    [LIKELY_RADIUS if is_likely(o) else UNLIKELY_RADIUS for o in t.outcomes],
                     [f"{OUTCOMES[o]} {v:.2f}" for o, v in zip(t.outcomes, lik)])
         src_probs = scores.source[i][t.top_candidate] if scores.source[i] is not None else None
         src_ids = [(1 if k == t.predicted_source else 0) + (2 if k == s.target_source else 0)
@@ -231,17 +177,14 @@ class _Columns:
             return sc.sources[k].name if k is not None and k < len(sc.sources) else "-"
 
         self.text.append(_markdown(i, s, t, lik, threshold, src_name))
-        nan = float("nan")
-        row = dict(
-            index=i, scene=sc.scene_id, instruction=s.instruction, category=t.category,
-            tags=",".join(s.tags), target=-1 if s.target is None else s.target,
-            target_likelihood=nan if t.target_likelihood is None else t.target_likelihood,
-            top_likelihood=float(lik[t.top_candidate]),
-            top_fp_likelihood=nan if t.top_fp_likelihood is None else t.top_fp_likelihood,
+        row = SampleRow(
+            index=i, scene=sc.scene_id, instruction=s.instruction, category=t.category, tags=tuple(s.tags),
+            target=-1 if s.target is None else s.target, target_likelihood=t.target_likelihood,
+            top_likelihood=float(lik[t.top_candidate]), top_fp_likelihood=t.top_fp_likelihood,
             top_candidate=t.top_candidate, correct=t.category in ("correct", "correct_reject"),
             predicted_source=src_name(t.predicted_source), target_source=src_name(s.target_source),
         )
-        for k, v in row.items():
+        for k, v in row.to_values().items():
             self.values.setdefault(k, []).append(v)
         steps, texts = self.triage.setdefault(t.category, ([], []))
         steps.append(step)
@@ -255,28 +198,28 @@ class _Columns:
                 vals.append(v)
 
     def send(self, rr, rec) -> None:
-        seq = lambda steps: [rr.TimeColumn("sample", sequence=steps)]
+        seq = lambda steps: [rr.TimeColumn(schema.TIMELINE, sequence=steps)]
         if self.img_steps:
-            rec.send_columns("scene/image", indexes=seq(self.img_steps),
+            rec.send_columns(schema.SCENE_IMAGE, indexes=seq(self.img_steps),
                              columns=rr.EncodedImage.columns(blob=self.img_blobs, media_type=self.img_types))
         if not self.steps:
             return
-        for entity, d in (("scene/candidates", self.cand), ("scene/sources", self.src)):
+        for entity, d in ((schema.CANDIDATES, self.cand), (schema.SOURCES, self.src)):
             rec.send_columns(entity, indexes=seq(self.steps), columns=rr.Boxes2D.columns(
                 centers=np.concatenate(d["centers"]), half_sizes=np.concatenate(d["half_sizes"]),
                 class_ids=np.concatenate(d["class_ids"]), radii=np.concatenate(d["radii"]),
                 labels=d["labels"]).partition(d["n"]))
-        rec.send_columns("instruction", indexes=seq(self.steps), columns=rr.TextDocument.columns(
+        rec.send_columns(schema.INSTRUCTION, indexes=seq(self.steps), columns=rr.TextDocument.columns(
             text=self.text, media_type=[rr.MediaType.MARKDOWN] * len(self.text)))
-        rec.send_columns("samples", indexes=seq(self.steps), columns=rr.AnyValues.columns(**self.values))
+        rec.send_columns(schema.SAMPLES, indexes=seq(self.steps), columns=rr.AnyValues.columns(**self.values))
         for cat, (steps, texts) in self.triage.items():
-            rec.send_columns(f"triage/{cat}", indexes=seq(steps), columns=rr.TextLog.columns(text=texts))
+            rec.send_columns(f"{schema.TRIAGE}/{cat}", indexes=seq(steps), columns=rr.TextLog.columns(text=texts))
         for k, (steps, vals) in self.metric.items():
-            rec.send_columns(f"metrics/{k}", indexes=seq(steps), columns=rr.Scalars.columns(scalars=vals))
+            rec.send_columns(f"{schema.METRICS}/{k}", indexes=seq(steps), columns=rr.Scalars.columns(scalars=vals))
 
 
 def _markdown(i, s: Sample, t: SampleTriage, lik, threshold, src_name) -> str:
-    likely = [k for k in np.argsort(-lik) if lik[k] >= threshold]
+    likely = [k for k in np.argsort(-lik) if is_likely(t.outcomes[k])]
     gt = "absent from the scene" if s.target is None else f"candidate {s.target} (source {src_name(s.target_source)})"
     pred = (", ".join(f"{k} ({lik[k]:.2f})" for k in likely) or "none likely")
     rows = [("category", f"**{t.category}**"), ("dataset tags", ", ".join(s.tags) or "-"),
@@ -287,26 +230,3 @@ def _markdown(i, s: Sample, t: SampleTriage, lik, threshold, src_name) -> str:
             ("sample", f"#{i}, scene `{s.scene.scene_id}`, line {s.line}")]
     table = "\n".join(f"| {k} | {v} |" for k, v in rows)
     return f"### {md_escape(s.instruction)}\n\n| | |\n|---|---|\n{table}\n"
-
-
-class _Running:
-    """Running top-1, region-wise accuracy over all pairs seen, and source accuracy."""
-
-    def __init__(self) -> None:
-        self.top1 = [0, 0]
-        self.pairs = [0, 0]
-        self.src = [0, 0]
-
-    def add(self, s: Sample, t: SampleTriage, lik: np.ndarray, threshold: float) -> None:
-        if s.target is not None:
-            self.top1[0] += int(t.top1_correct)
-            self.top1[1] += 1
-            if t.predicted_source is not None and s.target_source is not None:
-                self.src[0] += int(t.predicted_source == s.target_source)
-                self.src[1] += 1
-        self.pairs[0] += sum(1 for o in t.outcomes if o in (0, 1))
-        self.pairs[1] += len(t.outcomes)
-
-    def values(self) -> dict[str, float | None]:
-        r = lambda a: a[0] / a[1] if a[1] else None
-        return {"top1": r(self.top1), "region_accuracy": r(self.pairs), "source_accuracy": r(self.src)}

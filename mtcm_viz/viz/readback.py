@@ -5,17 +5,17 @@ from __future__ import annotations
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Final
+from typing import Any
 
 from mtcm_viz.errors import UserError
-
-SAMPLE_FIELDS: Final = ("index", "scene", "instruction", "category", "tags", "target", "target_likelihood",
-                        "top_likelihood", "top_fp_likelihood", "top_candidate", "correct", "predicted_source",
-                        "target_source")
+from mtcm_viz.viz import schema
+from mtcm_viz.viz.schema import FIELDS, SampleRow
 
 
 @dataclass
 class RunRecord:
+    """A predict recording read back: run properties, summary, and one dict per sample (SampleRow + step)."""
+
     path: Path
     run: dict[str, Any]  # properties of the run: checkpoint, model, dataset, split, data_hash, ...
     summary: dict[str, Any]
@@ -34,15 +34,16 @@ def read_run(path: Path | str) -> RunRecord:
             warnings.simplefilter("ignore")
             store = RrdReader(path).stream().collect()
             names = {c.name for c in store.schema()}
-            rows = store.reader(index="sample", contents="/samples").to_arrow_table().to_pylist()
+            rows = store.reader(index=schema.TIMELINE, contents=f"/{schema.SAMPLES}").to_arrow_table().to_pylist()
             props = store.reader(index=None, contents="/__properties/**").to_arrow_table().to_pylist() \
-                if any(n.startswith("property:run:") for n in names) else []
+                if any(n.startswith(f"property:{schema.RUN_PROPERTY}:") for n in names) else []
     except UserError:
         raise
     except Exception as e:
         msg = str(e).splitlines()[0] if str(e) else type(e).__name__
         raise UserError(f"{path}: not a readable Rerun recording ({msg})") from None
-    if "/samples:category" not in names:
+    category = schema.column(schema.SAMPLES, "category")
+    if category not in names:
         raise UserError(f"{path}: not an mtcm-viz predict recording (no /samples entity with categories)")
     run, summary = {}, {}
     for row in props:
@@ -50,21 +51,19 @@ def read_run(path: Path | str) -> RunRecord:
             if v is None:
                 continue
             val = v[0] if isinstance(v, list) and v else v
-            if k.startswith("property:run:"):
+            if k.startswith(f"property:{schema.RUN_PROPERTY}:"):
                 run[k.split(":", 2)[2]] = val
-            elif k.startswith("property:summary:"):
+            elif k.startswith(f"property:{schema.SUMMARY_PROPERTY}:"):
                 summary[k.split(":", 2)[2]] = val
     samples = []
     for r in rows:
-        if r.get("/samples:category") is None:
+        if r.get(category) is None:
             continue
-        s = {"step": r["sample"]}
-        for f in SAMPLE_FIELDS:
-            v = r.get(f"/samples:{f}")
-            s[f] = v[0] if isinstance(v, list) and v else v
-        s["tags"] = [t for t in (s["tags"] or "").split(",") if t]
-        for f in ("target_likelihood", "top_fp_likelihood"):
-            if isinstance(s[f], float) and s[f] != s[f]:
-                s[f] = None
-        samples.append(s)
+        values = {}
+        for f in FIELDS:
+            v = r.get(schema.column(schema.SAMPLES, f))
+            values[f] = v[0] if isinstance(v, list) and v else v
+        row = SampleRow.from_values(values)
+        samples.append({"step": r[schema.TIMELINE], **{f: getattr(row, f) for f in FIELDS},
+                        "tags": list(row.tags)})
     return RunRecord(path, run, summary, samples)

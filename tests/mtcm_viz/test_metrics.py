@@ -16,7 +16,7 @@ from mtcm_viz.metrics import (
     source_accuracy,
     top1,
 )
-from mtcm_viz.scoring import Scores
+from mtcm_viz.inputs import Scores
 
 
 def test_top1_counts_only_samples_with_a_target():

@@ -86,10 +86,15 @@ def test_only_errors_and_limit(run, synth_data, tmp_path):
 
 
 def test_interrupted_write_leaves_nothing_at_the_path(run, synth_data, tmp_path):
-    from mtcm_viz.viz.predict_log import Sink, log_predictions
+    from mtcm_viz.predict import run_properties
+    from mtcm_viz.triage import triage_samples
+    from mtcm_viz.viz.predict_log import log_predictions
+    from mtcm_viz.viz.stream import Sink
 
     inf = prepare_inference(run[0], synth_data, cache_dir=run[1])
     sc = inf.score()
+    tri = triage_samples(inf.ds.samples, sc, 0.5)
+    props = run_properties(inf, threshold=0.5, only_errors=False)
     path = tmp_path / "torn.rrd"
     seen = []
 
@@ -99,7 +104,7 @@ def test_interrupted_write_leaves_nothing_at_the_path(run, synth_data, tmp_path)
             raise KeyboardInterrupt
 
     with pytest.raises(KeyboardInterrupt):
-        log_predictions(inf, sc, Sink(save=path), progress=boom)
+        log_predictions(inf.ds, sc, tri, Sink(save=path), run=props, progress=boom)
     assert not path.exists() and list(tmp_path.iterdir()) == []
 
 
@@ -139,7 +144,7 @@ def test_bad_outputs_and_inputs(run, synth_data, tmp_path):
     assert res.exit_code == 1 and "exactly one of" in res.stderr
     with pytest.raises(UserError, match="--threshold"):
         from mtcm_viz.predict import predict
-        from mtcm_viz.viz.predict_log import Sink
+        from mtcm_viz.viz.stream import Sink
 
         predict(checkpoint=out, data=synth_data, sink=Sink(save=tmp_path / "t.rrd"), threshold=1.5)
 

@@ -61,7 +61,7 @@ def test_train_cli_writes_safetensors_checkpoint(synth_data, cache, tmp_path, mo
     assert "checkpoint:" in res.output
     assert sorted(p.name for p in out.iterdir()) == ["config.json", "model.safetensors", "optimizer.safetensors"]
     meta = json.loads((out / "config.json").read_text())
-    assert meta["model_config"]["model"] == model and meta["encoders"]["image_encoder"] == "tiny"
+    assert meta["model_type"] == model and meta["encoders"]["image_encoder"] == "tiny"
     assert meta["info"]["train_hash"] and len(meta["info"]["history"]) == 2
     from rerun.chunk import RrdReader
 

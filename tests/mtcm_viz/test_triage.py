@@ -74,7 +74,7 @@ def two_runs(synth_data, tmp_path_factory):
 
 def test_triage_read_back_equals_what_predict_computed(two_runs, synth_data, tmp_path):
     from mtcm_viz.inference import prepare_inference
-    from mtcm_viz.viz.predict_log import triage_all
+    from mtcm_viz.triage import triage_samples
 
     (a, _), root, cache = two_runs
     res = runner.invoke(app, ["triage", str(a), "--json", str(tmp_path / "t.json"), "--csv", str(tmp_path / "t.csv"),
@@ -82,7 +82,7 @@ def test_triage_read_back_equals_what_predict_computed(two_runs, synth_data, tmp
     assert res.exit_code == 0, res.output
     rep = json.loads((tmp_path / "t.json").read_text())
     inf = prepare_inference(root / "run1", synth_data, cache_dir=cache)
-    tri = triage_all(inf, inf.score(), 0.5)
+    tri = triage_samples(inf.ds.samples, inf.score(), 0.5)
     assert [r["category"] for r in rep["rows"]] == [t.category for t in tri]
     assert [r["index"] for r in rep["rows"]] == list(range(len(tri)))
     assert sum(v["count"] for v in rep["categories"].values()) == rep["samples"] == len(tri)
@@ -104,7 +104,7 @@ def test_compare_two_runs(two_runs, tmp_path):
     from mtcm_viz.viz.readback import read_run
 
     (a, b), _, _ = two_runs
-    res = runner.invoke(app, ["triage", str(a), "--compare", str(b), "--json", str(tmp_path / "c.json")])
+    res = runner.invoke(app, ["compare", str(a), str(b), "--json", str(tmp_path / "c.json")])
     assert res.exit_code == 0, res.output
     cmp = json.loads((tmp_path / "c.json").read_text())
     ra, rb = read_run(a), read_run(b)
@@ -122,7 +122,7 @@ def test_compare_refuses_different_data(two_runs, tmp_path, synth_data):
     res = runner.invoke(app, ["predict", "--checkpoint", str(root / "run1"), "--data", str(synth_data),
                               "--split", "train", "--limit", "30", "--save", str(other), "--cache-dir", str(cache)])
     assert res.exit_code == 0, res.output
-    res = runner.invoke(app, ["triage", str(a), "--compare", str(other)])
+    res = runner.invoke(app, ["compare", str(a), str(other)])
     assert res.exit_code == 1 and "different data" in res.stderr
 
 

@@ -1,0 +1,42 @@
+"""Options shared by several commands: choices, encoders, device, cache, language."""
+
+from __future__ import annotations
+
+from enum import Enum
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+
+class Lang(str, Enum):
+    en = "en"
+    ja = "ja"
+
+
+class Device(str, Enum):
+    cpu = "cpu"
+    cuda = "cuda"
+
+
+DataArg = Annotated[Path, typer.Argument(help="Data set folder (PFN-PIC layout).")]
+LangOpt = Annotated[Lang, typer.Option(help="Instruction language.")]
+DeviceOpt = Annotated[Device, typer.Option(help="cpu or cuda.")]
+TextEncOpt = Annotated[str, typer.Option(
+    help="minilm (offline default), any Hugging Face model name or folder (bert-large-uncased "
+         "is the paper's), or word (word-level tokens, the paper's Classic).")]
+ImageEncOpt = Annotated[str, typer.Option(help="efficientnet-lite0 (offline default), vgg16 (paper), tiny (tests).")]
+TextLayerOpt = Annotated[str, typer.Option(help="contextual (last hidden states) or embeddings (input table).")]
+CacheOpt = Annotated[Optional[Path], typer.Option(help="Feature cache folder (default ~/.cache/mtcm-viz).")]
+SkipOpt = Annotated[bool, typer.Option("--skip-invalid", help="Skip malformed lines, report them.")]
+
+
+def encoder_spec(text_encoder: str, image_encoder: str, text_layer: str):
+    """The EncoderSpec of the encoder options (a bad value is a UserError)."""
+    from mtcm_viz.errors import UserError
+    from mtcm_viz.features.encoders import EncoderSpec
+
+    try:
+        return EncoderSpec(text_encoder=text_encoder, image_encoder=image_encoder, text_layer=text_layer)
+    except ValueError as e:
+        raise UserError(str(e)) from None

@@ -1,0 +1,67 @@
+"""Architecture of MTCM-GAN (paper §IV-D, Table I): an MTCM plus a generator G and a discriminator D."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
+
+from mtcm_model.configuration_mtcm import MTCMConfig
+from mtcm_model.configuration_utils import (
+    ConfigMixin,
+    as_tuples,
+    check_non_negative,
+    check_positive_ints,
+    check_widths,
+    field_names,
+)
+
+
+@dataclass
+class MTCMGANConfig(ConfigMixin):
+    """The MTCM it trains (``mtcm``) and G / D; ``replace`` routes MTCM's fields to ``mtcm``."""
+
+    model_type: ClassVar[str] = "mtcm-gan"
+
+    mtcm: MTCMConfig = field(default_factory=MTCMConfig)  # the MTCM part, trained with J_MTCM
+
+    # --- G and D ---
+    conditioning: bool = True  # G sees (z, o_V); False: G sees z only
+    z_dim: int = 100  # dim of z ~ N(0, 1)
+    g_hidden: tuple[int, ...] = (100, 100, 100, 100)  # G widths, BN + ReLU, Table I
+    d_hidden: tuple[int, ...] = (100, 200, 400, 1000)  # D widths, BN + ReLU, Table I
+    gan_lambda: float = 0.2  # J_D = J_S + lambda * J, Table I
+
+    def __post_init__(self) -> None:
+        as_tuples(self, "g_hidden", "d_hidden")
+        if not isinstance(self.mtcm, MTCMConfig):
+            raise ValueError(f"mtcm must be an MTCM config, got {type(self.mtcm).__name__}")
+        check_positive_ints(self, "z_dim")
+        check_widths(self, "g_hidden", "d_hidden")
+        check_non_negative(self, "gan_lambda")
+
+    @property
+    def o_dim(self) -> int:
+        """dim(o_I) + dim(o_V): the size of a (o_I, o_V) pair, G's output."""
+        return self.mtcm.o_dim
+
+    @property
+    def backbone_config(self) -> MTCMConfig:
+        """The part that reads the inputs: the MTCM's config."""
+        return self.mtcm
+
+    def replace(self, **changes: Any) -> MTCMGANConfig:
+        """A copy with some fields changed; fields of the MTCM part (``lstm_hidden`` ...) go to ``mtcm``."""
+        own = field_names(type(self))
+        inner = {k: v for k, v in changes.items() if k not in own}
+        outer = {k: v for k, v in changes.items() if k in own}
+        if inner:
+            outer["mtcm"] = outer.get("mtcm", self.mtcm).replace(**inner)
+        return dataclasses.replace(self, **outer)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> MTCMGANConfig:
+        """The config from ``to_dict``'s output (``mtcm`` nested)."""
+        if not isinstance(d, dict) or not isinstance(d.get("mtcm"), dict):
+            raise ValueError("mtcm-gan config needs an object 'mtcm' (its MTCM part)")
+        return super().from_dict({**d, "mtcm": MTCMConfig.from_dict(d["mtcm"])})

@@ -1,0 +1,39 @@
+"""How a model is trained (optimiser, epochs, batch, gamma, data share, seed), apart from what it is."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from mtcm_model.configuration_utils import ConfigMixin, as_tuples, check_betas, check_positive_ints
+
+
+@dataclass
+class TrainConfig(ConfigMixin):
+    """The training loop and the optimisers; the paper's values are Table I."""
+
+    # --- loop ---
+    epochs: int = 30  # passes over the training samples
+    batch_size: int = 128  # pairs per step: 128 for MTCM, 64 for MTCM-GAN's G and D (Table I)
+    gamma: int = 1  # incorrect pairs per correct pair in training
+    train_fraction: float = 1.0  # share of the training samples used (seeded subset)
+    seed: int = 0  # model initialisation, subset, shuffling and negative sampling
+
+    # --- Adam: the MTCM part (and Classic) ---
+    lr: float = 2e-5  # Table I
+    betas: tuple[float, float] = (0.99, 0.9)  # (beta1, beta2) as printed in Table I
+
+    # --- Adam: G and D of MTCM-GAN ---
+    gan_lr: float = 2e-4  # Table I
+    gan_betas: tuple[float, float] = (0.5, 0.9)  # Table I
+
+    def __post_init__(self) -> None:
+        as_tuples(self, "betas", "gan_betas")
+        check_positive_ints(self, "batch_size", "gamma")
+        if not isinstance(self.epochs, int) or self.epochs < 0:
+            raise ValueError(f"epochs must be an integer >= 0, got {self.epochs!r}")
+        if not 0 < self.train_fraction <= 1:
+            raise ValueError(f"train_fraction must be in (0, 1], got {self.train_fraction}")
+        for name in ("lr", "gan_lr"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        check_betas(self, "betas", "gan_betas")

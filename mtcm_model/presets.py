@@ -1,0 +1,63 @@
+"""Named presets: per model an architecture config and a TrainConfig. ``paper`` is Table I."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Final
+
+from mtcm_model.configuration_classic import ClassicConfig
+from mtcm_model.configuration_gan import MTCMGANConfig
+from mtcm_model.configuration_mtcm import MTCMConfig
+from mtcm_model.configuration_train import TrainConfig
+from mtcm_model.registry import MODEL_TYPES, ModelConfig
+
+
+@dataclass(frozen=True)
+class Preset:
+    """A named set of configs: ``model_config("mtcm-gan")``, ``train_config("mtcm-gan")``."""
+
+    name: str
+    models: Mapping[str, ModelConfig]
+    train: Mapping[str, TrainConfig]
+
+    def model_config(self, model_type: str) -> ModelConfig:
+        return self.models[_known(model_type)]
+
+    def train_config(self, model_type: str) -> TrainConfig:
+        return self.train[_known(model_type)]
+
+    @property
+    def mtcm(self) -> MTCMConfig:
+        return self.models["mtcm"]
+
+    @property
+    def gan(self) -> MTCMGANConfig:
+        return self.models["mtcm-gan"]
+
+
+def _known(model_type: str) -> str:
+    if model_type not in MODEL_TYPES:
+        raise ValueError(f"model must be one of {', '.join(MODEL_TYPES)}, got {model_type!r}")
+    return model_type
+
+
+def _preset(name: str, mtcm: MTCMConfig, gan: MTCMGANConfig, train: TrainConfig, gan_batch_size: int) -> Preset:
+    """MTCM-GAN composes this MTCM; Classic shares its backbone widths; only G / D's batch differs."""
+    return Preset(name,
+                  {"mtcm": mtcm, "mtcm-gan": gan.replace(mtcm=mtcm), "classic": ClassicConfig(**mtcm.to_dict())},
+                  {"mtcm": train, "mtcm-gan": train.replace(batch_size=gan_batch_size), "classic": train})
+
+
+PAPER: Final = _preset("paper", MTCMConfig(), MTCMGANConfig(), TrainConfig(), gan_batch_size=64)  # Table I
+
+DEMO: Final = _preset(  # small enough to train on 2 CPU cores in a few minutes
+    "demo",
+    MTCMConfig(lstm_layers=1, lstm_hidden=128, mlp_i=(256, 256), mlp_v=(256, 256), mlp_s=(256, 64), targ_hidden=256,
+               dropout=0.1),
+    MTCMGANConfig(g_hidden=(128, 128, 128, 128)),
+    TrainConfig(lr=1e-3, betas=(0.9, 0.999), batch_size=64, epochs=25, gamma=2, gan_lr=5e-4),
+    gan_batch_size=64,
+)
+
+PRESETS: Final = {"paper": PAPER, "demo": DEMO}

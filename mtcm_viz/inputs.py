@@ -1,0 +1,195 @@
+"""Model inputs, below training and inference: a split's features as tensors (``FeatureSet``), the
+dimensions they give a model (``InputDims``), batches of pairs (``make_batch``) and scoring every pair."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Final
+
+import numpy as np
+import torch
+
+from mtcm_model import ModelConfig
+from mtcm_model.batch import Batch
+from mtcm_viz.data.schema import BIN_NAMES, Dataset
+from mtcm_viz.errors import UserError
+from mtcm_viz.features.cache import Features, ProgressFactory, get_features
+from mtcm_viz.features.encoders import EncoderSpec, load_text_encoder, word_tokens
+
+SRC_REL_DIM: Final = 4  # candidate box relative to its source box, for source_context
+
+
+@dataclass(frozen=True)
+class InputDims:
+    """What the features tell a model config (and what a checkpoint must match)."""
+
+    text_dim: int  # sub-word feature size (1 for word-level text)
+    img_dim: int  # CNN feature size (twice with source context)
+    rel_dim: int  # x_rel (+ SRC_REL_DIM with source context)
+    n_sources: int  # most sources in a scene
+    text_mode: str  # "subword" | "word"
+    vocab_size: int  # word-level vocabulary (0 for sub-word text)
+
+    def configure(self, cfg: ModelConfig) -> ModelConfig:
+        """``cfg`` with its input fields set from these dims."""
+        return cfg.replace(text_dim=self.text_dim, img_dim=self.img_dim, rel_dim=self.rel_dim,
+                           n_sources=self.n_sources, text_mode=self.text_mode, vocab_size=self.vocab_size)
+
+    def check_fits(self, cfg: ModelConfig, where: str) -> None:
+        """A one-line UserError when a trained model cannot read these inputs."""
+        m = cfg.backbone_config
+        if m.text_mode == "subword" and not m.text_finetune and self.text_dim != m.text_dim:
+            raise UserError(f"{where}: text features are {self.text_dim}-d, the model expects {m.text_dim}-d")
+        if self.img_dim != m.img_dim:
+            raise UserError(f"{where}: image features are {self.img_dim}-d, the model expects {m.img_dim}-d")
+        if self.rel_dim != m.rel_dim:
+            raise UserError(f"{where}: relational features are {self.rel_dim}-d, the model expects {m.rel_dim}-d")
+        if self.n_sources > m.n_sources:
+            raise UserError(f"{where}: scenes have up to {self.n_sources} sources, the model knows {m.n_sources}")
+
+
+@dataclass
+class FeatureSet:
+    """Everything a model needs from a split, as tensors indexed by sample and global candidate."""
+
+    text: list[torch.Tensor]  # per sample: (T, D) features, or (T,) word / sub-word token ids
+    text_kind: str  # "features" | "word" (word ids) | "subword" (sub-word ids, fine-tuning)
+    sample_scene: np.ndarray  # (n_samples,) scene index
+    sample_target: np.ndarray  # (n_samples,) global candidate index, -1 when absent
+    sample_source: np.ndarray  # (n_samples,) source index of the target, -1 when absent
+    cand_offset: np.ndarray  # (n_scenes + 1,)
+    img: torch.Tensor  # (N_cand, D_img) (with the source crop's features when source_context)
+    rel: torch.Tensor  # (N_cand, R)
+    n_sources: int
+    source_context: bool = False  # candidates carry their source crop and position in it
+
+    @property
+    def n_samples(self) -> int:
+        return len(self.text)
+
+    def scene_candidates(self, s: int) -> np.ndarray:
+        k = self.sample_scene[s]
+        return np.arange(self.cand_offset[k], self.cand_offset[k + 1])
+
+
+def has_explicit_sources(ds: Dataset) -> bool:
+    """Whether the scenes name their own sources (WRS style) rather than PFN-PIC's four bins."""
+    return any([s.name for s in sc.sources] != list(BIN_NAMES) for sc in ds.scenes)
+
+
+def build_inputs(ds: Dataset, spec: EncoderSpec, *, vocab: dict[str, int] | None = None,
+                 source_context: bool | None = None, finetune: bool = False, cache_dir=None,
+                 device: str = "cpu", progress: ProgressFactory | None = None) -> tuple[FeatureSet, InputDims]:
+    """A split's model inputs and their dims, for training and inference alike.
+
+    Text: word ids with ``vocab``; sub-word ids with ``finetune``; else cached encoder features.
+    Source context (source crop + position in the source) defaults to "the scenes name sources".
+    """
+    tokenizer = bert = None
+    if finetune:
+        tokenizer, bert = load_text_encoder(spec.text_encoder)
+    feats = get_features(ds, spec, cache_dir=cache_dir, device=device, progress=progress,
+                         with_text=not finetune)
+    sc = has_explicit_sources(ds) if source_context is None else source_context
+    fs = _feature_set(ds, feats, source_context=sc, vocab=vocab, tokenizer=tokenizer, max_tokens=spec.max_tokens)
+    text_dim = 1 if vocab is not None else int(bert.config.hidden_size) if bert is not None else int(
+        fs.text[0].shape[-1])
+    dims = InputDims(text_dim=text_dim, img_dim=int(fs.img.shape[1]), rel_dim=int(fs.rel.shape[1]),
+                     n_sources=fs.n_sources, text_mode="word" if vocab is not None else "subword",
+                     vocab_size=len(vocab) if vocab else 0)
+    return fs, dims
+
+
+def _feature_set(ds: Dataset, feats: Features, *, source_context: bool, vocab: dict[str, int] | None,
+                 tokenizer, max_tokens: int) -> FeatureSet:
+    scene_index = {id(sc): k for k, sc in enumerate(ds.scenes)}
+    rels, src_rows = [], []
+    for k, sc in enumerate(ds.scenes):
+        rel = sc.x_rel()
+        if source_context:
+            extra = np.zeros((sc.n_candidates, SRC_REL_DIM), dtype=np.float32)
+            for i, (b, si) in enumerate(zip(sc.candidates, sc.candidate_sources)):
+                sb = sc.sources[si].box
+                extra[i] = ((b.x - sb.x) / sb.w, (b.y - sb.y) / sb.h, b.w / sb.w, b.h / sb.h)
+                src_rows.append(int(feats.src_offset[k]) + si)
+            rel = np.concatenate([rel, extra], axis=1)
+        rels.append(rel)
+    img = feats.img
+    if source_context:
+        img = torch.cat([img, feats.src_img[torch.tensor(src_rows, dtype=torch.long)]], dim=1)
+    if vocab is not None:
+        unk = vocab["<unk>"]
+        text = [torch.tensor([vocab.get(w, unk) for w in word_tokens(s.instruction)][:max_tokens] or [unk])
+                for s in ds.samples]
+        kind = "word"
+    elif tokenizer is not None:
+        enc = tokenizer([s.instruction for s in ds.samples], truncation=True, max_length=max_tokens)
+        text = [torch.tensor(ids, dtype=torch.long) for ids in enc["input_ids"]]
+        kind = "subword"
+    else:
+        kind = "features"
+        assert feats.text is not None
+        text = feats.text
+    scenes = np.array([scene_index[id(s.scene)] for s in ds.samples], dtype=np.int64)
+    targets = np.array([-1 if s.target is None else int(feats.cand_offset[scenes[i]]) + s.target
+                        for i, s in enumerate(ds.samples)], dtype=np.int64)
+    sources = np.array([-1 if s.target_source is None else s.target_source for s in ds.samples], dtype=np.int64)
+    return FeatureSet(text, kind, scenes, targets, sources, feats.cand_offset, img,
+                      torch.from_numpy(np.concatenate(rels)), max(len(sc.sources) for sc in ds.scenes),
+                      source_context)
+
+
+def make_batch(fs: FeatureSet, pair_sample: np.ndarray, pair_cand: np.ndarray, *,
+               y_targ: np.ndarray | None = None, y_src: np.ndarray | None = None,
+               triplets: np.ndarray | None = None, device: str | torch.device = "cpu") -> Batch:
+    """A batch of pairs (sample, candidate); each distinct instruction is encoded once."""
+    uniq, pair_text = np.unique(pair_sample, return_inverse=True)
+    seqs = [fs.text[s] for s in uniq]
+    lens = torch.tensor([len(t) for t in seqs])
+    padded = torch.nn.utils.rnn.pad_sequence(seqs, batch_first=True)  # (U, T[, D])
+    cand = torch.from_numpy(np.asarray(pair_cand, dtype=np.int64))
+    as_long = lambda a: None if a is None else torch.from_numpy(np.asarray(a, dtype=np.int64))
+    batch = Batch(text_len=lens, pair_text=as_long(pair_text), img=fs.img[cand], rel=fs.rel[cand],
+                  y_targ=as_long(y_targ), y_src=as_long(y_src), triplets=as_long(triplets))
+    if fs.text_kind == "features":
+        batch.text = padded
+    elif fs.text_kind == "word":
+        batch.tokens = padded
+    else:  # sub-word ids; padding is masked out
+        batch.input_ids = padded
+        batch.attention_mask = (torch.arange(padded.shape[1])[None] < lens[:, None]).long()
+    return batch.to(device)
+
+
+@dataclass
+class Scores:
+    """Per sample: likelihood of each candidate, and source probabilities at each candidate."""
+
+    likelihood: list[np.ndarray]  # (N_c,) per sample
+    source: list[np.ndarray | None]  # (N_c, S) per sample, None without a source head
+
+
+def score_all(model: torch.nn.Module, fs: FeatureSet, *, device: str = "cpu", max_pairs: int = 4096) -> Scores:
+    """Region-wise likelihoods of all (instruction, candidate) pairs, in eval mode, batched."""
+    model.eval()
+    liks: list[np.ndarray] = []
+    srcs: list[np.ndarray | None] = []
+    s = 0
+    with torch.inference_mode():
+        while s < fs.n_samples:
+            ps, pc, bounds = [], [], []
+            while s < fs.n_samples and (not ps or sum(bounds) + len(fs.scene_candidates(s)) <= max_pairs):
+                c = fs.scene_candidates(s)
+                ps.append(np.full(len(c), s))
+                pc.append(c)
+                bounds.append(len(c))
+                s += 1
+            out = model(make_batch(fs, np.concatenate(ps), np.concatenate(pc), device=device))
+            y = out.y_targ.float().cpu().numpy()
+            ysrc = out.y_src.float().cpu().numpy() if out.y_src is not None else None
+            start = 0
+            for n in bounds:
+                liks.append(y[start:start + n])
+                srcs.append(ysrc[start:start + n] if ysrc is not None else None)
+                start += n
+    return Scores(liks, srcs)

@@ -1,0 +1,43 @@
+"""Training curves in a Rerun recording (`train --rrd`): losses per step, validation metrics per epoch."""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Iterator
+from pathlib import Path
+
+from mtcm_viz.viz.stream import Sink, open_stream
+
+
+class TrainingCurves:
+    """Scalars on a ``step`` timeline: ``train/<loss part>`` and ``validation/<metric>``."""
+
+    def __init__(self, rec) -> None:
+        import rerun as rr
+
+        self._rr = rr
+        self.rec = rec
+
+    def log_losses(self, step: int, losses: dict[str, float]) -> None:
+        self.rec.set_time("step", sequence=step)
+        for k, v in losses.items():
+            self.rec.log(f"train/{k}", self._rr.Scalars(v))
+
+    def log_validation(self, step: int, metrics: dict[str, float]) -> None:
+        self.rec.set_time("step", sequence=step)
+        for k, v in metrics.items():
+            self.rec.log(f"validation/{k}", self._rr.Scalars(v))
+
+
+@contextlib.contextmanager
+def training_curves(path: Path, *, model_type: str, preset: str) -> Iterator[TrainingCurves]:
+    """A curves recording written atomically to ``path``."""
+    import rerun as rr
+    import rerun.blueprint as rrb
+
+    bp = rrb.Blueprint(rrb.Vertical(rrb.TimeSeriesView(name="losses", origin="train"),
+                                    rrb.TimeSeriesView(name="validation", origin="validation")),
+                       collapse_panels=True)
+    with open_stream(Sink(save=path), application_id="mtcm-viz-train", blueprint=bp) as rec:
+        rec.send_property("config", rr.AnyValues(model=model_type, preset=preset))
+        yield TrainingCurves(rec)

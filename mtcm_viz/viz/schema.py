@@ -1,0 +1,71 @@
+"""The declared layout of a predict recording: entity paths, properties, and one sample row.
+
+Written by ``predict_log``, read by ``readback``, reported by ``triage_report``: each reads the
+names from here.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any, Final
+
+APP_ID: Final = "mtcm-viz"
+TIMELINE: Final = "sample"  # one step per logged instruction, samples ordered by scene
+
+SCENE_IMAGE: Final = "scene/image"  # encoded PNG / JPEG, logged once per scene
+CANDIDATES: Final = "scene/candidates"  # candidate boxes; class ids TP=0 TN=1 FP=2 FN=3
+SOURCES: Final = "scene/sources"  # source boxes; class ids other=0 predicted=1 ground truth=2 both=3
+INSTRUCTION: Final = "instruction"  # markdown: text, ground truth, prediction, likelihoods, category
+SAMPLES: Final = "samples"  # one SampleRow per step (AnyValues, for the dataframe view)
+TRIAGE: Final = "triage"  # triage/<category>: a text log entry only at that category's samples
+METRICS: Final = "metrics"  # metrics/<name>: running top-1, region-wise and source accuracy
+
+RUN_PROPERTY: Final = "run"  # checkpoint, model, dataset, split, lang, data_hash, threshold, ...
+SUMMARY_PROPERTY: Final = "summary"  # samples, scenes, final metrics, n_<category>
+
+_REPORT: Final = {"report": True}  # also a column of the triage report's sample rows
+
+
+@dataclass
+class SampleRow:
+    """What a recording stores per sample in ``samples`` (missing likelihoods are NaN in the file)."""
+
+    index: int = field(metadata=_REPORT)  # the sample's index in its split
+    scene: str = field(metadata=_REPORT)  # scene id (image file)
+    instruction: str = field(metadata=_REPORT)
+    category: str = field(metadata=_REPORT)  # triage category
+    tags: tuple[str, ...] = field(metadata=_REPORT)  # data set tags (comma-joined in the file)
+    target: int  # candidate index of the target, -1 when absent
+    target_likelihood: float | None = field(metadata=_REPORT)
+    top_likelihood: float
+    top_fp_likelihood: float | None = field(metadata=_REPORT)  # highest likelihood of a non-target
+    top_candidate: int
+    correct: bool
+    predicted_source: str = field(metadata=_REPORT)
+    target_source: str
+
+    def to_values(self) -> dict[str, Any]:
+        """The row as the file stores it: tags joined, None as NaN."""
+        d = dataclasses.asdict(self)
+        d["tags"] = ",".join(self.tags)
+        return {k: (float("nan") if v is None else v) for k, v in d.items()}
+
+    @classmethod
+    def from_values(cls, values: dict[str, Any]) -> SampleRow:
+        """The row from the file's values (tags split, NaN as None)."""
+        d = {f: values.get(f) for f in FIELDS}
+        d["tags"] = tuple(t for t in (d["tags"] or "").split(",") if t)
+        for f in ("target_likelihood", "top_fp_likelihood"):
+            if isinstance(d[f], float) and d[f] != d[f]:
+                d[f] = None
+        return cls(**d)
+
+
+FIELDS: Final = tuple(f.name for f in dataclasses.fields(SampleRow))
+REPORT_FIELDS: Final = tuple(f.name for f in dataclasses.fields(SampleRow) if f.metadata.get("report"))
+
+
+def column(entity: str, component: str) -> str:
+    """The reader's column name of an entity's component (``/samples:category``)."""
+    return f"/{entity}:{component}"

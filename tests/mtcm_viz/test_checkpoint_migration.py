@@ -1,0 +1,84 @@
+"""Format-1 config.json files (one flat config) migrate on read: today's demo config, GAN and Classic runs."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from cli.main import app
+from mtcm_model import PRESETS
+from mtcm_viz.checkpoint import FORMAT, load_checkpoint, migrate_v1
+from mtcm_viz.predict import demo_checkpoint_path
+
+runner = CliRunner()
+V1_DEMO = Path(__file__).parent.parent / "fixtures" / "demo_config_v1.json"
+
+
+def test_demo_config_v1_migrates_to_the_shipped_configs(tmp_path):
+    """A copy of the format-1 demo config.json loads, equals the format-2 one shipped, and builds the same model."""
+    run = tmp_path / "demo-v1"
+    run.mkdir()
+    shutil.copy(demo_checkpoint_path() / "model.safetensors", run)
+    shutil.copy(V1_DEMO, run / "config.json")
+    old, new = load_checkpoint(run), load_checkpoint(demo_checkpoint_path())
+    assert json.loads(V1_DEMO.read_text())["format"] == "mtcm-viz-checkpoint/1"
+    assert json.loads((demo_checkpoint_path() / "config.json").read_text())["format"] == FORMAT
+    assert old.model_config == new.model_config and old.train_config == new.train_config
+    assert (old.model_type, old.preset, old.encoders, old.info) == (new.model_type, new.preset, new.encoders, new.info)
+    demo = PRESETS["demo"]
+    assert old.train_config == demo.train_config("mtcm").replace(seed=0)  # lr, betas, batch, epochs, gamma
+    m = old.model_config
+    assert (m.text_dim, m.img_dim, m.lstm_hidden, m.mlp_i, m.lambda2) == (384, 1280, 128, (256, 256), 0.7)
+    a, b = old.build(), new.build()
+    for (k, v1), v2 in zip(a.state_dict().items(), b.state_dict().values()):
+        assert v1.equal(v2), k
+
+
+def _v1_of(meta: dict) -> dict:
+    """What format 1 wrote for the same run: one flat MTCMConfig-shaped dict."""
+    flat = {}
+    cfg = meta["model_config"]
+    flat.update(cfg.get("mtcm", {}))
+    flat.update({k: v for k, v in cfg.items() if k != "mtcm"})
+    t = meta["train_config"]
+    flat.update({k: t[k] for k in ("lr", "betas", "epochs", "gamma", "gan_lr", "gan_betas")})
+    gan = meta["model_type"] == "mtcm-gan"
+    flat.update(model=meta["model_type"], preset=meta["preset"], extra={},
+                batch_size=128 if gan else t["batch_size"], gan_batch_size=t["batch_size"] if gan else 64)
+    flat.setdefault("margin", 0.1)
+    rest = {k: v for k, v in meta.items() if k not in ("model_type", "preset", "model_config", "train_config")}
+    return {**rest, "format": "mtcm-viz-checkpoint/1", "model_config": flat}
+
+
+@pytest.mark.parametrize("model", ["mtcm-gan", "classic"])
+def test_v1_runs_of_every_model_still_load_and_score_the_same(synth_data, tmp_path, model):
+    out = tmp_path / model
+    cache = tmp_path / "cache"
+    extra = ["--text-encoder", "word"] if model == "classic" else []
+    res = runner.invoke(app, ["train", str(synth_data), "--out", str(out), "--model", model, "--image-encoder",
+                              "tiny", "--epochs", "1", "--cache-dir", str(cache), *extra])
+    assert res.exit_code == 0, res.output
+    meta = json.loads((out / "config.json").read_text())
+    v1 = _v1_of(meta)
+    assert migrate_v1(v1)["model_config"] == json.loads(json.dumps(meta["model_config"]))
+    old = tmp_path / f"{model}-v1"
+    old.mkdir()
+    (old / "config.json").write_text(json.dumps(v1))
+    if model == "mtcm-gan":  # format 1 stored the MTCM part's weights at the top level
+        from safetensors.torch import load_file, save_file
+
+        state = load_file(out / "model.safetensors")
+        save_file({k.removeprefix("mtcm."): v for k, v in state.items()}, str(old / "model.safetensors"))
+    else:
+        shutil.copy(out / "model.safetensors", old)
+    from mtcm_viz.inference import prepare_inference
+
+    a = prepare_inference(out, synth_data, cache_dir=cache).score()
+    b = prepare_inference(old, synth_data, cache_dir=cache).score()
+    for x, y in zip(a.likelihood, b.likelihood):
+        np.testing.assert_array_equal(x, y)
