@@ -67,8 +67,11 @@ def main() -> None:
         t = time.perf_counter()
         extract_text(texts, spec, batch_size=args.batch)
         ours_txt = len(texts) / (time.perf_counter() - t)  # sorted by length: shorter padding than raw
-        res = train(tmp / "d", tmp / "run", TrainOptions(model="mtcm", preset="demo", train_overrides={"epochs": 3},
-                                                         cache_dir=tmp / "cache"))
+        res = train(
+            tmp / "d",
+            tmp / "run",
+            TrainOptions(model="mtcm", preset="demo", train_overrides={"epochs": 3}, cache_dir=tmp / "cache"),
+        )
     print(f"image crops: ours {ours_img:.1f}/s vs raw forward {raw_img:.1f}/s (batch {args.batch})")
     print(f"  ratio = {ours_img / raw_img:.2f}   (target >= 0.70)")
     print(f"text: ours {ours_txt:.1f}/s vs raw forward {raw_txt:.1f}/s (batch {args.batch}, same padded length)")

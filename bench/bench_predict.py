@@ -1,7 +1,7 @@
 """Speed and size of `predict` (issue: predict / Rerun recordings). Prints ratios measured side by side.
 
 - .rrd bytes / (bytes of the unique scene images + 2 KiB per sample)      target <= 1.2
-- predict wall / evaluate wall, same split and checkpoint, warm caches      target <= 1.3
+- predict wall / evaluate wall, same split and checkpoint, warm caches      target <= 1.2
 - `mtcm-viz --help` / `python -c "import typer"`                             target <= 1.5
 - the embedded demo `predict --save` with a cold feature cache, seconds     target < 60
 
@@ -47,9 +47,13 @@ def main() -> None:
         generate(data, scenes=40, val_scenes=10, seed=0)
         ck = str(demo_checkpoint_path())
         wall([exe, "evaluate", ck, str(data)], env=env)  # warm the feature cache
-        t_eval = wall([exe, "evaluate", ck, str(data)], env=env, repeat=3)
-        t_pred = wall([exe, "predict", "--checkpoint", ck, "--data", str(data), "--save", str(tmp / "p.rrd")],
-                      env=env, repeat=3)
+        evals, preds = [], []
+        for _ in range(5):  # interleaved, so that machine noise hits both alike
+            evals.append(wall([exe, "evaluate", ck, str(data)], env=env))
+            preds.append(
+                wall([exe, "predict", "--checkpoint", ck, "--data", str(data), "--save", str(tmp / "p.rrd")], env=env)
+            )
+        t_eval, t_pred = statistics.median(evals), statistics.median(preds)
         # 3. size
         ds = load_split(data, "validation")
         img_bytes = sum(sc.image_path.stat().st_size for sc in ds.scenes)
@@ -60,8 +64,8 @@ def main() -> None:
         t_typer = wall([sys.executable, "-c", "import typer"], repeat=7)
     print(f"rrd size: {rrd:,} B for {len(ds.samples)} samples, {len(ds.scenes)} images ({img_bytes:,} B)")
     print(f"  ratio rrd / (images + 2 KiB per sample) = {rrd / budget:.2f}   (target <= 1.2)")
-    print(f"predict {t_pred:.2f} s vs evaluate {t_eval:.2f} s (warm cache, median of 3)")
-    print(f"  ratio predict / evaluate = {t_pred / t_eval:.2f}   (target <= 1.3)")
+    print(f"predict {t_pred:.2f} s vs evaluate {t_eval:.2f} s (warm cache, median of 5, interleaved)")
+    print(f"  ratio predict / evaluate = {t_pred / t_eval:.2f}   (target <= 1.2)")
     print(f"mtcm-viz --help {t_help * 1000:.0f} ms vs import typer {t_typer * 1000:.0f} ms (median of 7)")
     print(f"  ratio = {t_help / t_typer:.2f}   (target <= 1.5)")
     print(f"demo predict, cold feature cache: {t_demo:.1f} s   (target < 60 s)")

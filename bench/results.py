@@ -37,9 +37,14 @@ def run_one(data, out, cache, *, model, text, source_head, conditioning, seed, e
     from mtcm_viz.training.trainer import TrainOptions, train
 
     arch = {"source_head": source_head} | ({"conditioning": conditioning} if model == "mtcm-gan" else {})
-    opts = TrainOptions(model=model, preset="demo", encoders=EncoderSpec(text_encoder=text), cache_dir=cache,
-                        train_overrides={"seed": seed, "epochs": epochs, "train_fraction": fraction},
-                        model_overrides=arch)
+    opts = TrainOptions(
+        model=model,
+        preset="demo",
+        encoders=EncoderSpec(text_encoder=text),
+        cache_dir=cache,
+        train_overrides={"seed": seed, "epochs": epochs, "train_fraction": fraction},
+        model_overrides=arch,
+    )
     t = time.perf_counter()
     train(data, out, opts)
     res = evaluate(out, data, gammas=GAMMAS, trials=5, cache_dir=cache)
@@ -70,11 +75,25 @@ def main() -> None:
         generate(data, scenes=args.scenes, val_scenes=20, seed=7)
     results: dict = {"config": vars(args) | {"out": str(out)}, "ablation": {}, "region": {}}
     for name, model, text, src in ABLATION:
-        runs = [run_one(data, out / "runs" / f"abl-{model}-{text}-{int(src)}-s{s}", cache, model=model, text=text,
-                        source_head=src, conditioning=True, seed=s, epochs=args.epochs, fraction=1.0)
-                for s in args.seeds]
-        results["ablation"][name] = {"top1": agg([r["top1"] for r in runs]),
-                                     "seconds": agg([r["train_seconds"] for r in runs])}
+        runs = [
+            run_one(
+                data,
+                out / "runs" / f"abl-{model}-{text}-{int(src)}-s{s}",
+                cache,
+                model=model,
+                text=text,
+                source_head=src,
+                conditioning=True,
+                seed=s,
+                epochs=args.epochs,
+                fraction=1.0,
+            )
+            for s in args.seeds
+        ]
+        results["ablation"][name] = {
+            "top1": agg([r["top1"] for r in runs]),
+            "seconds": agg([r["train_seconds"] for r in runs]),
+        }
         print(name, results["ablation"][name], flush=True)
     for frac in args.fractions:
         for name, model, cond in REGION:
@@ -84,12 +103,26 @@ def main() -> None:
 
                 runs = [evaluate(p, data, gammas=GAMMAS, trials=5, cache_dir=cache) for p in runs_dir]
             else:
-                runs = [run_one(data, out / "runs" / f"reg-{model}-{int(cond)}-f{frac}-s{s}", cache, model=model,
-                                text="minilm", source_head=True, conditioning=cond, seed=s, epochs=args.epochs,
-                                fraction=frac) for s in args.seeds]
-            entry = {"top1": agg([r["top1"] for r in runs]),
-                     "source_accuracy": agg([r["source_accuracy"] for r in runs]),
-                     "absent_rejection": agg([r["absent_rejection"] for r in runs])}
+                runs = [
+                    run_one(
+                        data,
+                        out / "runs" / f"reg-{model}-{int(cond)}-f{frac}-s{s}",
+                        cache,
+                        model=model,
+                        text="minilm",
+                        source_head=True,
+                        conditioning=cond,
+                        seed=s,
+                        epochs=args.epochs,
+                        fraction=frac,
+                    )
+                    for s in args.seeds
+                ]
+            entry = {
+                "top1": agg([r["top1"] for r in runs]),
+                "source_accuracy": agg([r["source_accuracy"] for r in runs]),
+                "absent_rejection": agg([r["absent_rejection"] for r in runs]),
+            }
             for key in ("region", "f1", "auc"):
                 entry[key] = {str(g): agg([r[key][str(g)]["mean"] for r in runs]) for g in GAMMAS}
             results["region"].setdefault(str(frac), {})[name] = entry
@@ -103,8 +136,8 @@ def triage_agreement(data, out, cache, seeds):
     """Precision / recall of triage categories against the benchmark's tags, per model, over seeds."""
     from mtcm_viz.predict import predict
     from mtcm_viz.triage_report import report
-    from mtcm_viz.viz.stream import Sink
     from mtcm_viz.viz.readback import read_run
+    from mtcm_viz.viz.stream import Sink
 
     models = {"MTCM": "abl-mtcm-minilm-1-s{}", "MTCM-GAN w/ conditioning": "reg-mtcm-gan-1-f1.0-s{}"}
     res = {}
@@ -114,8 +147,7 @@ def triage_agreement(data, out, cache, seeds):
             rrd = out / f"{pattern.format(s)}.rrd"
             predict(checkpoint=out / "runs" / pattern.format(s), data=data, sink=Sink(save=rrd), cache_dir=cache)
             per_seed.append(report(read_run(rrd))["agreement"])
-        res[name] = {k: {m: agg([p[k][m] for p in per_seed]) for m in ("precision", "recall")}
-                     for k in per_seed[0]}
+        res[name] = {k: {m: agg([p[k][m] for p in per_seed]) for m in ("precision", "recall")} for k in per_seed[0]}
         print(name, res[name], flush=True)
     return res
 

@@ -73,8 +73,14 @@ def stats(
         for col in ("split", "images", "candidates", "instructions", "words/instr", "cand/image"):
             table.add_column(col, justify="left" if col == "split" else "right")
         for r in rows:
-            table.add_row(r["split"], str(r["images"]), str(r["candidates"]), str(r["instructions"]),
-                          f"{r['mean_words_per_instruction']:.1f}", f"{r['candidates_per_image']:.1f}")
+            table.add_row(
+                r["split"],
+                str(r["images"]),
+                str(r["candidates"]),
+                str(r["instructions"]),
+                f"{r['mean_words_per_instruction']:.1f}",
+                f"{r['candidates_per_image']:.1f}",
+            )
         tags = Table(title="tags (instructions)")
         tags.add_column("tag")
         for r in rows:

@@ -34,8 +34,18 @@ def evaluate(
     except ValueError:
         raise fail(f"--gammas: expected comma-separated integers, got {gammas!r}") from None
     with user_errors():
-        res = run_eval(run_dir, data, split=split, lang=lang.value, gammas=gamma_list, trials=trials,
-                       threshold=threshold, device=device.value, cache_dir=cache_dir, json_out=json_out)
+        res = run_eval(
+            run_dir,
+            data,
+            split=split,
+            lang=lang.value,
+            gammas=gamma_list,
+            trials=trials,
+            threshold=threshold,
+            device=device.value,
+            cache_dir=cache_dir,
+            json_out=json_out,
+        )
     print_table(res)
 
 
@@ -44,8 +54,10 @@ def print_table(res: dict) -> None:
     from rich.table import Table
 
     g = list(res["region"])
-    t = Table(title=f"{res['model']} ({res['preset']}) on {res['data']} [{res['split']}], "
-                    f"{res['samples']} samples, {res['trials']} trials")
+    t = Table(
+        title=f"{res['model']} ({res['preset']}) on {res['data']} [{res['split']}], "
+        f"{res['samples']} samples, {res['trials']} trials"
+    )
     t.add_column("metric")
     t.add_column("top-1", justify="right")
     for x in g:
@@ -55,7 +67,11 @@ def print_table(res: dict) -> None:
     t.add_row("F1 [%]", "", *(pct(res["f1"][x]) for x in g))
     t.add_row("ROC AUC [%]", "", *(pct(res["auc"][x]) for x in g))
     Console().print(t)
-    extra = f"source accuracy {100 * res['source_accuracy']:.1f} %" if res["source_accuracy"] is not None else "no source head"
+    extra = (
+        f"source accuracy {100 * res['source_accuracy']:.1f} %"
+        if res["source_accuracy"] is not None
+        else "no source head"
+    )
     absent = res["absent_rejection"]
     if absent is not None:
         extra += f"; target-absent instructions rejected {100 * absent:.1f} %"

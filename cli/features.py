@@ -2,14 +2,23 @@
 
 from __future__ import annotations
 
-from pathlib import Path
 from typing import Annotated, Optional
 
 import typer
 
 from cli.common import progress_bars, user_errors
-from cli.options import CacheOpt, DataArg, Device, DeviceOpt, ImageEncOpt, Lang, LangOpt, TextEncOpt, TextLayerOpt, \
-    encoder_spec
+from cli.options import (
+    CacheOpt,
+    DataArg,
+    Device,
+    DeviceOpt,
+    ImageEncOpt,
+    Lang,
+    LangOpt,
+    TextEncOpt,
+    TextLayerOpt,
+    encoder_spec,
+)
 
 app = typer.Typer(no_args_is_help=True, rich_markup_mode=None, help="Compute and cache encoder features.")
 
@@ -36,9 +45,17 @@ def extract(
     with user_errors():
         check_device(device.value)
         with progress_bars() as progress:
-            done = extract_splits(data, encoder_spec(text_encoder, image_encoder, text_layer), splits=split,
-                                  lang=lang.value, device=device.value, batch_size=batch_size, cache_dir=cache_dir,
-                                  progress=progress)
+            done = extract_splits(
+                data,
+                encoder_spec(text_encoder, image_encoder, text_layer),
+                splits=split,
+                lang=lang.value,
+                device=device.value,
+                batch_size=batch_size,
+                cache_dir=cache_dir,
+                progress=progress,
+            )
     for d in done:
-        typer.echo(f"{d.split}: {d.instructions} instructions, {d.candidates} candidates -> {d.path} "
-                   f"({d.seconds:.1f} s)")
+        typer.echo(
+            f"{d.split}: {d.instructions} instructions, {d.candidates} candidates -> {d.path} ({d.seconds:.1f} s)"
+        )

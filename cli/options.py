@@ -22,9 +22,13 @@ class Device(str, Enum):
 DataArg = Annotated[Path, typer.Argument(help="Data set folder (PFN-PIC layout).")]
 LangOpt = Annotated[Lang, typer.Option(help="Instruction language.")]
 DeviceOpt = Annotated[Device, typer.Option(help="cpu or cuda.")]
-TextEncOpt = Annotated[str, typer.Option(
-    help="minilm (offline default), any Hugging Face model name or folder (bert-large-uncased "
-         "is the paper's), or word (word-level tokens, the paper's Classic).")]
+TextEncOpt = Annotated[
+    str,
+    typer.Option(
+        help="minilm (offline default), any Hugging Face model name or folder (bert-large-uncased "
+        "is the paper's), or word (word-level tokens, the paper's Classic)."
+    ),
+]
 ImageEncOpt = Annotated[str, typer.Option(help="efficientnet-lite0 (offline default), vgg16 (paper), tiny (tests).")]
 TextLayerOpt = Annotated[str, typer.Option(help="contextual (last hidden states) or embeddings (input table).")]
 CacheOpt = Annotated[Optional[Path], typer.Option(help="Feature cache folder (default ~/.cache/mtcm-viz).")]

@@ -42,14 +42,26 @@ def predict(
         raise fail("choose exactly one of --save FILE, --spawn, --connect URL, --serve-web")
     with user_errors():
         with progress_bars() as progress:
-            res = run_predict(checkpoint=checkpoint, data=data, sink=Sink(save, spawn, connect, serve_web),
-                              split=split, lang=lang.value, threshold=threshold, limit=limit,
-                              only_errors=only is Only.errors, device=device.value, cache_dir=cache_dir,
-                              progress=progress, log_progress=progress("logging", None))
+            res = run_predict(
+                checkpoint=checkpoint,
+                data=data,
+                sink=Sink(save, spawn, connect, serve_web),
+                split=split,
+                lang=lang.value,
+                threshold=threshold,
+                limit=limit,
+                only_errors=only is Only.errors,
+                device=device.value,
+                cache_dir=cache_dir,
+                progress=progress,
+                log_progress=progress("logging", None),
+            )
     m = res.metrics
     pct = lambda v: "-" if v is None else f"{100 * v:.1f} %"
-    typer.echo(f"{res.logged} samples over {res.scenes} scenes: top-1 {pct(m['top1'])}, region-wise "
-               f"(all pairs) {pct(m['region_accuracy'])}, source {pct(m['source_accuracy'])}")
+    typer.echo(
+        f"{res.logged} samples over {res.scenes} scenes: top-1 {pct(m['top1'])}, region-wise "
+        f"(all pairs) {pct(m['region_accuracy'])}, source {pct(m['source_accuracy'])}"
+    )
     typer.echo("categories: " + ", ".join(f"{c} {n}" for c, n in res.categories.items() if n))
     if save is not None:
         typer.echo(f"wrote {save.resolve()}")
@@ -81,9 +93,11 @@ def open_(
 
     exe = shutil.which("rerun") or str(Path(sys.executable).parent / "rerun")
     if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
-        raise fail(f"no display here (DISPLAY is not set): copy {recording} to a machine with a screen and "
-                   f"run `rerun {recording.name}` (rerun-sdk {rerun.__version__}), or stream with "
-                   f"`mtcm-viz predict --serve-web`")
+        raise fail(
+            f"no display here (DISPLAY is not set): copy {recording} to a machine with a screen and "
+            f"run `rerun {recording.name}` (rerun-sdk {rerun.__version__}), or stream with "
+            f"`mtcm-viz predict --serve-web`"
+        )
     if not Path(exe).exists():
         raise fail(f"the rerun viewer is not installed beside this Python (pip install rerun-sdk=={rerun.__version__})")
     raise typer.Exit(subprocess.call([exe, str(recording)]))

@@ -9,8 +9,18 @@ from typing import Annotated, Optional
 import typer
 
 from cli.common import progress_bars, user_errors
-from cli.options import CacheOpt, DataArg, Device, DeviceOpt, ImageEncOpt, Lang, LangOpt, TextEncOpt, TextLayerOpt, \
-    encoder_spec
+from cli.options import (
+    CacheOpt,
+    DataArg,
+    Device,
+    DeviceOpt,
+    ImageEncOpt,
+    Lang,
+    LangOpt,
+    TextEncOpt,
+    TextLayerOpt,
+    encoder_spec,
+)
 
 
 class ModelName(str, Enum):
@@ -56,18 +66,28 @@ def train(
     given = lambda **kw: {k: v for k, v in kw.items() if v is not None}
     with user_errors():
         opts = TrainOptions(
-            model=model.value, preset=preset.value,
+            model=model.value,
+            preset=preset.value,
             train_overrides=given(seed=seed, epochs=epochs, gamma=gamma, train_fraction=train_fraction),
-            model_overrides=given(source_head=False if no_source_head else None,
-                                  conditioning=False if no_conditioning else None,
-                                  text_finetune=True if finetune_text else None),
-            encoders=encoder_spec(text_encoder, image_encoder, text_layer), device=device.value, resume=resume,
-            rrd=rrd, lang=lang.value, cache_dir=cache_dir)
+            model_overrides=given(
+                source_head=False if no_source_head else None,
+                conditioning=False if no_conditioning else None,
+                text_finetune=True if finetune_text else None,
+            ),
+            encoders=encoder_spec(text_encoder, image_encoder, text_layer),
+            device=device.value,
+            resume=resume,
+            rrd=rrd,
+            lang=lang.value,
+            cache_dir=cache_dir,
+        )
         with progress_bars() as progress:
             res = run_train(data, out, opts, progress=progress)
     if res.history:
         last = res.history[-1]
-        typer.echo(f"epoch {last['epoch']}: loss {last.get('loss', float('nan')):.4f}  "
-                   f"val top-1 {last['val_top1']:.3f}  region (gamma=1) {last['val_region_g1']:.3f}  "
-                   f"source {last['val_source_acc']:.3f}")
+        typer.echo(
+            f"epoch {last['epoch']}: loss {last.get('loss', float('nan')):.4f}  "
+            f"val top-1 {last['val_top1']:.3f}  region (gamma=1) {last['val_region_g1']:.3f}  "
+            f"source {last['val_source_acc']:.3f}"
+        )
     typer.echo(f"checkpoint: {out} ({res.steps} steps, {res.seconds:.0f} s)")

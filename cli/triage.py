@@ -31,8 +31,10 @@ def triage(
     with user_errors():
         rep = triage_recording(recording, category=category, json_out=json_out, csv_out=csv_out)
     console = Console()
-    t = Table(title=f"{recording.name}: {rep['samples']} samples ({rep['run'].get('model', '?')} on "
-                    f"{rep['run'].get('split', '?')})")
+    t = Table(
+        title=f"{recording.name}: {rep['samples']} samples ({rep['run'].get('model', '?')} on "
+        f"{rep['run'].get('split', '?')})"
+    )
     t.add_column("category")
     t.add_column("count", justify="right")
     t.add_column("share", justify="right")
@@ -47,14 +49,19 @@ def triage(
             x.add_column(tag, justify="right")
         for c, row in rep["crosstab"].items():
             x.add_row(c, *(str(row.get(tag, 0)) for tag in tags))
-        x.add_row("[bold]all (tag count)[/bold]",
-                  *(str(rep["tags"][tag]["count"]) if tag in rep["tags"] else "" for tag in tags))
+        x.add_row(
+            "[bold]all (tag count)[/bold]",
+            *(str(rep["tags"][tag]["count"]) if tag in rep["tags"] else "" for tag in tags),
+        )
         console.print(x)
     for name, a in rep["agreement"].items():
         p = "-" if a["precision"] is None else f"{100 * a['precision']:.1f} %"
         r = "-" if a["recall"] is None else f"{100 * a['recall']:.1f} %"
-        console.print(f"{name}: precision {p}, recall {r} ({a['tp']} of {a['predicted']} predicted, "
-                      f"{a['tagged']} tagged)", markup=False, highlight=False)
+        console.print(
+            f"{name}: precision {p}, recall {r} ({a['tp']} of {a['predicted']} predicted, {a['tagged']} tagged)",
+            markup=False,
+            highlight=False,
+        )
     if category is not None:
         sel = rep["selected"]["samples"]
         console.print(f"[bold]{category}[/bold]: {len(sel)} samples (step on the `sample` timeline, instruction)")
@@ -79,8 +86,7 @@ def compare(
     with user_errors():
         cmp = compare_recordings(a, b, json_out=json_out)
     console = Console()
-    t = Table(title=f"{cmp['samples']} samples: A = {cmp['a']['model']} ({a.name}), "
-                    f"B = {cmp['b']['model']} ({b.name})")
+    t = Table(title=f"{cmp['samples']} samples: A = {cmp['a']['model']} ({a.name}), B = {cmp['b']['model']} ({b.name})")
     for col in ("category", "A", "B", "B - A"):
         t.add_column(col, justify="left" if col == "category" else "right")
     for c, v in cmp["categories"].items():
@@ -90,7 +96,10 @@ def compare(
         rows = cmp[name]
         console.print(f"[bold]{name}[/bold] ({len(rows)}): " + ("" if rows else "none"))
         for r in rows[:30]:
-            console.print(f"  step {r['step_b']:>4}  {r['category_a']} -> {r['category_b']}  "
-                          f"{r['instruction']}", markup=False, highlight=False)
+            console.print(
+                f"  step {r['step_b']:>4}  {r['category_a']} -> {r['category_b']}  {r['instruction']}",
+                markup=False,
+                highlight=False,
+            )
         if len(rows) > 30:
             console.print(f"  ... {len(rows) - 30} more (see --json)")

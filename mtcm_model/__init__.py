@@ -9,5 +9,17 @@ from mtcm_model.configuration_train import TrainConfig
 from mtcm_model.presets import DEMO, PAPER, PRESETS, Preset
 from mtcm_model.registry import MODEL_TYPES, ModelConfig, build_model, config_class
 
-__all__ = ["DEMO", "MODEL_TYPES", "PAPER", "PRESETS", "ClassicConfig", "MTCMConfig", "MTCMGANConfig", "ModelConfig",
-           "Preset", "TrainConfig", "build_model", "config_class"]
+__all__ = [
+    "DEMO",
+    "MODEL_TYPES",
+    "PAPER",
+    "PRESETS",
+    "ClassicConfig",
+    "MTCMConfig",
+    "MTCMGANConfig",
+    "ModelConfig",
+    "Preset",
+    "TrainConfig",
+    "build_model",
+    "config_class",
+]

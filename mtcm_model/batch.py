@@ -34,8 +34,13 @@ class Batch:
 
     def to(self, device: str | torch.device) -> Batch:
         """The same batch with every tensor on ``device``."""
-        return Batch(**{f.name: (v.to(device) if v is not None else None)
-                        for f in dataclasses.fields(self) for v in [getattr(self, f.name)]})
+        return Batch(
+            **{
+                f.name: (v.to(device) if v is not None else None)
+                for f in dataclasses.fields(self)
+                for v in [getattr(self, f.name)]
+            }
+        )
 
     def without_labels(self) -> Batch:
         """The batch as inference sees it."""

@@ -21,5 +21,7 @@ class ClassicConfig(MTCMConfig):
         super().__post_init__()
         check_non_negative(self, "margin")
         if self.mlp_i[-1] != self.mlp_v[-1]:
-            raise ValueError(f"classic needs equal output widths of g1 and g2 (mlp_i[-1] == mlp_v[-1]), "
-                             f"got {self.mlp_i[-1]} and {self.mlp_v[-1]}")
+            raise ValueError(
+                f"classic needs equal output widths of g1 and g2 (mlp_i[-1] == mlp_v[-1]), "
+                f"got {self.mlp_i[-1]} and {self.mlp_v[-1]}"
+            )

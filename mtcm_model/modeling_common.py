@@ -16,8 +16,9 @@ from mtcm_model.configuration_mtcm import MTCMConfig
 from mtcm_model.configuration_train import TrainConfig
 
 
-def make_mlp(dims: list[int] | tuple[int, ...], *, norm: bool = True, last_act: bool = True,
-             dropout: float = 0.0) -> nn.Sequential:
+def make_mlp(
+    dims: list[int] | tuple[int, ...], *, norm: bool = True, last_act: bool = True, dropout: float = 0.0
+) -> nn.Sequential:
     """Linear layers dims[0] -> dims[1] -> ...; BN + ReLU after each (after the last if last_act)."""
     layers: list[nn.Module] = []
     for k in range(len(dims) - 1):
@@ -32,8 +33,9 @@ def make_mlp(dims: list[int] | tuple[int, ...], *, norm: bool = True, last_act: 
     return nn.Sequential(*layers)
 
 
-def token_features(encoder: nn.Module, input_ids: torch.Tensor, attention_mask: torch.Tensor,
-                   layer: str) -> torch.Tensor:
+def token_features(
+    encoder: nn.Module, input_ids: torch.Tensor, attention_mask: torch.Tensor, layer: str
+) -> torch.Tensor:
     """Sub-word features of a Hugging Face encoder, (U, T, D): contextual outputs or the input-embedding table."""
     if layer == "embeddings":
         return encoder.get_input_embeddings()(input_ids)
@@ -66,8 +68,7 @@ class TextEncoder(nn.Module):
         in_dim = cfg.word_dim if self.word_mode else cfg.text_dim
         if self.word_mode:
             self.embed = nn.Embedding(cfg.vocab_size, cfg.word_dim, padding_idx=0)
-        self.lstm = nn.LSTM(in_dim, cfg.lstm_hidden, num_layers=cfg.lstm_layers, batch_first=True,
-                            bidirectional=True)
+        self.lstm = nn.LSTM(in_dim, cfg.lstm_hidden, num_layers=cfg.lstm_layers, batch_first=True, bidirectional=True)
         self.out_dim = 2 * cfg.lstm_hidden
 
     def attach_bert(self, bert: nn.Module) -> None:
@@ -80,8 +81,12 @@ class TextEncoder(nn.Module):
         elif self.cfg.text_finetune:
             if self.bert is None:
                 raise RuntimeError("text_finetune: attach_bert() before forward")
-            x = token_features(self.bert, _required(batch.input_ids, "input_ids"),
-                               _required(batch.attention_mask, "attention_mask"), self.cfg.text_layer)  # (U, T, D)
+            x = token_features(
+                self.bert,
+                _required(batch.input_ids, "input_ids"),
+                _required(batch.attention_mask, "attention_mask"),
+                self.cfg.text_layer,
+            )  # (U, T, D)
         else:
             x = _required(batch.text, "text")  # (U, T, D) cached features
         lengths = batch.text_len.clamp(min=1).cpu()
@@ -118,8 +123,9 @@ class SourceHead(nn.Module):
 
     def __init__(self, cfg: MTCMConfig) -> None:
         super().__init__()
-        self.mlp_s = nn.Sequential(make_mlp([cfg.o_dim, *cfg.mlp_s], norm=False),
-                                   nn.Linear(cfg.mlp_s[-1], cfg.n_sources))
+        self.mlp_s = nn.Sequential(
+            make_mlp([cfg.o_dim, *cfg.mlp_s], norm=False), nn.Linear(cfg.mlp_s[-1], cfg.n_sources)
+        )
 
     def forward(self, o_I: torch.Tensor, o_V: torch.Tensor) -> torch.Tensor:
         return self.mlp_s(torch.cat([o_V, o_I], dim=-1))  # (P, S)
@@ -136,8 +142,9 @@ def source_loss(logits: torch.Tensor, batch: Batch) -> torch.Tensor | None:
     return nn.functional.cross_entropy(logits[keep], y[keep])
 
 
-def add_source_loss(out: Output, loss: torch.Tensor, src_logits: torch.Tensor | None, batch: Batch,
-                    cfg: MTCMConfig) -> Output:
+def add_source_loss(
+    out: Output, loss: torch.Tensor, src_logits: torch.Tensor | None, batch: Batch, cfg: MTCMConfig
+) -> Output:
     """Add lambda2 * J_src (with a source head and labels), set the total loss and record its parts."""
     j_src = source_loss(src_logits, batch) if src_logits is not None else None
     if j_src is not None:
@@ -165,8 +172,9 @@ class TargetSourceModel(nn.Module):
         """One Adam over all parameters (Table I)."""
         return {"model": torch.optim.Adam(self.parameters(), lr=train.lr, betas=train.betas)}
 
-    def training_step(self, forward: Forward, batch: Batch,
-                      optimizers: dict[str, torch.optim.Optimizer]) -> dict[str, torch.Tensor]:
+    def training_step(
+        self, forward: Forward, batch: Batch, optimizers: dict[str, torch.optim.Optimizer]
+    ) -> dict[str, torch.Tensor]:
         """One optimisation step on a labelled batch; returns the detached loss parts."""
         opt = optimizers["model"]
         opt.zero_grad(set_to_none=True)

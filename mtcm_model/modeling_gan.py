@@ -30,8 +30,7 @@ class Generator(nn.Module):
         super().__init__()
         self.cfg = cfg
         in_dim = cfg.z_dim + (cfg.mtcm.mlp_v[-1] if cfg.conditioning else 0)  # 1124 in the paper
-        self.net = nn.Sequential(make_mlp([in_dim, *cfg.g_hidden]), nn.Linear(cfg.g_hidden[-1], cfg.o_dim),
-                                 nn.Tanh())
+        self.net = nn.Sequential(make_mlp([in_dim, *cfg.g_hidden]), nn.Linear(cfg.g_hidden[-1], cfg.o_dim), nn.Tanh())
 
     def forward(self, o_V: torch.Tensor) -> torch.Tensor:
         z = torch.randn(o_V.shape[0], self.cfg.z_dim, device=o_V.device)  # (P, d_z)
@@ -69,14 +68,18 @@ class MTCMGAN(TargetSourceModel):
     def configure_optimizers(self, train: TrainConfig) -> dict[str, torch.optim.Optimizer]:
         """D's phase steps the MTCM part (its own lr) and D; G's phase steps G (Table I)."""
         return {
-            "d": torch.optim.Adam([{"params": list(self.mtcm.parameters()), "lr": train.lr, "betas": train.betas},
-                                   {"params": list(self.D.parameters()), "lr": train.gan_lr,
-                                    "betas": train.gan_betas}]),
+            "d": torch.optim.Adam(
+                [
+                    {"params": list(self.mtcm.parameters()), "lr": train.lr, "betas": train.betas},
+                    {"params": list(self.D.parameters()), "lr": train.gan_lr, "betas": train.gan_betas},
+                ]
+            ),
             "g": torch.optim.Adam(self.G.parameters(), lr=train.gan_lr, betas=train.gan_betas),
         }
 
-    def training_step(self, forward: Forward, batch: Batch,
-                      optimizers: dict[str, torch.optim.Optimizer]) -> dict[str, torch.Tensor]:
+    def training_step(
+        self, forward: Forward, batch: Batch, optimizers: dict[str, torch.optim.Optimizer]
+    ) -> dict[str, torch.Tensor]:
         """D phase (J_D + lambda1 J_MTCM + lambda2 J_src), then G phase (J_G)."""
         opt_d, opt_g = optimizers["d"], optimizers["g"]
         opt_d.zero_grad(set_to_none=True)
@@ -105,8 +108,9 @@ class MTCMGAN(TargetSourceModel):
         x_real = torch.tanh(torch.cat([o_I, o_V], dim=-1))  # (P, dim(o_I) + dim(o_V))
         s_real, targ_logits = self.D(x_real)
         src_logits = self.mtcm.source_logits(o_I, o_V)  # (P, S)
-        out = Output(y_targ=targ_logits.softmax(-1)[:, 1],
-                     y_src=src_logits.softmax(-1) if src_logits is not None else None)
+        out = Output(
+            y_targ=targ_logits.softmax(-1)[:, 1], y_src=src_logits.softmax(-1) if src_logits is not None else None
+        )
         if batch.has_labels:
             x_fake = self.G(o_V.detach()).detach()
             s_fake, _ = self.D(x_fake)

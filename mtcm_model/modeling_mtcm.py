@@ -34,8 +34,7 @@ class MTCM(TargetSourceModel):
         o_I, o_V = self.backbone(batch)  # (P, d_I), (P, d_V)
         logits = self.target_logits(o_I, o_V)  # (P, 2)
         src_logits = self.source_logits(o_I, o_V)  # (P, S)
-        out = Output(y_targ=logits.softmax(-1)[:, 1],
-                     y_src=src_logits.softmax(-1) if src_logits is not None else None)
+        out = Output(y_targ=logits.softmax(-1)[:, 1], y_src=src_logits.softmax(-1) if src_logits is not None else None)
         if batch.has_labels:
             j_targ = nn.functional.cross_entropy(logits, batch.y_targ)
             out.losses["J_targ"] = j_targ.detach()

@@ -44,17 +44,26 @@ def _known(model_type: str) -> str:
 
 def _preset(name: str, mtcm: MTCMConfig, gan: MTCMGANConfig, train: TrainConfig, gan_batch_size: int) -> Preset:
     """MTCM-GAN composes this MTCM; Classic shares its backbone widths; only G / D's batch differs."""
-    return Preset(name,
-                  {"mtcm": mtcm, "mtcm-gan": gan.replace(mtcm=mtcm), "classic": ClassicConfig(**mtcm.to_dict())},
-                  {"mtcm": train, "mtcm-gan": train.replace(batch_size=gan_batch_size), "classic": train})
+    return Preset(
+        name,
+        {"mtcm": mtcm, "mtcm-gan": gan.replace(mtcm=mtcm), "classic": ClassicConfig(**mtcm.to_dict())},
+        {"mtcm": train, "mtcm-gan": train.replace(batch_size=gan_batch_size), "classic": train},
+    )
 
 
 PAPER: Final = _preset("paper", MTCMConfig(), MTCMGANConfig(), TrainConfig(), gan_batch_size=64)  # Table I
 
 DEMO: Final = _preset(  # small enough to train on 2 CPU cores in a few minutes
     "demo",
-    MTCMConfig(lstm_layers=1, lstm_hidden=128, mlp_i=(256, 256), mlp_v=(256, 256), mlp_s=(256, 64), targ_hidden=256,
-               dropout=0.1),
+    MTCMConfig(
+        lstm_layers=1,
+        lstm_hidden=128,
+        mlp_i=(256, 256),
+        mlp_v=(256, 256),
+        mlp_s=(256, 64),
+        targ_hidden=256,
+        dropout=0.1,
+    ),
     MTCMGANConfig(g_hidden=(128, 128, 128, 128)),
     TrainConfig(lr=1e-3, betas=(0.9, 0.999), batch_size=64, epochs=25, gamma=2, gan_lr=5e-4),
     gan_batch_size=64,

@@ -71,10 +71,17 @@ class Checkpoint:
         return self.load_weights(model).to(device).eval()
 
     def to_json(self) -> dict[str, Any]:
-        return {"format": FORMAT, "model_type": self.model_type, "preset": self.preset,
-                "model_config": self.model_config.to_dict(), "train_config": self.train_config.to_dict(),
-                "encoders": self.encoders.to_dict(), "source_context": self.source_context, "vocab": self.vocab,
-                "info": self.info}
+        return {
+            "format": FORMAT,
+            "model_type": self.model_type,
+            "preset": self.preset,
+            "model_config": self.model_config.to_dict(),
+            "train_config": self.train_config.to_dict(),
+            "encoders": self.encoders.to_dict(),
+            "source_context": self.source_context,
+            "vocab": self.vocab,
+            "info": self.info,
+        }
 
 
 def _check_safetensors(path: Path) -> None:
@@ -94,8 +101,10 @@ def load_checkpoint(path: Path | str) -> Checkpoint:
     """Open a checkpoint folder (or its model.safetensors); refuse pickles without reading them."""
     path = Path(path)
     if path.suffix.lower() in PICKLE_SUFFIXES:
-        raise UserError(f"{path}: {path.suffix} checkpoints are pickles and are refused; an mtcm-viz "
-                        f"checkpoint is a folder with {MODEL_FILE} and {CONFIG_FILE}")
+        raise UserError(
+            f"{path}: {path.suffix} checkpoints are pickles and are refused; an mtcm-viz "
+            f"checkpoint is a folder with {MODEL_FILE} and {CONFIG_FILE}"
+        )
     if path.is_file() and path.name.endswith(".safetensors"):
         path = path.parent
     if not path.is_dir():
@@ -130,8 +139,16 @@ def checkpoint_from_json(meta: Any, path: Path, *, where: Path | str) -> Checkpo
         spec = EncoderSpec(**meta["encoders"])
     except (KeyError, TypeError, ValueError) as e:
         raise UserError(f"{where}: model_config / train_config / encoders: {e}") from None
-    return Checkpoint(path, cfg, train, str(meta.get("preset", "")), spec, bool(meta.get("source_context", False)),
-                      meta.get("vocab"), meta.get("info", {}))
+    return Checkpoint(
+        path,
+        cfg,
+        train,
+        str(meta.get("preset", "")),
+        spec,
+        bool(meta.get("source_context", False)),
+        meta.get("vocab"),
+        meta.get("info", {}),
+    )
 
 
 _TRAIN_V1: Final = ("epochs", "gamma", "lr", "betas", "gan_lr", "gan_betas")
@@ -150,14 +167,26 @@ def migrate_v1(meta: dict[str, Any]) -> dict[str, Any]:
     train["seed"] = int(meta.get("info", {}).get("seed", 0))
     gan = {k: old.pop(k) for k in _GAN_V1 if k in old}
     margin = old.pop("margin", 0.1)
-    model = {"mtcm": old, **gan} if model_type == "mtcm-gan" else {**old, "margin": margin} \
-        if model_type == "classic" else old
-    return {**{k: v for k, v in meta.items() if k != "model_config"}, "format": FORMAT, "model_type": model_type,
-            "preset": preset, "model_config": model, "train_config": train}
+    model = (
+        {"mtcm": old, **gan}
+        if model_type == "mtcm-gan"
+        else {**old, "margin": margin}
+        if model_type == "classic"
+        else old
+    )
+    return {
+        **{k: v for k, v in meta.items() if k != "model_config"},
+        "format": FORMAT,
+        "model_type": model_type,
+        "preset": preset,
+        "model_config": model,
+        "train_config": train,
+    }
 
 
-def save_checkpoint(ck: Checkpoint, model: torch.nn.Module,
-                    optimizers: dict[str, torch.optim.Optimizer] | None = None) -> Path:
+def save_checkpoint(
+    ck: Checkpoint, model: torch.nn.Module, optimizers: dict[str, torch.optim.Optimizer] | None = None
+) -> Path:
     """Write model.safetensors, config.json and optimizer.safetensors to ``ck.path`` (each atomically)."""
     from safetensors.torch import save_file
 

@@ -23,17 +23,24 @@ from mtcm_viz.metrics import (
 )
 
 
-def evaluate_scores(sc: Scores, targets: list, sources: list, *, gammas: list[int], trials: int,
-                    threshold: float) -> dict:
+def evaluate_scores(
+    sc: Scores, targets: list, sources: list, *, gammas: list[int], trials: int, threshold: float
+) -> dict:
     """Metrics from likelihood tables; each trial samples the incorrect pairs with its own seed."""
     if trials < 1:
         raise UserError(f"--trials must be >= 1, got {trials}")
     if any(g < 1 for g in gammas):
         raise UserError(f"--gammas must be >= 1, got {gammas}")
-    res: dict = {"top1": top1(sc.likelihood, targets),
-                 "source_accuracy": source_accuracy(sc.source, targets, sources),
-                 "absent_rejection": absent_rejection(sc.likelihood, targets, threshold),
-                 "threshold": threshold, "trials": trials, "region": {}, "f1": {}, "auc": {}}
+    res: dict = {
+        "top1": top1(sc.likelihood, targets),
+        "source_accuracy": source_accuracy(sc.source, targets, sources),
+        "absent_rejection": absent_rejection(sc.likelihood, targets, threshold),
+        "threshold": threshold,
+        "trials": trials,
+        "region": {},
+        "f1": {},
+        "auc": {},
+    }
     for g in gammas:
         accs, f1s, aucs = [], [], []
         for trial in range(trials):
@@ -56,20 +63,46 @@ def _no_nan(x):
     return None if isinstance(x, float) and x != x else x
 
 
-def evaluate(run_dir: Path, data: Path, *, split: str = "validation", lang: str = "en",
-             gammas: list[int] = (1, 2, 4, 5, 10), trials: int = 5, threshold: float = 0.5,
-             device: str = "cpu", cache_dir: Path | None = None, progress=None,
-             inference: Inference | None = None, json_out: Path | None = None) -> dict:
+def evaluate(
+    run_dir: Path,
+    data: Path,
+    *,
+    split: str = "validation",
+    lang: str = "en",
+    gammas: list[int] = (1, 2, 4, 5, 10),
+    trials: int = 5,
+    threshold: float = 0.5,
+    device: str = "cpu",
+    cache_dir: Path | None = None,
+    progress=None,
+    inference: Inference | None = None,
+    json_out: Path | None = None,
+) -> dict:
     """The paper's protocol for a checkpoint on one split (also written as JSON when asked)."""
-    inf = inference or prepare_inference(run_dir, data, split=split, lang=lang, device=device,
-                                         cache_dir=cache_dir, progress=progress)
+    inf = inference or prepare_inference(
+        run_dir, data, split=split, lang=lang, device=device, cache_dir=cache_dir, progress=progress
+    )
     sc = inf.score()
     ds = inf.ds
-    res = evaluate_scores(sc, [s.target for s in ds.samples], [s.target_source for s in ds.samples],
-                          gammas=list(gammas), trials=trials, threshold=threshold)
-    res.update(checkpoint=str(inf.ck.path), model=inf.ck.model_type, preset=inf.ck.preset,
-               data=str(data), split=split, lang=lang, data_hash=ds.content_hash,
-               samples=len(ds.samples), targets=sum(s.target is not None for s in ds.samples))
+    res = evaluate_scores(
+        sc,
+        [s.target for s in ds.samples],
+        [s.target_source for s in ds.samples],
+        gammas=list(gammas),
+        trials=trials,
+        threshold=threshold,
+    )
+    res.update(
+        checkpoint=str(inf.ck.path),
+        model=inf.ck.model_type,
+        preset=inf.ck.preset,
+        data=str(data),
+        split=split,
+        lang=lang,
+        data_hash=ds.content_hash,
+        samples=len(ds.samples),
+        targets=sum(s.target is not None for s in ds.samples),
+    )
     if json_out:
         write_text_atomic(json_out, json.dumps(res, indent=2))
     return res

@@ -38,18 +38,34 @@ def check_device(device: str) -> str:
     return device
 
 
-def prepare_inference(checkpoint: Path | Checkpoint, data: Path, *, split: str = "validation",
-                      lang: str = "en", device: str = "cpu", cache_dir: Path | None = None,
-                      progress=None, skip_invalid: bool = False, limit: int | None = None) -> Inference:
+def prepare_inference(
+    checkpoint: Path | Checkpoint,
+    data: Path,
+    *,
+    split: str = "validation",
+    lang: str = "en",
+    device: str = "cpu",
+    cache_dir: Path | None = None,
+    progress=None,
+    skip_invalid: bool = False,
+    limit: int | None = None,
+) -> Inference:
     """The checkpoint's model and the split's inputs, checked to fit each other."""
     device = check_device(device)
     ck = checkpoint if isinstance(checkpoint, Checkpoint) else load_checkpoint(checkpoint)
     ds = load_split(data, split, lang=lang, skip_invalid=skip_invalid)
     if limit is not None:
         ds = _limit(ds, limit)
-    fs, dims = build_inputs(ds, ck.encoders, vocab=ck.vocab, source_context=ck.source_context,
-                            finetune=ck.model_config.backbone_config.text_finetune, cache_dir=cache_dir,
-                            device=device, progress=progress)
+    fs, dims = build_inputs(
+        ds,
+        ck.encoders,
+        vocab=ck.vocab,
+        source_context=ck.source_context,
+        finetune=ck.model_config.backbone_config.text_finetune,
+        cache_dir=cache_dir,
+        device=device,
+        progress=progress,
+    )
     dims.check_fits(ck.model_config, f"checkpoint {ck.path} does not fit {data} ({split})")
     return Inference(ck, ds, fs, ck.build(device), device)
 
@@ -61,5 +77,4 @@ def _limit(ds: Dataset, limit: int) -> Dataset:
     samples = ds.samples[:limit]
     keep = {id(s.scene) for s in samples}
     scenes = [sc for sc in ds.scenes if id(sc) in keep]
-    return Dataset(ds.root, ds.split, ds.lang, scenes, samples, ds.skipped,
-                   f"{ds.content_hash}-first{limit}")
+    return Dataset(ds.root, ds.split, ds.lang, scenes, samples, ds.skipped, f"{ds.content_hash}-first{limit}")

@@ -32,8 +32,14 @@ class InputDims:
 
     def configure(self, cfg: ModelConfig) -> ModelConfig:
         """``cfg`` with its input fields set from these dims."""
-        return cfg.replace(text_dim=self.text_dim, img_dim=self.img_dim, rel_dim=self.rel_dim,
-                           n_sources=self.n_sources, text_mode=self.text_mode, vocab_size=self.vocab_size)
+        return cfg.replace(
+            text_dim=self.text_dim,
+            img_dim=self.img_dim,
+            rel_dim=self.rel_dim,
+            n_sources=self.n_sources,
+            text_mode=self.text_mode,
+            vocab_size=self.vocab_size,
+        )
 
     def check_fits(self, cfg: ModelConfig, where: str) -> None:
         """A one-line UserError when a trained model cannot read these inputs."""
@@ -77,9 +83,17 @@ def has_explicit_sources(ds: Dataset) -> bool:
     return any([s.name for s in sc.sources] != list(BIN_NAMES) for sc in ds.scenes)
 
 
-def build_inputs(ds: Dataset, spec: EncoderSpec, *, vocab: dict[str, int] | None = None,
-                 source_context: bool | None = None, finetune: bool = False, cache_dir=None,
-                 device: str = "cpu", progress: ProgressFactory | None = None) -> tuple[FeatureSet, InputDims]:
+def build_inputs(
+    ds: Dataset,
+    spec: EncoderSpec,
+    *,
+    vocab: dict[str, int] | None = None,
+    source_context: bool | None = None,
+    finetune: bool = False,
+    cache_dir=None,
+    device: str = "cpu",
+    progress: ProgressFactory | None = None,
+) -> tuple[FeatureSet, InputDims]:
     """A split's model inputs and their dims, for training and inference alike.
 
     Text: word ids with ``vocab``; sub-word ids with ``finetune``; else cached encoder features.
@@ -88,20 +102,26 @@ def build_inputs(ds: Dataset, spec: EncoderSpec, *, vocab: dict[str, int] | None
     tokenizer = bert = None
     if finetune:
         tokenizer, bert = load_text_encoder(spec.text_encoder)
-    feats = get_features(ds, spec, cache_dir=cache_dir, device=device, progress=progress,
-                         with_text=not finetune)
+    feats = get_features(ds, spec, cache_dir=cache_dir, device=device, progress=progress, with_text=not finetune)
     sc = has_explicit_sources(ds) if source_context is None else source_context
     fs = _feature_set(ds, feats, source_context=sc, vocab=vocab, tokenizer=tokenizer, max_tokens=spec.max_tokens)
-    text_dim = 1 if vocab is not None else int(bert.config.hidden_size) if bert is not None else int(
-        fs.text[0].shape[-1])
-    dims = InputDims(text_dim=text_dim, img_dim=int(fs.img.shape[1]), rel_dim=int(fs.rel.shape[1]),
-                     n_sources=fs.n_sources, text_mode="word" if vocab is not None else "subword",
-                     vocab_size=len(vocab) if vocab else 0)
+    text_dim = (
+        1 if vocab is not None else int(bert.config.hidden_size) if bert is not None else int(fs.text[0].shape[-1])
+    )
+    dims = InputDims(
+        text_dim=text_dim,
+        img_dim=int(fs.img.shape[1]),
+        rel_dim=int(fs.rel.shape[1]),
+        n_sources=fs.n_sources,
+        text_mode="word" if vocab is not None else "subword",
+        vocab_size=len(vocab) if vocab else 0,
+    )
     return fs, dims
 
 
-def _feature_set(ds: Dataset, feats: Features, *, source_context: bool, vocab: dict[str, int] | None,
-                 tokenizer, max_tokens: int) -> FeatureSet:
+def _feature_set(
+    ds: Dataset, feats: Features, *, source_context: bool, vocab: dict[str, int] | None, tokenizer, max_tokens: int
+) -> FeatureSet:
     scene_index = {id(sc): k for k, sc in enumerate(ds.scenes)}
     rels, src_rows = [], []
     for k, sc in enumerate(ds.scenes):
@@ -119,8 +139,10 @@ def _feature_set(ds: Dataset, feats: Features, *, source_context: bool, vocab: d
         img = torch.cat([img, feats.src_img[torch.tensor(src_rows, dtype=torch.long)]], dim=1)
     if vocab is not None:
         unk = vocab["<unk>"]
-        text = [torch.tensor([vocab.get(w, unk) for w in word_tokens(s.instruction)][:max_tokens] or [unk])
-                for s in ds.samples]
+        text = [
+            torch.tensor([vocab.get(w, unk) for w in word_tokens(s.instruction)][:max_tokens] or [unk])
+            for s in ds.samples
+        ]
         kind = "word"
     elif tokenizer is not None:
         enc = tokenizer([s.instruction for s in ds.samples], truncation=True, max_length=max_tokens)
@@ -131,17 +153,35 @@ def _feature_set(ds: Dataset, feats: Features, *, source_context: bool, vocab: d
         assert feats.text is not None
         text = feats.text
     scenes = np.array([scene_index[id(s.scene)] for s in ds.samples], dtype=np.int64)
-    targets = np.array([-1 if s.target is None else int(feats.cand_offset[scenes[i]]) + s.target
-                        for i, s in enumerate(ds.samples)], dtype=np.int64)
+    targets = np.array(
+        [-1 if s.target is None else int(feats.cand_offset[scenes[i]]) + s.target for i, s in enumerate(ds.samples)],
+        dtype=np.int64,
+    )
     sources = np.array([-1 if s.target_source is None else s.target_source for s in ds.samples], dtype=np.int64)
-    return FeatureSet(text, kind, scenes, targets, sources, feats.cand_offset, img,
-                      torch.from_numpy(np.concatenate(rels)), max(len(sc.sources) for sc in ds.scenes),
-                      source_context)
+    return FeatureSet(
+        text,
+        kind,
+        scenes,
+        targets,
+        sources,
+        feats.cand_offset,
+        img,
+        torch.from_numpy(np.concatenate(rels)),
+        max(len(sc.sources) for sc in ds.scenes),
+        source_context,
+    )
 
 
-def make_batch(fs: FeatureSet, pair_sample: np.ndarray, pair_cand: np.ndarray, *,
-               y_targ: np.ndarray | None = None, y_src: np.ndarray | None = None,
-               triplets: np.ndarray | None = None, device: str | torch.device = "cpu") -> Batch:
+def make_batch(
+    fs: FeatureSet,
+    pair_sample: np.ndarray,
+    pair_cand: np.ndarray,
+    *,
+    y_targ: np.ndarray | None = None,
+    y_src: np.ndarray | None = None,
+    triplets: np.ndarray | None = None,
+    device: str | torch.device = "cpu",
+) -> Batch:
     """A batch of pairs (sample, candidate); each distinct instruction is encoded once."""
     uniq, pair_text = np.unique(pair_sample, return_inverse=True)
     seqs = [fs.text[s] for s in uniq]
@@ -149,8 +189,15 @@ def make_batch(fs: FeatureSet, pair_sample: np.ndarray, pair_cand: np.ndarray, *
     padded = torch.nn.utils.rnn.pad_sequence(seqs, batch_first=True)  # (U, T[, D])
     cand = torch.from_numpy(np.asarray(pair_cand, dtype=np.int64))
     as_long = lambda a: None if a is None else torch.from_numpy(np.asarray(a, dtype=np.int64))
-    batch = Batch(text_len=lens, pair_text=as_long(pair_text), img=fs.img[cand], rel=fs.rel[cand],
-                  y_targ=as_long(y_targ), y_src=as_long(y_src), triplets=as_long(triplets))
+    batch = Batch(
+        text_len=lens,
+        pair_text=as_long(pair_text),
+        img=fs.img[cand],
+        rel=fs.rel[cand],
+        y_targ=as_long(y_targ),
+        y_src=as_long(y_src),
+        triplets=as_long(triplets),
+    )
     if fs.text_kind == "features":
         batch.text = padded
     elif fs.text_kind == "word":
@@ -189,7 +236,7 @@ def score_all(model: torch.nn.Module, fs: FeatureSet, *, device: str = "cpu", ma
             ysrc = out.y_src.float().cpu().numpy() if out.y_src is not None else None
             start = 0
             for n in bounds:
-                liks.append(y[start:start + n])
-                srcs.append(ysrc[start:start + n] if ysrc is not None else None)
+                liks.append(y[start : start + n])
+                srcs.append(ysrc[start : start + n] if ysrc is not None else None)
                 start += n
     return Scores(liks, srcs)

@@ -11,8 +11,9 @@ def top1(likelihoods: list[np.ndarray], targets: list[int | None]) -> float:
     return float(np.mean(hits)) if hits else float("nan")
 
 
-def region_pairs(likelihoods: list[np.ndarray], targets: list[int | None], gamma: int,
-                 rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+def region_pairs(
+    likelihoods: list[np.ndarray], targets: list[int | None], gamma: int, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray]:
     """R(i) = R+(i) with gamma R-(i): each target's correct pair plus gamma incorrect pairs.
 
     The incorrect candidates j != i are drawn at random (with replacement) from the same image.
@@ -57,7 +58,7 @@ def roc_auc(scores: np.ndarray, labels: np.ndarray) -> float:
         j = i
         while j + 1 < len(allv) and allv[j + 1] == allv[i]:
             j += 1
-        ranks[i:j + 1] = (i + j) / 2 + 1
+        ranks[i : j + 1] = (i + j) / 2 + 1
         i = j + 1
     r = np.empty(len(allv))
     r[order] = ranks
@@ -65,11 +66,15 @@ def roc_auc(scores: np.ndarray, labels: np.ndarray) -> float:
     return float((r_pos - len(pos) * (len(pos) + 1) / 2) / (len(pos) * len(neg)))
 
 
-def source_accuracy(src_probs: list[np.ndarray | None], targets: list[int | None],
-                    target_sources: list[int | None]) -> float:
+def source_accuracy(
+    src_probs: list[np.ndarray | None], targets: list[int | None], target_sources: list[int | None]
+) -> float:
     """Share of samples with a target whose predicted source (at the target's pair) is right."""
-    hits = [int(np.argmax(p[t]) == s) for p, t, s in zip(src_probs, targets, target_sources)
-            if p is not None and t is not None and s is not None]
+    hits = [
+        int(np.argmax(p[t]) == s)
+        for p, t, s in zip(src_probs, targets, target_sources)
+        if p is not None and t is not None and s is not None
+    ]
     return float(np.mean(hits)) if hits else float("nan")
 
 
@@ -93,8 +98,15 @@ class RunningMetrics:
         self.pairs = [0, 0]
         self.src = [0, 0]
 
-    def add(self, *, has_target: bool, top1_correct: bool | None, outcomes: list[int],
-            predicted_source: int | None, target_source: int | None) -> None:
+    def add(
+        self,
+        *,
+        has_target: bool,
+        top1_correct: bool | None,
+        outcomes: list[int],
+        predicted_source: int | None,
+        target_source: int | None,
+    ) -> None:
         """One sample: its top-1 hit, its pairs' outcomes (TP / TN count as right) and its source."""
         if has_target:
             self.top1[0] += int(bool(top1_correct))

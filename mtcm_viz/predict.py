@@ -33,10 +33,21 @@ def demo_data(ck_info: dict):
         yield Path(tmp)
 
 
-def predict(*, checkpoint: Path | None, data: Path | None, sink: Sink, split: str = "validation",
-            lang: str = "en", threshold: float = 0.5, limit: int | None = None, only_errors: bool = False,
-            device: str = "cpu", cache_dir: Path | None = None, progress=None,
-            log_progress=None) -> PredictSummary:
+def predict(
+    *,
+    checkpoint: Path | None,
+    data: Path | None,
+    sink: Sink,
+    split: str = "validation",
+    lang: str = "en",
+    threshold: float = 0.5,
+    limit: int | None = None,
+    only_errors: bool = False,
+    device: str = "cpu",
+    cache_dir: Path | None = None,
+    progress=None,
+    log_progress=None,
+) -> PredictSummary:
     """Score a split (default: the embedded demo on its regenerated split) and log it to ``sink``."""
     if not 0 < threshold < 1:
         raise UserError(f"--threshold must be in (0, 1), got {threshold}")
@@ -49,18 +60,34 @@ def predict(*, checkpoint: Path | None, data: Path | None, sink: Sink, split: st
         data = Path(saved)
     ctx = demo_data(ck.info) if data is None else contextlib.nullcontext(data)
     with ctx as root:
-        inf = prepare_inference(ck, root, split=split, lang=lang, device=device, cache_dir=cache_dir,
-                                progress=progress, limit=limit)
+        inf = prepare_inference(
+            ck, root, split=split, lang=lang, device=device, cache_dir=cache_dir, progress=progress, limit=limit
+        )
         scores = inf.score()
         if data is None:
             props["dataset_note"] = "synthetic demo split, generated on the fly"
-        return log_predictions(inf.ds, scores, triage_samples(inf.ds.samples, scores, threshold), sink,
-                               run=run_properties(inf, threshold=threshold, only_errors=only_errors, **props),
-                               threshold=threshold, only_errors=only_errors, progress=log_progress)
+        return log_predictions(
+            inf.ds,
+            scores,
+            triage_samples(inf.ds.samples, scores, threshold),
+            sink,
+            run=run_properties(inf, threshold=threshold, only_errors=only_errors, **props),
+            threshold=threshold,
+            only_errors=only_errors,
+            progress=log_progress,
+        )
 
 
 def run_properties(inf: Inference, *, threshold: float, only_errors: bool, **extra: str) -> dict[str, str]:
     """What a recording says about its run: checkpoint, model, data set, split, data hash, threshold."""
-    return {"checkpoint": str(inf.ck.path), "model": inf.ck.model_type, "dataset": str(inf.ds.root),
-            "split": inf.ds.split, "lang": inf.ds.lang, "data_hash": inf.ds.content_hash,
-            "threshold": str(threshold), "only_errors": str(only_errors), **extra}
+    return {
+        "checkpoint": str(inf.ck.path),
+        "model": inf.ck.model_type,
+        "dataset": str(inf.ds.root),
+        "split": inf.ds.split,
+        "lang": inf.ds.lang,
+        "data_hash": inf.ds.content_hash,
+        "threshold": str(threshold),
+        "only_errors": str(only_errors),
+        **extra,
+    }

@@ -23,8 +23,15 @@ from typing import Final
 
 import numpy as np
 
-CATEGORIES: Final = ("correct", "ambiguous", "none_likely", "wrong_source", "misclassified",
-                     "correct_reject", "false_accept")
+CATEGORIES: Final = (
+    "correct",
+    "ambiguous",
+    "none_likely",
+    "wrong_source",
+    "misclassified",
+    "correct_reject",
+    "false_accept",
+)
 ERROR_CATEGORIES: Final = ("ambiguous", "none_likely", "wrong_source", "misclassified", "false_accept")
 OUTCOMES: Final = ("TP", "TN", "FP", "FN")  # class ids 0..3 of the candidate boxes
 
@@ -50,9 +57,15 @@ def outcomes(likelihood: np.ndarray, target: int | None, threshold: float) -> li
     return out
 
 
-def categorize(likelihood: np.ndarray, target: int | None, threshold: float, *,
-               candidate_sources: list[int], target_source: int | None,
-               source_probs: np.ndarray | None = None) -> SampleTriage:
+def categorize(
+    likelihood: np.ndarray,
+    target: int | None,
+    threshold: float,
+    *,
+    candidate_sources: list[int],
+    target_source: int | None,
+    source_probs: np.ndarray | None = None,
+) -> SampleTriage:
     """The category of one sample (see the module docstring for the priority order)."""
     lik = np.asarray(likelihood, dtype=np.float64)
     likely = set(np.flatnonzero(lik >= threshold).tolist())
@@ -72,17 +85,33 @@ def categorize(likelihood: np.ndarray, target: int | None, threshold: float, *,
         cat = "none_likely"
     else:
         fp = max(likely, key=lambda k: lik[k])
-        cat = ("wrong_source" if candidate_sources[fp] != target_source and pred_src != target_source
-               else "misclassified")
-    return SampleTriage(cat, oc, float(lik[target]), float(lik[top_fp]) if top_fp is not None else None,
-                        top, pred_src, bool(top == target))
+        cat = (
+            "wrong_source" if candidate_sources[fp] != target_source and pred_src != target_source else "misclassified"
+        )
+    return SampleTriage(
+        cat,
+        oc,
+        float(lik[target]),
+        float(lik[top_fp]) if top_fp is not None else None,
+        top,
+        pred_src,
+        bool(top == target),
+    )
 
 
 def triage_samples(samples: list, scores, threshold: float) -> list[SampleTriage]:
     """The triage of every sample of a split from its scores (``inputs.Scores``)."""
-    return [categorize(scores.likelihood[i], s.target, threshold, candidate_sources=s.scene.candidate_sources,
-                       target_source=s.target_source, source_probs=scores.source[i])
-            for i, s in enumerate(samples)]
+    return [
+        categorize(
+            scores.likelihood[i],
+            s.target,
+            threshold,
+            candidate_sources=s.scene.candidate_sources,
+            target_source=s.target_source,
+            source_probs=scores.source[i],
+        )
+        for i, s in enumerate(samples)
+    ]
 
 
 def is_likely(outcome: int) -> bool:
@@ -90,13 +119,18 @@ def is_likely(outcome: int) -> bool:
     return outcome in (0, 2)
 
 
-def agreement(categories: list[str], tags: list[tuple[str, ...]], category: str | tuple[str, ...],
-              tag: str) -> dict[str, float | int | None]:
+def agreement(
+    categories: list[str], tags: list[tuple[str, ...]], category: str | tuple[str, ...], tag: str
+) -> dict[str, float | int | None]:
     """Precision and recall of a category (or set of categories) against a data set tag."""
     cats = (category,) if isinstance(category, str) else tuple(category)
     pred = np.array([c in cats for c in categories])
     true = np.array([tag in t for t in tags])
     tp = int(np.sum(pred & true))
-    return {"tp": tp, "predicted": int(pred.sum()), "tagged": int(true.sum()),
-            "precision": tp / int(pred.sum()) if pred.any() else None,
-            "recall": tp / int(true.sum()) if true.any() else None}
+    return {
+        "tp": tp,
+        "predicted": int(pred.sum()),
+        "tagged": int(true.sum()),
+        "precision": tp / int(pred.sum()) if pred.any() else None,
+        "recall": tp / int(true.sum()) if true.any() else None,
+    }

@@ -14,13 +14,18 @@ from mtcm_viz.io import write_text_atomic
 from mtcm_viz.triage import CATEGORIES, agreement
 from mtcm_viz.viz.readback import RunRecord, read_run
 from mtcm_viz.viz.schema import REPORT_FIELDS as ROW_FIELDS
-AGREEMENT: Final = (("ambiguous", "ambiguous"), ("wrong_source", "wrong_source"),
-                    (("none_likely", "correct_reject"), "absent"))
+
+AGREEMENT: Final = (
+    ("ambiguous", "ambiguous"),
+    ("wrong_source", "wrong_source"),
+    (("none_likely", "correct_reject"), "absent"),
+)
 NO_TAG: Final = "(no tag)"
 
 
-def triage_recording(path: Path, *, category: str | None = None, json_out: Path | None = None,
-                     csv_out: Path | None = None) -> dict[str, Any]:
+def triage_recording(
+    path: Path, *, category: str | None = None, json_out: Path | None = None, csv_out: Path | None = None
+) -> dict[str, Any]:
     """The triage report of a predict recording (see ``report``), also written as JSON / CSV when asked."""
     rep = report(read_run(path), category=category)
     if json_out:
@@ -53,19 +58,29 @@ def report(rec: RunRecord, *, category: str | None = None) -> dict[str, Any]:
             cross[s["category"]][t] += 1
     share = lambda c: c / n if n else 0.0
     out = {
-        "recording": str(rec.path), "run": rec.run, "samples": n,
+        "recording": str(rec.path),
+        "run": rec.run,
+        "samples": n,
         "categories": {c: {"count": cats.get(c, 0), "share": share(cats.get(c, 0))} for c in CATEGORIES},
         "tags": {t: {"count": c, "share": share(c)} for t, c in sorted(tags.items())},
         "crosstab": {c: dict(sorted(cross[c].items())) for c in CATEGORIES if c in cross},
-        "agreement": {f"{'+'.join(c) if isinstance(c, tuple) else c} vs tag {t}":
-                      agreement([s["category"] for s in samples], [tuple(s["tags"]) for s in samples], c, t)
-                      for c, t in AGREEMENT},
+        "agreement": {
+            f"{'+'.join(c) if isinstance(c, tuple) else c} vs tag {t}": agreement(
+                [s["category"] for s in samples], [tuple(s["tags"]) for s in samples], c, t
+            )
+            for c, t in AGREEMENT
+        },
         "rows": [{f: (",".join(s[f]) if f == "tags" else s[f]) for f in ROW_FIELDS} for s in samples],
     }
     if category is not None:
-        out["selected"] = {"category": category,
-                           "samples": [{"step": s["step"], "index": s["index"], "instruction": s["instruction"]}
-                                       for s in samples if s["category"] == category]}
+        out["selected"] = {
+            "category": category,
+            "samples": [
+                {"step": s["step"], "index": s["index"], "instruction": s["instruction"]}
+                for s in samples
+                if s["category"] == category
+            ],
+        }
     return out
 
 
@@ -91,8 +106,10 @@ def compare(a: RunRecord, b: RunRecord) -> dict[str, Any]:
     """Categories side by side and the samples fixed / broken from run A to run B."""
     for key in ("data_hash", "split"):
         if a.run.get(key) != b.run.get(key):
-            raise UserError(f"{a.path} and {b.path} are over different data ({key}: "
-                            f"{a.run.get(key)} vs {b.run.get(key)}); compare runs on the same split")
+            raise UserError(
+                f"{a.path} and {b.path} are over different data ({key}: "
+                f"{a.run.get(key)} vs {b.run.get(key)}); compare runs on the same split"
+            )
     ia = {s["index"]: s for s in a.samples}
     ib = {s["index"]: s for s in b.samples}
     if set(ia) != set(ib):
@@ -101,13 +118,22 @@ def compare(a: RunRecord, b: RunRecord) -> dict[str, Any]:
     fixed = [_pair(ia[i], ib[i]) for i in sorted(ia) if not ok(ia[i]) and ok(ib[i])]
     broken = [_pair(ia[i], ib[i]) for i in sorted(ia) if ok(ia[i]) and not ok(ib[i])]
     ca, cb = Counter(s["category"] for s in a.samples), Counter(s["category"] for s in b.samples)
-    return {"a": {"recording": str(a.path), "model": a.run.get("model"), "checkpoint": a.run.get("checkpoint")},
-            "b": {"recording": str(b.path), "model": b.run.get("model"), "checkpoint": b.run.get("checkpoint")},
-            "samples": len(ia),
-            "categories": {c: {"a": ca.get(c, 0), "b": cb.get(c, 0)} for c in CATEGORIES},
-            "fixed": fixed, "broken": broken}
+    return {
+        "a": {"recording": str(a.path), "model": a.run.get("model"), "checkpoint": a.run.get("checkpoint")},
+        "b": {"recording": str(b.path), "model": b.run.get("model"), "checkpoint": b.run.get("checkpoint")},
+        "samples": len(ia),
+        "categories": {c: {"a": ca.get(c, 0), "b": cb.get(c, 0)} for c in CATEGORIES},
+        "fixed": fixed,
+        "broken": broken,
+    }
 
 
 def _pair(sa: dict, sb: dict) -> dict:
-    return {"index": sa["index"], "step_a": sa["step"], "step_b": sb["step"], "instruction": sa["instruction"],
-            "category_a": sa["category"], "category_b": sb["category"]}
+    return {
+        "index": sa["index"],
+        "step_a": sa["step"],
+        "step_b": sb["step"],
+        "instruction": sa["instruction"],
+        "category_a": sa["category"],
+        "category_b": sb["category"],
+    }

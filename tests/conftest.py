@@ -16,8 +16,12 @@ def write_image(path: Path, size=(64, 48), mode="RGB") -> Path:
 
 
 def obj(x, y, w, h, *instructions, dest="tl", **extra) -> dict:
-    return {"bbox": {"x": x, "y": y, "width": w, "height": h}, "dest_box": dest,
-            "instructions": list(instructions), **extra}
+    return {
+        "bbox": {"x": x, "y": y, "width": w, "height": h},
+        "dest_box": dest,
+        "instructions": list(instructions),
+        **extra,
+    }
 
 
 def write_split(root: Path, lines: list, split="validation", lang="en", raw: bytes | None = None) -> Path:
@@ -26,8 +30,10 @@ def write_split(root: Path, lines: list, split="validation", lang="en", raw: byt
     if raw is not None:
         path.write_bytes(raw)
     else:
-        path.write_text("\n".join(l if isinstance(l, str) else json.dumps(l, ensure_ascii=False)
-                                  for l in lines) + "\n", encoding="utf-8")
+        path.write_text(
+            "\n".join(l if isinstance(l, str) else json.dumps(l, ensure_ascii=False) for l in lines) + "\n",
+            encoding="utf-8",
+        )
     return path
 
 
@@ -37,16 +43,27 @@ def pfn(tmp_path) -> Path:
     root = tmp_path / "pfn"
     write_image(root / "image_file" / "1.png")
     write_image(root / "image_file" / "2.png")
-    write_split(root, [
-        {"image_file": "1.png", "pcd_file": "1.pcd", "objects": [
-            obj(2, 2, 10, 10, "take the red can", "grab the red can", dest="br"),  # centre (7, 7): tl
-            obj(40, 30, 8, 8, "move the blue cup", dest="tl"),  # centre (44, 34): br
-        ]},
-        {"image_file": "2.png", "objects": [
-            obj(40.5, 3.25, 12, 6, "the bottle in the upper right box", dest="bl"),  # tr
-            obj(5, 30, 6, 6, "bring the ball"),  # bl
-        ], "some_unknown_key": 3},
-    ])
+    write_split(
+        root,
+        [
+            {
+                "image_file": "1.png",
+                "pcd_file": "1.pcd",
+                "objects": [
+                    obj(2, 2, 10, 10, "take the red can", "grab the red can", dest="br"),  # centre (7, 7): tl
+                    obj(40, 30, 8, 8, "move the blue cup", dest="tl"),  # centre (44, 34): br
+                ],
+            },
+            {
+                "image_file": "2.png",
+                "objects": [
+                    obj(40.5, 3.25, 12, 6, "the bottle in the upper right box", dest="bl"),  # tr
+                    obj(5, 30, 6, 6, "bring the ball"),  # bl
+                ],
+                "some_unknown_key": 3,
+            },
+        ],
+    )
     write_split(root, [{"image_file": "1.png", "objects": [obj(2, 2, 10, 10, "赤い缶を取って")]}], lang="ja")
     return root
 

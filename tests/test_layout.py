@@ -9,11 +9,19 @@ ROOT = Path(__file__).parent.parent
 PACKAGES = ("cli", "mtcm_viz", "mtcm_model")
 LAYERS = {  # inside mtcm_viz: a module may import only lower layers and its own package
     "mtcm_viz.errors": 0,
-    "mtcm_viz.io": 1, "mtcm_viz.data": 1,
+    "mtcm_viz.io": 1,
+    "mtcm_viz.data": 1,
     "mtcm_viz.features": 2,
-    "mtcm_viz.inputs": 3, "mtcm_viz.metrics": 3, "mtcm_viz.triage": 3, "mtcm_viz.checkpoint": 3,
-    "mtcm_viz.viz": 4, "mtcm_viz.inference": 4,
-    "mtcm_viz.training": 5, "mtcm_viz.evaluate": 5, "mtcm_viz.triage_report": 5, "mtcm_viz.predict": 5,
+    "mtcm_viz.inputs": 3,
+    "mtcm_viz.metrics": 3,
+    "mtcm_viz.triage": 3,
+    "mtcm_viz.checkpoint": 3,
+    "mtcm_viz.viz": 4,
+    "mtcm_viz.inference": 4,
+    "mtcm_viz.training": 5,
+    "mtcm_viz.evaluate": 5,
+    "mtcm_viz.triage_report": 5,
+    "mtcm_viz.predict": 5,
 }
 
 
@@ -30,9 +38,13 @@ def _imports(path: Path, known: set[str]) -> set[str]:
     """Project modules imported anywhere in the file (function-level imports included)."""
     out = set()
     for node in ast.walk(ast.parse(path.read_text())):
-        names = [a.name for a in node.names] if isinstance(node, ast.Import) else \
-            [node.module] + [f"{node.module}.{a.name}" for a in node.names] \
-            if isinstance(node, ast.ImportFrom) and node.module else []
+        names = (
+            [a.name for a in node.names]
+            if isinstance(node, ast.Import)
+            else [node.module] + [f"{node.module}.{a.name}" for a in node.names]
+            if isinstance(node, ast.ImportFrom) and node.module
+            else []
+        )
         out.update(n for n in names if n in known)
     return out
 
@@ -66,7 +78,7 @@ def test_no_upward_imports_and_no_cycles():
         state[m] = 1
         for d in graph[m]:
             if state.get(d) == 1:
-                raise AssertionError("import cycle: " + " -> ".join(path[path.index(d):] + [d]))
+                raise AssertionError("import cycle: " + " -> ".join(path[path.index(d) :] + [d]))
             if d not in state:
                 visit(d, path + [d])
         state[m] = 2

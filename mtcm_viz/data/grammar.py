@@ -17,19 +17,39 @@ CATEGORIES: Final[dict[str, tuple[str, ...]]] = {  # category -> words that name
     "book": ("book", "notebook"),
 }
 COLOURS: Final[dict[str, tuple[int, int, int]]] = {
-    "red": (208, 40, 40), "green": (40, 160, 60), "blue": (40, 80, 200),
-    "yellow": (235, 205, 40), "white": (245, 245, 240), "black": (30, 30, 30),
-    "orange": (240, 130, 30), "purple": (130, 60, 170), "brown": (120, 75, 40),
-    "pink": (240, 150, 190), "gray": (130, 130, 130),
+    "red": (208, 40, 40),
+    "green": (40, 160, 60),
+    "blue": (40, 80, 200),
+    "yellow": (235, 205, 40),
+    "white": (245, 245, 240),
+    "black": (30, 30, 30),
+    "orange": (240, 130, 30),
+    "purple": (130, 60, 170),
+    "brown": (120, 75, 40),
+    "pink": (240, 150, 190),
+    "gray": (130, 130, 130),
 }
 COLOUR_WORDS: Final[dict[str, tuple[str, ...]]] = {c: (c,) for c in COLOURS} | {"gray": ("gray", "grey")}
 SIZES: Final[dict[str, tuple[str, ...]]] = {"small": ("small", "little", "tiny"), "large": ("large", "big")}
 PATTERNS: Final[dict[str, tuple[str, ...]]] = {"plain": (), "striped": ("striped",), "dotted": ("dotted",)}
 MISSPELLINGS: Final[dict[str, str]] = {
-    "yellow": "yelow", "bottle": "botle", "purple": "purpel", "orange": "ornage",
-    "white": "whte", "sandal": "sandle", "green": "gren", "black": "blak", "little": "litle",
-    "striped": "stripped", "package": "pakage", "brown": "brwon", "notebook": "notebok",
-    "carton": "cartoon", "slipper": "sliper", "gray": "greyis", "large": "lage",
+    "yellow": "yelow",
+    "bottle": "botle",
+    "purple": "purpel",
+    "orange": "ornage",
+    "white": "whte",
+    "sandal": "sandle",
+    "green": "gren",
+    "black": "blak",
+    "little": "litle",
+    "striped": "stripped",
+    "package": "pakage",
+    "brown": "brwon",
+    "notebook": "notebok",
+    "carton": "cartoon",
+    "slipper": "sliper",
+    "gray": "greyis",
+    "large": "lage",
 }
 VERBS: Final = ("bring me", "take", "grab", "pick up", "fetch", "give me", "get", "hand me")
 MOVE_VERBS: Final = ("move", "put", "carry", "transfer")
@@ -115,7 +135,7 @@ def matches(desc: Desc, objs: list[Obj]) -> list[int]:
                 continue
         out.append(i)
     if desc.ordinal and out:
-        key = (lambda i: objs[i].center[0])
+        key = lambda i: objs[i].center[0]
         out = [min(out, key=key) if desc.ordinal == "leftmost" else max(out, key=key)]
     return out
 

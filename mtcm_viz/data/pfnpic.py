@@ -166,8 +166,7 @@ def _parse_line(
         tags = _parse_tags(obj.get("instruction_tags"), len(instructions), where)
         per_obj.append((instructions, tags))
 
-    scene = Scene(image_file, root / "image_file" / image_file, width, height, boxes, cand_src,
-                  sources, dests)
+    scene = Scene(image_file, root / "image_file" / image_file, width, height, boxes, cand_src, sources, dests)
     samples: list[Sample] = []
     for k, (instructions, tags) in enumerate(per_obj):
         for text_, tag in zip(instructions, tags):
@@ -177,9 +176,7 @@ def _parse_line(
     return scene, samples, img_hash
 
 
-def _check_image(
-    root: Path, image_file: str, cache: dict[str, tuple[int, int, str]]
-) -> tuple[int, int, str]:
+def _check_image(root: Path, image_file: str, cache: dict[str, tuple[int, int, str]]) -> tuple[int, int, str]:
     if image_file in cache:
         return cache[image_file]
     rel = Path(image_file)
@@ -237,9 +234,7 @@ def _parse_box(raw: Any, where: str, width: int, height: int) -> Box:
         raise _LineError(f"{where}: width and height must be positive, got {w:g} x {h:g}")
     tol = BOX_TOLERANCE_PX
     if x < -tol or y < -tol or x + w > width + tol or y + h > height + tol:
-        raise _LineError(
-            f"{where}: box ({x:g}, {y:g}, {w:g}, {h:g}) lies outside the {width}x{height} image"
-        )
+        raise _LineError(f"{where}: box ({x:g}, {y:g}, {w:g}, {h:g}) lies outside the {width}x{height} image")
     return Box(x, y, w, h)
 
 
@@ -325,5 +320,11 @@ def _parse_unmatched(raw: Any) -> list[tuple[str, tuple[str, ...]]]:
 def _kind(v: Any) -> str:
     if v is None:
         return "null"
-    return {bool: "a boolean", int: "a number", float: "a number", str: "a string",
-            list: "a list", dict: "an object"}.get(type(v), type(v).__name__)
+    return {
+        bool: "a boolean",
+        int: "a number",
+        float: "a number",
+        str: "a string",
+        list: "a list",
+        dict: "an object",
+    }.get(type(v), type(v).__name__)

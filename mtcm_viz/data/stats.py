@@ -27,8 +27,9 @@ def split_stats(ds: Dataset) -> dict:
     }
 
 
-def dataset_stats(data: Path, *, splits: list[str] | None = None, lang: str = "en",
-                  skip_invalid: bool = False) -> tuple[list[dict], list[Dataset]]:
+def dataset_stats(
+    data: Path, *, splits: list[str] | None = None, lang: str = "en", skip_invalid: bool = False
+) -> tuple[list[dict], list[Dataset]]:
     """``split_stats`` of each split (all present by default), with the loaded splits (for their skipped lines)."""
     from mtcm_viz.data.pfnpic import available_splits, load_split
     from mtcm_viz.errors import UserError

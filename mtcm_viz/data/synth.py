@@ -52,8 +52,9 @@ class SynthScene:
     png: bytes
 
 
-def generate(out: Path | str, *, scenes: int = 80, val_scenes: int = 10, seed: int = 0,
-             layout: str = "bins") -> dict[str, int]:
+def generate(
+    out: Path | str, *, scenes: int = 80, val_scenes: int = 10, seed: int = 0, layout: str = "bins"
+) -> dict[str, int]:
     """Write ``en.train.jsonl``, ``en.validation.jsonl`` and ``image_file/`` under ``out``."""
     if layout not in LAYOUTS:
         raise ValueError(f"layout must be one of {LAYOUTS}, got {layout!r}")
@@ -73,8 +74,13 @@ def generate(out: Path | str, *, scenes: int = 80, val_scenes: int = 10, seed: i
             lines.append(json.dumps(to_record(sc, layout), ensure_ascii=False))
         (out / f"en.{split}.jsonl").write_text("\n".join(lines) + "\n", encoding="utf-8")
         counts[split] = count
-    manifest = {"generator": "mtcm-viz dataset synth", "scenes": scenes, "val_scenes": val_scenes,
-                "seed": seed, "layout": layout}
+    manifest = {
+        "generator": "mtcm-viz dataset synth",
+        "scenes": scenes,
+        "val_scenes": val_scenes,
+        "seed": seed,
+        "layout": layout,
+    }
     (out / MANIFEST).write_text(json.dumps(manifest, indent=1) + "\n", encoding="utf-8")
     return counts
 
@@ -95,8 +101,11 @@ def to_record(sc: SynthScene, layout: str) -> dict:
         rec["sources"] = [{"name": n, "bbox": _bbox(b)} for n, b in zip(sc.source_names, sc.source_boxes)]
     objects = []
     for o, specs in zip(sc.objects, sc.instructions):
-        entry: dict = {"bbox": _bbox(o.box), "dest_box": specs[0].destination or "tl",
-                       "instructions": [s.text for s in specs]}
+        entry: dict = {
+            "bbox": _bbox(o.box),
+            "dest_box": specs[0].destination or "tl",
+            "instructions": [s.text for s in specs],
+        }
         if layout == "wrs":
             entry["source"] = o.source
         entry["instruction_tags"] = [sorted(s.tags) for s in specs]
@@ -118,10 +127,12 @@ def make_scene(rng: random.Random, image_file: str, layout: str) -> SynthScene:
     if layout == "bins":
         names = list(BIN_NAMES)
         m = 10
-        boxes = [(m, m, WIDTH / 2 - 1.5 * m, HEIGHT / 2 - 1.5 * m),
-                 (WIDTH / 2 + m / 2, m, WIDTH / 2 - 1.5 * m, HEIGHT / 2 - 1.5 * m),
-                 (m, HEIGHT / 2 + m / 2, WIDTH / 2 - 1.5 * m, HEIGHT / 2 - 1.5 * m),
-                 (WIDTH / 2 + m / 2, HEIGHT / 2 + m / 2, WIDTH / 2 - 1.5 * m, HEIGHT / 2 - 1.5 * m)]
+        boxes = [
+            (m, m, WIDTH / 2 - 1.5 * m, HEIGHT / 2 - 1.5 * m),
+            (WIDTH / 2 + m / 2, m, WIDTH / 2 - 1.5 * m, HEIGHT / 2 - 1.5 * m),
+            (m, HEIGHT / 2 + m / 2, WIDTH / 2 - 1.5 * m, HEIGHT / 2 - 1.5 * m),
+            (WIDTH / 2 + m / 2, HEIGHT / 2 + m / 2, WIDTH / 2 - 1.5 * m, HEIGHT / 2 - 1.5 * m),
+        ]
         per_source = (3, 6)
     else:
         names = rng.sample(sorted(FURNITURE), 3)
@@ -132,13 +143,19 @@ def make_scene(rng: random.Random, image_file: str, layout: str) -> SynthScene:
         for _ in range(rng.randint(*per_source)):
             if rng.random() < 0.3 and objs:  # a deliberate near-duplicate of an earlier object
                 base = rng.choice(objs)
-                attrs = dict(category=base.category, colour=base.colour,
-                             size=base.size if rng.random() < 0.7 else rng.choice(sorted(SIZES)),
-                             pattern=base.pattern)
+                attrs = dict(
+                    category=base.category,
+                    colour=base.colour,
+                    size=base.size if rng.random() < 0.7 else rng.choice(sorted(SIZES)),
+                    pattern=base.pattern,
+                )
             else:
-                attrs = dict(category=rng.choice(sorted(CATEGORIES)), colour=rng.choice(sorted(COLOURS)),
-                             size=rng.choice(sorted(SIZES)),
-                             pattern=rng.choice(("plain", "plain", "plain", "striped", "dotted")))
+                attrs = dict(
+                    category=rng.choice(sorted(CATEGORIES)),
+                    colour=rng.choice(sorted(COLOURS)),
+                    size=rng.choice(sorted(SIZES)),
+                    pattern=rng.choice(("plain", "plain", "plain", "striped", "dotted")),
+                )
             box = _place(rng, sb, OBJ_PX[attrs["size"]], attrs["category"], [o.box for o in objs])
             if box is not None:
                 objs.append(Obj(source=k, box=box, **attrs))
@@ -167,8 +184,7 @@ def _place(rng, sb, size, category, taken) -> tuple[float, float, float, float] 
     for _ in range(40):
         x = rng.uniform(sb[0] + 4, sb[0] + sb[2] - w - 4)
         y = rng.uniform(sb[1] + 4, sb[1] + sb[3] - h - 4)
-        if all(x + w + 3 < tx or tx + tw + 3 < x or y + h + 3 < ty or ty + th + 3 < y
-               for tx, ty, tw, th in taken):
+        if all(x + w + 3 < tx or tx + tw + 3 < x or y + h + 3 < ty or ty + th + 3 < y for tx, ty, tw, th in taken):
             return (x, y, w, h)
     return None
 
@@ -183,8 +199,9 @@ def _instruction(rng: random.Random, real: Realiser, objs: list[Obj], t: int) ->
         desc = Desc(category=o.category, colour=o.colour)  # the words fit the twins too
     elif 0.1 <= roll < 0.16 and len(set(x.source for x in objs)) > 1:
         desc = describe(rng, objs, t, with_source=False)
-        wrong = [k for k in range(len(real.source_names))
-                 if k != o.source and not matches(replace(desc, source=k), objs)]
+        wrong = [
+            k for k in range(len(real.source_names)) if k != o.source and not matches(replace(desc, source=k), objs)
+        ]
         if wrong and matches(desc, objs) == [t]:
             desc = replace(desc, source=rng.choice(wrong))
             tags.append("wrong_source")
@@ -248,9 +265,13 @@ def _draw_object(img: Image.Image, o: Obj) -> None:
         md.ellipse([0, 0, w, h], fill=255)
     elif c == "toy":
         cx, cy, r = w / 2, h / 2, min(w, h) / 2
-        pts = [(cx + (r if k % 2 == 0 else r * 0.45) * math.cos(math.pi * k / 5 - math.pi / 2),
-                cy + (r if k % 2 == 0 else r * 0.45) * math.sin(math.pi * k / 5 - math.pi / 2))
-               for k in range(10)]
+        pts = [
+            (
+                cx + (r if k % 2 == 0 else r * 0.45) * math.cos(math.pi * k / 5 - math.pi / 2),
+                cy + (r if k % 2 == 0 else r * 0.45) * math.sin(math.pi * k / 5 - math.pi / 2),
+            )
+            for k in range(10)
+        ]
         md.polygon(pts, fill=255)
     else:  # box, book
         md.rectangle([0, 0, w, h], fill=255)
@@ -279,5 +300,6 @@ def _draw_object(img: Image.Image, o: Obj) -> None:
     at = (int(round(x)), int(round(y)))
     img.paste(layer, at, mask)
     img.paste(edge, at, mask.filter(ImageFilter.FIND_EDGES))
+
 
 __all__ = ["generate", "make_scene", "to_record", "LAYOUTS", "PATTERNS"]

@@ -55,8 +55,18 @@ class Features:
 
 
 def cache_key(ds: Dataset, spec: EncoderSpec, with_text: bool = True) -> str:
-    blob = json.dumps({"v": CACHE_VERSION, "data": ds.content_hash, "split": ds.split, "lang": ds.lang,
-                       "n": len(ds.samples), "spec": spec.to_dict(), "text": with_text}, sort_keys=True)
+    blob = json.dumps(
+        {
+            "v": CACHE_VERSION,
+            "data": ds.content_hash,
+            "split": ds.split,
+            "lang": ds.lang,
+            "n": len(ds.samples),
+            "spec": spec.to_dict(),
+            "text": with_text,
+        },
+        sort_keys=True,
+    )
     return hashlib.sha256(blob.encode()).hexdigest()[:24]
 
 
@@ -65,9 +75,17 @@ def cache_path(ds: Dataset, spec: EncoderSpec, *, cache_dir: Path | None = None,
     return (cache_dir or default_cache_dir()) / "features" / f"{cache_key(ds, spec, with_text)}.safetensors"
 
 
-def get_features(ds: Dataset, spec: EncoderSpec, *, cache_dir: Path | None = None, device: str = "cpu",
-                 batch_size: int = 64, progress: ProgressFactory | None = None,
-                 use_cache: bool = True, with_text: bool = True) -> Features:
+def get_features(
+    ds: Dataset,
+    spec: EncoderSpec,
+    *,
+    cache_dir: Path | None = None,
+    device: str = "cpu",
+    batch_size: int = 64,
+    progress: ProgressFactory | None = None,
+    use_cache: bool = True,
+    with_text: bool = True,
+) -> Features:
     """Features of a split: from the cache when the data and encoders are unchanged, else computed.
 
     ``with_text=False`` skips the text features (when the text encoder is fine-tuned).
@@ -81,13 +99,26 @@ def get_features(ds: Dataset, spec: EncoderSpec, *, cache_dir: Path | None = Non
             return _unpack(key, spec, load_file(path))
         except Exception as e:  # a torn or foreign file: recompute
             log.warning("ignoring unreadable feature cache %s (%s)", path, e)
-    text = None if spec.text_encoder == "word" or not with_text else extract_text(
-        [s.instruction for s in ds.samples], spec, device=device, batch_size=batch_size,
-        progress=progress("text features", len(ds.samples)) if progress else None)
+    text = (
+        None
+        if spec.text_encoder == "word" or not with_text
+        else extract_text(
+            [s.instruction for s in ds.samples],
+            spec,
+            device=device,
+            batch_size=batch_size,
+            progress=progress("text features", len(ds.samples)) if progress else None,
+        )
+    )
     img, src_img, cand_off, src_off = extract_images(
-        ds, spec.image_encoder, device=device, batch_size=batch_size,
+        ds,
+        spec.image_encoder,
+        device=device,
+        batch_size=batch_size,
         progress=progress("image features", sum(s.n_candidates + len(s.sources) for s in ds.scenes))
-        if progress else None)
+        if progress
+        else None,
+    )
     feats = Features(key, spec, text, img, src_img, cand_off, src_off)
     if use_cache:
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -97,8 +128,12 @@ def get_features(ds: Dataset, spec: EncoderSpec, *, cache_dir: Path | None = Non
 
 
 def _pack(f: Features) -> dict[str, torch.Tensor]:
-    out = {"img": f.img.half().contiguous(), "src_img": f.src_img.half().contiguous(),
-           "cand_offset": torch.from_numpy(f.cand_offset), "src_offset": torch.from_numpy(f.src_offset)}
+    out = {
+        "img": f.img.half().contiguous(),
+        "src_img": f.src_img.half().contiguous(),
+        "cand_offset": torch.from_numpy(f.cand_offset),
+        "src_offset": torch.from_numpy(f.src_offset),
+    }
     if f.text is not None:
         lens = torch.tensor([0] + [t.shape[0] for t in f.text])
         out["text_flat"] = torch.cat(f.text).half().contiguous()
@@ -110,16 +145,18 @@ def _unpack(key: str, spec: EncoderSpec, t: dict[str, torch.Tensor]) -> Features
     text = None
     if "text_flat" in t:
         flat, off = t["text_flat"].float(), t["text_offset"].tolist()
-        text = [flat[off[i]:off[i + 1]] for i in range(len(off) - 1)]
-    return Features(key, spec, text, t["img"].float(), t["src_img"].float(),
-                    t["cand_offset"].numpy(), t["src_offset"].numpy())
+        text = [flat[off[i] : off[i + 1]] for i in range(len(off) - 1)]
+    return Features(
+        key, spec, text, t["img"].float(), t["src_img"].float(), t["cand_offset"].numpy(), t["src_offset"].numpy()
+    )
 
 
 # --- text -------------------------------------------------------------------------------------
 
 
-def extract_text(texts: list[str], spec: EncoderSpec, *, device: str = "cpu", batch_size: int = 64,
-                 progress: Progress | None = None) -> list[torch.Tensor]:
+def extract_text(
+    texts: list[str], spec: EncoderSpec, *, device: str = "cpu", batch_size: int = 64, progress: Progress | None = None
+) -> list[torch.Tensor]:
     """Token features per text, (T_i, D): contextual last hidden states or input embeddings."""
     tok, model = load_text_encoder(spec.text_encoder)
     model.to(device)
@@ -127,9 +164,10 @@ def extract_text(texts: list[str], spec: EncoderSpec, *, device: str = "cpu", ba
     out: list[torch.Tensor | None] = [None] * len(texts)
     with torch.inference_mode():
         for start in range(0, len(order), batch_size):
-            idx = order[start:start + batch_size]
-            enc = tok([texts[i] for i in idx], padding=True, truncation=True, max_length=spec.max_tokens,
-                      return_tensors="pt").to(device)
+            idx = order[start : start + batch_size]
+            enc = tok(
+                [texts[i] for i in idx], padding=True, truncation=True, max_length=spec.max_tokens, return_tensors="pt"
+            ).to(device)
             hidden = token_features(model, enc["input_ids"], enc["attention_mask"], spec.text_layer)  # (B, T, D)
             lens = enc["attention_mask"].sum(-1).tolist()
             for row, i in enumerate(idx):
@@ -155,8 +193,9 @@ def crops_of(image, boxes: list[list[float]], size: int) -> np.ndarray:
     return out
 
 
-def extract_images(ds: Dataset, encoder: str, *, device: str = "cpu", batch_size: int = 64,
-                   progress: Progress | None = None):
+def extract_images(
+    ds: Dataset, encoder: str, *, device: str = "cpu", batch_size: int = 64, progress: Progress | None = None
+):
     """CNN features of every candidate crop and every source crop, batched across scenes."""
     from PIL import Image
 
@@ -215,9 +254,17 @@ class Extracted:
     seconds: float
 
 
-def extract_splits(data: Path, spec: EncoderSpec, *, splits: list[str] | None = None, lang: str = "en",
-                   device: str = "cpu", batch_size: int = 64, cache_dir: Path | None = None,
-                   progress: ProgressFactory | None = None) -> list[Extracted]:
+def extract_splits(
+    data: Path,
+    spec: EncoderSpec,
+    *,
+    splits: list[str] | None = None,
+    lang: str = "en",
+    device: str = "cpu",
+    batch_size: int = 64,
+    cache_dir: Path | None = None,
+    progress: ProgressFactory | None = None,
+) -> list[Extracted]:
     """Extract and cache the features of each split of DATA (all present splits by default)."""
     import time
 
@@ -234,6 +281,13 @@ def extract_splits(data: Path, spec: EncoderSpec, *, splits: list[str] | None = 
         t0 = time.perf_counter()
         prefixed = (lambda desc, total, _s=split: progress(f"{_s}: {desc}", total)) if progress else None
         get_features(ds, spec, cache_dir=cache_dir, device=device, batch_size=batch_size, progress=prefixed)
-        done.append(Extracted(split, len(ds.samples), sum(sc.n_candidates for sc in ds.scenes),
-                              cache_path(ds, spec, cache_dir=cache_dir), time.perf_counter() - t0))
+        done.append(
+            Extracted(
+                split,
+                len(ds.samples),
+                sum(sc.n_candidates for sc in ds.scenes),
+                cache_path(ds, spec, cache_dir=cache_dir),
+                time.perf_counter() - t0,
+            )
+        )
     return done

@@ -7,8 +7,9 @@ import numpy as np
 from mtcm_viz.inputs import FeatureSet
 
 
-def training_pairs(fs: FeatureSet, samples: np.ndarray, gamma: int, rng: np.random.Generator,
-                   *, triplets: bool = False):
+def training_pairs(
+    fs: FeatureSet, samples: np.ndarray, gamma: int, rng: np.random.Generator, *, triplets: bool = False
+):
     """Correct pairs (i, i) and gamma incorrect pairs (i, j), j a random other candidate of the image.
 
     Samples without a target give gamma + 1 incorrect pairs. With ``triplets`` (Classic), also (k, i):
@@ -44,5 +45,10 @@ def training_pairs(fs: FeatureSet, samples: np.ndarray, gamma: int, rng: np.rand
                     k = len(ps)
                     ps.append(int(rng.choice(mates))), pc.append(t), yt.append(0), ys.append(-1)
                 trip.append((pos, neg, k))
-    return (np.asarray(ps), np.asarray(pc), np.asarray(yt), np.asarray(ys),
-            np.asarray(trip, dtype=np.int64).reshape(-1, 3) if triplets else None)
+    return (
+        np.asarray(ps),
+        np.asarray(pc),
+        np.asarray(yt),
+        np.asarray(ys),
+        np.asarray(trip, dtype=np.int64).reshape(-1, 3) if triplets else None,
+    )

@@ -72,8 +72,10 @@ def resolve_configs(opts: TrainOptions) -> tuple[ModelConfig, TrainConfig]:
         raise UserError(f"unknown preset {opts.preset!r} (choose from {', '.join(PRESETS)})")
     preset = PRESETS[opts.preset]
     try:
-        return (preset.model_config(opts.model).replace(**opts.model_overrides),
-                preset.train_config(opts.model).replace(**opts.train_overrides))
+        return (
+            preset.model_config(opts.model).replace(**opts.model_overrides),
+            preset.train_config(opts.model).replace(**opts.train_overrides),
+        )
     except ValueError as e:
         raise UserError(f"--model {opts.model} --preset {opts.preset}: {e}") from None
 
@@ -134,15 +136,25 @@ class EpochStats:
     model_seconds: float
 
 
-def train_one_epoch(model: torch.nn.Module, forward: Callable, optimizers: dict, fs: FeatureSet,
-                    train_idx: np.ndarray, *, cfg: TrainConfig, epoch: int, dist: Dist,
-                    curves: TrainingCurves | None = None, first_step: int = 0,
-                    advance: Callable[[int], None] | None = None) -> EpochStats:
+def train_one_epoch(
+    model: torch.nn.Module,
+    forward: Callable,
+    optimizers: dict,
+    fs: FeatureSet,
+    train_idx: np.ndarray,
+    *,
+    cfg: TrainConfig,
+    epoch: int,
+    dist: Dist,
+    curves: TrainingCurves | None = None,
+    first_step: int = 0,
+    advance: Callable[[int], None] | None = None,
+) -> EpochStats:
     """One pass over this rank's share of the training samples, in seeded random order."""
     per_batch = max(1, cfg.batch_size // (cfg.gamma + 1))
     order = np.random.default_rng([cfg.seed, epoch]).permutation(train_idx)
-    chunks = [order[i:i + per_batch] for i in range(0, len(order), per_batch)]
-    chunks = chunks[dist.rank::dist.world][:batches_per_epoch(len(train_idx), cfg, dist.world)]
+    chunks = [order[i : i + per_batch] for i in range(0, len(order), per_batch)]
+    chunks = chunks[dist.rank :: dist.world][: batches_per_epoch(len(train_idx), cfg, dist.world)]
     rng = np.random.default_rng([cfg.seed, epoch, dist.rank])
     triplets = model.pair_sampling == "triplets"
     model.train()
@@ -181,8 +193,11 @@ def validate(model: torch.nn.Module, fs: FeatureSet, ds: Dataset, device: str) -
     sc = score_all(model, fs, device=device)
     targets = [s.target for s in ds.samples]
     scores, labels = region_pairs(sc.likelihood, targets, 1, np.random.default_rng(0))
-    return {"top1": top1(sc.likelihood, targets), "region_g1": accuracy(scores, labels),
-            "source_acc": source_accuracy(sc.source, targets, [s.target_source for s in ds.samples])}
+    return {
+        "top1": top1(sc.likelihood, targets),
+        "region_g1": accuracy(scores, labels),
+        "source_acc": source_accuracy(sc.source, targets, [s.target_source for s in ds.samples]),
+    }
 
 
 # --- the run -----------------------------------------------------------------------------------
@@ -222,24 +237,48 @@ def train(data: Path, out: Path, opts: TrainOptions, progress: ProgressFactory |
     forward = model
     if dist.world > 1:
         forward = torch.nn.parallel.DistributedDataParallel(
-            model, find_unused_parameters=model.ddp_find_unused_parameters)
+            model, find_unused_parameters=model.ddp_find_unused_parameters
+        )
 
     train_idx = np.arange(fs.n_samples)
     if train_cfg.train_fraction < 1:
         n = max(1, int(round(train_cfg.train_fraction * fs.n_samples)))
         train_idx = np.sort(np.random.default_rng(train_cfg.seed).choice(train_idx, size=n, replace=False))
-    ck = ck.with_info(seed=train_cfg.seed, train_hash=train_ds.content_hash, validation_hash=val_ds.content_hash,
-                      data=str(data), train_samples=int(len(train_idx)), world_size=dist.world, lang=opts.lang,
-                      synth=read_manifest(data), preset=opts.preset, model=model_cfg.model_type)
+    ck = ck.with_info(
+        seed=train_cfg.seed,
+        train_hash=train_ds.content_hash,
+        validation_hash=val_ds.content_hash,
+        data=str(data),
+        train_samples=int(len(train_idx)),
+        world_size=dist.world,
+        lang=opts.lang,
+        synth=read_manifest(data),
+        preset=opts.preset,
+        model=model_cfg.model_type,
+    )
     steps, data_s, model_s = 0, 0.0, 0.0
-    curves_ctx = training_curves(opts.rrd, model_type=model_cfg.model_type, preset=opts.preset) \
-        if opts.rrd and dist.main else contextlib.nullcontext(None)
+    curves_ctx = (
+        training_curves(opts.rrd, model_type=model_cfg.model_type, preset=opts.preset)
+        if opts.rrd and dist.main
+        else contextlib.nullcontext(None)
+    )
     with curves_ctx as curves:
         n_steps = (train_cfg.epochs - start_epoch) * batches_per_epoch(len(train_idx), train_cfg, dist.world)
         advance = progress("training", n_steps) if progress else None
         for epoch in range(start_epoch, train_cfg.epochs):
-            stats = train_one_epoch(model, forward, optimizers, fs, train_idx, cfg=train_cfg, epoch=epoch, dist=dist,
-                                    curves=curves, first_step=steps, advance=advance)
+            stats = train_one_epoch(
+                model,
+                forward,
+                optimizers,
+                fs,
+                train_idx,
+                cfg=train_cfg,
+                epoch=epoch,
+                dist=dist,
+                curves=curves,
+                first_step=steps,
+                advance=advance,
+            )
             steps, data_s, model_s = steps + stats.steps, data_s + stats.data_seconds, model_s + stats.model_seconds
             if dist.main:
                 metrics = validate(model, val_fs, val_ds, dist.device)
@@ -258,8 +297,11 @@ def _resume(ck: Checkpoint, model: torch.nn.Module, optimizers: dict) -> tuple[i
     """Weights, optimiser state, epoch and history of the checkpoint in ``ck.path`` (same configs)."""
     saved = load_checkpoint(ck.path)
     same = lambda a, b: {**a.to_dict(), "epochs": 0} == {**b.to_dict(), "epochs": 0}
-    if saved.model_type != ck.model_type or saved.model_config != ck.model_config or not same(
-            saved.train_config, ck.train_config):
+    if (
+        saved.model_type != ck.model_type
+        or saved.model_config != ck.model_config
+        or not same(saved.train_config, ck.train_config)
+    ):
         raise UserError(f"{ck.path}: --resume with another model / preset / data than the checkpoint's")
     saved.load_weights(model)
     if (ck.path / OPTIM_FILE).is_file():
@@ -267,5 +309,12 @@ def _resume(ck: Checkpoint, model: torch.nn.Module, optimizers: dict) -> tuple[i
     return int(saved.info.get("epoch", 0)), list(saved.info.get("history", []))
 
 
-__all__ = ["TrainOptions", "TrainResult", "resolve_configs", "setup_distributed", "train", "train_one_epoch",
-           "validate"]
+__all__ = [
+    "TrainOptions",
+    "TrainResult",
+    "resolve_configs",
+    "setup_distributed",
+    "train",
+    "train_one_epoch",
+    "validate",
+]

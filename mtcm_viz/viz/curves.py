@@ -35,9 +35,13 @@ def training_curves(path: Path, *, model_type: str, preset: str) -> Iterator[Tra
     import rerun as rr
     import rerun.blueprint as rrb
 
-    bp = rrb.Blueprint(rrb.Vertical(rrb.TimeSeriesView(name="losses", origin="train"),
-                                    rrb.TimeSeriesView(name="validation", origin="validation")),
-                       collapse_panels=True)
+    bp = rrb.Blueprint(
+        rrb.Vertical(
+            rrb.TimeSeriesView(name="losses", origin="train"),
+            rrb.TimeSeriesView(name="validation", origin="validation"),
+        ),
+        collapse_panels=True,
+    )
     with open_stream(Sink(save=path), application_id="mtcm-viz-train", blueprint=bp) as rec:
         rec.send_property("config", rr.AnyValues(model=model_type, preset=preset))
         yield TrainingCurves(rec)

@@ -73,9 +73,17 @@ def blueprint():
     )
 
 
-def log_predictions(ds: Dataset, scores: Scores, triage: list[SampleTriage], sink: Sink, *, run: dict[str, str],
-                    threshold: float = 0.5, only_errors: bool = False,
-                    progress: Callable[[int], None] | None = None) -> PredictSummary:
+def log_predictions(
+    ds: Dataset,
+    scores: Scores,
+    triage: list[SampleTriage],
+    sink: Sink,
+    *,
+    run: dict[str, str],
+    threshold: float = 0.5,
+    only_errors: bool = False,
+    progress: Callable[[int], None] | None = None,
+) -> PredictSummary:
     """Write one recording of a split's predictions; ``run`` becomes its run properties."""
     import rerun as rr
 
@@ -83,8 +91,9 @@ def log_predictions(ds: Dataset, scores: Scores, triage: list[SampleTriage], sin
     scene_rank = {id(sc): k for k, sc in enumerate(ds.scenes)}
     order = sorted(chosen, key=lambda i: (scene_rank[id(ds.samples[i].scene)], i))  # by scene
     bp = blueprint()
-    with open_stream(sink, application_id=schema.APP_ID, recording_id=f"predict-{run['data_hash']}-{run['model']}",
-                     blueprint=bp) as rec:
+    with open_stream(
+        sink, application_id=schema.APP_ID, recording_id=f"predict-{run['data_hash']}-{run['model']}", blueprint=bp
+    ) as rec:
         rec.send_recording_name(f"{run['model']} on {Path(run['dataset']).name}/{run['split']}")
         rec.log(schema.CANDIDATES, rr.AnnotationContext(CANDIDATE_CLASSES), static=True)
         rec.log(schema.SOURCES, rr.AnnotationContext(SOURCE_CLASSES), static=True)
@@ -99,8 +108,13 @@ def log_predictions(ds: Dataset, scores: Scores, triage: list[SampleTriage], sin
                 last_scene = s.scene.scene_id
                 scenes += 1
             cols.add(step, i, s, t, scores, threshold)
-            metrics.add(has_target=s.target is not None, top1_correct=t.top1_correct, outcomes=t.outcomes,
-                        predicted_source=t.predicted_source, target_source=s.target_source)
+            metrics.add(
+                has_target=s.target is not None,
+                top1_correct=t.top1_correct,
+                outcomes=t.outcomes,
+                predicted_source=t.predicted_source,
+                target_source=s.target_source,
+            )
             cols.metrics(step, metrics.values())
             if progress:
                 progress(1)
@@ -108,10 +122,13 @@ def log_predictions(ds: Dataset, scores: Scores, triage: list[SampleTriage], sin
         counts = {c: sum(1 for i in order if triage[i].category == c) for c in CATEGORIES}
         summary = {k: (v if v is not None else float("nan")) for k, v in metrics.values().items()}
         rec.send_property(schema.RUN_PROPERTY, rr.AnyValues(**run))
-        rec.send_property(schema.SUMMARY_PROPERTY, rr.AnyValues(samples=len(order), scenes=scenes, **summary,
-                                                                **{f"n_{c}": n for c, n in counts.items()}))
-    return PredictSummary(sink.save, len(order), scenes, metrics.values(), counts,
-                          stream=rec if sink.serve_web else None)
+        rec.send_property(
+            schema.SUMMARY_PROPERTY,
+            rr.AnyValues(samples=len(order), scenes=scenes, **summary, **{f"n_{c}": n for c, n in counts.items()}),
+        )
+    return PredictSummary(
+        sink.save, len(order), scenes, metrics.values(), counts, stream=rec if sink.serve_web else None
+    )
 
 
 def _encoded_image(path: Path) -> tuple[bytes, str]:
@@ -162,27 +179,46 @@ class _Columns:
         sc = s.scene
         lik = scores.likelihood[i]
         self.steps.append(step)
-        self._boxes(self.cand, np.array([b.as_xywh() for b in sc.candidates], dtype=np.float32), t.outcomes,
-                    [LIKELY_RADIUS if is_likely(o) else UNLIKELY_RADIUS for o in t.outcomes],
-                    [f"{OUTCOMES[o]} {v:.2f}" for o, v in zip(t.outcomes, lik)])
+        self._boxes(
+            self.cand,
+            np.array([b.as_xywh() for b in sc.candidates], dtype=np.float32),
+            t.outcomes,
+            [LIKELY_RADIUS if is_likely(o) else UNLIKELY_RADIUS for o in t.outcomes],
+            [f"{OUTCOMES[o]} {v:.2f}" for o, v in zip(t.outcomes, lik)],
+        )
         src_probs = scores.source[i][t.top_candidate] if scores.source[i] is not None else None
-        src_ids = [(1 if k == t.predicted_source else 0) + (2 if k == s.target_source else 0)
-                   for k in range(len(sc.sources))]
-        self._boxes(self.src, np.array([x.box.as_xywh() for x in sc.sources], dtype=np.float32), src_ids,
-                    [-2.0 if c else -0.5 for c in src_ids],
-                    [f"{x.name} {src_probs[k]:.2f}" if src_probs is not None and k < len(src_probs) else x.name
-                     for k, x in enumerate(sc.sources)])
+        src_ids = [
+            (1 if k == t.predicted_source else 0) + (2 if k == s.target_source else 0) for k in range(len(sc.sources))
+        ]
+        self._boxes(
+            self.src,
+            np.array([x.box.as_xywh() for x in sc.sources], dtype=np.float32),
+            src_ids,
+            [-2.0 if c else -0.5 for c in src_ids],
+            [
+                f"{x.name} {src_probs[k]:.2f}" if src_probs is not None and k < len(src_probs) else x.name
+                for k, x in enumerate(sc.sources)
+            ],
+        )
 
         def src_name(k):
             return sc.sources[k].name if k is not None and k < len(sc.sources) else "-"
 
         self.text.append(_markdown(i, s, t, lik, threshold, src_name))
         row = SampleRow(
-            index=i, scene=sc.scene_id, instruction=s.instruction, category=t.category, tags=tuple(s.tags),
-            target=-1 if s.target is None else s.target, target_likelihood=t.target_likelihood,
-            top_likelihood=float(lik[t.top_candidate]), top_fp_likelihood=t.top_fp_likelihood,
-            top_candidate=t.top_candidate, correct=t.category in ("correct", "correct_reject"),
-            predicted_source=src_name(t.predicted_source), target_source=src_name(s.target_source),
+            index=i,
+            scene=sc.scene_id,
+            instruction=s.instruction,
+            category=t.category,
+            tags=tuple(s.tags),
+            target=-1 if s.target is None else s.target,
+            target_likelihood=t.target_likelihood,
+            top_likelihood=float(lik[t.top_candidate]),
+            top_fp_likelihood=t.top_fp_likelihood,
+            top_candidate=t.top_candidate,
+            correct=t.category in ("correct", "correct_reject"),
+            predicted_source=src_name(t.predicted_source),
+            target_source=src_name(s.target_source),
         )
         for k, v in row.to_values().items():
             self.values.setdefault(k, []).append(v)
@@ -200,17 +236,30 @@ class _Columns:
     def send(self, rr, rec) -> None:
         seq = lambda steps: [rr.TimeColumn(schema.TIMELINE, sequence=steps)]
         if self.img_steps:
-            rec.send_columns(schema.SCENE_IMAGE, indexes=seq(self.img_steps),
-                             columns=rr.EncodedImage.columns(blob=self.img_blobs, media_type=self.img_types))
+            rec.send_columns(
+                schema.SCENE_IMAGE,
+                indexes=seq(self.img_steps),
+                columns=rr.EncodedImage.columns(blob=self.img_blobs, media_type=self.img_types),
+            )
         if not self.steps:
             return
         for entity, d in ((schema.CANDIDATES, self.cand), (schema.SOURCES, self.src)):
-            rec.send_columns(entity, indexes=seq(self.steps), columns=rr.Boxes2D.columns(
-                centers=np.concatenate(d["centers"]), half_sizes=np.concatenate(d["half_sizes"]),
-                class_ids=np.concatenate(d["class_ids"]), radii=np.concatenate(d["radii"]),
-                labels=d["labels"]).partition(d["n"]))
-        rec.send_columns(schema.INSTRUCTION, indexes=seq(self.steps), columns=rr.TextDocument.columns(
-            text=self.text, media_type=[rr.MediaType.MARKDOWN] * len(self.text)))
+            rec.send_columns(
+                entity,
+                indexes=seq(self.steps),
+                columns=rr.Boxes2D.columns(
+                    centers=np.concatenate(d["centers"]),
+                    half_sizes=np.concatenate(d["half_sizes"]),
+                    class_ids=np.concatenate(d["class_ids"]),
+                    radii=np.concatenate(d["radii"]),
+                    labels=d["labels"],
+                ).partition(d["n"]),
+            )
+        rec.send_columns(
+            schema.INSTRUCTION,
+            indexes=seq(self.steps),
+            columns=rr.TextDocument.columns(text=self.text, media_type=[rr.MediaType.MARKDOWN] * len(self.text)),
+        )
         rec.send_columns(schema.SAMPLES, indexes=seq(self.steps), columns=rr.AnyValues.columns(**self.values))
         for cat, (steps, texts) in self.triage.items():
             rec.send_columns(f"{schema.TRIAGE}/{cat}", indexes=seq(steps), columns=rr.TextLog.columns(text=texts))
@@ -221,12 +270,17 @@ class _Columns:
 def _markdown(i, s: Sample, t: SampleTriage, lik, threshold, src_name) -> str:
     likely = [k for k in np.argsort(-lik) if is_likely(t.outcomes[k])]
     gt = "absent from the scene" if s.target is None else f"candidate {s.target} (source {src_name(s.target_source)})"
-    pred = (", ".join(f"{k} ({lik[k]:.2f})" for k in likely) or "none likely")
-    rows = [("category", f"**{t.category}**"), ("dataset tags", ", ".join(s.tags) or "-"),
-            ("ground truth", gt), ("likely candidates", pred),
-            ("target likelihood", "-" if t.target_likelihood is None else f"{t.target_likelihood:.3f}"),
-            ("top false positive", "-" if t.top_fp_likelihood is None else f"{t.top_fp_likelihood:.3f}"),
-            ("predicted source", src_name(t.predicted_source)), ("threshold", f"{threshold:g}"),
-            ("sample", f"#{i}, scene `{s.scene.scene_id}`, line {s.line}")]
+    pred = ", ".join(f"{k} ({lik[k]:.2f})" for k in likely) or "none likely"
+    rows = [
+        ("category", f"**{t.category}**"),
+        ("dataset tags", ", ".join(s.tags) or "-"),
+        ("ground truth", gt),
+        ("likely candidates", pred),
+        ("target likelihood", "-" if t.target_likelihood is None else f"{t.target_likelihood:.3f}"),
+        ("top false positive", "-" if t.top_fp_likelihood is None else f"{t.top_fp_likelihood:.3f}"),
+        ("predicted source", src_name(t.predicted_source)),
+        ("threshold", f"{threshold:g}"),
+        ("sample", f"#{i}, scene `{s.scene.scene_id}`, line {s.line}"),
+    ]
     table = "\n".join(f"| {k} | {v} |" for k, v in rows)
     return f"### {md_escape(s.instruction)}\n\n| | |\n|---|---|\n{table}\n"

@@ -34,9 +34,12 @@ def read_run(path: Path | str) -> RunRecord:
             warnings.simplefilter("ignore")
             store = RrdReader(path).stream().collect()
             names = {c.name for c in store.schema()}
-            rows = store.reader(index=schema.TIMELINE, contents=f"/{schema.SAMPLES}").to_arrow_table().to_pylist()
-            props = store.reader(index=None, contents="/__properties/**").to_arrow_table().to_pylist() \
-                if any(n.startswith(f"property:{schema.RUN_PROPERTY}:") for n in names) else []
+            rows = _pylist(store.reader(index=schema.TIMELINE, contents=f"/{schema.SAMPLES}").to_arrow_table())
+            props = (
+                _pylist(store.reader(index=None, contents="/__properties/**").to_arrow_table())
+                if any(n.startswith(f"property:{schema.RUN_PROPERTY}:") for n in names)
+                else []
+            )
     except UserError:
         raise
     except Exception as e:
@@ -64,6 +67,13 @@ def read_run(path: Path | str) -> RunRecord:
             v = r.get(schema.column(schema.SAMPLES, f))
             values[f] = v[0] if isinstance(v, list) and v else v
         row = SampleRow.from_values(values)
-        samples.append({"step": r[schema.TIMELINE], **{f: getattr(row, f) for f in FIELDS},
-                        "tags": list(row.tags)})
+        samples.append({"step": r[schema.TIMELINE], **{f: getattr(row, f) for f in FIELDS}, "tags": list(row.tags)})
     return RunRecord(path, run, summary, samples)
+
+
+def _pylist(table) -> list[dict[str, Any]]:
+    """Rows as dicts, without timestamp columns (``log_time``): pyarrow needs pandas to convert those."""
+    import pyarrow as pa
+
+    keep = [f.name for f in table.schema if not pa.types.is_timestamp(f.type)]
+    return table.select(keep).to_pylist()

@@ -47,7 +47,7 @@ class SampleRow:
 
     def to_values(self) -> dict[str, Any]:
         """The row as the file stores it: tags joined, None as NaN."""
-        d = dataclasses.asdict(self)
+        d = {f: getattr(self, f) for f in FIELDS}  # not asdict: it deep-copies, 490 rows cost 30 ms
         d["tags"] = ",".join(self.tags)
         return {k: (float("nan") if v is None else v) for k, v in d.items()}
 

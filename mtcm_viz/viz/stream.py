@@ -21,8 +21,7 @@ class Sink:
 
 
 @contextlib.contextmanager
-def open_stream(sink: Sink, *, application_id: str, recording_id: str | None = None,
-                blueprint=None) -> Iterator:
+def open_stream(sink: Sink, *, application_id: str, recording_id: str | None = None, blueprint=None) -> Iterator:
     """An explicit ``rr.RecordingStream`` for the sink, flushed and closed on exit.
 
     A file goes to a temporary name beside the target and is renamed only when complete: an

@@ -32,8 +32,9 @@ def _huge_png(path):
     """A valid PNG whose header claims 100000 x 100000 pixels."""
     ihdr = struct.pack(">IIBBBBB", 100_000, 100_000, 8, 2, 0, 0, 0)
     chunk = lambda t, d: struct.pack(">I", len(d)) + t + d + struct.pack(">I", zlib.crc32(t + d))
-    path.write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", zlib.compress(b"\0" * 10))
-                     + chunk(b"IEND", b""))
+    path.write_bytes(
+        b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", zlib.compress(b"\0" * 10)) + chunk(b"IEND", b"")
+    )
 
 
 CASES = {
@@ -41,19 +42,36 @@ CASES = {
     "not_object": ([json.dumps([1, 2])], r":1: expected a JSON object, got a list"),
     "missing_objects": ([{"image_file": "1.png"}], r":1: missing field 'objects'"),
     "box_non_numeric": ([_box(x="3")], r":1: objects\[0\]\.bbox\.x: expected a number"),
-    "box_nan": (['{"image_file": "1.png", "objects": [{"bbox": {"x": NaN, "y": 1, "width": 2, "height": 2}, '
-                 '"instructions": ["a"]}]}'], r":1: objects\[0\]\.bbox\.x: not a finite number"),
+    "box_nan": (
+        [
+            '{"image_file": "1.png", "objects": [{"bbox": {"x": NaN, "y": 1, "width": 2, "height": 2}, '
+            '"instructions": ["a"]}]}'
+        ],
+        r":1: objects\[0\]\.bbox\.x: not a finite number",
+    ),
     "box_zero": ([_box(width=0)], r":1: objects\[0\]\.bbox: width and height must be positive"),
     "box_negative": ([_box(height=-4)], r":1: objects\[0\]\.bbox: width and height must be positive"),
     "box_outside": ([_box(x=60)], r":1: objects\[0\]\.bbox: box .* lies outside the 64x48 image"),
-    "instruction_not_string": ([{"image_file": "1.png", "objects": [obj(1, 1, 4, 4, "ok", 5)]}],
-                               r":1: objects\[0\]\.instructions\[1\]: expected a string, got a number"),
-    "empty_instructions": ([{"image_file": "1.png", "objects": [obj(1, 1, 4, 4)]}],
-                           r":1: objects\[0\]\.instructions: empty list"),
-    "missing_image": ([{"image_file": "9.png", "objects": [obj(1, 1, 4, 4, "a")]}],
-                      r":1: image_file: image_file/9\.png does not exist"),
-    "dotdot": ([{"image_file": "../1.png", "objects": [obj(1, 1, 4, 4, "a")]}], r":1: image_file: .* leaves the dataset folder"),
-    "absolute": ([{"image_file": "/etc/passwd", "objects": [obj(1, 1, 4, 4, "a")]}], r":1: image_file: .* leaves the dataset folder"),
+    "instruction_not_string": (
+        [{"image_file": "1.png", "objects": [obj(1, 1, 4, 4, "ok", 5)]}],
+        r":1: objects\[0\]\.instructions\[1\]: expected a string, got a number",
+    ),
+    "empty_instructions": (
+        [{"image_file": "1.png", "objects": [obj(1, 1, 4, 4)]}],
+        r":1: objects\[0\]\.instructions: empty list",
+    ),
+    "missing_image": (
+        [{"image_file": "9.png", "objects": [obj(1, 1, 4, 4, "a")]}],
+        r":1: image_file: image_file/9\.png does not exist",
+    ),
+    "dotdot": (
+        [{"image_file": "../1.png", "objects": [obj(1, 1, 4, 4, "a")]}],
+        r":1: image_file: .* leaves the dataset folder",
+    ),
+    "absolute": (
+        [{"image_file": "/etc/passwd", "objects": [obj(1, 1, 4, 4, "a")]}],
+        r":1: image_file: .* leaves the dataset folder",
+    ),
 }
 
 
@@ -68,6 +86,7 @@ def test_bad_line_one_clear_error(tmp_path, case):
     assert "Traceback" not in res.output and len(err.splitlines()) == 1, err
     assert "en.validation.jsonl" in err
     import re
+
     assert re.search(pattern, err), err
 
 
@@ -77,9 +96,15 @@ def test_non_utf8(tmp_path):
     assert res.exit_code == 1 and "en.validation.jsonl:2: not valid UTF-8" in res.stderr
 
 
-@pytest.mark.parametrize("kind, pattern", [("empty", "is empty"), ("corrupt", "cannot be read as an image"),
-                                           ("truncated", "cannot be read as an image"),
-                                           ("bomb", "decompression bomb")])
+@pytest.mark.parametrize(
+    "kind, pattern",
+    [
+        ("empty", "is empty"),
+        ("corrupt", "cannot be read as an image"),
+        ("truncated", "cannot be read as an image"),
+        ("bomb", "decompression bomb"),
+    ],
+)
 def test_bad_images(tmp_path, kind, pattern):
     root = _bad(tmp_path, [GOOD])
     img = root / "image_file" / "1.png"
@@ -130,7 +155,7 @@ def test_view_writes_ground_truth_recording(tmp_path, pfn):
     res = runner.invoke(app, ["dataset", "view", str(pfn), "--save", str(out)])
     assert res.exit_code == 0, res.output
     table = RrdReader(out).stream().collect().reader(index="sample", contents="/scene/candidates").to_arrow_table()
-    rows = table.to_pylist()
+    rows = table.select(["sample", "/scene/candidates:Boxes2D:class_ids"]).to_pylist()  # not log_time (ns)
     assert [r["sample"] for r in rows] == [0, 1, 2, 3, 4]
     # the target of each sample is the highlighted box (class id 1)
     assert [r["/scene/candidates:Boxes2D:class_ids"] for r in rows] == [[1, 0], [1, 0], [0, 1], [1, 0], [0, 1]]

@@ -13,11 +13,15 @@ def _batch(cfg, n_text=6, pairs_per_text=3, seed=0, word=False) -> Batch:
     m = cfg.backbone_config
     g = torch.Generator().manual_seed(seed)
     P = n_text * pairs_per_text
-    b = Batch(text_len=torch.randint(2, 9, (n_text,), generator=g),
-              pair_text=torch.arange(n_text).repeat_interleave(pairs_per_text),
-              img=torch.randn(P, m.img_dim, generator=g), rel=torch.rand(P, m.rel_dim, generator=g),
-              y_targ=torch.tensor([1, 0, 0] * n_text)[:P], y_src=torch.randint(0, m.n_sources, (P,), generator=g),
-              triplets=torch.stack([torch.arange(0, P, 3), torch.arange(1, P, 3), torch.arange(2, P, 3)], 1))
+    b = Batch(
+        text_len=torch.randint(2, 9, (n_text,), generator=g),
+        pair_text=torch.arange(n_text).repeat_interleave(pairs_per_text),
+        img=torch.randn(P, m.img_dim, generator=g),
+        rel=torch.rand(P, m.rel_dim, generator=g),
+        y_targ=torch.tensor([1, 0, 0] * n_text)[:P],
+        y_src=torch.randint(0, m.n_sources, (P,), generator=g),
+        triplets=torch.stack([torch.arange(0, P, 3), torch.arange(1, P, 3), torch.arange(2, P, 3)], 1),
+    )
     if word:
         b.tokens = torch.randint(1, m.vocab_size, (n_text, 8), generator=g)
     else:
@@ -25,11 +29,14 @@ def _batch(cfg, n_text=6, pairs_per_text=3, seed=0, word=False) -> Batch:
     return b
 
 
-SMALL_ARCH = dict(text_dim=12, img_dim=20, lstm_hidden=16, mlp_i=(32, 32), mlp_v=(32, 32), mlp_s=(32, 8),
-                  targ_hidden=32, dropout=0.0)
-SMALL = {"mtcm": DEMO.model_config("mtcm").replace(**SMALL_ARCH),
-         "mtcm-gan": DEMO.model_config("mtcm-gan").replace(g_hidden=(16, 16), d_hidden=(16, 32), **SMALL_ARCH),
-         "classic": DEMO.model_config("classic").replace(**SMALL_ARCH)}
+SMALL_ARCH = dict(
+    text_dim=12, img_dim=20, lstm_hidden=16, mlp_i=(32, 32), mlp_v=(32, 32), mlp_s=(32, 8), targ_hidden=32, dropout=0.0
+)
+SMALL = {
+    "mtcm": DEMO.model_config("mtcm").replace(**SMALL_ARCH),
+    "mtcm-gan": DEMO.model_config("mtcm-gan").replace(g_hidden=(16, 16), d_hidden=(16, 32), **SMALL_ARCH),
+    "classic": DEMO.model_config("classic").replace(**SMALL_ARCH),
+}
 
 
 @pytest.mark.parametrize("model", ["mtcm", "mtcm-gan", "classic"])
@@ -56,8 +63,7 @@ def test_no_source_head_ablation():
 def test_mtcm_loss_is_lambda_weighted_sum():
     cfg = SMALL["mtcm"].replace(lambda1=1.0, lambda2=0.7)
     out = build_model(cfg)(_batch(cfg))
-    assert float(out.losses["loss"]) == pytest.approx(float(out.losses["J_targ"] + 0.7 * out.losses["J_src"]),
-                                                      rel=1e-5)
+    assert float(out.losses["loss"]) == pytest.approx(float(out.losses["J_targ"] + 0.7 * out.losses["J_src"]), rel=1e-5)
 
 
 def test_gan_generator_input_follows_conditioning():
@@ -130,5 +136,11 @@ def test_paper_preset_is_table_one():
     assert (m.lambda1, m.lambda2, t.lr, t.betas, t.batch_size) == (1.0, 0.7, 2e-5, (0.99, 0.9), 128)
     g, tg = PAPER.model_config("mtcm-gan"), PAPER.train_config("mtcm-gan")
     assert (g.g_hidden, g.d_hidden, g.gan_lambda, tg.gan_lr, tg.gan_betas, tg.batch_size) == (
-        (100,) * 4, (100, 200, 400, 1000), 0.2, 2e-4, (0.5, 0.9), 64)
+        (100,) * 4,
+        (100, 200, 400, 1000),
+        0.2,
+        2e-4,
+        (0.5, 0.9),
+        64,
+    )
     assert g.mtcm == m and PAPER.model_config("classic").mlp_i == m.mlp_i

@@ -48,8 +48,13 @@ def _v1_of(meta: dict) -> dict:
     t = meta["train_config"]
     flat.update({k: t[k] for k in ("lr", "betas", "epochs", "gamma", "gan_lr", "gan_betas")})
     gan = meta["model_type"] == "mtcm-gan"
-    flat.update(model=meta["model_type"], preset=meta["preset"], extra={},
-                batch_size=128 if gan else t["batch_size"], gan_batch_size=t["batch_size"] if gan else 64)
+    flat.update(
+        model=meta["model_type"],
+        preset=meta["preset"],
+        extra={},
+        batch_size=128 if gan else t["batch_size"],
+        gan_batch_size=t["batch_size"] if gan else 64,
+    )
     flat.setdefault("margin", 0.1)
     rest = {k: v for k, v in meta.items() if k not in ("model_type", "preset", "model_config", "train_config")}
     return {**rest, "format": "mtcm-viz-checkpoint/1", "model_config": flat}
@@ -60,8 +65,24 @@ def test_v1_runs_of_every_model_still_load_and_score_the_same(synth_data, tmp_pa
     out = tmp_path / model
     cache = tmp_path / "cache"
     extra = ["--text-encoder", "word"] if model == "classic" else []
-    res = runner.invoke(app, ["train", str(synth_data), "--out", str(out), "--model", model, "--image-encoder",
-                              "tiny", "--epochs", "1", "--cache-dir", str(cache), *extra])
+    res = runner.invoke(
+        app,
+        [
+            "train",
+            str(synth_data),
+            "--out",
+            str(out),
+            "--model",
+            model,
+            "--image-encoder",
+            "tiny",
+            "--epochs",
+            "1",
+            "--cache-dir",
+            str(cache),
+            *extra,
+        ],
+    )
     assert res.exit_code == 0, res.output
     meta = json.loads((out / "config.json").read_text())
     v1 = _v1_of(meta)

@@ -21,7 +21,9 @@ def test_efficientnet_lite0_classifies_chelsea_as_a_cat():
     enc = IMAGE_ENCODERS["efficientnet-lite0"]
     net = enc.build().eval()
     img = np.asarray(Image.fromarray(data.chelsea()).resize((enc.size, enc.size)), dtype=np.float32) / 255
-    x = (torch.from_numpy(img).permute(2, 0, 1)[None] - torch.tensor(enc.mean).view(1, 3, 1, 1)) / torch.tensor(enc.std).view(1, 3, 1, 1)
+    x = (torch.from_numpy(img).permute(2, 0, 1)[None] - torch.tensor(enc.mean).view(1, 3, 1, 1)) / torch.tensor(
+        enc.std
+    ).view(1, 3, 1, 1)
     with torch.inference_mode():
         top = int(net.classify(x).argmax())
         feat = net(x)

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from mtcm_viz.evaluate import evaluate_scores
+from mtcm_viz.inputs import Scores
 from mtcm_viz.metrics import (
     absent_rejection,
     accuracy,
@@ -16,7 +17,6 @@ from mtcm_viz.metrics import (
     source_accuracy,
     top1,
 )
-from mtcm_viz.inputs import Scores
 
 
 def test_top1_counts_only_samples_with_a_target():

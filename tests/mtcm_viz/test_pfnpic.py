@@ -14,8 +14,12 @@ from tests.conftest import obj, write_image, write_split
 def test_one_sample_per_instruction_and_all_objects_are_candidates(pfn):
     ds = load_split(pfn, "validation")
     assert [s.instruction for s in ds.samples] == [
-        "take the red can", "grab the red can", "move the blue cup",
-        "the bottle in the upper right box", "bring the ball"]
+        "take the red can",
+        "grab the red can",
+        "move the blue cup",
+        "the bottle in the upper right box",
+        "bring the ball",
+    ]
     assert [s.target for s in ds.samples] == [0, 0, 1, 0, 1]
     assert ds.samples[0].scene is ds.samples[2].scene
     assert ds.samples[0].scene.n_candidates == 2
@@ -45,18 +49,33 @@ def test_japanese_split(pfn):
 def test_wrs_keys_sources_tags_unmatched(tmp_path):
     root = tmp_path / "wrs"
     write_image(root / "image_file" / "a.png", size=(100, 80))
-    write_split(root, [{
-        "image_file": "a.png",
-        "sources": [{"name": "left table", "bbox": {"x": 0, "y": 0, "width": 50, "height": 80}},
-                    {"name": "white shelf", "bbox": {"x": 50, "y": 0, "width": 50, "height": 80}}],
-        "objects": [
-            obj(5, 5, 10, 10, "the can on the shelf", "the can", source="white shelf",
-                instruction_tags=[["wrong_source"], []]),
-            obj(60, 5, 10, 10, "the cup", source=0),
-            obj(70, 50, 10, 10, "the ball"),  # no source key: the source box containing it
+    write_split(
+        root,
+        [
+            {
+                "image_file": "a.png",
+                "sources": [
+                    {"name": "left table", "bbox": {"x": 0, "y": 0, "width": 50, "height": 80}},
+                    {"name": "white shelf", "bbox": {"x": 50, "y": 0, "width": 50, "height": 80}},
+                ],
+                "objects": [
+                    obj(
+                        5,
+                        5,
+                        10,
+                        10,
+                        "the can on the shelf",
+                        "the can",
+                        source="white shelf",
+                        instruction_tags=[["wrong_source"], []],
+                    ),
+                    obj(60, 5, 10, 10, "the cup", source=0),
+                    obj(70, 50, 10, 10, "the ball"),  # no source key: the source box containing it
+                ],
+                "unmatched_instructions": ["bring me the green banana", {"instruction": "the pen", "tags": ["x"]}],
+            }
         ],
-        "unmatched_instructions": ["bring me the green banana", {"instruction": "the pen", "tags": ["x"]}],
-    }])
+    )
     ds = load_split(root, "validation")
     assert [s.target_source for s in ds.samples[:4]] == [1, 1, 0, 1]
     assert ds.samples[0].tags == ("wrong_source",) and ds.samples[1].tags == ()
@@ -71,9 +90,12 @@ def test_tolerated_input(tmp_path):
     write_image(root / "image_file" / "g.png", mode="L")
     write_image(root / "image_file" / "r.png", mode="RGBA")
     long = "take the " + "very " * 500 + "red can 🥫"
-    lines = [{"image_file": "g.png", "objects": [obj(1, 1, 5, 5, long)]},
-             {"image_file": "r.png", "objects": [obj(1, 1, 5, 5, "赤い缶")]}]
+    lines = [
+        {"image_file": "g.png", "objects": [obj(1, 1, 5, 5, long)]},
+        {"image_file": "r.png", "objects": [obj(1, 1, 5, 5, "赤い缶")]},
+    ]
     import json
+
     body = "\r\n\r\n".join(json.dumps(l, ensure_ascii=False) for l in lines).encode()
     write_split(root, [], raw=b"\xef\xbb\xbf" + body + b"\r\n\r\n")
     ds = load_split(root, "validation")

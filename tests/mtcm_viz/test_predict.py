@@ -26,16 +26,42 @@ def run(synth_data, tmp_path_factory):
     """A small trained checkpoint (tiny CNN) and its cache."""
     root = tmp_path_factory.mktemp("pred")
     cache, out = root / "cache", root / "run"
-    res = runner.invoke(app, ["train", str(synth_data), "--out", str(out), "--image-encoder", "tiny",
-                              "--epochs", "3", "--cache-dir", str(cache)])
+    res = runner.invoke(
+        app,
+        [
+            "train",
+            str(synth_data),
+            "--out",
+            str(out),
+            "--image-encoder",
+            "tiny",
+            "--epochs",
+            "3",
+            "--cache-dir",
+            str(cache),
+        ],
+    )
     assert res.exit_code == 0, res.output
     return out, cache
 
 
 def _predict(run, synth_data, path, *extra):
     out, cache = run
-    res = runner.invoke(app, ["predict", "--checkpoint", str(out), "--data", str(synth_data), "--save", str(path),
-                              "--cache-dir", str(cache), *extra])
+    res = runner.invoke(
+        app,
+        [
+            "predict",
+            "--checkpoint",
+            str(out),
+            "--data",
+            str(synth_data),
+            "--save",
+            str(path),
+            "--cache-dir",
+            str(cache),
+            *extra,
+        ],
+    )
     assert res.exit_code == 0, res.output
     return res
 
@@ -63,9 +89,17 @@ def test_recording_content(run, synth_data, tmp_path):
     assert len(images) == len(inf.ds.scenes)  # logged once per scene, not per sample
     samples = _table(path, "/samples")
     assert {r["/samples:category"][0] for r in samples} <= {
-        "correct", "ambiguous", "none_likely", "wrong_source", "misclassified", "correct_reject", "false_accept"}
-    np.testing.assert_allclose([r["/samples:top_likelihood"][0] for r in samples],
-                               [float(np.max(l)) for l in sc.likelihood], rtol=1e-5)
+        "correct",
+        "ambiguous",
+        "none_likely",
+        "wrong_source",
+        "misclassified",
+        "correct_reject",
+        "false_accept",
+    }
+    np.testing.assert_allclose(
+        [r["/samples:top_likelihood"][0] for r in samples], [float(np.max(l)) for l in sc.likelihood], rtol=1e-5
+    )
     texts = _table(path, "/instruction")
     assert inf.ds.samples[0].instruction.split()[0] in texts[0]["/instruction:TextDocument:text"][0]
     from rerun.chunk import RrdReader
@@ -110,14 +144,32 @@ def test_interrupted_write_leaves_nothing_at_the_path(run, synth_data, tmp_path)
 
 def test_sigterm_during_predict(run, synth_data, tmp_path):
     path = tmp_path / "killed.rrd"
-    code = ("import time, mtcm_viz.viz.predict_log as p\n"
-            "orig = p._Columns.add\n"
-            "def slow(*a, **k):\n    time.sleep(0.05)\n    return orig(*a, **k)\n"
-            "p._Columns.add = slow\n"
-            "import sys\nfrom cli.main import main\nsys.argv = ['mtcm-viz'] + sys.argv[1:]\nmain()\n")
-    proc = subprocess.Popen([sys.executable, "-c", code, "predict", "--checkpoint", str(run[0]), "--data",
-                             str(synth_data), "--save", str(path), "--cache-dir", str(run[1])],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    code = (
+        "import time, mtcm_viz.viz.predict_log as p\n"
+        "orig = p._Columns.add\n"
+        "def slow(*a, **k):\n    time.sleep(0.05)\n    return orig(*a, **k)\n"
+        "p._Columns.add = slow\n"
+        "import sys\nfrom cli.main import main\nsys.argv = ['mtcm-viz'] + sys.argv[1:]\nmain()\n"
+    )
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-c",
+            code,
+            "predict",
+            "--checkpoint",
+            str(run[0]),
+            "--data",
+            str(synth_data),
+            "--save",
+            str(path),
+            "--cache-dir",
+            str(run[1]),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     deadline = time.time() + 120
     while not list(tmp_path.glob(".killed.rrd.*.partial")) and time.time() < deadline:
         time.sleep(0.02)
@@ -131,14 +183,38 @@ def test_sigterm_during_predict(run, synth_data, tmp_path):
 
 def test_bad_outputs_and_inputs(run, synth_data, tmp_path):
     out, cache = run
-    res = runner.invoke(app, ["predict", "--checkpoint", str(out), "--data", str(synth_data),
-                              "--save", "/nonexistent/dir/run.rrd", "--cache-dir", str(cache)])
+    res = runner.invoke(
+        app,
+        [
+            "predict",
+            "--checkpoint",
+            str(out),
+            "--data",
+            str(synth_data),
+            "--save",
+            "/nonexistent/dir/run.rrd",
+            "--cache-dir",
+            str(cache),
+        ],
+    )
     assert res.exit_code == 1 and "folder /nonexistent/dir does not exist" in res.stderr
     empty = tmp_path / "empty"
     empty.mkdir()
     (empty / "en.validation.jsonl").write_text("\n\n")
-    res = runner.invoke(app, ["predict", "--checkpoint", str(out), "--data", str(empty), "--save",
-                              str(tmp_path / "e.rrd"), "--cache-dir", str(cache)])
+    res = runner.invoke(
+        app,
+        [
+            "predict",
+            "--checkpoint",
+            str(out),
+            "--data",
+            str(empty),
+            "--save",
+            str(tmp_path / "e.rrd"),
+            "--cache-dir",
+            str(cache),
+        ],
+    )
     assert res.exit_code == 1 and "no valid samples" in res.stderr and "Traceback" not in res.output
     res = runner.invoke(app, ["predict", "--save", str(tmp_path / "a.rrd"), "--spawn"])
     assert res.exit_code == 1 and "exactly one of" in res.stderr
@@ -169,15 +245,21 @@ def test_real_viewer_renders_the_recording(run, synth_data, tmp_path):
     path = tmp_path / "view.rrd"
     _predict(run, synth_data, path, "--limit", "20")
     display = ":97"
-    xvfb = subprocess.Popen(["Xvfb", display, "-screen", "0", "1280x720x24"], stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL)
+    xvfb = subprocess.Popen(
+        ["Xvfb", display, "-screen", "0", "1280x720x24"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+    )
     try:
         time.sleep(1.0)
         shot = tmp_path / "shot.png"
         rerun_exe = shutil.which("rerun") or str(Path(sys.executable).parent / "rerun")
         env = {**os.environ, "DISPLAY": display, "WGPU_BACKEND": "vulkan", "RERUN_TELEMETRY_ENABLED": "false"}
-        res = subprocess.run([rerun_exe, str(path), "--screenshot-to", str(shot), "--window-size", "1280x720"],
-                             env=env, capture_output=True, text=True, timeout=240)
+        res = subprocess.run(
+            [rerun_exe, str(path), "--screenshot-to", str(shot), "--window-size", "1280x720"],
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=240,
+        )
         assert shot.is_file(), res.stderr[-3000:]
         img = np.asarray(Image.open(shot).convert("RGB"), dtype=np.int32)
         assert img.shape[0] >= 600 and img.shape[1] >= 1000

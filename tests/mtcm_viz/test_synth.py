@@ -18,8 +18,12 @@ def test_same_seed_same_bytes_other_seed_other_bytes(tmp_path):
     generate(tmp_path / "b", scenes=3, val_scenes=2, seed=7)
     generate(tmp_path / "c", scenes=3, val_scenes=2, seed=8)
     a, b, c = _files(tmp_path / "a"), _files(tmp_path / "b"), _files(tmp_path / "c")
-    assert set(a) == {"en.train.jsonl", "en.validation.jsonl", "synth.json",
-                      *(f"image_file/{i}.png" for i in range(1, 6))}
+    assert set(a) == {
+        "en.train.jsonl",
+        "en.validation.jsonl",
+        "synth.json",
+        *(f"image_file/{i}.png" for i in range(1, 6)),
+    }
     assert a == b
     assert a["en.train.jsonl"] != c["en.train.jsonl"]
 
@@ -62,6 +66,7 @@ def test_tags_are_true_by_the_words():
                     if "wrong_source" in spec.tags:
                         assert fit == [] and sc.objects[t].source != d.source
                         from dataclasses import replace
+
                         assert matches(replace(d, source=None), sc.objects) == [t]
                     elif "ambiguous" in spec.tags:
                         assert len(fit) >= 2 and t in fit

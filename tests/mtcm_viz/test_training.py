@@ -28,8 +28,19 @@ def cache(tmp_path_factory) -> Path:
 
 
 def _train(data, out, cache, *extra):
-    args = ["train", str(data), "--out", str(out), "--image-encoder", "tiny", "--epochs", "2",
-            "--cache-dir", str(cache), *extra]
+    args = [
+        "train",
+        str(data),
+        "--out",
+        str(out),
+        "--image-encoder",
+        "tiny",
+        "--epochs",
+        "2",
+        "--cache-dir",
+        str(cache),
+        *extra,
+    ]
     res = runner.invoke(app, args)
     assert res.exit_code == 0, res.output
     return res
@@ -144,11 +155,27 @@ def test_torchrun_two_cpu_processes(synth_data, cache, tmp_path):
     exe = shutil.which("mtcm-viz") or str(Path(sys.executable).parent / "mtcm-viz")
     out = tmp_path / "ddp"
     _train(synth_data, tmp_path / "warm", cache)  # features cached
-    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node", "2",
-           "--no-python", exe, "train", str(synth_data), "--out", str(out), "--image-encoder", "tiny",
-           "--epochs", "1", "--cache-dir", str(cache)]
-    res = subprocess.run(cmd, capture_output=True, text=True, timeout=300,
-                         env={**os.environ, "OMP_NUM_THREADS": "1"})
+    cmd = [
+        sys.executable,
+        "-m",
+        "torch.distributed.run",
+        "--standalone",
+        "--nproc-per-node",
+        "2",
+        "--no-python",
+        exe,
+        "train",
+        str(synth_data),
+        "--out",
+        str(out),
+        "--image-encoder",
+        "tiny",
+        "--epochs",
+        "1",
+        "--cache-dir",
+        str(cache),
+    ]
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env={**os.environ, "OMP_NUM_THREADS": "1"})
     assert res.returncode == 0, res.stderr[-3000:]
     meta = json.loads((out / "config.json").read_text())
     assert meta["info"]["world_size"] == 2

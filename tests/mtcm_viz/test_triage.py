@@ -18,8 +18,14 @@ SRC = [0, 0, 1, 2]  # candidate sources
 
 
 def cat(lik, target, target_source=0, source_probs=None, threshold=0.5):
-    return categorize(np.array(lik), target, threshold, candidate_sources=SRC, target_source=target_source,
-                      source_probs=None if source_probs is None else np.array(source_probs)).category
+    return categorize(
+        np.array(lik),
+        target,
+        threshold,
+        candidate_sources=SRC,
+        target_source=target_source,
+        source_probs=None if source_probs is None else np.array(source_probs),
+    ).category
 
 
 def test_every_branch():
@@ -49,8 +55,12 @@ def test_priority_order():
 
 
 def test_agreement_precision_recall():
-    a = agreement(["ambiguous", "ambiguous", "correct", "none_likely"],
-                  [("ambiguous",), (), ("ambiguous",), ()], "ambiguous", "ambiguous")
+    a = agreement(
+        ["ambiguous", "ambiguous", "correct", "none_likely"],
+        [("ambiguous",), (), ("ambiguous",), ()],
+        "ambiguous",
+        "ambiguous",
+    )
     assert (a["tp"], a["precision"], a["recall"]) == (1, 0.5, 0.5)
 
 
@@ -61,12 +71,39 @@ def two_runs(synth_data, tmp_path_factory):
     paths = []
     for seed in ("1", "2"):
         out = root / f"run{seed}"
-        res = runner.invoke(app, ["train", str(synth_data), "--out", str(out), "--image-encoder", "tiny",
-                                  "--epochs", "2", "--seed", seed, "--cache-dir", str(cache)])
+        res = runner.invoke(
+            app,
+            [
+                "train",
+                str(synth_data),
+                "--out",
+                str(out),
+                "--image-encoder",
+                "tiny",
+                "--epochs",
+                "2",
+                "--seed",
+                seed,
+                "--cache-dir",
+                str(cache),
+            ],
+        )
         assert res.exit_code == 0, res.output
         rrd = root / f"run{seed}.rrd"
-        res = runner.invoke(app, ["predict", "--checkpoint", str(out), "--data", str(synth_data), "--save",
-                                  str(rrd), "--cache-dir", str(cache)])
+        res = runner.invoke(
+            app,
+            [
+                "predict",
+                "--checkpoint",
+                str(out),
+                "--data",
+                str(synth_data),
+                "--save",
+                str(rrd),
+                "--cache-dir",
+                str(cache),
+            ],
+        )
         assert res.exit_code == 0, res.output
         paths.append(rrd)
     return paths, root, cache
@@ -77,8 +114,19 @@ def test_triage_read_back_equals_what_predict_computed(two_runs, synth_data, tmp
     from mtcm_viz.triage import triage_samples
 
     (a, _), root, cache = two_runs
-    res = runner.invoke(app, ["triage", str(a), "--json", str(tmp_path / "t.json"), "--csv", str(tmp_path / "t.csv"),
-                              "--category", "correct"])
+    res = runner.invoke(
+        app,
+        [
+            "triage",
+            str(a),
+            "--json",
+            str(tmp_path / "t.json"),
+            "--csv",
+            str(tmp_path / "t.csv"),
+            "--category",
+            "correct",
+        ],
+    )
     assert res.exit_code == 0, res.output
     rep = json.loads((tmp_path / "t.json").read_text())
     inf = prepare_inference(root / "run1", synth_data, cache_dir=cache)
@@ -88,15 +136,24 @@ def test_triage_read_back_equals_what_predict_computed(two_runs, synth_data, tmp
     assert sum(v["count"] for v in rep["categories"].values()) == rep["samples"] == len(tri)
     assert rep["tags"]["absent"]["count"] == sum("absent" in s.tags for s in inf.ds.samples)
     assert len(rep["selected"]["samples"]) == rep["categories"]["correct"]["count"]
-    assert set(rep["rows"][0]) == {"index", "scene", "instruction", "category", "tags", "target_likelihood",
-                                   "top_fp_likelihood", "predicted_source"}
+    assert set(rep["rows"][0]) == {
+        "index",
+        "scene",
+        "instruction",
+        "category",
+        "tags",
+        "target_likelihood",
+        "top_fp_likelihood",
+        "predicted_source",
+    }
     rows = list(csv.DictReader(io.StringIO((tmp_path / "t.csv").read_text())))
     by_kind = {}
     for r in rows:
         by_kind.setdefault(r["kind"], []).append(r)
     assert len(by_kind["sample"]) == len(tri)
     assert {r["name"]: int(r["count"]) for r in by_kind["category"]} == {
-        c: v["count"] for c, v in rep["categories"].items()}
+        c: v["count"] for c, v in rep["categories"].items()
+    }
     assert [r["category"] for r in by_kind["sample"]] == [t.category for t in tri]
 
 
@@ -119,8 +176,24 @@ def test_compare_two_runs(two_runs, tmp_path):
 def test_compare_refuses_different_data(two_runs, tmp_path, synth_data):
     (a, _), root, cache = two_runs
     other = tmp_path / "other.rrd"
-    res = runner.invoke(app, ["predict", "--checkpoint", str(root / "run1"), "--data", str(synth_data),
-                              "--split", "train", "--limit", "30", "--save", str(other), "--cache-dir", str(cache)])
+    res = runner.invoke(
+        app,
+        [
+            "predict",
+            "--checkpoint",
+            str(root / "run1"),
+            "--data",
+            str(synth_data),
+            "--split",
+            "train",
+            "--limit",
+            "30",
+            "--save",
+            str(other),
+            "--cache-dir",
+            str(cache),
+        ],
+    )
     assert res.exit_code == 0, res.output
     res = runner.invoke(app, ["compare", str(a), str(other)])
     assert res.exit_code == 1 and "different data" in res.stderr
@@ -134,8 +207,12 @@ def test_bad_recordings_one_line_error(two_runs, tmp_path, pfn):
     trunc.write_bytes(a.read_bytes()[: len(a.read_bytes()) // 2])
     gt = tmp_path / "gt.rrd"
     assert runner.invoke(app, ["dataset", "view", str(pfn), "--save", str(gt)]).exit_code == 0
-    for path, msg in ((not_rrd, "not a readable Rerun recording"), (trunc, "not a readable Rerun recording"),
-                      (gt, "not an mtcm-viz predict recording"), (tmp_path / "nope.rrd", "no such file")):
+    for path, msg in (
+        (not_rrd, "not a readable Rerun recording"),
+        (trunc, "not a readable Rerun recording"),
+        (gt, "not an mtcm-viz predict recording"),
+        (tmp_path / "nope.rrd", "no such file"),
+    ):
         res = runner.invoke(app, ["triage", str(path)])
         assert res.exit_code == 1, (path, res.output)
         assert msg in res.stderr and len(res.stderr.strip().splitlines()) == 1 and "Traceback" not in res.output
