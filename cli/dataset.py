@@ -16,6 +16,8 @@ app = typer.Typer(no_args_is_help=True, rich_markup_mode=None, help="Synthesise,
 
 
 class Layout(str, Enum):
+    """Scene layouts of the synthetic benchmark."""
+
     bins = "bins"
     wrs = "wrs"
 

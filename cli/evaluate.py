@@ -50,6 +50,7 @@ def evaluate(
 
 
 def print_table(res: dict) -> None:
+    """The results as the paper's Table II shape, on stdout."""
     from rich.console import Console
     from rich.table import Table
 

@@ -6,34 +6,23 @@ from typing import Annotated, Optional
 
 import typer
 
+from cli import options as opt
 from cli.common import progress_bars, user_errors
-from cli.options import (
-    CacheOpt,
-    DataArg,
-    Device,
-    DeviceOpt,
-    ImageEncOpt,
-    Lang,
-    LangOpt,
-    TextEncOpt,
-    TextLayerOpt,
-    encoder_spec,
-)
 
 app = typer.Typer(no_args_is_help=True, rich_markup_mode=None, help="Compute and cache encoder features.")
 
 
 @app.command()
 def extract(
-    data: DataArg,
+    data: opt.DataArg,
     split: Annotated[Optional[list[str]], typer.Option(help="Split(s); default: all present.")] = None,
-    text_encoder: TextEncOpt = "minilm",
-    image_encoder: ImageEncOpt = "efficientnet-lite0",
-    text_layer: TextLayerOpt = "contextual",
-    lang: LangOpt = Lang.en,
-    device: DeviceOpt = Device.cpu,
+    text_encoder: opt.TextEncOpt = "minilm",
+    image_encoder: opt.ImageEncOpt = "efficientnet-lite0",
+    text_layer: opt.TextLayerOpt = "contextual",
+    lang: opt.LangOpt = opt.Lang.en,
+    device: opt.DeviceOpt = opt.Device.cpu,
     batch_size: Annotated[int, typer.Option(min=1, help="Encoder batch size.")] = 64,
-    cache_dir: CacheOpt = None,
+    cache_dir: opt.CacheOpt = None,
 ) -> None:
     """Extract features once (keyed by data content + encoder config); later runs reuse them.
 
@@ -47,7 +36,7 @@ def extract(
         with progress_bars() as progress:
             done = extract_splits(
                 data,
-                encoder_spec(text_encoder, image_encoder, text_layer),
+                opt.encoder_spec(text_encoder, image_encoder, text_layer),
                 splits=split,
                 lang=lang.value,
                 device=device.value,

@@ -23,4 +23,5 @@ app.command()(triage.compare)
 
 
 def main() -> None:
+    """The `mtcm-viz` console script."""
     app()

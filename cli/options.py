@@ -10,11 +10,15 @@ import typer
 
 
 class Lang(str, Enum):
+    """Instruction languages of PFN-PIC."""
+
     en = "en"
     ja = "ja"
 
 
 class Device(str, Enum):
+    """Where models and encoders run."""
+
     cpu = "cpu"
     cuda = "cuda"
 

@@ -13,6 +13,8 @@ from cli.options import CacheOpt, Device, DeviceOpt, Lang, LangOpt
 
 
 class Only(str, Enum):
+    """Subsets of samples to log."""
+
     errors = "errors"
 
 

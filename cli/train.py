@@ -24,12 +24,16 @@ from cli.options import (
 
 
 class ModelName(str, Enum):
+    """The models `--model` selects."""
+
     mtcm = "mtcm"
     mtcm_gan = "mtcm-gan"
     classic = "classic"
 
 
 class Preset(str, Enum):
+    """The named config presets."""
+
     paper = "paper"
     demo = "demo"
 

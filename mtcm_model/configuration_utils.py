@@ -40,6 +40,7 @@ class ConfigMixin:
 
 
 def field_names(cls: type) -> set[str]:
+    """The dataclass field names of a config class."""
     return {f.name for f in dataclasses.fields(cls)}
 
 
@@ -50,6 +51,7 @@ def as_tuples(cfg: Any, *names: str) -> None:
 
 
 def check_positive_ints(cfg: Any, *names: str) -> None:
+    """ValueError unless each field is an integer >= 1."""
     for name in names:
         v = getattr(cfg, name)
         if not isinstance(v, int) or isinstance(v, bool) or v < 1:
@@ -57,6 +59,7 @@ def check_positive_ints(cfg: Any, *names: str) -> None:
 
 
 def check_widths(cfg: Any, *names: str) -> None:
+    """ValueError unless each field is a non-empty list of widths >= 1."""
     for name in names:
         dims = getattr(cfg, name)
         if not dims or any(not isinstance(d, int) or isinstance(d, bool) or d < 1 for d in dims):
@@ -64,12 +67,14 @@ def check_widths(cfg: Any, *names: str) -> None:
 
 
 def check_non_negative(cfg: Any, *names: str) -> None:
+    """ValueError unless each field is >= 0."""
     for name in names:
         if not getattr(cfg, name) >= 0:
             raise ValueError(f"{name} must be >= 0, got {getattr(cfg, name)}")
 
 
 def check_betas(cfg: Any, *names: str) -> None:
+    """ValueError unless each field is an Adam (beta1, beta2) pair in [0, 1)."""
     for name in names:
         b = getattr(cfg, name)
         if len(b) != 2 or not all(0 <= x < 1 for x in b):

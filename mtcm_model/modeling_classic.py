@@ -18,6 +18,8 @@ from mtcm_model.modeling_common import Backbone, Output, SourceHead, TargetSourc
 
 
 class Classic(TargetSourceModel):
+    """Cosine similarity of g1(text) and g2(visual), trained with the hinge loss J_sim."""
+
     pair_sampling: ClassVar[str] = "triplets"
 
     def __init__(self, cfg: ClassicConfig) -> None:

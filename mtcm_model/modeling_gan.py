@@ -26,6 +26,8 @@ LEGACY_PREFIXES = ("backbone.", "targ_head.", "src_head.")  # checkpoint format 
 
 
 class Generator(nn.Module):
+    """G(z, o_V) -> a fake (o_I, o_V) pair in tanh range."""
+
     def __init__(self, cfg: MTCMGANConfig) -> None:
         super().__init__()
         self.cfg = cfg
@@ -39,6 +41,8 @@ class Generator(nn.Module):
 
 
 class Discriminator(nn.Module):
+    """D(pair) -> logits of real / fake and of unlikely / likely."""
+
     def __init__(self, cfg: MTCMGANConfig) -> None:
         super().__init__()
         self.body = make_mlp([cfg.o_dim, *cfg.d_hidden])

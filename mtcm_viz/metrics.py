@@ -38,6 +38,7 @@ def accuracy(scores: np.ndarray, labels: np.ndarray, threshold: float = 0.5) -> 
 
 
 def f1(scores: np.ndarray, labels: np.ndarray, threshold: float = 0.5) -> float:
+    """F1 of the likely class at the threshold."""
     pred = scores >= threshold
     tp = int(np.sum(pred & (labels == 1)))
     fp = int(np.sum(pred & (labels == 0)))

@@ -38,6 +38,8 @@ OUTCOMES: Final = ("TP", "TN", "FP", "FN")  # class ids 0..3 of the candidate bo
 
 @dataclass
 class SampleTriage:
+    """One sample's triage: its category and what it was decided from."""
+
     category: str
     outcomes: list[int]  # per candidate, index into OUTCOMES
     target_likelihood: float | None

@@ -86,3 +86,20 @@ def test_no_upward_imports_and_no_cycles():
     for m in graph:
         if m not in state:
             visit(m, [m])
+
+
+def test_public_entry_points_have_a_docstring():
+    """Every module and every public module-level function and class says in a line what it is for."""
+    missing = []
+    for mod, path in _modules().items():
+        tree = ast.parse(path.read_text())
+        if not ast.get_docstring(tree):
+            missing.append(mod)
+        missing += [
+            f"{mod}.{n.name}"
+            for n in tree.body
+            if isinstance(n, (ast.FunctionDef, ast.ClassDef))
+            and not n.name.startswith("_")
+            and not ast.get_docstring(n)
+        ]
+    assert not missing, "no docstring: " + ", ".join(missing)

@@ -111,6 +111,7 @@ class InstructionSpec:
 
 
 def nearest_neighbour(objs: list[Obj], i: int) -> int:
+    """Index of the object whose centre is closest to object ``i``'s."""
     cx, cy = objs[i].center
     dists = [((o.center[0] - cx) ** 2 + (o.center[1] - cy) ** 2, j) for j, o in enumerate(objs) if j != i]
     return min(dists)[1]

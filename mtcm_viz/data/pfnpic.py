@@ -55,6 +55,7 @@ class _LineError(Exception):
 
 
 def split_path(root: Path, split: str, lang: str) -> Path:
+    """The JSONL file of a split: ``ROOT/<lang>.<split>.jsonl``."""
     return Path(root) / f"{lang}.{split}.jsonl"
 
 

@@ -43,6 +43,8 @@ MANIFEST: Final = "synth.json"  # generator parameters (the loader ignores this 
 
 @dataclass
 class SynthScene:
+    """One generated image's layout: its sources and objects."""
+
     image_file: str
     source_names: list[str]
     source_boxes: list[tuple[float, float, float, float]]
@@ -124,6 +126,7 @@ def _bbox(b: tuple[float, float, float, float]) -> dict[str, float]:
 
 
 def make_scene(rng: random.Random, image_file: str, layout: str) -> SynthScene:
+    """A random scene of the given layout (bins or wrs)."""
     if layout == "bins":
         names = list(BIN_NAMES)
         m = 10

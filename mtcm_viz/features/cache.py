@@ -30,6 +30,7 @@ ProgressFactory = Callable[[str, int], Progress]  # (description, total) -> adva
 
 
 def default_cache_dir() -> Path:
+    """``$MTCM_VIZ_CACHE`` or ``~/.cache/mtcm-viz``."""
     return Path(os.environ.get("MTCM_VIZ_CACHE", Path.home() / ".cache" / "mtcm-viz"))
 
 
@@ -55,6 +56,7 @@ class Features:
 
 
 def cache_key(ds: Dataset, spec: EncoderSpec, with_text: bool = True) -> str:
+    """A hash of the data set's content, the split and the encoder config."""
     blob = json.dumps(
         {
             "v": CACHE_VERSION,

@@ -1,0 +1,1 @@
+"""Training: pairs of a split and the training loop (single process or DistributedDataParallel)."""

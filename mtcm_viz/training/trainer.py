@@ -114,6 +114,7 @@ def setup_distributed(device: str) -> Dist:
 
 
 def teardown_distributed(dist: Dist) -> None:
+    """Wait for every rank, then close the process group."""
     if dist.world > 1:
         torch.distributed.barrier()
         torch.distributed.destroy_process_group()
@@ -130,6 +131,8 @@ def batches_per_epoch(n_train: int, cfg: TrainConfig, world: int) -> int:
 
 @dataclass
 class EpochStats:
+    """What one epoch of training did."""
+
     losses: dict[str, float]  # mean of each loss part over the epoch's steps
     steps: int
     data_seconds: float

@@ -52,6 +52,7 @@ class PredictSummary:
 
 
 def blueprint():
+    """The default layout: the scene large, instruction, metrics and the samples table."""
     import rerun.blueprint as rrb
 
     return rrb.Blueprint(
