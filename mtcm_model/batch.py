@@ -34,13 +34,11 @@ class Batch:
 
     def to(self, device: str | torch.device) -> Batch:
         """The same batch with every tensor on ``device``."""
-        return Batch(
-            **{
-                f.name: (v.to(device) if v is not None else None)
-                for f in dataclasses.fields(self)
-                for v in [getattr(self, f.name)]
-            }
-        )
+        moved = {}
+        for f in dataclasses.fields(self):
+            t = getattr(self, f.name)
+            moved[f.name] = t.to(device) if t is not None else None
+        return Batch(**moved)
 
     def without_labels(self) -> Batch:
         """The batch as inference sees it."""
