@@ -110,6 +110,24 @@ class InstructionSpec:
     destination: str | None = None
 
 
+PHRASE_TAGS: Final = ("colour", "size", "pattern", "source_phrase", "relation", "ordinal", "destination")
+PROBLEM_TAGS: Final = ("ambiguous", "wrong_source", "absent", "misspelled")
+
+
+def phrase_tags(desc: Desc, destination: str | None) -> list[str]:
+    """What an instruction's words use to pick its target: the phrase types of PHRASE_TAGS."""
+    used = {
+        "colour": desc.colour is not None,
+        "size": desc.size is not None,
+        "pattern": desc.pattern not in (None, "plain"),
+        "source_phrase": desc.source is not None,
+        "relation": desc.near is not None,
+        "ordinal": desc.ordinal is not None,
+        "destination": destination is not None,
+    }
+    return [t for t in PHRASE_TAGS if used[t]]
+
+
 def nearest_neighbour(objs: list[Obj], i: int) -> int:
     """Index of the object whose centre is closest to object ``i``'s."""
     cx, cy = objs[i].center

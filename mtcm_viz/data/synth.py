@@ -31,6 +31,7 @@ from mtcm_viz.data.grammar import (
     describe,
     matches,
     misspell,
+    phrase_tags,
 )
 from mtcm_viz.data.schema import BIN_NAMES
 
@@ -220,7 +221,7 @@ def _instruction(rng: random.Random, real: Realiser, objs: list[Obj], t: int) ->
         if bad is not None:
             text = bad
             tags.append("misspelled")
-    return InstructionSpec(text, t, desc, tags, dest)
+    return InstructionSpec(text, t, desc, tags + phrase_tags(desc, dest), dest)
 
 
 def _absent(rng: random.Random, real: Realiser, objs: list[Obj]) -> InstructionSpec | None:
@@ -228,7 +229,7 @@ def _absent(rng: random.Random, real: Realiser, objs: list[Obj]) -> InstructionS
         desc = Desc(category=rng.choice(sorted(CATEGORIES)), colour=rng.choice(sorted(COLOURS)))
         if not matches(desc, objs):
             dest = rng.choice(BIN_NAMES)
-            return InstructionSpec(real.sentence(desc, dest), None, desc, ["absent"], dest)
+            return InstructionSpec(real.sentence(desc, dest), None, desc, ["absent", *phrase_tags(desc, dest)], dest)
     return None
 
 

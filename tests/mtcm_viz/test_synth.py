@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import random
+import re
 
 from mtcm_viz.data import load_split
-from mtcm_viz.data.grammar import CATEGORIES, COLOUR_WORDS, MISSPELLINGS, matches
+from mtcm_viz.data.grammar import CATEGORIES, COLOUR_WORDS, MISSPELLINGS, PHRASE_TAGS, matches
 from mtcm_viz.data.synth import generate, make_scene
 
 
@@ -74,9 +75,32 @@ def test_tags_are_true_by_the_words():
                         assert fit == [t], spec.text
                     if "misspelled" in spec.tags:
                         assert any(bad in spec.text.lower() for bad in MISSPELLINGS.values())
+                    _check_phrase_tags(spec)
             for spec in sc.unmatched:
-                assert spec.tags == ["absent"] and matches(spec.desc, sc.objects) == []
-    assert seen >= {"ambiguous", "wrong_source", "misspelled"}
+                assert spec.tags == ["absent", "colour", "destination"] and matches(spec.desc, sc.objects) == []
+                _check_phrase_tags(spec)
+    assert seen >= {"ambiguous", "wrong_source", "misspelled", *PHRASE_TAGS}
+
+
+def _check_phrase_tags(spec) -> None:
+    """Each phrase-type tag is there exactly when the sentence has such a phrase."""
+    from mtcm_viz.data.grammar import BIN_PHRASES, FURNITURE, PATTERNS, SIZES
+
+    low, tags = spec.text.lower(), set(spec.tags)
+    near = any(f" {w} the " in low for w in ("next to", "beside", "near"))
+    assert ("relation" in tags) == near, spec.text
+    assert ("ordinal" in tags) == any(w in low for w in ("leftmost", "rightmost")), spec.text
+    assert ("destination" in tags) == bool(re.search(r"(?<!next) to the |put it in the ", low)), spec.text
+    sources = [p for ps in BIN_PHRASES.values() for p in ps] + [p for _, ps in FURNITURE.values() for p in ps]
+    if "source_phrase" in tags:
+        bad = lambda p: " ".join(MISSPELLINGS.get(w, w) for w in p.split())
+        assert any(p in low or bad(p) in low for p in sources), spec.text
+    if "size" in tags:
+        assert _words_in(spec.text, [w for ws in SIZES.values() for w in ws]), spec.text
+    if "pattern" in tags:
+        assert _words_in(spec.text, [w for ws in PATTERNS.values() for w in ws] + ["stripes", "dots"]), spec.text
+    if "colour" in tags and not near:
+        assert _words_in(spec.text, [w for ws in COLOUR_WORDS.values() for w in ws]), spec.text
 
 
 def test_validation_sized_split_is_one_flag_away(tmp_path):
