@@ -17,7 +17,10 @@ def evaluate(
     split: Annotated[str, typer.Option(help="Split to evaluate.")] = "validation",
     gammas: Annotated[str, typer.Option(help="Comma-separated gamma values.")] = "1,2,4,5,10",
     trials: Annotated[int, typer.Option(help="Trials (seeds of negative sampling).")] = 5,
-    threshold: Annotated[float, typer.Option(help="Likely when likelihood >= threshold.")] = 0.5,
+    threshold: Annotated[
+        Optional[float],
+        typer.Option(help="Likely when likelihood >= threshold (default: the checkpoint's calibrated one, else 0.5)."),
+    ] = None,
     json_out: Annotated[Optional[Path], typer.Option("--json", help="Write the results as JSON.")] = None,
     lang: LangOpt = Lang.en,
     device: DeviceOpt = Device.cpu,
@@ -77,3 +80,12 @@ def print_table(res: dict) -> None:
     if absent is not None:
         extra += f"; target-absent instructions rejected {100 * absent:.1f} %"
     typer.echo(extra)
+    cal = res["calibration"]
+    fmt = lambda v: "-" if v is None else f"{v:.3f}"
+    typer.echo(
+        f"calibration {cal['method']} (threshold {res['threshold']:.3f}): ECE {fmt(res['ece_uncalibrated'])} -> "
+        f"{fmt(res['ece'])}, Brier {fmt(res['brier_uncalibrated'])} -> {fmt(res['brier'])} (all pairs, 15 bins)"
+    )
+    by_tag = res["top1_by_tag"]
+    if len(by_tag) > 1:
+        typer.echo("top-1 by tag: " + ", ".join(f"{t} {100 * v['top1']:.1f} % ({v['n']})" for t, v in by_tag.items()))

@@ -27,7 +27,10 @@ def predict(
     spawn: Annotated[bool, typer.Option("--spawn", help="Stream to a new Rerun viewer.")] = False,
     connect: Annotated[Optional[str], typer.Option(help="Stream to a running viewer (gRPC URL).")] = None,
     serve_web: Annotated[bool, typer.Option("--serve-web", help="Serve a web viewer.")] = False,
-    threshold: Annotated[float, typer.Option(help="A candidate is likely when likelihood >= threshold.")] = 0.5,
+    threshold: Annotated[
+        Optional[float],
+        typer.Option(help="Likely when likelihood >= threshold (default: the checkpoint's calibrated one, else 0.5)."),
+    ] = None,
     limit: Annotated[Optional[int], typer.Option(min=1, help="Only the first N samples.")] = None,
     only: Annotated[Optional[Only], typer.Option(help="errors: log only the samples triage calls errors.")] = None,
     device: DeviceOpt = Device.cpu,

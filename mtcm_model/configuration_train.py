@@ -16,7 +16,8 @@ class TrainConfig(ConfigMixin):
     batch_size: int = 128  # pairs per step: 128 for MTCM, 64 for MTCM-GAN's G and D (Table I)
     gamma: int = 1  # incorrect pairs per correct pair in training
     train_fraction: float = 1.0  # share of the training samples used (seeded subset)
-    seed: int = 0  # model initialisation, subset, shuffling and negative sampling
+    seed: int = 0  # model initialisation, subset, shuffling, negative sampling, calibration split
+    calibration_fraction: float = 0.1  # share of training scenes held out to calibrate (0: none)
 
     # --- Adam: the MTCM part (and Classic) ---
     lr: float = 2e-5  # Table I
@@ -33,6 +34,9 @@ class TrainConfig(ConfigMixin):
             raise ValueError(f"epochs must be an integer >= 0, got {self.epochs!r}")
         if not 0 < self.train_fraction <= 1:
             raise ValueError(f"train_fraction must be in (0, 1], got {self.train_fraction}")
+        if not 0 <= self.calibration_fraction < 1:
+            raise ValueError(f"calibration_fraction must be in [0, 1), got {self.calibration_fraction}")
+
         for name in ("lr", "gan_lr"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")

@@ -17,6 +17,7 @@ from typing import Any, Final
 import torch
 
 from mtcm_model import ModelConfig, TrainConfig, build_model, config_class
+from mtcm_viz.calibration import Calibration
 from mtcm_viz.errors import UserError
 from mtcm_viz.features.encoders import EncoderSpec
 from mtcm_viz.io import atomic_path, write_text_atomic
@@ -41,6 +42,7 @@ class Checkpoint:
     source_context: bool
     vocab: dict[str, int] | None
     info: dict[str, Any] = field(default_factory=dict)  # epoch, seed, data hashes, history
+    calibration: Calibration | None = None  # fitted on the calibration split carved from training
 
     @property
     def model_type(self) -> str:
@@ -81,6 +83,7 @@ class Checkpoint:
             "source_context": self.source_context,
             "vocab": self.vocab,
             "info": self.info,
+            "calibration": self.calibration.to_dict() if self.calibration is not None else None,
         }
 
 
@@ -137,8 +140,9 @@ def checkpoint_from_json(meta: Any, path: Path, *, where: Path | str) -> Checkpo
         cfg = config_class(meta["model_type"]).from_dict(meta["model_config"])
         train = TrainConfig.from_dict(meta["train_config"])
         spec = EncoderSpec(**meta["encoders"])
+        cal = Calibration.from_dict(meta["calibration"]) if meta.get("calibration") is not None else None
     except (KeyError, TypeError, ValueError) as e:
-        raise UserError(f"{where}: model_config / train_config / encoders: {e}") from None
+        raise UserError(f"{where}: model_config / train_config / encoders / calibration: {e}") from None
     return Checkpoint(
         path,
         cfg,
@@ -148,6 +152,7 @@ def checkpoint_from_json(meta: Any, path: Path, *, where: Path | str) -> Checkpo
         bool(meta.get("source_context", False)),
         meta.get("vocab"),
         meta.get("info", {}),
+        cal,
     )
 
 
@@ -165,6 +170,8 @@ def migrate_v1(meta: dict[str, Any]) -> dict[str, Any]:
     batch, gan_batch = old.pop("batch_size", 128), old.pop("gan_batch_size", 64)
     train["batch_size"] = gan_batch if model_type == "mtcm-gan" else batch  # G and D had their own batch
     train["seed"] = int(meta.get("info", {}).get("seed", 0))
+    train["calibration_fraction"] = 0.0  # format 1 trained on every training scene
+
     gan = {k: old.pop(k) for k in _GAN_V1 if k in old}
     margin = old.pop("margin", 0.1)
     model = (

@@ -7,19 +7,23 @@ from pathlib import Path
 
 import numpy as np
 
+from mtcm_viz.calibration import pairs_of
 from mtcm_viz.errors import UserError
-from mtcm_viz.inference import Inference, prepare_inference
+from mtcm_viz.inference import Inference, calibrate_scores, prepare_inference, resolve_threshold
 from mtcm_viz.inputs import Scores
 from mtcm_viz.io import write_text_atomic
 from mtcm_viz.metrics import (
     absent_rejection,
     accuracy,
+    brier,
+    ece,
     f1,
     mean_std,
     region_pairs,
     roc_auc,
     source_accuracy,
     top1,
+    top1_by_tag,
 )
 
 
@@ -71,26 +75,39 @@ def evaluate(
     lang: str = "en",
     gammas: list[int] = (1, 2, 4, 5, 10),
     trials: int = 5,
-    threshold: float = 0.5,
+    threshold: float | None = None,
     device: str = "cpu",
     cache_dir: Path | None = None,
     progress=None,
     inference: Inference | None = None,
     json_out: Path | None = None,
 ) -> dict:
-    """The paper's protocol for a checkpoint on one split (also written as JSON when asked)."""
+    """The paper's protocol for a checkpoint on one split (also written as JSON when asked).
+
+    Likelihoods are calibrated with the checkpoint's calibration and ``threshold`` defaults to its
+    threshold; ECE (15 bins) and Brier over all pairs are reported before and after calibration,
+    and top-1 per data set tag.
+    """
     inf = inference or prepare_inference(
         run_dir, data, split=split, lang=lang, device=device, cache_dir=cache_dir, progress=progress
     )
-    sc = inf.score()
+    threshold = resolve_threshold(threshold, inf.calibration)
+    raw = inf.score(calibrated=False)
+    sc = calibrate_scores(raw, inf.calibration)
     ds = inf.ds
+    targets = [s.target for s in ds.samples]
     res = evaluate_scores(
-        sc,
-        [s.target for s in ds.samples],
-        [s.target_source for s in ds.samples],
-        gammas=list(gammas),
-        trials=trials,
-        threshold=threshold,
+        sc, targets, [s.target_source for s in ds.samples], gammas=list(gammas), trials=trials, threshold=threshold
+    )
+    p_raw, y = pairs_of(raw.likelihood, targets)
+    p_cal, _ = pairs_of(sc.likelihood, targets)
+    res.update(
+        ece=ece(p_cal, y),
+        ece_uncalibrated=ece(p_raw, y),
+        brier=brier(p_cal, y),
+        brier_uncalibrated=brier(p_raw, y),
+        calibration=inf.calibration.to_dict(),
+        top1_by_tag=top1_by_tag(sc.likelihood, targets, [s.tags for s in ds.samples]),
     )
     res.update(
         checkpoint=str(inf.ck.path),
@@ -103,6 +120,7 @@ def evaluate(
         samples=len(ds.samples),
         targets=sum(s.target is not None for s in ds.samples),
     )
+    res = _no_nan(res)
     if json_out:
         write_text_atomic(json_out, json.dumps(res, indent=2))
     return res

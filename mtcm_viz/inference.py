@@ -7,6 +7,7 @@ from pathlib import Path
 
 import torch
 
+from mtcm_viz.calibration import IDENTITY, Calibration
 from mtcm_viz.checkpoint import Checkpoint, load_checkpoint
 from mtcm_viz.data import load_split
 from mtcm_viz.data.schema import Dataset
@@ -24,9 +25,29 @@ class Inference:
     model: torch.nn.Module
     device: str
 
-    def score(self) -> Scores:
-        """Likelihoods and source probabilities of every (instruction, candidate) pair."""
-        return score_all(self.model, self.fs, device=self.device)
+    @property
+    def calibration(self) -> Calibration:
+        """The checkpoint's calibration (the identity, threshold 0.5, for checkpoints without one)."""
+        return self.ck.calibration or IDENTITY
+
+    def score(self, *, calibrated: bool = True) -> Scores:
+        """Likelihoods (calibrated by default) and source probabilities of every (instruction, candidate) pair."""
+        raw = score_all(self.model, self.fs, device=self.device)
+        return calibrate_scores(raw, self.calibration) if calibrated else raw
+
+
+def calibrate_scores(sc: Scores, cal: Calibration) -> Scores:
+    """The same scores with calibrated target likelihoods."""
+    return Scores([cal.apply(lik) for lik in sc.likelihood], sc.source)
+
+
+def resolve_threshold(threshold: float | None, cal: Calibration) -> float:
+    """``--threshold`` when given (checked), else the calibrated one."""
+    if threshold is None:
+        return cal.threshold
+    if not 0 < threshold < 1:
+        raise UserError(f"--threshold must be in (0, 1), got {threshold}")
+    return threshold
 
 
 def check_device(device: str) -> str:

@@ -216,21 +216,25 @@ class Scores:
     source: list[np.ndarray | None]  # (N_c, S) per sample, None without a source head
 
 
-def score_all(model: torch.nn.Module, fs: FeatureSet, *, device: str = "cpu", max_pairs: int = 4096) -> Scores:
-    """Region-wise likelihoods of all (instruction, candidate) pairs, in eval mode, batched."""
+def score_all(
+    model: torch.nn.Module, fs: FeatureSet, *, device: str = "cpu", max_pairs: int = 4096, samples=None
+) -> Scores:
+    """Likelihoods of all (instruction, candidate) pairs of ``samples`` (default: every sample), batched."""
     model.eval()
     liks: list[np.ndarray] = []
     srcs: list[np.ndarray | None] = []
-    s = 0
+    todo = [int(s) for s in (range(fs.n_samples) if samples is None else samples)]
+    k = 0
     with torch.inference_mode():
-        while s < fs.n_samples:
+        while k < len(todo):
             ps, pc, bounds = [], [], []
-            while s < fs.n_samples and (not ps or sum(bounds) + len(fs.scene_candidates(s)) <= max_pairs):
-                c = fs.scene_candidates(s)
-                ps.append(np.full(len(c), s))
+            while k < len(todo) and (not ps or sum(bounds) + len(fs.scene_candidates(todo[k])) <= max_pairs):
+                c = fs.scene_candidates(todo[k])
+                ps.append(np.full(len(c), todo[k]))
                 pc.append(c)
                 bounds.append(len(c))
-                s += 1
+                k += 1
+
             out = model(make_batch(fs, np.concatenate(ps), np.concatenate(pc), device=device))
             y = out.y_targ.float().cpu().numpy()
             ysrc = out.y_src.float().cpu().numpy() if out.y_src is not None else None

@@ -121,3 +121,56 @@ class RunningMetrics:
     def values(self) -> dict[str, float | None]:
         r = lambda a: a[0] / a[1] if a[1] else None
         return {"top1": r(self.top1), "region_accuracy": r(self.pairs), "source_accuracy": r(self.src)}
+
+
+def ece(probs: np.ndarray, labels: np.ndarray, bins: int = 15) -> float:
+    """Expected calibration error: |accuracy - confidence| per equal-width bin of the likelihood, weighted."""
+    p = np.asarray(probs, dtype=np.float64)
+    y = np.asarray(labels, dtype=np.float64)
+    if len(p) == 0:
+        return float("nan")
+    idx = np.minimum((p * bins).astype(np.int64), bins - 1)
+    total = 0.0
+    for b in range(bins):
+        m = idx == b
+        if m.any():
+            total += m.sum() * abs(y[m].mean() - p[m].mean())
+    return float(total / len(p))
+
+
+def brier(probs: np.ndarray, labels: np.ndarray) -> float:
+    """Mean squared difference between likelihood and label."""
+    p = np.asarray(probs, dtype=np.float64)
+    return float(np.mean((p - np.asarray(labels, dtype=np.float64)) ** 2)) if len(p) else float("nan")
+
+
+def reliability(probs: np.ndarray, labels: np.ndarray, bins: int = 15) -> list[dict[str, float]]:
+    """Per bin: mean likelihood, share of targets, count (the reliability diagram's points)."""
+    p = np.asarray(probs, dtype=np.float64)
+    y = np.asarray(labels, dtype=np.float64)
+    idx = np.minimum((p * bins).astype(np.int64), bins - 1)
+    return [
+        {
+            "lo": b / bins,
+            "hi": (b + 1) / bins,
+            "confidence": float(p[idx == b].mean()),
+            "accuracy": float(y[idx == b].mean()),
+            "count": int((idx == b).sum()),
+        }
+        for b in range(bins)
+        if (idx == b).any()
+    ]
+
+
+def top1_by_tag(
+    likelihoods: list[np.ndarray], targets: list[int | None], tags: list[tuple[str, ...]]
+) -> dict[str, dict[str, float | int]]:
+    """Top-1 over the samples with a target that carry each tag (and over those with no tag)."""
+    groups: dict[str, list[int]] = {}
+    for lik, t, ts in zip(likelihoods, targets, tags):
+        if t is None:
+            continue
+        hit = int(np.argmax(lik) == t)
+        for tag in ts or ("(no tag)",):
+            groups.setdefault(tag, []).append(hit)
+    return {tag: {"n": len(h), "top1": float(np.mean(h))} for tag, h in sorted(groups.items())}

@@ -7,9 +7,10 @@ import tempfile
 from pathlib import Path
 from typing import Final
 
+from mtcm_viz.calibration import IDENTITY
 from mtcm_viz.checkpoint import load_checkpoint
 from mtcm_viz.errors import UserError
-from mtcm_viz.inference import Inference, prepare_inference
+from mtcm_viz.inference import Inference, prepare_inference, resolve_threshold
 from mtcm_viz.triage import triage_samples
 from mtcm_viz.viz.predict_log import PredictSummary, log_predictions
 from mtcm_viz.viz.stream import Sink
@@ -40,7 +41,7 @@ def predict(
     sink: Sink,
     split: str = "validation",
     lang: str = "en",
-    threshold: float = 0.5,
+    threshold: float | None = None,
     limit: int | None = None,
     only_errors: bool = False,
     device: str = "cpu",
@@ -49,8 +50,9 @@ def predict(
     log_progress=None,
 ) -> PredictSummary:
     """Score a split (default: the embedded demo on its regenerated split) and log it to ``sink``."""
-    if not 0 < threshold < 1:
-        raise UserError(f"--threshold must be in (0, 1), got {threshold}")
+    if threshold is not None:
+        resolve_threshold(threshold, IDENTITY)  # a bad value fails before anything is loaded
+
     ck = load_checkpoint(checkpoint or demo_checkpoint_path())
     props = {"embedded_demo": str(checkpoint is None)}
     if data is None and checkpoint is not None:
@@ -64,6 +66,7 @@ def predict(
             ck, root, split=split, lang=lang, device=device, cache_dir=cache_dir, progress=progress, limit=limit
         )
         scores = inf.score()
+        threshold = resolve_threshold(threshold, inf.calibration)
         if data is None:
             props["dataset_note"] = "synthetic demo split, generated on the fly"
         return log_predictions(
@@ -80,6 +83,7 @@ def predict(
 
 def run_properties(inf: Inference, *, threshold: float, only_errors: bool, **extra: str) -> dict[str, str]:
     """What a recording says about its run: checkpoint, model, data set, split, data hash, threshold."""
+    cal = inf.calibration
     return {
         "checkpoint": str(inf.ck.path),
         "model": inf.ck.model_type,
@@ -89,5 +93,6 @@ def run_properties(inf: Inference, *, threshold: float, only_errors: bool, **ext
         "data_hash": inf.ds.content_hash,
         "threshold": str(threshold),
         "only_errors": str(only_errors),
+        "calibration": f"{cal.method} a={cal.a:.4g} b={cal.b:.4g} threshold={cal.threshold:.4g}",
         **extra,
     }

@@ -13,7 +13,7 @@ import logging
 import os
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -21,6 +21,7 @@ import numpy as np
 import torch
 
 from mtcm_model import PRESETS, ModelConfig, TrainConfig, build_model
+from mtcm_viz.calibration import calibration_scenes, fit_calibration, split_rule
 from mtcm_viz.checkpoint import OPTIM_FILE, Checkpoint, load_checkpoint, load_optimizers, save_checkpoint
 from mtcm_viz.data import load_split
 from mtcm_viz.data.schema import Dataset
@@ -191,6 +192,29 @@ def _floats(tensors: dict[str, torch.Tensor]) -> dict[str, float]:
     return dict(zip(tensors, torch.stack([t.float() for t in tensors.values()]).tolist()))
 
 
+def split_training_samples(fs: FeatureSet, n_scenes: int, cfg: TrainConfig) -> tuple[np.ndarray, np.ndarray]:
+    """(samples trained on, calibration samples): the calibration scenes' samples are held out, then the
+    ``train_fraction`` subset of the rest is drawn (both seeded)."""
+    held = np.isin(fs.sample_scene, calibration_scenes(n_scenes, cfg.calibration_fraction, cfg.seed))
+    pool, calib = np.flatnonzero(~held), np.flatnonzero(held)
+    if cfg.train_fraction < 1:
+        n = max(1, int(round(cfg.train_fraction * len(pool))))
+        pool = np.sort(np.random.default_rng(cfg.seed).choice(pool, size=n, replace=False))
+    return pool, calib
+
+
+def calibrate(model: torch.nn.Module, fs: FeatureSet, samples: np.ndarray, device: str, *, rule: str):
+    """The calibration fitted on the held-out training samples (None when there are none)."""
+    if len(samples) == 0:
+        return None
+    sc = score_all(model, fs, device=device, samples=samples)
+    targets = [
+        int(fs.sample_target[s] - fs.cand_offset[fs.sample_scene[s]]) if fs.sample_target[s] >= 0 else None
+        for s in samples
+    ]
+    return fit_calibration(sc.likelihood, targets, rule=rule)
+
+
 def validate(model: torch.nn.Module, fs: FeatureSet, ds: Dataset, device: str) -> dict[str, float]:
     """Validation numbers logged during training: top-1, region-wise (gamma = 1), source accuracy."""
     sc = score_all(model, fs, device=device)
@@ -243,16 +267,15 @@ def train(data: Path, out: Path, opts: TrainOptions, progress: ProgressFactory |
             model, find_unused_parameters=model.ddp_find_unused_parameters
         )
 
-    train_idx = np.arange(fs.n_samples)
-    if train_cfg.train_fraction < 1:
-        n = max(1, int(round(train_cfg.train_fraction * fs.n_samples)))
-        train_idx = np.sort(np.random.default_rng(train_cfg.seed).choice(train_idx, size=n, replace=False))
+    train_idx, calib_idx = split_training_samples(fs, len(train_ds.scenes), train_cfg)
+    rule = split_rule(train_cfg.calibration_fraction, train_cfg.seed)
     ck = ck.with_info(
         seed=train_cfg.seed,
         train_hash=train_ds.content_hash,
         validation_hash=val_ds.content_hash,
         data=str(data),
         train_samples=int(len(train_idx)),
+        calibration_samples=int(len(calib_idx)),
         world_size=dist.world,
         lang=opts.lang,
         synth=read_manifest(data),
@@ -285,12 +308,14 @@ def train(data: Path, out: Path, opts: TrainOptions, progress: ProgressFactory |
             steps, data_s, model_s = steps + stats.steps, data_s + stats.data_seconds, model_s + stats.model_seconds
             if dist.main:
                 metrics = validate(model, val_fs, val_ds, dist.device)
+                ck = replace(ck, calibration=calibrate(model, fs, calib_idx, dist.device, rule=rule))
                 history.append({"epoch": epoch + 1, **stats.losses, **{f"val_{k}": v for k, v in metrics.items()}})
                 log.info("epoch %d: %s", epoch + 1, history[-1])
                 if curves is not None:
                     curves.log_validation(steps, metrics)
                 save_checkpoint(ck.with_info(epoch=epoch + 1, history=history), model, optimizers)
     if train_cfg.epochs == start_epoch and dist.main:
+        ck = replace(ck, calibration=calibrate(model, fs, calib_idx, dist.device, rule=rule))
         save_checkpoint(ck.with_info(epoch=start_epoch, history=history), model, optimizers)
     teardown_distributed(dist)
     return TrainResult(out, train_cfg.epochs, steps, time.perf_counter() - t_start, history, data_s, model_s)

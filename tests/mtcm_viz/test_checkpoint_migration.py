@@ -31,7 +31,8 @@ def test_demo_config_v1_migrates_to_the_shipped_configs(tmp_path):
     assert old.model_config == new.model_config and old.train_config == new.train_config
     assert (old.model_type, old.preset, old.encoders, old.info) == (new.model_type, new.preset, new.encoders, new.info)
     demo = PRESETS["demo"]
-    assert old.train_config == demo.train_config("mtcm").replace(seed=0)  # lr, betas, batch, epochs, gamma
+    # lr, betas, batch, epochs, gamma as the preset; format 1 held nothing out for calibration
+    assert old.train_config == demo.train_config("mtcm").replace(seed=0, calibration_fraction=0.0)
     m = old.model_config
     assert (m.text_dim, m.img_dim, m.lstm_hidden, m.mlp_i, m.lambda2) == (384, 1280, 128, (256, 256), 0.7)
     a, b = old.build(), new.build()

@@ -130,7 +130,7 @@ def test_triage_read_back_equals_what_predict_computed(two_runs, synth_data, tmp
     assert res.exit_code == 0, res.output
     rep = json.loads((tmp_path / "t.json").read_text())
     inf = prepare_inference(root / "run1", synth_data, cache_dir=cache)
-    tri = triage_samples(inf.ds.samples, inf.score(), 0.5)
+    tri = triage_samples(inf.ds.samples, inf.score(), inf.calibration.threshold)  # what predict used
     assert [r["category"] for r in rep["rows"]] == [t.category for t in tri]
     assert [r["index"] for r in rep["rows"]] == list(range(len(tri)))
     assert sum(v["count"] for v in rep["categories"].values()) == rep["samples"] == len(tri)

@@ -1,0 +1,132 @@
+"""Calibrated likelihoods: Platt scaling of the target likelihood, fitted on a split carved from training.
+
+The calibration split is a seeded share of the training *scenes* (all instructions of an image go
+to the same side), held out from training; the validation split is never used. On it, every
+(instruction, candidate) pair is a labelled example (1 for the target). Platt scaling fits
+p' = sigmoid(a * logit(p) + b) by maximum likelihood (temperature scaling is the special case
+b = 0, T = 1 / a). The threshold is the one of best F1 over all pairs of the calibration split.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from typing import Any, Final
+
+import numpy as np
+
+from mtcm_viz.metrics import brier, ece
+
+EPS: Final = 1e-6
+DEFAULT_THRESHOLD: Final = 0.5  # checkpoints without a calibration
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """Platt parameters and the chosen threshold; ``apply`` maps raw likelihoods to calibrated ones."""
+
+    a: float = 1.0  # slope on logit(p)
+    b: float = 0.0  # offset
+    threshold: float = DEFAULT_THRESHOLD  # likely when the calibrated likelihood >= threshold
+    method: str = "platt"
+    rule: str = ""  # how the calibration split was carved
+    fit: dict[str, Any] = field(default_factory=dict)  # pairs, samples, ECE / Brier before and after
+
+    def apply(self, p: np.ndarray) -> np.ndarray:
+        """Calibrated likelihoods of raw ones (same shape)."""
+        x = _logit(np.asarray(p, dtype=np.float64))
+        return (1.0 / (1.0 + np.exp(-(self.a * x + self.b)))).astype(np.float32)
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> Calibration:
+        """The calibration a checkpoint stored (a ValueError names what is wrong)."""
+        if not isinstance(d, dict):
+            raise ValueError(f"calibration must be an object, got {type(d).__name__}")
+        cal = cls(**d)
+        if not (np.isfinite(cal.a) and np.isfinite(cal.b) and 0 < cal.threshold < 1):
+            raise ValueError(f"calibration needs finite a, b and a threshold in (0, 1), got {d}")
+        return cal
+
+
+IDENTITY: Final = Calibration(method="none")
+
+
+def _logit(p: np.ndarray) -> np.ndarray:
+    p = np.clip(p, EPS, 1 - EPS)
+    return np.log(p) - np.log1p(-p)
+
+
+def pairs_of(likelihoods: list[np.ndarray], targets: list[int | None]) -> tuple[np.ndarray, np.ndarray]:
+    """Every (instruction, candidate) pair as (likelihood, label 1 for the target)."""
+    probs = [np.asarray(lik, dtype=np.float64) for lik in likelihoods]
+    labels = [np.arange(len(lik)) == (-1 if t is None else t) for lik, t in zip(probs, targets)]
+    if not probs:
+        return np.zeros(0), np.zeros(0, dtype=np.int64)
+    return np.concatenate(probs), np.concatenate(labels).astype(np.int64)
+
+
+def fit_platt(p: np.ndarray, y: np.ndarray, *, iters: int = 100, l2: float = 1e-4) -> tuple[float, float]:
+    """(a, b) maximising the likelihood of y under sigmoid(a * logit(p) + b) (Newton's method)."""
+    x = _logit(p)
+    w = np.array([1.0, 0.0])
+    X = np.stack([x, np.ones_like(x)], axis=1)  # (N, 2)
+    for _ in range(iters):
+        q = 1.0 / (1.0 + np.exp(-(X @ w)))
+        grad = X.T @ (q - y) + l2 * w
+        hess = (X * (q * (1 - q))[:, None]).T @ X + l2 * np.eye(2)
+        step = np.linalg.solve(hess, grad)
+        w = w - step
+        if np.abs(step).max() < 1e-9:
+            break
+    return float(w[0]), float(w[1])
+
+
+def best_f1_threshold(p: np.ndarray, y: np.ndarray) -> float:
+    """The threshold of best F1 (likely = p >= threshold), halfway between neighbouring likelihoods."""
+    order = np.argsort(-p, kind="mergesort")
+    ps, ys = p[order], y[order]
+    tp = np.cumsum(ys)
+    fp = np.cumsum(1 - ys)
+    f1s = 2 * tp / (tp + fp + ys.sum())  # predicting the first k+1 as likely
+    last = np.r_[ps[1:] != ps[:-1], True]  # only cut between distinct values
+    k = int(np.argmax(np.where(last, f1s, -1)))
+    nxt = ps[k + 1] if k + 1 < len(ps) else 0.0
+    return float(np.clip((ps[k] + nxt) / 2, 1e-3, 1 - 1e-3))
+
+
+def fit_calibration(likelihoods: list[np.ndarray], targets: list[int | None], *, rule: str = "") -> Calibration:
+    """Platt scaling and the best-F1 threshold from a calibration split's likelihood tables."""
+    p, y = pairs_of(likelihoods, targets)
+    if len(p) == 0 or y.min() == y.max():
+        return Calibration(method="none", rule=rule, fit={"pairs": int(len(p)), "note": "one class only"})
+    a, b = fit_platt(p, y)
+    cal = Calibration(a=a, b=b, rule=rule)
+    q = cal.apply(p)
+    fit = {
+        "samples": len(likelihoods),
+        "pairs": int(len(p)),
+        "ece_before": ece(p, y),
+        "ece_after": ece(q, y),
+        "brier_before": brier(p, y),
+        "brier_after": brier(q, y),
+    }
+    return Calibration(a=a, b=b, threshold=best_f1_threshold(q.astype(np.float64), y), rule=rule, fit=fit)
+
+
+def calibration_scenes(n_scenes: int, fraction: float, seed: int) -> np.ndarray:
+    """Indices of the training scenes held out for calibration: a seeded share, at least one of two or more."""
+    if fraction <= 0 or n_scenes < 2:
+        return np.zeros(0, dtype=np.int64)
+    k = min(n_scenes - 1, max(1, int(round(fraction * n_scenes))))
+    return np.sort(np.random.default_rng([seed, 7]).permutation(n_scenes)[:k])
+
+
+def split_rule(fraction: float, seed: int) -> str:
+    """The calibration split's rule in words (stored with the calibration)."""
+
+    return (
+        f"training scenes, seeded: numpy default_rng([{seed}, 7]).permutation(n_scenes)[:round({fraction} * "
+        f"n_scenes)] (at least 1); those scenes' instructions are not trained on"
+    )

@@ -1,0 +1,120 @@
+"""Calibration: Platt scaling recovers known parameters, the split is carved from training scenes only,
+the checkpoint stores it and evaluate / predict use it."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from cli.main import app
+from mtcm_viz.calibration import Calibration, best_f1_threshold, calibration_scenes, fit_calibration, fit_platt
+from mtcm_viz.metrics import brier, ece
+
+runner = CliRunner()
+
+
+def test_platt_recovers_known_parameters_and_lowers_ece():
+    rng = np.random.default_rng(0)
+    x = rng.normal(0, 2, 20000)  # raw logits: the model is over-confident by 2x and biased by +1
+    p_raw = 1 / (1 + np.exp(-x))
+    y = (rng.random(len(x)) < 1 / (1 + np.exp(-(0.5 * x - 1)))).astype(np.int64)
+    a, b = fit_platt(p_raw, y)
+    assert a == pytest.approx(0.5, abs=0.05) and b == pytest.approx(-1.0, abs=0.08)
+    q = Calibration(a=a, b=b).apply(p_raw)
+    assert ece(q, y) < 0.02 < ece(p_raw, y) and brier(q, y) < brier(p_raw, y)
+
+
+def test_best_f1_threshold_and_fit_on_tables():
+    p = np.array([0.9, 0.8, 0.7, 0.3, 0.2])
+    y = np.array([1, 1, 0, 0, 0])
+    assert 0.7 < best_f1_threshold(p, y) < 0.8  # exactly the two targets above it
+    liks = [np.array([0.9, 0.6, 0.1]), np.array([0.2, 0.95, 0.3]), np.array([0.4, 0.3, 0.2])]
+    cal = fit_calibration(liks, [0, 1, None], rule="test")
+    assert cal.method == "platt" and cal.fit["pairs"] == 9 and cal.fit["samples"] == 3 and 0 < cal.threshold < 1
+    assert Calibration.from_dict(json.loads(json.dumps(cal.to_dict()))) == cal
+    with pytest.raises(ValueError, match="threshold in"):
+        Calibration.from_dict({**cal.to_dict(), "threshold": 1.5})
+
+
+def test_calibration_scenes_are_seeded_and_a_strict_subset():
+    a, b = calibration_scenes(50, 0.1, seed=3), calibration_scenes(50, 0.1, seed=3)
+    assert np.array_equal(a, b) and len(a) == 5 and len(set(a.tolist())) == 5
+    assert not np.array_equal(a, calibration_scenes(50, 0.1, seed=4))
+    assert len(calibration_scenes(6, 0.1, seed=0)) == 1 and len(calibration_scenes(1, 0.5, seed=0)) == 0
+    assert len(calibration_scenes(10, 0.0, seed=0)) == 0
+
+
+def test_training_calibrates_on_held_out_training_scenes(synth_data, tmp_path):
+    from mtcm_viz.checkpoint import load_checkpoint
+    from mtcm_viz.data import load_split
+    from mtcm_viz.inference import prepare_inference
+    from mtcm_viz.training.trainer import split_training_samples
+
+    out, cache = tmp_path / "run", tmp_path / "cache"
+    res = runner.invoke(
+        app,
+        [
+            "train",
+            str(synth_data),
+            "--out",
+            str(out),
+            "--image-encoder",
+            "tiny",
+            "--epochs",
+            "2",
+            "--cache-dir",
+            str(cache),
+        ],
+    )
+    assert res.exit_code == 0, res.output
+    ck = load_checkpoint(out)
+    cal = ck.calibration
+    assert cal is not None and cal.method == "platt" and "training scenes" in cal.rule
+    # the calibration samples are whole training scenes that were not trained on
+    inf = prepare_inference(out, synth_data, split="train", cache_dir=cache)
+    train_idx, calib_idx = split_training_samples(inf.fs, len(inf.ds.scenes), ck.train_config)
+    assert len(calib_idx) == cal.fit["samples"] == ck.info["calibration_samples"] > 0
+    assert len(train_idx) == ck.info["train_samples"] == len(load_split(synth_data, "train").samples) - len(calib_idx)
+    assert not set(inf.fs.sample_scene[calib_idx]) & set(inf.fs.sample_scene[train_idx])
+    # maximum likelihood: on its own split the calibrated log-loss is not above the raw one
+    raw, calibrated = inf.score(calibrated=False), inf.score()
+    y = np.concatenate([np.arange(len(raw.likelihood[s])) == inf.ds.samples[s].target for s in calib_idx])
+    pairs = lambda sc: np.concatenate([sc.likelihood[s] for s in calib_idx])
+    nll = lambda p: -np.mean(np.log(np.clip(np.where(y, p, 1 - p), 1e-6, 1)))
+    assert nll(pairs(calibrated)) <= nll(pairs(raw)) + 1e-6
+    # evaluate reports ECE / Brier before and after and uses the calibrated threshold
+    res = runner.invoke(
+        app, ["evaluate", str(out), str(synth_data), "--cache-dir", str(cache), "--json", str(tmp_path / "e.json")]
+    )
+    assert res.exit_code == 0, res.output
+    assert "ECE" in res.output
+    ev = json.loads((tmp_path / "e.json").read_text())
+    assert ev["threshold"] == pytest.approx(cal.threshold) and ev["calibration"]["a"] == pytest.approx(cal.a)
+    assert {"ece", "ece_uncalibrated", "brier", "brier_uncalibrated"} <= set(ev) and 0 <= ev["ece"] <= 1
+    assert sum(v["n"] for t, v in ev["top1_by_tag"].items() if t == "colour") > 0
+    # predict records the threshold it used: the calibrated one unless --threshold says otherwise
+    from mtcm_viz.viz.readback import read_run
+
+    for extra, expect in (([], cal.threshold), (["--threshold", "0.3"], 0.3)):
+        rrd = tmp_path / "p.rrd"
+        res = runner.invoke(
+            app,
+            [
+                "predict",
+                "--checkpoint",
+                str(out),
+                "--data",
+                str(synth_data),
+                "--save",
+                str(rrd),
+                "--cache-dir",
+                str(cache),
+                *extra,
+            ],
+        )
+        assert res.exit_code == 0, res.output
+        run = read_run(rrd).run
+        assert float(run["threshold"]) == pytest.approx(expect) and run["calibration"].startswith("platt")
