@@ -5,9 +5,12 @@ from __future__ import annotations
 import contextlib
 import signal
 import sys
+import time
 from collections.abc import Iterator
 
 import typer
+
+PLAIN_EVERY_S = 30.0  # progress lines when stderr is not a terminal (logs of long CPU jobs)
 
 
 def fail(message: str, code: int = 1) -> typer.Exit:
@@ -38,9 +41,9 @@ def user_errors() -> Iterator[None]:
 
 @contextlib.contextmanager
 def progress_bar(description: str, total: int | None) -> Iterator:
-    """A rich progress bar on stderr; yields ``advance(n)`` (a no-op when stderr is not a terminal)."""
+    """A rich progress bar on stderr; yields ``advance(n)``. Not on a terminal: a plain line every 30 s."""
     if not sys.stderr.isatty():
-        yield lambda n=1: None
+        yield _plain_progress(description, total)
         return
     from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
@@ -56,6 +59,23 @@ def progress_bar(description: str, total: int | None) -> Iterator:
     ) as prog:
         task = prog.add_task(description, total=total)
         yield lambda n=1: prog.advance(task, n)
+
+
+def _plain_progress(description: str, total: int | None, every: float = PLAIN_EVERY_S):
+    """``advance(n)`` that prints ``description: done/total (share) elapsed`` at most every ``every`` seconds."""
+    start = last = time.monotonic()
+    done = 0
+
+    def advance(n: int = 1) -> None:
+        nonlocal last, done
+        done += n
+        now = time.monotonic()
+        if now - last >= every:
+            last = now
+            of = f"/{total} ({100 * done / total:.0f} %)" if total else ""
+            print(f"{description}: {done}{of}, {now - start:.0f} s", file=sys.stderr, flush=True)
+
+    return advance
 
 
 @contextlib.contextmanager

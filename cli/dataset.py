@@ -15,6 +15,16 @@ from cli.options import DataArg, Lang, LangOpt, SkipOpt
 app = typer.Typer(no_args_is_help=True, rich_markup_mode=None, help="Synthesise, summarise and view data sets.")
 
 
+class Size(str, Enum):
+    """Benchmark sizes: ``default`` (80 + 10 images) and ``pfn-pic`` (1,060 + 20, PFN-PIC's)."""
+
+    default = "default"
+    pfn_pic = "pfn-pic"
+
+
+SIZES = {Size.default: (80, 10), Size.pfn_pic: (1060, 20)}  # training, validation images
+
+
 class Layout(str, Enum):
     """Scene layouts of the synthetic benchmark."""
 
@@ -25,20 +35,25 @@ class Layout(str, Enum):
 @app.command()
 def synth(
     out: Annotated[Path, typer.Argument(help="Folder to write the benchmark into.")],
-    scenes: Annotated[int, typer.Option(min=1, help="Training images.")] = 80,
-    val_scenes: Annotated[int, typer.Option(min=1, help="Validation images (20 = PFN-PIC size).")] = 10,
+    size: Annotated[Size, typer.Option(help="default: 80 + 10 images; pfn-pic: 1,060 + 20 (PFN-PIC's).")] = (
+        Size.default
+    ),
+    scenes: Annotated[Optional[int], typer.Option(min=1, help="Training images (default: the size's).")] = None,
+    val_scenes: Annotated[Optional[int], typer.Option(min=1, help="Validation images (default: the size's).")] = None,
     seed: Annotated[int, typer.Option(help="Random seed; same seed, same bytes.")] = 0,
     layout: Annotated[Layout, typer.Option(help="bins: four bins (PFN-PIC); wrs: furniture.")] = Layout.bins,
 ) -> None:
     """Write a synthetic benchmark in the PFN-PIC layout.
 
-    Example: mtcm-viz dataset synth data/synth --val-scenes 20
+    Example: mtcm-viz dataset synth data/pfn --size pfn-pic
     """
     from mtcm_viz.data.synth import generate
 
     if out.exists() and not out.is_dir():
         raise fail(f"{out}: exists and is not a folder")
-    counts = generate(out, scenes=scenes, val_scenes=val_scenes, seed=seed, layout=layout.value)
+    n_train, n_val = SIZES[size]
+    counts = generate(out, scenes=scenes or n_train, val_scenes=val_scenes or n_val, seed=seed, layout=layout.value)
+
     typer.echo(f"wrote {counts['train']} train and {counts['validation']} validation images to {out}")
 
 
