@@ -31,6 +31,13 @@ class ModelName(str, Enum):
     classic = "classic"
 
 
+class Negatives(str, Enum):
+    """How training draws the incorrect pairs."""
+
+    random = "random"
+    all = "all"
+
+
 class Preset(str, Enum):
     """The named config presets."""
 
@@ -46,6 +53,9 @@ def train(
     seed: Annotated[int, typer.Option(help="Random seed.")] = 0,
     epochs: Annotated[Optional[int], typer.Option(min=0, help="Epochs (default: the preset's).")] = None,
     gamma: Annotated[Optional[int], typer.Option(min=1, help="Incorrect pairs per correct pair.")] = None,
+    negatives: Annotated[
+        Optional[Negatives], typer.Option(help="random: gamma random others (paper); all: every other candidate.")
+    ] = None,
     train_fraction: Annotated[float, typer.Option(help="Use this share of the training samples.")] = 1.0,
     device: DeviceOpt = Device.cpu,
     resume: Annotated[bool, typer.Option("--resume", help="Continue from the checkpoint in --out.")] = False,
@@ -72,7 +82,13 @@ def train(
         opts = TrainOptions(
             model=model.value,
             preset=preset.value,
-            train_overrides=given(seed=seed, epochs=epochs, gamma=gamma, train_fraction=train_fraction),
+            train_overrides=given(
+                seed=seed,
+                epochs=epochs,
+                gamma=gamma,
+                train_fraction=train_fraction,
+                negatives=negatives.value if negatives else None,
+            ),
             model_overrides=given(
                 source_head=False if no_source_head else None,
                 conditioning=False if no_conditioning else None,

@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Final
 
 from mtcm_model.configuration_utils import ConfigMixin, as_tuples, check_betas, check_positive_ints
+
+NEGATIVES: Final = ("random", "all")
 
 
 @dataclass
@@ -14,7 +17,8 @@ class TrainConfig(ConfigMixin):
     # --- loop ---
     epochs: int = 30  # passes over the training samples
     batch_size: int = 128  # pairs per step: 128 for MTCM, 64 for MTCM-GAN's G and D (Table I)
-    gamma: int = 1  # incorrect pairs per correct pair in training
+    gamma: int = 1  # incorrect pairs per correct pair in training (negatives "random")
+    negatives: str = "random"  # random: gamma random other candidates (paper); all: every other candidate
     train_fraction: float = 1.0  # share of the training samples used (seeded subset)
     seed: int = 0  # model initialisation, subset, shuffling, negative sampling, calibration split
     calibration_fraction: float = 0.1  # share of training scenes held out to calibrate (0: none)
@@ -34,6 +38,8 @@ class TrainConfig(ConfigMixin):
             raise ValueError(f"epochs must be an integer >= 0, got {self.epochs!r}")
         if not 0 < self.train_fraction <= 1:
             raise ValueError(f"train_fraction must be in (0, 1], got {self.train_fraction}")
+        if self.negatives not in NEGATIVES:
+            raise ValueError(f"negatives must be one of {', '.join(NEGATIVES)}, got {self.negatives!r}")
         if not 0 <= self.calibration_fraction < 1:
             raise ValueError(f"calibration_fraction must be in [0, 1), got {self.calibration_fraction}")
 

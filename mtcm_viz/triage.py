@@ -1,15 +1,19 @@
-"""Error triage: one category per sample from its likelihoods, the threshold and the ground truth.
+"""Error triage: one category per sample from its likelihoods, source predictions and the ground truth.
 
-The paper triaged its errors by hand (Fig. 5); this does it automatically. Categories, checked
+The paper triaged its errors by hand (Fig. 5); this does it automatically. "Likely" means a
+(calibrated) likelihood >= the threshold; the top candidate is the most likely one. Categories,
 in this priority order (the first that holds wins):
 
-Samples whose target is in the scene ("likely" = likelihood >= threshold):
-1. ``correct``       -- the target is the only likely candidate.
-2. ``ambiguous``     -- two or more candidates are likely, the target among them.
-3. ``none_likely``   -- no candidate is likely: the target is a false negative.
-4. ``wrong_source``  -- the top false positive lies in another source than the target's and the
-                        predicted source is wrong.
-5. ``misclassified`` -- any other error (a false positive elsewhere, the target missed).
+Samples whose target is in the scene:
+1. ``wrong_source``  -- the source the instruction names (MLP-S at the top candidate, confident:
+                        p >= 0.5) is not where the top candidate lies: the words point at a source
+                        that does not hold the best-fitting object (needs a source head).
+2. ``correct``       -- the target is the top candidate, likely, and no other likely candidate
+                        comes within ``margin`` of it.
+3. ``ambiguous``     -- the target is likely and another likely candidate comes within ``margin``
+                        of the top one: the words fit several candidates about equally.
+4. ``none_likely``   -- no candidate is likely: the target is a false negative.
+5. ``misclassified`` -- any other error (another candidate clearly preferred).
 
 Samples whose target is absent from the scene:
 - ``correct_reject`` -- no candidate is likely;
@@ -34,6 +38,8 @@ CATEGORIES: Final = (
 )
 ERROR_CATEGORIES: Final = ("ambiguous", "none_likely", "wrong_source", "misclassified", "false_accept")
 OUTCOMES: Final = ("TP", "TN", "FP", "FN")  # class ids 0..3 of the candidate boxes
+MARGIN: Final = 0.1  # likely candidates within this much of the top one are "about equal"
+SOURCE_CONFIDENCE: Final = 0.5  # MLP-S must be at least this sure of the source it reads
 
 
 @dataclass
@@ -67,6 +73,7 @@ def categorize(
     candidate_sources: list[int],
     target_source: int | None,
     source_probs: np.ndarray | None = None,
+    margin: float = MARGIN,
 ) -> SampleTriage:
     """The category of one sample (see the module docstring for the priority order)."""
     lik = np.asarray(likelihood, dtype=np.float64)
@@ -79,17 +86,22 @@ def categorize(
     if target is None:
         cat = "correct_reject" if not likely else "false_accept"
         return SampleTriage(cat, oc, None, float(lik[top]), top, pred_src, None)
-    if likely == {target}:
+    near_top = {k for k in likely if lik[k] >= lik[top] - margin}
+    names_other_source = (
+        source_probs is not None
+        and float(source_probs[top][pred_src]) >= SOURCE_CONFIDENCE
+        and pred_src != candidate_sources[top]
+    )
+    if names_other_source:
+        cat = "wrong_source"
+    elif top == target and near_top == {target}:
         cat = "correct"
-    elif target in likely:
+    elif target in near_top:
         cat = "ambiguous"
     elif not likely:
         cat = "none_likely"
     else:
-        fp = max(likely, key=lambda k: lik[k])
-        cat = (
-            "wrong_source" if candidate_sources[fp] != target_source and pred_src != target_source else "misclassified"
-        )
+        cat = "misclassified"
     return SampleTriage(
         cat,
         oc,

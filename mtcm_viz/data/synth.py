@@ -65,18 +65,13 @@ def generate(
         raise ValueError(f"scenes and val_scenes must be >= 1, got {scenes} and {val_scenes}")
     out = Path(out)
     (out / "image_file").mkdir(parents=True, exist_ok=True)
-    rng = random.Random(seed)
-    counts = {}
-    n = 0
-    for split, count in (("train", scenes), ("validation", val_scenes)):
-        lines = []
-        for _ in range(count):
-            n += 1
-            sc = make_scene(random.Random(rng.getrandbits(64)), f"{n}.png", layout)
-            (out / "image_file" / sc.image_file).write_bytes(sc.png)
-            lines.append(json.dumps(to_record(sc, layout), ensure_ascii=False))
-        (out / f"en.{split}.jsonl").write_text("\n".join(lines) + "\n", encoding="utf-8")
-        counts[split] = count
+    lines: dict[str, list[str]] = {"train": [], "validation": []}
+    for split, sc in iter_scenes(scenes=scenes, val_scenes=val_scenes, seed=seed, layout=layout):
+        (out / "image_file" / sc.image_file).write_bytes(sc.png)
+        lines[split].append(json.dumps(to_record(sc, layout), ensure_ascii=False))
+    for split, rows in lines.items():
+        (out / f"en.{split}.jsonl").write_text("\n".join(rows) + "\n", encoding="utf-8")
+    counts = {split: len(rows) for split, rows in lines.items()}
     manifest = {
         "generator": "mtcm-viz dataset synth",
         "scenes": scenes,
@@ -86,6 +81,16 @@ def generate(
     }
     (out / MANIFEST).write_text(json.dumps(manifest, indent=1) + "\n", encoding="utf-8")
     return counts
+
+
+def iter_scenes(*, scenes: int, val_scenes: int, seed: int, layout: str):
+    """(split, SynthScene) in file order: what ``generate`` writes, with the generator's own descriptions."""
+    rng = random.Random(seed)
+    n = 0
+    for split, count in (("train", scenes), ("validation", val_scenes)):
+        for _ in range(count):
+            n += 1
+            yield split, make_scene(random.Random(rng.getrandbits(64)), f"{n}.png", layout)
 
 
 def read_manifest(root: Path) -> dict | None:

@@ -8,11 +8,19 @@ from mtcm_viz.inputs import FeatureSet
 
 
 def training_pairs(
-    fs: FeatureSet, samples: np.ndarray, gamma: int, rng: np.random.Generator, *, triplets: bool = False
+    fs: FeatureSet,
+    samples: np.ndarray,
+    gamma: int,
+    rng: np.random.Generator,
+    *,
+    triplets: bool = False,
+    negatives: str = "random",
 ):
     """Correct pairs (i, i) and gamma incorrect pairs (i, j), j a random other candidate of the image.
 
-    Samples without a target give gamma + 1 incorrect pairs. With ``triplets`` (Classic), also (k, i):
+    Samples without a target give gamma + 1 incorrect pairs. With ``negatives="all"`` every other
+    candidate of the image is an incorrect pair (gamma is not used): the look-alikes that random
+    sampling rarely draws are always there, as they are when every candidate is scored. With ``triplets`` (Classic), also (k, i):
     the instruction of another candidate k of the same image with candidate i, and the triplets.
     Returns (pair_sample, pair_cand, y_targ, y_src, triplets or None).
     """
@@ -35,7 +43,8 @@ def training_pairs(
         n_neg = gamma if t >= 0 else gamma + 1
         if triplets and t < 0:
             continue
-        for j in rng.choice(others, size=n_neg, replace=len(others) < n_neg):
+        js = others if negatives == "all" else rng.choice(others, size=n_neg, replace=len(others) < n_neg)
+        for j in js:
             neg = len(ps)
             ps.append(s), pc.append(j), yt.append(0), ys.append(src)
             if triplets:

@@ -166,7 +166,8 @@ def train_one_epoch(
     steps, data_s, model_s = 0, 0.0, 0.0
     for chunk in chunks:
         t0 = time.perf_counter()
-        ps, pc, yt, ys, trip = training_pairs(fs, chunk, cfg.gamma, rng, triplets=triplets)
+        ps, pc, yt, ys, trip = training_pairs(fs, chunk, cfg.gamma, rng, triplets=triplets, negatives=cfg.negatives)
+
         if len(ps) < 2:
             continue
         batch = make_batch(fs, ps, pc, y_targ=yt, y_src=ys, triplets=trip, device=dist.device)

@@ -30,26 +30,32 @@ def cat(lik, target, target_source=0, source_probs=None, threshold=0.5):
 
 def test_every_branch():
     assert cat([0.9, 0.1, 0.2, 0.3], 0) == "correct"
-    assert cat([0.9, 0.8, 0.2, 0.3], 0) == "ambiguous"
+    assert cat([0.9, 0.85, 0.2, 0.3], 0) == "ambiguous"  # another likely one within the margin
+    assert cat([0.85, 0.9, 0.2, 0.3], 0) == "ambiguous"  # ... also when it is on top
+    assert cat([0.9, 0.6, 0.2, 0.3], 0) == "correct"  # a clear winner: the other likely one is far below
     assert cat([0.2, 0.1, 0.2, 0.3], 0) == "none_likely"
-    # top FP (candidate 2, source 1) in another source than the target's (0); predicted source wrong
-    assert cat([0.2, 0.1, 0.9, 0.3], 0) == "wrong_source"
-    # top FP in the target's own source -> misclassified
-    assert cat([0.2, 0.9, 0.1, 0.3], 0) == "misclassified"
-    # FP in another source but MLP-S predicted the right source -> misclassified
-    probs = [[1, 0, 0, 0]] * 4
-    assert cat([0.2, 0.1, 0.9, 0.3], 0, source_probs=probs) == "misclassified"
-    assert cat([0.2, 0.1, 0.9, 0.3], 0, source_probs=[[0, 0, 1, 0]] * 4) == "wrong_source"
+    assert cat([0.2, 0.9, 0.1, 0.3], 0) == "misclassified"  # another candidate clearly preferred
+    assert cat([0.6, 0.1, 0.9, 0.3], 0) == "misclassified"
+    # MLP-S at the top candidate (source 0) confidently reads source 1: the words name another source
+    assert cat([0.9, 0.1, 0.2, 0.3], 0, source_probs=[[0, 1, 0, 0]] * 4) == "wrong_source"
+    assert cat([0.2, 0.1, 0.9, 0.3], 0, source_probs=[[0, 0, 0, 1]] * 4) == "wrong_source"  # top in 1, reads 3
+    # MLP-S agrees with where the top candidate lies, or is unsure: the other categories
+    assert cat([0.9, 0.1, 0.2, 0.3], 0, source_probs=[[1, 0, 0, 0]] * 4) == "correct"
+    assert cat([0.9, 0.1, 0.2, 0.3], 0, source_probs=[[0.4, 0.45, 0.15, 0]] * 4) == "correct"
+    assert cat([0.2, 0.1, 0.9, 0.3], 0, source_probs=[[0, 1, 0, 0]] * 4) == "misclassified"
     assert cat([0.2, 0.1, 0.3, 0.3], None, target_source=None) == "correct_reject"
     assert cat([0.2, 0.1, 0.7, 0.3], None, target_source=None) == "false_accept"
 
 
 def test_priority_order():
-    # ambiguous wins over wrong_source: target likely and a likely FP in another source
-    assert cat([0.6, 0.1, 0.9, 0.3], 0) == "ambiguous"
-    # the threshold decides likely-ness: same table, other threshold
+    # wrong_source wins over ambiguous: the source phrase is checked first
+    assert cat([0.9, 0.85, 0.2, 0.3], 0, source_probs=[[0, 0, 1, 0]] * 4) == "wrong_source"
+    # the threshold decides likely-ness, the margin "about equal": same table, other settings
     assert cat([0.6, 0.1, 0.4, 0.3], 0, threshold=0.5) == "correct"
     assert cat([0.6, 0.1, 0.4, 0.3], 0, threshold=0.7) == "none_likely"
+    assert cat([0.6, 0.55, 0.4, 0.3], 0, threshold=0.5) == "ambiguous"
+    tri = categorize(np.array([0.6, 0.55, 0.4]), 0, 0.5, candidate_sources=SRC, target_source=0, margin=0.01)
+    assert tri.category == "correct"
     t = categorize(np.array([0.6, 0.1, 0.9, 0.3]), 0, 0.5, candidate_sources=SRC, target_source=0)
     assert t.outcomes == [0, 1, 2, 1] and t.top_fp_likelihood == pytest.approx(0.9)
 
