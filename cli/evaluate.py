@@ -86,6 +86,9 @@ def print_table(res: dict) -> None:
         f"calibration {cal['method']} (threshold {res['threshold']:.3f}): ECE {fmt(res['ece_uncalibrated'])} -> "
         f"{fmt(res['ece'])}, Brier {fmt(res['brier_uncalibrated'])} -> {fmt(res['brier'])} (all pairs, 15 bins)"
     )
+    if res.get("top1_similarity") is not None:
+        typer.echo(f"top-1 by similarity matching cos(o_I, o_V): {100 * res['top1_similarity']:.1f} %")
     by_tag = res["top1_by_tag"]
+
     if len(by_tag) > 1:
         typer.echo("top-1 by tag: " + ", ".join(f"{t} {100 * v['top1']:.1f} % ({v['n']})" for t, v in by_tag.items()))

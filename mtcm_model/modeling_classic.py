@@ -32,7 +32,8 @@ class Classic(TargetSourceModel):
         g1, g2 = self.backbone(batch)  # (P, d), (P, d)
         f = F.cosine_similarity(g1, g2, dim=-1)  # (P,)
         src_logits = self.src_head(g1, g2) if self.src_head is not None else None  # (P, S)
-        out = Output(y_targ=(1 + f) / 2, y_src=src_logits.softmax(-1) if src_logits is not None else None)
+        out = Output(y_targ=(1 + f) / 2, y_src=src_logits.softmax(-1) if src_logits is not None else None, y_sim=f)
+
         if batch.triplets is not None:
             t = batch.triplets  # (H, 3): pair index of (i, i), (i, j), (k, i); -1 when no k
             pos, neg_v, neg_t = f[t[:, 0]], f[t[:, 1]], f[t[:, 2].clamp(min=0)]

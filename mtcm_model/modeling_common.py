@@ -48,6 +48,7 @@ class Output:
 
     y_targ: torch.Tensor  # (P,) likelihood that the pair's candidate is the target
     y_src: torch.Tensor | None = None  # (P, S) source probabilities
+    y_sim: torch.Tensor | None = None  # (P,) cosine(o_I, o_V): similarity matching (paper Fig. 3, top-1)
     loss: torch.Tensor | None = None  # scalar, the loss to minimise (J_D for MTCM-GAN)
     losses: dict[str, torch.Tensor] = field(default_factory=dict)  # named parts, detached scalars, for logging
 
@@ -140,6 +141,13 @@ def source_loss(logits: torch.Tensor, batch: Batch) -> torch.Tensor | None:
     if not bool(keep.any()):
         return logits.sum() * 0.0
     return nn.functional.cross_entropy(logits[keep], y[keep])
+
+
+def similarity(o_I: torch.Tensor, o_V: torch.Tensor) -> torch.Tensor | None:
+    """cos(o_I, o_V) per pair, (P,), when both have the same width (None otherwise)."""
+    if o_I.shape[-1] != o_V.shape[-1]:
+        return None
+    return nn.functional.cosine_similarity(o_I, o_V, dim=-1)
 
 
 def add_source_loss(

@@ -19,7 +19,7 @@ from torch.nn import functional as F
 from mtcm_model.batch import Batch
 from mtcm_model.configuration_gan import MTCMGANConfig
 from mtcm_model.configuration_train import TrainConfig
-from mtcm_model.modeling_common import Forward, Output, TargetSourceModel, add_source_loss, make_mlp
+from mtcm_model.modeling_common import Forward, Output, TargetSourceModel, add_source_loss, make_mlp, similarity
 from mtcm_model.modeling_mtcm import MTCM
 
 LEGACY_PREFIXES = ("backbone.", "targ_head.", "src_head.")  # checkpoint format 1 kept the MTCM part at the top
@@ -113,8 +113,11 @@ class MTCMGAN(TargetSourceModel):
         s_real, targ_logits = self.D(x_real)
         src_logits = self.mtcm.source_logits(o_I, o_V)  # (P, S)
         out = Output(
-            y_targ=targ_logits.softmax(-1)[:, 1], y_src=src_logits.softmax(-1) if src_logits is not None else None
+            y_targ=targ_logits.softmax(-1)[:, 1],
+            y_src=src_logits.softmax(-1) if src_logits is not None else None,
+            y_sim=similarity(o_I, o_V),
         )
+
         if batch.has_labels:
             x_fake = self.G(o_V.detach()).detach()
             s_fake, _ = self.D(x_fake)

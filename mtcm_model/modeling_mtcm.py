@@ -7,7 +7,15 @@ from torch import nn
 
 from mtcm_model.batch import Batch
 from mtcm_model.configuration_mtcm import MTCMConfig
-from mtcm_model.modeling_common import Backbone, Output, SourceHead, TargetSourceModel, add_source_loss, make_mlp
+from mtcm_model.modeling_common import (
+    Backbone,
+    Output,
+    SourceHead,
+    TargetSourceModel,
+    add_source_loss,
+    make_mlp,
+    similarity,
+)
 
 
 class MTCM(TargetSourceModel):
@@ -34,7 +42,11 @@ class MTCM(TargetSourceModel):
         o_I, o_V = self.backbone(batch)  # (P, d_I), (P, d_V)
         logits = self.target_logits(o_I, o_V)  # (P, 2)
         src_logits = self.source_logits(o_I, o_V)  # (P, S)
-        out = Output(y_targ=logits.softmax(-1)[:, 1], y_src=src_logits.softmax(-1) if src_logits is not None else None)
+        out = Output(
+            y_targ=logits.softmax(-1)[:, 1],
+            y_src=src_logits.softmax(-1) if src_logits is not None else None,
+            y_sim=similarity(o_I, o_V),  # for top-1 by similarity matching, as the paper reports it
+        )
         if batch.has_labels:
             j_targ = nn.functional.cross_entropy(logits, batch.y_targ)
             out.losses["J_targ"] = j_targ.detach()

@@ -108,6 +108,7 @@ def evaluate(
         brier_uncalibrated=brier(p_raw, y),
         calibration=inf.calibration.to_dict(),
         top1_by_tag=top1_by_tag(sc.likelihood, targets, [s.tags for s in ds.samples]),
+        top1_similarity=top1(raw.similarity, targets) if raw.similarity is not None else None,
     )
     res.update(
         checkpoint=str(inf.ck.path),

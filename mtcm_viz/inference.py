@@ -38,7 +38,7 @@ class Inference:
 
 def calibrate_scores(sc: Scores, cal: Calibration) -> Scores:
     """The same scores with calibrated target likelihoods."""
-    return Scores([cal.apply(lik) for lik in sc.likelihood], sc.source)
+    return Scores([cal.apply(lik) for lik in sc.likelihood], sc.source, sc.similarity)
 
 
 def resolve_threshold(threshold: float | None, cal: Calibration) -> float:

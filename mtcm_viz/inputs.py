@@ -214,6 +214,7 @@ class Scores:
 
     likelihood: list[np.ndarray]  # (N_c,) per sample
     source: list[np.ndarray | None]  # (N_c, S) per sample, None without a source head
+    similarity: list[np.ndarray] | None = None  # (N_c,) per sample: cos(o_I, o_V), when the model gives it
 
 
 def score_all(
@@ -223,6 +224,7 @@ def score_all(
     model.eval()
     liks: list[np.ndarray] = []
     srcs: list[np.ndarray | None] = []
+    sims: list[np.ndarray] = []
     todo = [int(s) for s in (range(fs.n_samples) if samples is None else samples)]
     k = 0
     with torch.inference_mode():
@@ -238,9 +240,12 @@ def score_all(
             out = model(make_batch(fs, np.concatenate(ps), np.concatenate(pc), device=device))
             y = out.y_targ.float().cpu().numpy()
             ysrc = out.y_src.float().cpu().numpy() if out.y_src is not None else None
+            ysim = out.y_sim.float().cpu().numpy() if out.y_sim is not None else None
             start = 0
             for n in bounds:
                 liks.append(y[start : start + n])
                 srcs.append(ysrc[start : start + n] if ysrc is not None else None)
+                if ysim is not None:
+                    sims.append(ysim[start : start + n])
                 start += n
-    return Scores(liks, srcs)
+    return Scores(liks, srcs, sims if len(sims) == len(liks) else None)

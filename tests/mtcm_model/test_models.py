@@ -47,6 +47,8 @@ def test_shapes_and_losses(model):
     out = net(b)
     assert out.y_targ.shape == (18,) and ((out.y_targ >= 0) & (out.y_targ <= 1)).all()
     assert out.y_src.shape == (18, 4)
+    assert out.y_sim.shape == (18,) and (out.y_sim.abs() <= 1 + 1e-5).all()  # cos(o_I, o_V), similarity matching
+
     torch.testing.assert_close(out.y_src.sum(-1), torch.ones(18))
     assert out.loss.ndim == 0 and torch.isfinite(out.loss)
     assert all(isinstance(v, torch.Tensor) and v.ndim == 0 and not v.requires_grad for v in out.losses.values())
