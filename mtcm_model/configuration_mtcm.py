@@ -15,6 +15,7 @@ from mtcm_model.configuration_utils import (
 
 TEXT_MODES: Final = ("subword", "word")
 TEXT_LAYERS: Final = ("contextual", "embeddings")
+FUSIONS: Final = ("concat", "product")
 
 
 @dataclass
@@ -43,12 +44,14 @@ class MTCMConfig(ConfigMixin):
     mlp_v: tuple[int, ...] = (1024, 1024, 1024)  # MLP-V widths, BN + ReLU each, Table I
     mlp_s: tuple[int, ...] = (1024, 128)  # MLP-S after its 2048-d input, ReLU, then softmax, Table I
     targ_hidden: int = 1024  # target head on (o_I, o_V)
+    fusion: str = "concat"  # target head input: concat (o_I, o_V); product (o_I, o_V, o_I * o_V) (recipe)
     source_head: bool = True  # MLP-S and J_src (ablation: "Classic" has none)
     dropout: float = 0.0  # dropout in MLP-I / MLP-V
 
     # --- loss ---
     lambda1: float = 1.0  # weight of J_targ, Table I
     lambda2: float = 0.7  # weight of J_src, Table I
+    lambda_list: float = 0.0  # recipe: weight of J_list, softmax over each instruction's candidates (0: paper)
 
     def __post_init__(self) -> None:
         as_tuples(self, "mlp_i", "mlp_v", "mlp_s")
@@ -60,11 +63,16 @@ class MTCMConfig(ConfigMixin):
             self, "text_dim", "img_dim", "lstm_layers", "lstm_hidden", "n_sources", "targ_hidden", "word_dim"
         )
         check_widths(self, "mlp_i", "mlp_v", "mlp_s")
-        check_non_negative(self, "rel_dim", "lambda1", "lambda2")
+        check_non_negative(self, "rel_dim", "lambda1", "lambda2", "lambda_list")
+
         if self.text_finetune and self.text_mode != "subword":
             raise ValueError("text_finetune needs text_mode 'subword'")
         if self.text_mode == "word" and self.vocab_size < 2:
             raise ValueError(f"vocab_size must be >= 2 for word-level text, got {self.vocab_size}")
+        if self.fusion not in FUSIONS:
+            raise ValueError(f"fusion must be one of {', '.join(FUSIONS)}, got {self.fusion!r}")
+        if self.fusion == "product" and self.mlp_i[-1] != self.mlp_v[-1]:
+            raise ValueError(f"fusion 'product' needs mlp_i[-1] == mlp_v[-1], got {self.mlp_i[-1]}, {self.mlp_v[-1]}")
         if not 0 <= self.dropout < 1:
             raise ValueError(f"dropout must be in [0, 1), got {self.dropout}")
 

@@ -143,6 +143,24 @@ def source_loss(logits: torch.Tensor, batch: Batch) -> torch.Tensor | None:
     return nn.functional.cross_entropy(logits[keep], y[keep])
 
 
+def listwise_loss(score: torch.Tensor, batch: Batch) -> torch.Tensor | None:
+    """J_list: cross-entropy of the target among its instruction's pairs, softmax over ``score`` (P,).
+
+    Each instruction with a target in the batch is one k-way choice among its candidates (all of
+    them with ``negatives="all"``); it pushes the target above its look-alikes. None without labels.
+    """
+    if batch.y_targ is None:
+        return None
+    u = batch.pair_text  # (P,) instruction of each pair
+    n_u = int(u.max()) + 1
+    m = torch.full((n_u,), -torch.inf, device=score.device).scatter_reduce(0, u, score.detach(), "amax")
+    lse = m + torch.zeros(n_u, device=score.device).index_add(0, u, (score - m[u]).exp()).log()  # (U,)
+    pos = batch.y_targ == 1
+    if not bool(pos.any()):
+        return score.sum() * 0.0
+    return (lse[u[pos]] - score[pos]).mean()
+
+
 def similarity(o_I: torch.Tensor, o_V: torch.Tensor) -> torch.Tensor | None:
     """cos(o_I, o_V) per pair, (P,), when both have the same width (None otherwise)."""
     if o_I.shape[-1] != o_V.shape[-1]:

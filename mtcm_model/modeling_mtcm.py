@@ -13,6 +13,7 @@ from mtcm_model.modeling_common import (
     SourceHead,
     TargetSourceModel,
     add_source_loss,
+    listwise_loss,
     make_mlp,
     similarity,
 )
@@ -29,14 +30,16 @@ class MTCM(TargetSourceModel):
         super().__init__()
         self.cfg = cfg
         self.backbone = Backbone(cfg)
-        self.targ_head = make_mlp([cfg.o_dim, cfg.targ_hidden, 2], last_act=False)
+        head_in = cfg.o_dim + (cfg.mlp_v[-1] if cfg.fusion == "product" else 0)
+        self.targ_head = make_mlp([head_in, cfg.targ_hidden, 2], last_act=False)
         self.src_head = SourceHead(cfg) if cfg.source_head else None
 
     def source_logits(self, o_I: torch.Tensor, o_V: torch.Tensor) -> torch.Tensor | None:
         return self.src_head(o_I, o_V) if self.src_head is not None else None  # (P, S)
 
     def target_logits(self, o_I: torch.Tensor, o_V: torch.Tensor) -> torch.Tensor:
-        return self.targ_head(torch.cat([o_I, o_V], dim=-1))  # (P, 2)
+        parts = [o_I, o_V, o_I * o_V] if self.cfg.fusion == "product" else [o_I, o_V]  # product: "does it match"
+        return self.targ_head(torch.cat(parts, dim=-1))  # (P, 2)
 
     def forward(self, batch: Batch) -> Output:
         o_I, o_V = self.backbone(batch)  # (P, d_I), (P, d_V)
@@ -50,5 +53,10 @@ class MTCM(TargetSourceModel):
         if batch.has_labels:
             j_targ = nn.functional.cross_entropy(logits, batch.y_targ)
             out.losses["J_targ"] = j_targ.detach()
-            add_source_loss(out, self.cfg.lambda1 * j_targ, src_logits, batch, self.cfg)
+            loss = self.cfg.lambda1 * j_targ
+            if self.cfg.lambda_list > 0:  # recipe: the target against its look-alikes
+                j_list = listwise_loss(logits[:, 1] - logits[:, 0], batch)
+                out.losses["J_list"] = j_list.detach()
+                loss = loss + self.cfg.lambda_list * j_list
+            add_source_loss(out, loss, src_logits, batch, self.cfg)
         return out

@@ -146,3 +146,24 @@ def test_paper_preset_is_table_one():
         64,
     )
     assert g.mtcm == m and PAPER.model_config("classic").mlp_i == m.mlp_i
+
+
+def test_listwise_loss_is_the_targets_cross_entropy_among_its_candidates():
+    from mtcm_model.modeling_common import listwise_loss
+
+    s = torch.tensor([2.0, 0.0, 1.0, 5.0, 1.0])
+    b = Batch(
+        text_len=torch.tensor([1, 1]),
+        pair_text=torch.tensor([0, 0, 0, 1, 1]),
+        img=torch.zeros(5, 1),
+        rel=torch.zeros(5, 1),
+        y_targ=torch.tensor([1, 0, 0, 0, 1]),
+    )
+    expect = (torch.logsumexp(s[:3], 0) - s[0] + torch.logsumexp(s[3:], 0) - s[4]) / 2
+    assert float(listwise_loss(s, b)) == pytest.approx(float(expect))
+    cfg = SMALL["mtcm"].replace(lambda_list=0.5)
+    out = build_model(cfg)(_batch(cfg))
+    assert float(out.losses["loss"]) == pytest.approx(
+        float(out.losses["J_targ"] + 0.5 * out.losses["J_list"] + 0.7 * out.losses["J_src"]), rel=1e-5
+    )
+    assert "J_list" not in build_model(SMALL["mtcm"])(_batch(SMALL["mtcm"])).losses  # the paper's J_MTCM
