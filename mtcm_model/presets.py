@@ -53,7 +53,7 @@ def _preset(name: str, mtcm: MTCMConfig, gan: MTCMGANConfig, train: TrainConfig,
 
 PAPER: Final = _preset("paper", MTCMConfig(), MTCMGANConfig(), TrainConfig(), gan_batch_size=64)  # Table I
 
-DEMO: Final = _preset(  # small enough to train on 2 CPU cores in a few minutes
+DEMO: Final = _preset(  # small enough to train on 2 CPU cores in a few minutes, with the best recipe
     "demo",
     MTCMConfig(
         lstm_layers=1,
@@ -63,9 +63,11 @@ DEMO: Final = _preset(  # small enough to train on 2 CPU cores in a few minutes
         mlp_s=(256, 64),
         targ_hidden=256,
         dropout=0.1,
+        fusion="product",  # recipe (the paper is silent on how o_I and o_V meet)
+        lambda_list=1.0,  # recipe: J_list
     ),
     MTCMGANConfig(g_hidden=(128, 128, 128, 128)),
-    TrainConfig(lr=1e-3, betas=(0.9, 0.999), batch_size=64, epochs=25, gamma=2, gan_lr=5e-4),
+    TrainConfig(lr=1e-3, betas=(0.9, 0.999), batch_size=64, epochs=25, gamma=2, gan_lr=5e-4, negatives="all"),
     gan_batch_size=64,
 )
 

@@ -63,7 +63,7 @@ def test_no_source_head_ablation():
 
 
 def test_mtcm_loss_is_lambda_weighted_sum():
-    cfg = SMALL["mtcm"].replace(lambda1=1.0, lambda2=0.7)
+    cfg = SMALL["mtcm"].replace(lambda1=1.0, lambda2=0.7, lambda_list=0.0)  # the paper's J_MTCM
     out = build_model(cfg)(_batch(cfg))
     assert float(out.losses["loss"]) == pytest.approx(float(out.losses["J_targ"] + 0.7 * out.losses["J_src"]), rel=1e-5)
 
@@ -146,6 +146,10 @@ def test_paper_preset_is_table_one():
         64,
     )
     assert g.mtcm == m and PAPER.model_config("classic").mlp_i == m.mlp_i
+    assert (m.fusion, m.lambda_list, t.negatives) == ("concat", 0.0, "random")  # the paper's recipe, not ours
+    d, td = DEMO.model_config("mtcm"), DEMO.train_config("mtcm")
+    assert (d.fusion, d.lambda_list, td.negatives) == ("product", 1.0, "all")  # what a plain `train` gets
+
 
 
 def test_listwise_loss_is_the_targets_cross_entropy_among_its_candidates():
@@ -166,4 +170,5 @@ def test_listwise_loss_is_the_targets_cross_entropy_among_its_candidates():
     assert float(out.losses["loss"]) == pytest.approx(
         float(out.losses["J_targ"] + 0.5 * out.losses["J_list"] + 0.7 * out.losses["J_src"]), rel=1e-5
     )
-    assert "J_list" not in build_model(SMALL["mtcm"])(_batch(SMALL["mtcm"])).losses  # the paper's J_MTCM
+    paper = SMALL["mtcm"].replace(lambda_list=0.0)
+    assert "J_list" not in build_model(paper)(_batch(paper)).losses  # the paper's J_MTCM

@@ -11,7 +11,6 @@ import pytest
 from typer.testing import CliRunner
 
 from cli.main import app
-from mtcm_model import PRESETS
 from mtcm_viz.checkpoint import FORMAT, load_checkpoint, migrate_v1
 from mtcm_viz.predict import demo_checkpoint_path
 
@@ -19,25 +18,44 @@ runner = CliRunner()
 V1_DEMO = Path(__file__).parent.parent / "fixtures" / "demo_config_v1.json"
 
 
-def test_demo_config_v1_migrates_to_the_shipped_configs(tmp_path):
-    """A copy of the format-1 demo config.json loads, equals the format-2 one shipped, and builds the same model."""
+def test_demo_config_v1_migrates(tmp_path):
+    """A copy of the format-1 demo config.json (before the per-model configs) loads with the values it had,
+    and weights saved for it load back exactly."""
+    from safetensors.torch import save_file
+
+    from mtcm_model import MTCMConfig, TrainConfig, build_model
+
+    old_meta = json.loads(V1_DEMO.read_text())
+    assert old_meta["format"] == "mtcm-viz-checkpoint/1"
     run = tmp_path / "demo-v1"
     run.mkdir()
-    shutil.copy(demo_checkpoint_path() / "model.safetensors", run)
     shutil.copy(V1_DEMO, run / "config.json")
-    old, new = load_checkpoint(run), load_checkpoint(demo_checkpoint_path())
-    assert json.loads(V1_DEMO.read_text())["format"] == "mtcm-viz-checkpoint/1"
-    assert json.loads((demo_checkpoint_path() / "config.json").read_text())["format"] == FORMAT
-    assert old.model_config == new.model_config and old.train_config == new.train_config
-    assert (old.model_type, old.preset, old.encoders, old.info) == (new.model_type, new.preset, new.encoders, new.info)
-    demo = PRESETS["demo"]
-    # lr, betas, batch, epochs, gamma as the preset; format 1 held nothing out for calibration
-    assert old.train_config == demo.train_config("mtcm").replace(seed=0, calibration_fraction=0.0)
-    m = old.model_config
+    flat = old_meta["model_config"]
+    expect_model = MTCMConfig(**{k: flat[k] for k in MTCMConfig.__dataclass_fields__ if k in flat})
+    expect_train = TrainConfig(
+        epochs=25,
+        batch_size=64,
+        gamma=2,
+        seed=0,
+        calibration_fraction=0.0,
+        lr=1e-3,
+        betas=(0.9, 0.999),
+        gan_lr=5e-4,
+        gan_betas=(0.5, 0.9),
+        negatives="random",
+    )
+    net = build_model(expect_model)
+    save_file({k: v.contiguous() for k, v in net.state_dict().items()}, str(run / "model.safetensors"))
+    ck = load_checkpoint(run)
+    assert ck.model_config == expect_model and ck.train_config == expect_train
+    m = ck.model_config
     assert (m.text_dim, m.img_dim, m.lstm_hidden, m.mlp_i, m.lambda2) == (384, 1280, 128, (256, 256), 0.7)
-    a, b = old.build(), new.build()
-    for (k, v1), v2 in zip(a.state_dict().items(), b.state_dict().values()):
+    assert (m.fusion, m.lambda_list) == ("concat", 0.0)  # the recipe it was trained with
+    assert (ck.model_type, ck.preset, ck.info["synth"]) == ("mtcm", "demo", old_meta["info"]["synth"])
+    assert ck.calibration is None and ck.encoders.text_encoder == "minilm"
+    for (k, v1), v2 in zip(ck.build().state_dict().items(), net.state_dict().values()):
         assert v1.equal(v2), k
+    assert json.loads((demo_checkpoint_path() / "config.json").read_text())["format"] == FORMAT
 
 
 def _v1_of(meta: dict) -> dict:
