@@ -36,15 +36,24 @@ def run_one(data, out, cache, *, model, text, source_head, conditioning, seed, e
     from mtcm_viz.features.encoders import EncoderSpec
     from mtcm_viz.training.trainer import TrainOptions, train
 
-    arch = {"source_head": source_head} | ({"conditioning": conditioning} if model == "mtcm-gan" else {})
+    # the README's tables of this script used the paper's recipe at demo sizes (before issue 9's recipe)
+    arch = {"source_head": source_head, "fusion": "concat", "lambda_list": 0.0}
+    arch |= {"conditioning": conditioning} if model == "mtcm-gan" else {}
     opts = TrainOptions(
         model=model,
         preset="demo",
         encoders=EncoderSpec(text_encoder=text),
         cache_dir=cache,
-        train_overrides={"seed": seed, "epochs": epochs, "train_fraction": fraction},
+        train_overrides={
+            "seed": seed,
+            "epochs": epochs,
+            "train_fraction": fraction,
+            "negatives": "random",
+            "calibration_fraction": 0.0,
+        },
         model_overrides=arch,
     )
+
     t = time.perf_counter()
     train(data, out, opts)
     res = evaluate(out, data, gammas=GAMMAS, trials=5, cache_dir=cache)

@@ -1,0 +1,116 @@
+"""Recipe study: MTCM trained with the paper's recipe and with each recipe change, on one synthetic data set.
+
+For each recipe: train (demo sizes), then on the validation split top-1 (argmax y_targ and by
+similarity matching), model / words ceiling, top-1 per phrase tag, region-wise gamma = 1 at the
+calibrated threshold, ECE before / after calibration, and triage against the data set's tags.
+Nothing is tuned on the validation split: thresholds and calibration come from the calibration
+split carved from training.
+
+Usage: python bench/recipes.py DATA --out bench/out/recipes [--epochs 10] [--recipe NAME ...]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).parent))
+
+RECIPES = {  # name -> (train config overrides, architecture overrides); demo sizes throughout
+    "paper": ({"negatives": "random"}, {"fusion": "concat", "lambda_list": 0.0}),
+    "product": ({"negatives": "random"}, {"fusion": "product", "lambda_list": 0.0}),
+    "all+product+list": ({"negatives": "all"}, {"fusion": "product", "lambda_list": 1.0}),
+}
+AGREEMENT = (
+    ("ambiguous", "ambiguous"),
+    ("wrong_source", "wrong_source"),
+    (("none_likely", "correct_reject"), "absent"),
+)
+
+
+def study(data: Path, out: Path, name: str, *, epochs: int, seed: int, cache: Path, model: str = "mtcm") -> dict:
+    """Train one recipe (unless its run folder exists) and measure it on the validation split."""
+    from ceiling import words_ceiling
+
+    from mtcm_viz.evaluate import evaluate
+    from mtcm_viz.inference import prepare_inference
+    from mtcm_viz.training.trainer import TrainOptions, train
+    from mtcm_viz.triage import agreement, triage_samples
+
+    train_over, arch = RECIPES[name]
+    run = out / f"{model}-{name}-s{seed}"
+    t = time.perf_counter()
+    if not (run / "config.json").is_file():
+        opts = TrainOptions(
+            model=model,
+            preset="demo",
+            cache_dir=cache,
+            model_overrides=arch,
+            train_overrides={**train_over, "epochs": epochs, "seed": seed},
+        )
+        train(data, run, opts)
+    seconds = time.perf_counter() - t
+    ev = evaluate(run, data, gammas=[1], trials=5, cache_dir=cache)
+    ceil = words_ceiling(data)
+    inf = prepare_inference(run, data, cache_dir=cache)
+    tri = triage_samples(inf.ds.samples, inf.score(), inf.calibration.threshold)
+    cats, tags = [x.category for x in tri], [s.tags for s in inf.ds.samples]
+    return {
+        "recipe": name,
+        "model": model,
+        "seed": seed,
+        "epochs": epochs,
+        "train_seconds": seconds,
+        "top1": ev["top1"],
+        "top1_similarity": ev["top1_similarity"],
+        "ceiling": ceil["top1"],
+        "top1_over_ceiling": ev["top1"] / ceil["top1"],
+        "region_g1": ev["region"]["1"]["mean"],
+        "source_accuracy": ev["source_accuracy"],
+        "threshold": ev["threshold"],
+        "ece": ev["ece"],
+        "ece_uncalibrated": ev["ece_uncalibrated"],
+        "brier": ev["brier"],
+        "brier_uncalibrated": ev["brier_uncalibrated"],
+        "top1_by_tag": {t: v["top1"] for t, v in ev["top1_by_tag"].items()},
+        "ceiling_by_tag": {t: v["top1"] for t, v in ceil["top1_by_tag"].items()},
+        "categories": {c: cats.count(c) for c in sorted(set(cats))},
+        "agreement": {
+            f"{'+'.join(c) if isinstance(c, tuple) else c} vs {g}": agreement(cats, tags, c, g) for c, g in AGREEMENT
+        },
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("data", type=Path)
+    ap.add_argument("--out", type=Path, default=Path("bench/out/recipes"))
+    ap.add_argument("--epochs", type=int, default=10)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--model", default="mtcm")
+    ap.add_argument("--recipe", action="append", choices=sorted(RECIPES))
+    ap.add_argument("--cache-dir", type=Path, default=Path.home() / ".cache" / "mtcm-viz")
+    args = ap.parse_args()
+    args.out.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for name in args.recipe or list(RECIPES):
+        r = study(args.data, args.out, name, epochs=args.epochs, seed=args.seed, cache=args.cache_dir, model=args.model)
+        rows.append(r)
+        ag = r["agreement"]
+        print(
+            f"{name:18s} top-1 {100 * r['top1']:.1f} % ({100 * r['top1_over_ceiling']:.0f} % of the ceiling "
+            f"{100 * r['ceiling']:.1f}), region g=1 {100 * r['region_g1']:.1f} %, ECE {r['ece_uncalibrated']:.3f}"
+            f" -> {r['ece']:.3f}, train {r['train_seconds']:.0f} s"
+        )
+        for k, a in ag.items():
+            p = "-" if a["precision"] is None else f"{100 * a['precision']:.0f}"
+            rc = "-" if a["recall"] is None else f"{100 * a['recall']:.0f}"
+            print(f"    {k}: precision {p} %, recall {rc} % ({a['predicted']} called, {a['tagged']} tagged)")
+    (args.out / f"recipes-{args.data.name}-s{args.seed}.json").write_text(json.dumps(rows, indent=1))
+
+
+if __name__ == "__main__":
+    main()
