@@ -77,6 +77,12 @@ def predict(
             run=run_properties(inf, threshold=threshold, only_errors=only_errors, **props),
             threshold=threshold,
             only_errors=only_errors,
+            calibration={
+                "method": inf.calibration.method,
+                "a": inf.calibration.a,
+                "b": inf.calibration.b,
+                "calibrated_threshold": inf.calibration.threshold,
+            },
             progress=log_progress,
         )
 

@@ -83,9 +83,10 @@ def log_predictions(
     run: dict[str, str],
     threshold: float = 0.5,
     only_errors: bool = False,
+    calibration: dict[str, float | str] | None = None,
     progress: Callable[[int], None] | None = None,
 ) -> PredictSummary:
-    """Write one recording of a split's predictions; ``run`` becomes its run properties."""
+    """Write one recording of a split's predictions; ``run`` and ``calibration`` become its properties."""
     import rerun as rr
 
     chosen = [i for i, t in enumerate(triage) if not only_errors or t.category in ERROR_CATEGORIES]
@@ -123,6 +124,9 @@ def log_predictions(
         counts = {c: sum(1 for i in order if triage[i].category == c) for c in CATEGORIES}
         summary = {k: (v if v is not None else float("nan")) for k, v in metrics.values().items()}
         rec.send_property(schema.RUN_PROPERTY, rr.AnyValues(**run))
+        if calibration:
+            rec.send_property(schema.CALIBRATION_PROPERTY, rr.AnyValues(**calibration))
+
         rec.send_property(
             schema.SUMMARY_PROPERTY,
             rr.AnyValues(samples=len(order), scenes=scenes, **summary, **{f"n_{c}": n for c, n in counts.items()}),

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -20,6 +20,7 @@ class RunRecord:
     run: dict[str, Any]  # properties of the run: checkpoint, model, dataset, split, data_hash, ...
     summary: dict[str, Any]
     samples: list[dict[str, Any]]  # one per logged sample, with "step" (the sample timeline)
+    calibration: dict[str, Any] = field(default_factory=dict)  # method, a, b, calibrated_threshold (or empty)
 
 
 def read_run(path: Path | str) -> RunRecord:
@@ -48,16 +49,14 @@ def read_run(path: Path | str) -> RunRecord:
     category = schema.column(schema.SAMPLES, "category")
     if category not in names:
         raise UserError(f"{path}: not an mtcm-viz predict recording (no /samples entity with categories)")
-    run, summary = {}, {}
+    run, summary, calibration = {}, {}, {}
+    groups = {schema.RUN_PROPERTY: run, schema.SUMMARY_PROPERTY: summary, schema.CALIBRATION_PROPERTY: calibration}
     for row in props:
         for k, v in row.items():
-            if v is None:
+            parts = k.split(":", 2)
+            if v is None or len(parts) != 3 or parts[1] not in groups:
                 continue
-            val = v[0] if isinstance(v, list) and v else v
-            if k.startswith(f"property:{schema.RUN_PROPERTY}:"):
-                run[k.split(":", 2)[2]] = val
-            elif k.startswith(f"property:{schema.SUMMARY_PROPERTY}:"):
-                summary[k.split(":", 2)[2]] = val
+            groups[parts[1]][parts[2]] = v[0] if isinstance(v, list) and v else v
     samples = []
     for r in rows:
         if r.get(category) is None:
@@ -68,7 +67,7 @@ def read_run(path: Path | str) -> RunRecord:
             values[f] = v[0] if isinstance(v, list) and v else v
         row = SampleRow.from_values(values)
         samples.append({"step": r[schema.TIMELINE], **{f: getattr(row, f) for f in FIELDS}, "tags": list(row.tags)})
-    return RunRecord(path, run, summary, samples)
+    return RunRecord(path, run, summary, samples, calibration)
 
 
 def _pylist(table) -> list[dict[str, Any]]:

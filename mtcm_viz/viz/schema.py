@@ -23,6 +23,8 @@ METRICS: Final = "metrics"  # metrics/<name>: running top-1, region-wise and sou
 
 RUN_PROPERTY: Final = "run"  # checkpoint, model, dataset, split, lang, data_hash, threshold, ...
 SUMMARY_PROPERTY: Final = "summary"  # samples, scenes, final metrics, n_<category>
+CALIBRATION_PROPERTY: Final = "calibration"  # method, a, b, calibrated_threshold: p' = sigmoid(a logit(p) + b)
+
 
 _REPORT: Final = {"report": True}  # also a column of the triage report's sample rows
 

@@ -151,7 +151,6 @@ def test_paper_preset_is_table_one():
     assert (d.fusion, d.lambda_list, td.negatives) == ("product", 1.0, "all")  # what a plain `train` gets
 
 
-
 def test_listwise_loss_is_the_targets_cross_entropy_among_its_candidates():
     from mtcm_model.modeling_common import listwise_loss
 

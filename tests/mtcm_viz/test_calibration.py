@@ -116,5 +116,7 @@ def test_training_calibrates_on_held_out_training_scenes(synth_data, tmp_path):
             ],
         )
         assert res.exit_code == 0, res.output
-        run = read_run(rrd).run
-        assert float(run["threshold"]) == pytest.approx(expect) and run["calibration"].startswith("platt")
+        rec = read_run(rrd)
+        assert float(rec.run["threshold"]) == pytest.approx(expect) and rec.run["calibration"].startswith("platt")
+        assert rec.calibration["a"] == pytest.approx(cal.a)
+        assert rec.calibration["calibrated_threshold"] == pytest.approx(cal.threshold)
