@@ -18,6 +18,7 @@ from mtcm_viz.metrics import brier, ece
 
 EPS: Final = 1e-6
 DEFAULT_THRESHOLD: Final = 0.5  # checkpoints without a calibration
+RELIABLE_SOURCE: Final = 0.9  # source accuracy on the calibration split above which triage reads MLP-S
 
 
 @dataclass(frozen=True)
@@ -29,12 +30,18 @@ class Calibration:
     threshold: float = DEFAULT_THRESHOLD  # likely when the calibrated likelihood >= threshold
     method: str = "platt"
     rule: str = ""  # how the calibration split was carved
+    source_accuracy: float | None = None  # MLP-S at the target on the calibration split (None: no source head)
     fit: dict[str, Any] = field(default_factory=dict)  # pairs, samples, ECE / Brier before and after
 
     def apply(self, p: np.ndarray) -> np.ndarray:
         """Calibrated likelihoods of raw ones (same shape)."""
         x = _logit(np.asarray(p, dtype=np.float64))
         return (1.0 / (1.0 + np.exp(-(self.a * x + self.b)))).astype(np.float32)
+
+    @property
+    def reads_sources(self) -> bool:
+        """Whether MLP-S was reliable enough on the calibration split for triage to trust it (wrong_source)."""
+        return self.source_accuracy is not None and self.source_accuracy >= RELIABLE_SOURCE
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -96,11 +103,20 @@ def best_f1_threshold(p: np.ndarray, y: np.ndarray) -> float:
     return float(np.clip((ps[k] + nxt) / 2, 1e-3, 1 - 1e-3))
 
 
-def fit_calibration(likelihoods: list[np.ndarray], targets: list[int | None], *, rule: str = "") -> Calibration:
+def fit_calibration(
+    likelihoods: list[np.ndarray],
+    targets: list[int | None],
+    *,
+    rule: str = "",
+    source_accuracy: float | None = None,
+) -> Calibration:
     """Platt scaling and the best-F1 threshold from a calibration split's likelihood tables."""
     p, y = pairs_of(likelihoods, targets)
+    if source_accuracy is not None and source_accuracy != source_accuracy:  # NaN: no sample to measure it on
+        source_accuracy = None
     if len(p) == 0 or y.min() == y.max():
-        return Calibration(method="none", rule=rule, fit={"pairs": int(len(p)), "note": "one class only"})
+        fit = {"pairs": int(len(p)), "note": "one class only"}
+        return Calibration(method="none", rule=rule, fit=fit, source_accuracy=source_accuracy)
     a, b = fit_platt(p, y)
     cal = Calibration(a=a, b=b, rule=rule)
     q = cal.apply(p)
@@ -112,7 +128,8 @@ def fit_calibration(likelihoods: list[np.ndarray], targets: list[int | None], *,
         "brier_before": brier(p, y),
         "brier_after": brier(q, y),
     }
-    return Calibration(a=a, b=b, threshold=best_f1_threshold(q.astype(np.float64), y), rule=rule, fit=fit)
+    threshold = best_f1_threshold(q.astype(np.float64), y)
+    return Calibration(a=a, b=b, threshold=threshold, rule=rule, fit=fit, source_accuracy=source_accuracy)
 
 
 def calibration_scenes(n_scenes: int, fraction: float, seed: int) -> np.ndarray:

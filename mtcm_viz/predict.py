@@ -72,7 +72,7 @@ def predict(
         return log_predictions(
             inf.ds,
             scores,
-            triage_samples(inf.ds.samples, scores, threshold),
+            triage_samples(inf.ds.samples, scores, threshold, read_sources=inf.calibration.reads_sources),
             sink,
             run=run_properties(inf, threshold=threshold, only_errors=only_errors, **props),
             threshold=threshold,
@@ -82,6 +82,8 @@ def predict(
                 "a": inf.calibration.a,
                 "b": inf.calibration.b,
                 "calibrated_threshold": inf.calibration.threshold,
+                "source_accuracy": inf.calibration.source_accuracy or float("nan"),
+                "reads_sources": str(inf.calibration.reads_sources),
             },
             progress=log_progress,
         )

@@ -7,7 +7,9 @@ in this priority order (the first that holds wins):
 Samples whose target is in the scene:
 1. ``wrong_source``  -- the source the instruction names (MLP-S at the top candidate, confident:
                         p >= 0.5) is not where the top candidate lies: the words point at a source
-                        that does not hold the best-fitting object (needs a source head).
+                        that does not hold the best-fitting object. Only with ``read_sources``:
+                        predict sets it when MLP-S was reliable on the calibration split.
+
 2. ``correct``       -- the target is the top candidate, likely, and no other likely candidate
                         comes within ``margin`` of it.
 3. ``ambiguous``     -- the target is likely and another likely candidate comes within ``margin``
@@ -74,6 +76,7 @@ def categorize(
     target_source: int | None,
     source_probs: np.ndarray | None = None,
     margin: float = MARGIN,
+    read_sources: bool = True,
 ) -> SampleTriage:
     """The category of one sample (see the module docstring for the priority order)."""
     lik = np.asarray(likelihood, dtype=np.float64)
@@ -88,7 +91,8 @@ def categorize(
         return SampleTriage(cat, oc, None, float(lik[top]), top, pred_src, None)
     near_top = {k for k in likely if lik[k] >= lik[top] - margin}
     names_other_source = (
-        source_probs is not None
+        read_sources
+        and source_probs is not None
         and float(source_probs[top][pred_src]) >= SOURCE_CONFIDENCE
         and pred_src != candidate_sources[top]
     )
@@ -113,7 +117,7 @@ def categorize(
     )
 
 
-def triage_samples(samples: list, scores, threshold: float) -> list[SampleTriage]:
+def triage_samples(samples: list, scores, threshold: float, *, read_sources: bool = True) -> list[SampleTriage]:
     """The triage of every sample of a split from its scores (``inputs.Scores``)."""
     return [
         categorize(
@@ -123,6 +127,7 @@ def triage_samples(samples: list, scores, threshold: float) -> list[SampleTriage
             candidate_sources=s.scene.candidate_sources,
             target_source=s.target_source,
             source_probs=scores.source[i],
+            read_sources=read_sources,
         )
         for i, s in enumerate(samples)
     ]

@@ -213,7 +213,9 @@ def calibrate(model: torch.nn.Module, fs: FeatureSet, samples: np.ndarray, devic
         int(fs.sample_target[s] - fs.cand_offset[fs.sample_scene[s]]) if fs.sample_target[s] >= 0 else None
         for s in samples
     ]
-    return fit_calibration(sc.likelihood, targets, rule=rule)
+    sources = [int(fs.sample_source[s]) if fs.sample_source[s] >= 0 else None for s in samples]
+    src_acc = source_accuracy(sc.source, targets, sources) if sc.source[0] is not None else None
+    return fit_calibration(sc.likelihood, targets, rule=rule, source_accuracy=src_acc)
 
 
 def validate(model: torch.nn.Module, fs: FeatureSet, ds: Dataset, device: str) -> dict[str, float]:

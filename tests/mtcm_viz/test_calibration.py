@@ -73,6 +73,8 @@ def test_training_calibrates_on_held_out_training_scenes(synth_data, tmp_path):
     ck = load_checkpoint(out)
     cal = ck.calibration
     assert cal is not None and cal.method == "platt" and "training scenes" in cal.rule
+    assert 0 <= cal.source_accuracy <= 1 and cal.reads_sources == (cal.source_accuracy >= 0.9)
+
     # the calibration samples are whole training scenes that were not trained on
     inf = prepare_inference(out, synth_data, split="train", cache_dir=cache)
     train_idx, calib_idx = split_training_samples(inf.fs, len(inf.ds.scenes), ck.train_config)

@@ -43,6 +43,18 @@ def test_every_branch():
     assert cat([0.9, 0.1, 0.2, 0.3], 0, source_probs=[[1, 0, 0, 0]] * 4) == "correct"
     assert cat([0.9, 0.1, 0.2, 0.3], 0, source_probs=[[0.4, 0.45, 0.15, 0]] * 4) == "correct"
     assert cat([0.2, 0.1, 0.9, 0.3], 0, source_probs=[[0, 1, 0, 0]] * 4) == "misclassified"
+    # a source head that was not reliable on the calibration split is not read
+    unread = categorize(
+        np.array([0.9, 0.1, 0.2, 0.3]),
+        0,
+        0.5,
+        candidate_sources=SRC,
+        target_source=0,
+        source_probs=np.array([[0, 1, 0, 0]] * 4),
+        read_sources=False,
+    )
+    assert unread.category == "correct" and unread.predicted_source == 1
+
     assert cat([0.2, 0.1, 0.3, 0.3], None, target_source=None) == "correct_reject"
     assert cat([0.2, 0.1, 0.7, 0.3], None, target_source=None) == "false_accept"
 
@@ -136,7 +148,8 @@ def test_triage_read_back_equals_what_predict_computed(two_runs, synth_data, tmp
     assert res.exit_code == 0, res.output
     rep = json.loads((tmp_path / "t.json").read_text())
     inf = prepare_inference(root / "run1", synth_data, cache_dir=cache)
-    tri = triage_samples(inf.ds.samples, inf.score(), inf.calibration.threshold)  # what predict used
+    cal = inf.calibration  # what predict used
+    tri = triage_samples(inf.ds.samples, inf.score(), cal.threshold, read_sources=cal.reads_sources)
     assert [r["category"] for r in rep["rows"]] == [t.category for t in tri]
     assert [r["index"] for r in rep["rows"]] == list(range(len(tri)))
     assert sum(v["count"] for v in rep["categories"].values()) == rep["samples"] == len(tri)
