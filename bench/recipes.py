@@ -56,7 +56,9 @@ def study(data: Path, out: Path, name: str, *, epochs: int, seed: int, cache: Pa
     ev = evaluate(run, data, gammas=[1], trials=5, cache_dir=cache)
     ceil = words_ceiling(data)
     inf = prepare_inference(run, data, cache_dir=cache)
-    tri = triage_samples(inf.ds.samples, inf.score(), inf.calibration.threshold)
+    cal = inf.calibration  # as predict does
+    tri = triage_samples(inf.ds.samples, inf.score(), cal.threshold, read_sources=cal.reads_sources)
+
     cats, tags = [x.category for x in tri], [s.tags for s in inf.ds.samples]
     return {
         "recipe": name,
