@@ -76,3 +76,27 @@ def synth_data(tmp_path_factory) -> Path:
     root = tmp_path_factory.mktemp("synth")
     generate(root, scenes=6, val_scenes=3, seed=3)
     return root
+
+
+def cli_train(data: Path, out: Path, cache: Path, *extra: str, epochs: int = 2):
+    """`mtcm-viz train` with the tiny CNN (the encoder is not the subject) and a feature cache; must succeed."""
+    from typer.testing import CliRunner
+
+    from cli.main import app
+
+    args = ["train", str(data), "--out", str(out), "--image-encoder", "tiny", "--epochs", str(epochs)]
+    res = CliRunner().invoke(app, [*args, "--cache-dir", str(cache), *extra])
+    assert res.exit_code == 0, res.output
+    return res
+
+
+def cli_predict(checkpoint: Path, data: Path, save: Path, cache: Path, *extra: str):
+    """`mtcm-viz predict --save` of a checkpoint on DATA; must succeed."""
+    from typer.testing import CliRunner
+
+    from cli.main import app
+
+    args = ["predict", "--checkpoint", str(checkpoint), "--data", str(data), "--save", str(save)]
+    res = CliRunner().invoke(app, [*args, "--cache-dir", str(cache), *extra])
+    assert res.exit_code == 0, res.output
+    return res

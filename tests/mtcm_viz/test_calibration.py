@@ -12,6 +12,7 @@ from typer.testing import CliRunner
 from cli.main import app
 from mtcm_viz.calibration import Calibration, best_f1_threshold, calibration_scenes, fit_calibration, fit_platt
 from mtcm_viz.metrics import brier, ece
+from tests.conftest import cli_predict, cli_train
 
 runner = CliRunner()
 
@@ -54,22 +55,7 @@ def test_training_calibrates_on_held_out_training_scenes(synth_data, tmp_path):
     from mtcm_viz.training.trainer import split_training_samples
 
     out, cache = tmp_path / "run", tmp_path / "cache"
-    res = runner.invoke(
-        app,
-        [
-            "train",
-            str(synth_data),
-            "--out",
-            str(out),
-            "--image-encoder",
-            "tiny",
-            "--epochs",
-            "2",
-            "--cache-dir",
-            str(cache),
-        ],
-    )
-    assert res.exit_code == 0, res.output
+    res = cli_train(synth_data, out, cache)
     ck = load_checkpoint(out)
     cal = ck.calibration
     assert cal is not None and cal.method == "platt" and "training scenes" in cal.rule
@@ -102,22 +88,7 @@ def test_training_calibrates_on_held_out_training_scenes(synth_data, tmp_path):
 
     for extra, expect in (([], cal.threshold), (["--threshold", "0.3"], 0.3)):
         rrd = tmp_path / "p.rrd"
-        res = runner.invoke(
-            app,
-            [
-                "predict",
-                "--checkpoint",
-                str(out),
-                "--data",
-                str(synth_data),
-                "--save",
-                str(rrd),
-                "--cache-dir",
-                str(cache),
-                *extra,
-            ],
-        )
-        assert res.exit_code == 0, res.output
+        res = cli_predict(out, synth_data, rrd, cache, *extra)
         rec = read_run(rrd)
         assert float(rec.run["threshold"]) == pytest.approx(expect) and rec.run["calibration"].startswith("platt")
         assert rec.calibration["a"] == pytest.approx(cal.a)

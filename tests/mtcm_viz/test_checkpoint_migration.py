@@ -8,13 +8,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from typer.testing import CliRunner
 
-from cli.main import app
 from mtcm_viz.checkpoint import FORMAT, load_checkpoint, migrate_v1
 from mtcm_viz.predict import demo_checkpoint_path
+from tests.conftest import cli_train
 
-runner = CliRunner()
 V1_DEMO = Path(__file__).parent.parent / "fixtures" / "demo_config_v1.json"
 
 
@@ -84,25 +82,7 @@ def test_v1_runs_of_every_model_still_load_and_score_the_same(synth_data, tmp_pa
     out = tmp_path / model
     cache = tmp_path / "cache"
     extra = ["--text-encoder", "word"] if model == "classic" else []
-    res = runner.invoke(
-        app,
-        [
-            "train",
-            str(synth_data),
-            "--out",
-            str(out),
-            "--model",
-            model,
-            "--image-encoder",
-            "tiny",
-            "--epochs",
-            "1",
-            "--cache-dir",
-            str(cache),
-            *extra,
-        ],
-    )
-    assert res.exit_code == 0, res.output
+    cli_train(synth_data, out, cache, "--model", model, *extra, epochs=1)
     meta = json.loads((out / "config.json").read_text())
     v1 = _v1_of(meta)
     assert migrate_v1(v1)["model_config"] == json.loads(json.dumps(meta["model_config"]))

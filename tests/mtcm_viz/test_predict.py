@@ -17,6 +17,7 @@ from cli.main import app
 from mtcm_viz.errors import UserError
 from mtcm_viz.inference import prepare_inference
 from mtcm_viz.triage import outcomes
+from tests.conftest import cli_predict, cli_train
 
 runner = CliRunner()
 
@@ -26,44 +27,13 @@ def run(synth_data, tmp_path_factory):
     """A small trained checkpoint (tiny CNN) and its cache."""
     root = tmp_path_factory.mktemp("pred")
     cache, out = root / "cache", root / "run"
-    res = runner.invoke(
-        app,
-        [
-            "train",
-            str(synth_data),
-            "--out",
-            str(out),
-            "--image-encoder",
-            "tiny",
-            "--epochs",
-            "3",
-            "--cache-dir",
-            str(cache),
-        ],
-    )
-    assert res.exit_code == 0, res.output
+    cli_train(synth_data, out, cache, epochs=3)
     return out, cache
 
 
 def _predict(run, synth_data, path, *extra):
     out, cache = run
-    res = runner.invoke(
-        app,
-        [
-            "predict",
-            "--checkpoint",
-            str(out),
-            "--data",
-            str(synth_data),
-            "--save",
-            str(path),
-            "--cache-dir",
-            str(cache),
-            *extra,
-        ],
-    )
-    assert res.exit_code == 0, res.output
-    return res
+    return cli_predict(out, synth_data, path, cache, *extra)
 
 
 def _table(path, contents):

@@ -18,6 +18,7 @@ from cli.main import app
 from mtcm_viz.checkpoint import load_checkpoint
 from mtcm_viz.errors import UserError
 from mtcm_viz.evaluate import evaluate
+from tests.conftest import cli_train
 
 runner = CliRunner()
 
@@ -28,22 +29,7 @@ def cache(tmp_path_factory) -> Path:
 
 
 def _train(data, out, cache, *extra):
-    args = [
-        "train",
-        str(data),
-        "--out",
-        str(out),
-        "--image-encoder",
-        "tiny",
-        "--epochs",
-        "2",
-        "--cache-dir",
-        str(cache),
-        *extra,
-    ]
-    res = runner.invoke(app, args)
-    assert res.exit_code == 0, res.output
-    return res
+    return cli_train(data, out, cache, *extra)
 
 
 def test_feature_cache_is_reused_and_keyed(synth_data, cache):

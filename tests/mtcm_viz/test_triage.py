@@ -12,6 +12,7 @@ from typer.testing import CliRunner
 
 from cli.main import app
 from mtcm_viz.triage import agreement, categorize
+from tests.conftest import cli_predict, cli_train
 
 runner = CliRunner()
 SRC = [0, 0, 1, 2]  # candidate sources
@@ -89,40 +90,9 @@ def two_runs(synth_data, tmp_path_factory):
     paths = []
     for seed in ("1", "2"):
         out = root / f"run{seed}"
-        res = runner.invoke(
-            app,
-            [
-                "train",
-                str(synth_data),
-                "--out",
-                str(out),
-                "--image-encoder",
-                "tiny",
-                "--epochs",
-                "2",
-                "--seed",
-                seed,
-                "--cache-dir",
-                str(cache),
-            ],
-        )
-        assert res.exit_code == 0, res.output
+        cli_train(synth_data, out, cache, "--seed", seed)
         rrd = root / f"run{seed}.rrd"
-        res = runner.invoke(
-            app,
-            [
-                "predict",
-                "--checkpoint",
-                str(out),
-                "--data",
-                str(synth_data),
-                "--save",
-                str(rrd),
-                "--cache-dir",
-                str(cache),
-            ],
-        )
-        assert res.exit_code == 0, res.output
+        cli_predict(out, synth_data, rrd, cache)
         paths.append(rrd)
     return paths, root, cache
 
