@@ -115,8 +115,11 @@ class Backbone(nn.Module):
         return self.mlp_v(torch.cat([batch.img, batch.rel], dim=-1))  # (P, d_V)
 
     def forward(self, batch: Batch) -> tuple[torch.Tensor, torch.Tensor]:
-        o_I = self.mlp_i(self.text(batch))[batch.pair_text]  # (P, d_I)
-        return o_I, self.visual(batch)
+        o_text = self.mlp_i(self.text(batch))  # (U, d_I)
+        # each pair's o_I as a one-hot product, not an index: its backward is a matmul, deterministic
+        # on CPU, where the backward of indexing accumulates repeated rows in a thread-dependent order
+        pick = nn.functional.one_hot(batch.pair_text, o_text.shape[0]).to(o_text.dtype)  # (P, U)
+        return pick @ o_text, self.visual(batch)  # (P, d_I), (P, d_V)
 
 
 class SourceHead(nn.Module):
@@ -152,9 +155,15 @@ def listwise_loss(score: torch.Tensor, batch: Batch) -> torch.Tensor | None:
     if batch.y_targ is None:
         return None
     u = batch.pair_text  # (P,) instruction of each pair
-    n_u = int(u.max()) + 1
-    m = torch.full((n_u,), -torch.inf, device=score.device).scatter_reduce(0, u, score.detach(), "amax")
-    lse = m + torch.zeros(n_u, device=score.device).index_add(0, u, (score - m[u]).exp()).log()  # (U,)
+    counts = torch.bincount(u)  # (U,)
+    starts = torch.cumsum(counts, 0) - counts
+    order = torch.argsort(u, stable=True)
+    slot = torch.empty_like(u)
+    slot[order] = torch.arange(len(u), device=u.device) - starts[u[order]]  # position within its instruction
+    table = torch.full((len(counts), int(counts.max())), -torch.inf, device=score.device, dtype=score.dtype)
+    table = table.index_put((u, slot), score)  # (U, K), -inf padded: no float atomics, so deterministic
+    lse = torch.logsumexp(table, dim=1)  # (U,)
+
     pos = batch.y_targ == 1
     if not bool(pos.any()):
         return score.sum() * 0.0

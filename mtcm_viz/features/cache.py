@@ -121,12 +121,13 @@ def get_features(
         if progress
         else None,
     )
-    feats = Features(key, spec, text, img, src_img, cand_off, src_off)
+    packed = _pack(Features(key, spec, text, img, src_img, cand_off, src_off))
     if use_cache:
         path.parent.mkdir(parents=True, exist_ok=True)
         with atomic_path(path) as tmp:
-            save_file(_pack(feats), str(tmp), metadata={"spec": json.dumps(spec.to_dict()), "key": key})
-    return feats
+            save_file(packed, str(tmp), metadata={"spec": json.dumps(spec.to_dict()), "key": key})
+    return _unpack(key, spec, packed)  # the cache's float16 values: a cold run sees what a warm one reads
+
 
 
 def _pack(f: Features) -> dict[str, torch.Tensor]:
