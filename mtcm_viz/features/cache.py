@@ -129,7 +129,6 @@ def get_features(
     return _unpack(key, spec, packed)  # the cache's float16 values: a cold run sees what a warm one reads
 
 
-
 def _pack(f: Features) -> dict[str, torch.Tensor]:
     out = {
         "img": f.img.half().contiguous(),
