@@ -24,11 +24,6 @@ RECIPES = {  # name -> (train config overrides, architecture overrides); demo si
     "product": ({"negatives": "random"}, {"fusion": "product", "lambda_list": 0.0}),
     "all+product+list": ({"negatives": "all"}, {"fusion": "product", "lambda_list": 1.0}),
 }
-AGREEMENT = (
-    ("ambiguous", "ambiguous"),
-    ("wrong_source", "wrong_source"),
-    (("none_likely", "correct_reject"), "absent"),
-)
 
 
 def study(data: Path, out: Path, name: str, *, epochs: int, seed: int, cache: Path, model: str = "mtcm") -> dict:
@@ -38,7 +33,8 @@ def study(data: Path, out: Path, name: str, *, epochs: int, seed: int, cache: Pa
     from mtcm_viz.evaluate import evaluate
     from mtcm_viz.inference import prepare_inference
     from mtcm_viz.training.trainer import TrainOptions, train
-    from mtcm_viz.triage import agreement, triage_samples
+    from mtcm_viz.triage import triage_samples
+    from mtcm_viz.triage_report import agreement_table
 
     train_over, arch = RECIPES[name]
     run = out / f"{model}-{name}-s{seed}"
@@ -80,9 +76,7 @@ def study(data: Path, out: Path, name: str, *, epochs: int, seed: int, cache: Pa
         "top1_by_tag": {t: v["top1"] for t, v in ev["top1_by_tag"].items()},
         "ceiling_by_tag": {t: v["top1"] for t, v in ceil["top1_by_tag"].items()},
         "categories": {c: cats.count(c) for c in sorted(set(cats))},
-        "agreement": {
-            f"{'+'.join(c) if isinstance(c, tuple) else c} vs {g}": agreement(cats, tags, c, g) for c, g in AGREEMENT
-        },
+        "agreement": agreement_table(cats, tags),
     }
 
 

@@ -25,10 +25,6 @@ class Batch:
     triplets: torch.Tensor | None = None  # (H, 3) pair indices (i,i), (i,j), (k,i); k = -1 when none (Classic)
 
     @property
-    def n_pairs(self) -> int:
-        return int(self.pair_text.shape[0])
-
-    @property
     def has_labels(self) -> bool:
         return self.y_targ is not None
 

@@ -27,14 +27,6 @@ class Preset:
     def train_config(self, model_type: str) -> TrainConfig:
         return self.train[_known(model_type)]
 
-    @property
-    def mtcm(self) -> MTCMConfig:
-        return self.models["mtcm"]
-
-    @property
-    def gan(self) -> MTCMGANConfig:
-        return self.models["mtcm-gan"]
-
 
 def _known(model_type: str) -> str:
     if model_type not in MODEL_TYPES:

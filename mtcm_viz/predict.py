@@ -91,7 +91,6 @@ def predict(
 
 def run_properties(inf: Inference, *, threshold: float, only_errors: bool, **extra: str) -> dict[str, str]:
     """What a recording says about its run: checkpoint, model, data set, split, data hash, threshold."""
-    cal = inf.calibration
     return {
         "checkpoint": str(inf.ck.path),
         "model": inf.ck.model_type,
@@ -101,6 +100,5 @@ def run_properties(inf: Inference, *, threshold: float, only_errors: bool, **ext
         "data_hash": inf.ds.content_hash,
         "threshold": str(threshold),
         "only_errors": str(only_errors),
-        "calibration": f"{cal.method} a={cal.a:.4g} b={cal.b:.4g} threshold={cal.threshold:.4g}",
         **extra,
     }

@@ -64,12 +64,7 @@ def report(rec: RunRecord, *, category: str | None = None) -> dict[str, Any]:
         "categories": {c: {"count": cats.get(c, 0), "share": share(cats.get(c, 0))} for c in CATEGORIES},
         "tags": {t: {"count": c, "share": share(c)} for t, c in sorted(tags.items())},
         "crosstab": {c: dict(sorted(cross[c].items())) for c in CATEGORIES if c in cross},
-        "agreement": {
-            f"{'+'.join(c) if isinstance(c, tuple) else c} vs tag {t}": agreement(
-                [s["category"] for s in samples], [tuple(s["tags"]) for s in samples], c, t
-            )
-            for c, t in AGREEMENT
-        },
+        "agreement": agreement_table([s["category"] for s in samples], [tuple(s["tags"]) for s in samples]),
         "rows": [{f: (",".join(s[f]) if f == "tags" else s[f]) for f in ROW_FIELDS} for s in samples],
     }
     if category is not None:
@@ -100,6 +95,14 @@ def to_csv(rep: dict[str, Any]) -> str:
     for r in rep["rows"]:
         w.writerow({"kind": "sample", **r})
     return buf.getvalue()
+
+
+def agreement_table(categories: list[str], tags: list[tuple[str, ...]]) -> dict[str, dict]:
+    """Precision and recall of each triage category against the data set tag it should find (AGREEMENT)."""
+    return {
+        f"{'+'.join(c) if isinstance(c, tuple) else c} vs tag {t}": agreement(categories, tags, c, t)
+        for c, t in AGREEMENT
+    }
 
 
 def compare(a: RunRecord, b: RunRecord) -> dict[str, Any]:

@@ -111,7 +111,6 @@ class InstructionSpec:
 
 
 PHRASE_TAGS: Final = ("colour", "size", "pattern", "source_phrase", "relation", "ordinal", "destination")
-PROBLEM_TAGS: Final = ("ambiguous", "wrong_source", "absent", "misspelled")
 
 
 def phrase_tags(desc: Desc, destination: str | None) -> list[str]:

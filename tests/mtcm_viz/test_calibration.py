@@ -90,6 +90,6 @@ def test_training_calibrates_on_held_out_training_scenes(synth_data, tmp_path):
         rrd = tmp_path / "p.rrd"
         res = cli_predict(out, synth_data, rrd, cache, *extra)
         rec = read_run(rrd)
-        assert float(rec.run["threshold"]) == pytest.approx(expect) and rec.run["calibration"].startswith("platt")
+        assert float(rec.run["threshold"]) == pytest.approx(expect) and rec.calibration["method"] == "platt"
         assert rec.calibration["a"] == pytest.approx(cal.a)
         assert rec.calibration["calibrated_threshold"] == pytest.approx(cal.threshold)
