@@ -29,6 +29,7 @@ class ModelName(str, Enum):
     mtcm = "mtcm"
     mtcm_gan = "mtcm-gan"
     classic = "classic"
+    mtcm_ctx = "mtcm-ctx"
 
 
 class Negatives(str, Enum):

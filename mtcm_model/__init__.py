@@ -1,8 +1,9 @@
-"""PyTorch models of Magassouba et al.: MTCM, MTCM-GAN and the Classic baseline, with their configs."""
+"""PyTorch models of Magassouba et al.: MTCM, MTCM-GAN, the Classic baseline and the scene-context mtcm-ctx, with their configs."""
 
 from __future__ import annotations
 
 from mtcm_model.configuration_classic import ClassicConfig
+from mtcm_model.configuration_ctx import MTCMCtxConfig
 from mtcm_model.configuration_gan import MTCMGANConfig
 from mtcm_model.configuration_mtcm import MTCMConfig
 from mtcm_model.configuration_train import TrainConfig
@@ -15,6 +16,7 @@ __all__ = [
     "PAPER",
     "PRESETS",
     "ClassicConfig",
+    "MTCMCtxConfig",
     "MTCMConfig",
     "MTCMGANConfig",
     "ModelConfig",

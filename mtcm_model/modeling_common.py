@@ -49,47 +49,58 @@ class Output:
     y_targ: torch.Tensor  # (P,) likelihood that the pair's candidate is the target
     y_src: torch.Tensor | None = None  # (P, S) source probabilities
     y_sim: torch.Tensor | None = None  # (P,) cosine(o_I, o_V): similarity matching (paper Fig. 3, top-1)
+    attended: torch.Tensor | None = None  # (P,) mtcm-ctx: position (among its instruction's pairs) of the
+    # other candidate this pair's region attended to most in the last layer, -1 when alone
+    attention: torch.Tensor | None = None  # (P,) that attention weight (heads averaged)
     loss: torch.Tensor | None = None  # scalar, the loss to minimise (J_D for MTCM-GAN)
     losses: dict[str, torch.Tensor] = field(default_factory=dict)  # named parts, detached scalars, for logging
 
 
-class TextEncoder(nn.Module):
-    """x_ins -> multi-layer Bi-LSTM -> final forward and backward states, (U, 2 * lstm_hidden).
+class TokenInputs(nn.Module):
+    """The token sequence a text mode gives, (U, T, D): a learned word embedding of ``tokens``; with
+    ``text_finetune`` the sub-word ids run through ``self.bert`` (a Hugging Face encoder handed in with
+    ``attach_bert``, trained with the rest); else the cached sub-word features ``text``."""
 
-    Inputs by the config's text mode: word ids ``tokens``; with ``text_finetune`` sub-word ids
-    ``input_ids`` / ``attention_mask`` run through ``self.bert`` (a Hugging Face encoder handed in
-    with ``attach_bert``, trained with the rest); else cached sub-word features ``text``.
-    """
-
-    def __init__(self, cfg: MTCMConfig) -> None:
+    def __init__(self, cfg) -> None:
         super().__init__()
         self.cfg = cfg
         self.word_mode = cfg.text_mode == "word"
         self.bert: nn.Module | None = None
-        in_dim = cfg.word_dim if self.word_mode else cfg.text_dim
+        self.in_dim = cfg.word_dim if self.word_mode else cfg.text_dim
         if self.word_mode:
             self.embed = nn.Embedding(cfg.vocab_size, cfg.word_dim, padding_idx=0)
-        self.lstm = nn.LSTM(in_dim, cfg.lstm_hidden, num_layers=cfg.lstm_layers, batch_first=True, bidirectional=True)
-        self.out_dim = 2 * cfg.lstm_hidden
 
     def attach_bert(self, bert: nn.Module) -> None:
         """Register the sub-word encoder to fine-tune (its weights become part of the model)."""
         self.bert = bert
 
-    def forward(self, batch: Batch) -> torch.Tensor:
+    def inputs(self, batch: Batch) -> torch.Tensor:
         if self.word_mode:
-            x = self.embed(_required(batch.tokens, "tokens"))  # (U, T, word_dim)
-        elif self.cfg.text_finetune:
+            return self.embed(_required(batch.tokens, "tokens"))  # (U, T, word_dim)
+        if self.cfg.text_finetune:
             if self.bert is None:
                 raise RuntimeError("text_finetune: attach_bert() before forward")
-            x = token_features(
+            return token_features(
                 self.bert,
                 _required(batch.input_ids, "input_ids"),
                 _required(batch.attention_mask, "attention_mask"),
                 self.cfg.text_layer,
             )  # (U, T, D)
-        else:
-            x = _required(batch.text, "text")  # (U, T, D) cached features
+        return _required(batch.text, "text")  # (U, T, D) cached features
+
+
+class TextEncoder(TokenInputs):
+    """x_ins -> multi-layer Bi-LSTM -> final forward and backward states, (U, 2 * lstm_hidden)."""
+
+    def __init__(self, cfg: MTCMConfig) -> None:
+        super().__init__(cfg)
+        self.lstm = nn.LSTM(
+            self.in_dim, cfg.lstm_hidden, num_layers=cfg.lstm_layers, batch_first=True, bidirectional=True
+        )
+        self.out_dim = 2 * cfg.lstm_hidden
+
+    def forward(self, batch: Batch) -> torch.Tensor:
+        x = self.inputs(batch)
         lengths = batch.text_len.clamp(min=1).cpu()
         packed = pack_padded_sequence(x, lengths, batch_first=True, enforce_sorted=False)
         _, (h_n, _) = self.lstm(packed)  # h_n: (layers * 2, U, H)
@@ -146,6 +157,16 @@ def source_loss(logits: torch.Tensor, batch: Batch) -> torch.Tensor | None:
     return nn.functional.cross_entropy(logits[keep], y[keep])
 
 
+def pair_slots(pair_text: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """(pairs per instruction (U,), each pair's position among its instruction's pairs (P,)), in batch order."""
+    counts = torch.bincount(pair_text)  # (U,)
+    starts = torch.cumsum(counts, 0) - counts
+    order = torch.argsort(pair_text, stable=True)
+    slot = torch.empty_like(pair_text)
+    slot[order] = torch.arange(len(pair_text), device=pair_text.device) - starts[pair_text[order]]
+    return counts, slot
+
+
 def listwise_loss(score: torch.Tensor, batch: Batch) -> torch.Tensor | None:
     """J_list: cross-entropy of the target among its instruction's pairs, softmax over ``score`` (P,).
 
@@ -155,11 +176,7 @@ def listwise_loss(score: torch.Tensor, batch: Batch) -> torch.Tensor | None:
     if batch.y_targ is None:
         return None
     u = batch.pair_text  # (P,) instruction of each pair
-    counts = torch.bincount(u)  # (U,)
-    starts = torch.cumsum(counts, 0) - counts
-    order = torch.argsort(u, stable=True)
-    slot = torch.empty_like(u)
-    slot[order] = torch.arange(len(u), device=u.device) - starts[u[order]]  # position within its instruction
+    counts, slot = pair_slots(u)
     table = torch.full((len(counts), int(counts.max())), -torch.inf, device=score.device, dtype=score.dtype)
     table = table.index_put((u, slot), score)  # (U, K), -inf padded: no float atomics, so deterministic
     lse = torch.logsumexp(table, dim=1)  # (U,)

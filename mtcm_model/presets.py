@@ -7,6 +7,7 @@ from dataclasses import dataclass
 from typing import Final
 
 from mtcm_model.configuration_classic import ClassicConfig
+from mtcm_model.configuration_ctx import MTCMCtxConfig
 from mtcm_model.configuration_gan import MTCMGANConfig
 from mtcm_model.configuration_mtcm import MTCMConfig
 from mtcm_model.configuration_train import TrainConfig
@@ -34,12 +35,27 @@ def _known(model_type: str) -> str:
     return model_type
 
 
+CTX = MTCMCtxConfig()  # not in the paper: the same small setting in both presets
+CTX_TRAIN = TrainConfig(lr=5e-4, betas=(0.9, 0.999), batch_size=256, epochs=6, negatives="all")
+
+
 def _preset(name: str, mtcm: MTCMConfig, gan: MTCMGANConfig, train: TrainConfig, gan_batch_size: int) -> Preset:
-    """MTCM-GAN composes this MTCM; Classic shares its backbone widths; only G / D's batch differs."""
+    """MTCM-GAN composes this MTCM; Classic shares its backbone widths; only G / D's batch differs.
+    mtcm-ctx has no paper setting: both presets give it ``CTX`` / ``CTX_TRAIN``."""
     return Preset(
         name,
-        {"mtcm": mtcm, "mtcm-gan": gan.replace(mtcm=mtcm), "classic": ClassicConfig(**mtcm.to_dict())},
-        {"mtcm": train, "mtcm-gan": train.replace(batch_size=gan_batch_size), "classic": train},
+        {
+            "mtcm": mtcm,
+            "mtcm-gan": gan.replace(mtcm=mtcm),
+            "classic": ClassicConfig(**mtcm.to_dict()),
+            "mtcm-ctx": CTX,
+        },
+        {
+            "mtcm": train,
+            "mtcm-gan": train.replace(batch_size=gan_batch_size),
+            "classic": train,
+            "mtcm-ctx": CTX_TRAIN,
+        },
     )
 
 

@@ -6,16 +6,23 @@ import importlib
 from typing import Final, Union
 
 from mtcm_model.configuration_classic import ClassicConfig
+from mtcm_model.configuration_ctx import MTCMCtxConfig
 from mtcm_model.configuration_gan import MTCMGANConfig
 from mtcm_model.configuration_mtcm import MTCMConfig
 
-ModelConfig = Union[MTCMConfig, MTCMGANConfig, ClassicConfig]
+ModelConfig = Union[MTCMConfig, MTCMGANConfig, ClassicConfig, MTCMCtxConfig]
 
-CONFIGS: Final = {"mtcm": MTCMConfig, "mtcm-gan": MTCMGANConfig, "classic": ClassicConfig}
+CONFIGS: Final = {
+    "mtcm": MTCMConfig,
+    "mtcm-gan": MTCMGANConfig,
+    "classic": ClassicConfig,
+    "mtcm-ctx": MTCMCtxConfig,
+}
 MODELS: Final = {  # module, class: torch is imported only when a model is built
     "mtcm": ("mtcm_model.modeling_mtcm", "MTCM"),
     "mtcm-gan": ("mtcm_model.modeling_gan", "MTCMGAN"),
     "classic": ("mtcm_model.modeling_classic", "Classic"),
+    "mtcm-ctx": ("mtcm_model.modeling_ctx", "MTCMCtx"),
 }
 MODEL_TYPES: Final = tuple(CONFIGS)
 

@@ -73,12 +73,13 @@ def resolve_configs(opts: TrainOptions) -> tuple[ModelConfig, TrainConfig]:
         raise UserError(f"unknown preset {opts.preset!r} (choose from {', '.join(PRESETS)})")
     preset = PRESETS[opts.preset]
     try:
-        return (
-            preset.model_config(opts.model).replace(**opts.model_overrides),
-            preset.train_config(opts.model).replace(**opts.train_overrides),
-        )
+        model_cfg = preset.model_config(opts.model).replace(**opts.model_overrides)
+        train_cfg = preset.train_config(opts.model).replace(**opts.train_overrides)
     except ValueError as e:
         raise UserError(f"--model {opts.model} --preset {opts.preset}: {e}") from None
+    if opts.model == "mtcm-ctx" and train_cfg.negatives != "all":
+        raise UserError("--model mtcm-ctx reads every candidate of a scene: --negatives must be all")
+    return model_cfg, train_cfg
 
 
 # --- distributed -------------------------------------------------------------------------------
@@ -161,12 +162,13 @@ def train_one_epoch(
     chunks = chunks[dist.rank :: dist.world][: batches_per_epoch(len(train_idx), cfg, dist.world)]
     rng = np.random.default_rng([cfg.seed, epoch, dist.rank])
     triplets = model.pair_sampling == "triplets"
+    negatives = "all" if model.pair_sampling == "scene" else cfg.negatives  # mtcm-ctx reads whole scenes
     model.train()
     sums: dict[str, torch.Tensor] = {}
     steps, data_s, model_s = 0, 0.0, 0.0
     for chunk in chunks:
         t0 = time.perf_counter()
-        ps, pc, yt, ys, trip = training_pairs(fs, chunk, cfg.gamma, rng, triplets=triplets, negatives=cfg.negatives)
+        ps, pc, yt, ys, trip = training_pairs(fs, chunk, cfg.gamma, rng, triplets=triplets, negatives=negatives)
 
         if len(ps) < 2:
             continue

@@ -1,0 +1,153 @@
+"""mtcm-ctx: one transformer encoder per instruction over its tokens and every candidate region of the scene.
+
+MTCM scores each (instruction, candidate) pair on its own, so "the red can next to the cup", "the
+leftmost ball" or "the larger box" are out of its reach. Here the candidate regions attend to each
+other and to the words: a region-wise target likelihood and a source distribution per candidate,
+trained with MTCM's J_targ (+ J_list) + J_src. A batch must hold every candidate of each instruction's
+scene (``pair_sampling = "scene"``); regions carry no order embedding, so the output of a candidate does
+not depend on where it sits in the batch.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import ClassVar
+
+import torch
+from torch import nn
+
+from mtcm_model.batch import Batch
+from mtcm_model.configuration_ctx import MTCMCtxConfig
+from mtcm_model.modeling_common import (
+    Output,
+    TargetSourceModel,
+    TokenInputs,
+    add_source_loss,
+    listwise_loss,
+    pair_slots,
+)
+
+TOKEN, REGION = 0, 1  # type embeddings
+
+
+class ContextLayer(nn.Module):
+    """Pre-norm self-attention + feed-forward; returns the head-averaged attention when asked."""
+
+    def __init__(self, d: int, heads: int, ff: int, dropout: float) -> None:
+        super().__init__()
+        self.ln1 = nn.LayerNorm(d)
+        self.attn = nn.MultiheadAttention(d, heads, dropout=dropout, batch_first=True)
+        self.ln2 = nn.LayerNorm(d)
+        self.ff = nn.Sequential(nn.Linear(d, ff), nn.GELU(), nn.Dropout(dropout), nn.Linear(ff, d))
+        self.drop = nn.Dropout(dropout)
+
+    def forward(
+        self, x: torch.Tensor, pad: torch.Tensor, bias: torch.Tensor, need_weights: bool = False
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        h = self.ln1(x)
+        mask = bias.masked_fill(pad[:, None, None, :], -torch.inf).flatten(0, 1)  # (U * heads, L, L)
+        a, w = self.attn(h, h, h, attn_mask=mask, need_weights=need_weights)  # w: (U, L, L)
+        x = x + self.drop(a)
+        return x + self.drop(self.ff(self.ln2(x))), w
+
+
+def pair_geometry(rel: torch.Tensor) -> torch.Tensor:
+    """(U, K, K, 5) geometry of region j seen from region i, from x_rel's box (x, y, w, h) / image size:
+    centre offsets, their distance, and log width and height ratios."""
+    x, y, w, h = rel[..., 0], rel[..., 1], rel[..., 2].clamp(min=1e-4), rel[..., 3].clamp(min=1e-4)
+    cx, cy = x + w / 2, y + h / 2
+    dx = cx[:, None, :] - cx[:, :, None]
+    dy = cy[:, None, :] - cy[:, :, None]
+    dist = torch.sqrt(dx * dx + dy * dy + 1e-8)
+    lw = torch.log(w[:, None, :] / w[:, :, None])
+    lh = torch.log(h[:, None, :] / h[:, :, None])
+    return torch.stack([dx, dy, dist, lw, lh], dim=-1)
+
+
+def sinusoid(n: int, d: int, device: torch.device) -> torch.Tensor:
+    """(n, d) fixed position codes for the tokens (no length limit)."""
+    pos = torch.arange(n, device=device, dtype=torch.float32)[:, None]
+    freq = torch.exp(torch.arange(0, d, 2, device=device, dtype=torch.float32) * (-math.log(10000.0) / d))
+    pe = torch.zeros(n, d, device=device)
+    pe[:, 0::2] = torch.sin(pos * freq)
+    pe[:, 1::2] = torch.cos(pos * freq)[:, : d // 2]
+    return pe
+
+
+class MTCMCtx(TargetSourceModel):
+    """[tokens; regions] -> ``n_layers`` of self-attention -> per region: target logits (2) and source logits (S)."""
+
+    pair_sampling: ClassVar[str] = "scene"  # every candidate of the scene is a pair of each instruction
+
+    def __init__(self, cfg: MTCMCtxConfig) -> None:
+        super().__init__()
+        self.cfg = cfg
+        d = cfg.d_model
+        self.text = TokenInputs(cfg)
+        self.text_proj = nn.Sequential(nn.Linear(self.text.in_dim, d), nn.LayerNorm(d))
+        self.img_proj = nn.Sequential(nn.Linear(cfg.img_dim, d), nn.LayerNorm(d))
+        self.rel_proj = nn.Sequential(nn.Linear(cfg.rel_dim, d), nn.GELU(), nn.Linear(d, d))  # where it lies
+        self.type_embed = nn.Embedding(2, d)
+        # region-to-region attention bias per head from their relative geometry ("next to", "leftmost", "larger")
+        self.geometry_bias = nn.Sequential(nn.Linear(5, 32), nn.GELU(), nn.Linear(32, cfg.n_heads))
+        self.layers = nn.ModuleList(
+            ContextLayer(d, cfg.n_heads, cfg.ff_dim, cfg.dropout) for _ in range(cfg.n_layers)
+        )
+        self.norm = nn.LayerNorm(d)
+        self.targ_head = nn.Sequential(nn.Linear(d, d), nn.GELU(), nn.Linear(d, 2))
+        self.src_head = nn.Linear(d, cfg.n_sources) if cfg.source_head else None
+
+    def attach_text_encoder(self, bert: nn.Module) -> None:
+        self.text.attach_bert(bert)
+
+    def encode(self, batch: Batch) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(region states per pair (P, d), region-to-region attention per pair (P, K), slots (P,))."""
+        x = self.text.inputs(batch)  # (U, T, D_text)
+        U, T = x.shape[:2]
+        dev = x.device
+        tok = self.text_proj(x) + sinusoid(T, self.cfg.d_model, dev) + self.type_embed.weight[TOKEN]  # (U, T, d)
+        tok_pad = torch.arange(T, device=dev)[None] >= batch.text_len.to(dev)[:, None]  # (U, T)
+
+        counts, slot = pair_slots(batch.pair_text)  # (U,), (P,)
+        K = int(counts.max())
+        reg = self.img_proj(batch.img) + self.rel_proj(batch.rel) + self.type_embed.weight[REGION]  # (P, d)
+        table = reg.new_zeros(U, K, reg.shape[-1]).index_put((batch.pair_text, slot), reg)  # (U, K, d)
+        reg_pad = torch.arange(K, device=dev)[None] >= counts[:, None]  # (U, K)
+
+        boxes = batch.rel.new_zeros(U, K, 4).index_put((batch.pair_text, slot), batch.rel[:, :4])  # (U, K, 4)
+        geo = self.geometry_bias(pair_geometry(boxes)).permute(0, 3, 1, 2)  # (U, heads, K, K)
+        bias = nn.functional.pad(geo, (T, 0, T, 0))  # no bias to or from the tokens: (U, heads, L, L)
+
+        h = torch.cat([tok, table], dim=1)  # (U, T + K, d)
+        pad = torch.cat([tok_pad, reg_pad], dim=1)
+        w = None
+        for i, layer in enumerate(self.layers):
+            h, w = layer(h, pad, bias, need_weights=i == len(self.layers) - 1)
+        h = self.norm(h)
+        u = batch.pair_text
+        region_attn = w[:, T:, T:][u, slot]  # (P, K): from each pair's region to the scene's regions
+        return h[:, T:][u, slot], region_attn, slot  # (P, d)
+
+    def forward(self, batch: Batch) -> Output:
+        h, attn, slot = self.encode(batch)
+        logits = self.targ_head(h)  # (P, 2)
+        src_logits = self.src_head(h) if self.src_head is not None else None  # (P, S)
+        others = attn.scatter(1, slot[:, None], -1.0)  # not itself; padded regions have weight 0
+        weight, attended = others.max(dim=1)
+        alone = weight < 0
+        out = Output(
+            y_targ=logits.softmax(-1)[:, 1],
+            y_src=src_logits.softmax(-1) if src_logits is not None else None,
+            attended=torch.where(alone, torch.full_like(attended, -1), attended),
+            attention=weight.clamp(min=0).detach(),
+        )
+        if batch.has_labels:
+            j_targ = nn.functional.cross_entropy(logits, batch.y_targ)
+            out.losses["J_targ"] = j_targ.detach()
+            loss = self.cfg.lambda1 * j_targ
+            if self.cfg.lambda_list > 0:
+                j_list = listwise_loss(logits[:, 1] - logits[:, 0], batch)
+                out.losses["J_list"] = j_list.detach()
+                loss = loss + self.cfg.lambda_list * j_list
+            add_source_loss(out, loss, src_logits, batch, self.cfg)
+        return out
