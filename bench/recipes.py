@@ -20,13 +20,14 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).parent))
 
 RECIPES = {  # name -> (train config overrides, architecture overrides); demo sizes throughout
+    "default": ({}, {}),  # what a plain `mtcm-viz train DATA --out RUN --model M` trains
     "paper": ({"negatives": "random"}, {"fusion": "concat", "lambda_list": 0.0}),
     "product": ({"negatives": "random"}, {"fusion": "product", "lambda_list": 0.0}),
     "all+product+list": ({"negatives": "all"}, {"fusion": "product", "lambda_list": 1.0}),
 }
 
 
-def study(data: Path, out: Path, name: str, *, epochs: int, seed: int, cache: Path, model: str = "mtcm") -> dict:
+def study(data: Path, out: Path, name: str, *, epochs: int | None, seed: int, cache: Path, model: str = "mtcm") -> dict:
     """Train one recipe (unless its run folder exists) and measure it on the validation split."""
     from ceiling import words_ceiling
 
@@ -45,7 +46,7 @@ def study(data: Path, out: Path, name: str, *, epochs: int, seed: int, cache: Pa
             preset="demo",
             cache_dir=cache,
             model_overrides=arch,
-            train_overrides={**train_over, "epochs": epochs, "seed": seed},
+            train_overrides={**train_over, "seed": seed, **({"epochs": epochs} if epochs is not None else {})},
         )
         train(data, run, opts)
     seconds = time.perf_counter() - t
@@ -53,7 +54,7 @@ def study(data: Path, out: Path, name: str, *, epochs: int, seed: int, cache: Pa
     ceil = words_ceiling(data)
     inf = prepare_inference(run, data, cache_dir=cache)
     cal = inf.calibration  # as predict does
-    tri = triage_samples(inf.ds.samples, inf.score(), cal.threshold, read_sources=cal.reads_sources)
+    tri = triage_samples(inf.ds.samples, inf.score(), cal.threshold, **cal.triage_options())
 
     cats, tags = [x.category for x in tri], [s.tags for s in inf.ds.samples]
     return {

@@ -37,6 +37,7 @@ class MTCMCtxConfig(ConfigMixin):
     ff_dim: int = 384  # feed-forward width in each layer
     dropout: float = 0.1
     source_head: bool = True  # per-region source distribution and J_src
+    named_source: bool = False  # the source the words name, from the words alone (triage: wrong_source)
 
     # --- loss: J = lambda1 J_targ + lambda_list J_list + lambda2 J_src, as MTCM's recipe ---
     lambda1: float = 1.0

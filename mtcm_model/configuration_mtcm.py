@@ -46,6 +46,7 @@ class MTCMConfig(ConfigMixin):
     targ_hidden: int = 1024  # target head on (o_I, o_V)
     fusion: str = "concat"  # target head input: concat (o_I, o_V); product (o_I, o_V, o_I * o_V) (recipe)
     source_head: bool = True  # MLP-S and J_src (ablation: "Classic" has none)
+    named_source: bool = False  # recipe: a head that reads the named source from the words alone (triage)
     dropout: float = 0.0  # dropout in MLP-I / MLP-V
 
     # --- loss ---

@@ -14,7 +14,15 @@ from torch.nn import functional as F
 
 from mtcm_model.batch import Batch
 from mtcm_model.configuration_classic import ClassicConfig
-from mtcm_model.modeling_common import Backbone, Output, SourceHead, TargetSourceModel, add_source_loss
+from mtcm_model.modeling_common import (
+    Backbone,
+    Output,
+    SourceHead,
+    TargetSourceModel,
+    add_named_source_loss,
+    add_source_loss,
+    named_source_probs,
+)
 
 
 class Classic(TargetSourceModel):
@@ -29,10 +37,15 @@ class Classic(TargetSourceModel):
         self.src_head = SourceHead(cfg) if cfg.source_head else None
 
     def forward(self, batch: Batch) -> Output:
-        g1, g2 = self.backbone(batch)  # (P, d), (P, d)
+        g1, g2, named = self.backbone.encode(batch)  # (P, d), (P, d), (U, S) or None
         f = F.cosine_similarity(g1, g2, dim=-1)  # (P,)
         src_logits = self.src_head(g1, g2) if self.src_head is not None else None  # (P, S)
-        out = Output(y_targ=(1 + f) / 2, y_src=src_logits.softmax(-1) if src_logits is not None else None, y_sim=f)
+        out = Output(
+            y_targ=(1 + f) / 2,
+            y_src=src_logits.softmax(-1) if src_logits is not None else None,
+            y_sim=f,
+            y_named_src=named_source_probs(named, batch),
+        )
 
         if batch.triplets is not None:
             t = batch.triplets  # (H, 3): pair index of (i, i), (i, j), (k, i); -1 when no k
@@ -41,5 +54,6 @@ class Classic(TargetSourceModel):
             m = self.cfg.margin
             j_sim = (F.relu(m + neg_v - pos) + has_k * F.relu(m + neg_t - pos)).mean()
             out.losses["J_sim"] = j_sim.detach()
-            add_source_loss(out, j_sim, src_logits, batch, self.cfg)
+            loss = add_named_source_loss(out, j_sim, named, batch, self.cfg.lambda2)
+            add_source_loss(out, loss, src_logits, batch, self.cfg)
         return out

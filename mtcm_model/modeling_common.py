@@ -49,6 +49,7 @@ class Output:
     y_targ: torch.Tensor  # (P,) likelihood that the pair's candidate is the target
     y_src: torch.Tensor | None = None  # (P, S) source probabilities
     y_sim: torch.Tensor | None = None  # (P,) cosine(o_I, o_V): similarity matching (paper Fig. 3, top-1)
+    y_named_src: torch.Tensor | None = None  # (P, S) the source the instruction's words name (its pairs alike)
     attended: torch.Tensor | None = None  # (P,) mtcm-ctx: position (among its instruction's pairs) of the
     # other candidate this pair's region attended to most in the last layer, -1 when alone
     attention: torch.Tensor | None = None  # (P,) that attention weight (heads averaged)
@@ -99,8 +100,8 @@ class TextEncoder(TokenInputs):
         )
         self.out_dim = 2 * cfg.lstm_hidden
 
-    def forward(self, batch: Batch) -> torch.Tensor:
-        x = self.inputs(batch)
+    def forward(self, batch: Batch, x: torch.Tensor | None = None) -> torch.Tensor:
+        x = self.inputs(batch) if x is None else x
         lengths = batch.text_len.clamp(min=1).cpu()
         packed = pack_padded_sequence(x, lengths, batch_first=True, enforce_sorted=False)
         _, (h_n, _) = self.lstm(packed)  # h_n: (layers * 2, U, H)
@@ -113,24 +114,80 @@ def _required(t: torch.Tensor | None, name: str) -> torch.Tensor:
     return t
 
 
+class NamedSourceHead(nn.Module):
+    """The source the words name, read from the words alone: attention pooling over the token
+    features, then an MLP -> source logits per instruction (U, S).
+
+    Trained on the target's source, it is sure only when the instruction names one ("from the
+    upper left box"); triage compares it with where the top candidate lies (``wrong_source``).
+    """
+
+    def __init__(self, in_dim: int, n_sources: int, hidden: int = 128) -> None:
+        super().__init__()
+        self.score = nn.Linear(in_dim, 1)
+        self.mlp = nn.Sequential(nn.Linear(in_dim, hidden), nn.ReLU(inplace=True), nn.Linear(hidden, n_sources))
+
+    def forward(self, x: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:
+        real = torch.arange(x.shape[1], device=x.device)[None] < lengths.to(x.device).clamp(min=1)[:, None]
+        w = self.score(x).squeeze(-1).masked_fill(~real, -torch.inf).softmax(-1)  # (U, T)
+        return self.mlp((w[..., None] * x).sum(1))  # (U, S)
+
+
+def named_source_loss(logits: torch.Tensor, batch: Batch) -> torch.Tensor | None:
+    """Cross-entropy of the named-source head (U, S) on each instruction's target source (when known)."""
+    if batch.y_src is None:
+        return None
+    y = torch.full((logits.shape[0],), -1, dtype=batch.y_src.dtype, device=batch.y_src.device)
+    y = y.scatter_reduce(0, batch.pair_text, batch.y_src, reduce="amax")  # Classic's (k, i) pairs carry -1
+    keep = y >= 0
+    if not bool(keep.any()):
+        return logits.sum() * 0.0
+    return nn.functional.cross_entropy(logits[keep], y[keep])
+
+
+def named_source_probs(logits: torch.Tensor | None, batch: Batch) -> torch.Tensor | None:
+    """The named-source distribution per pair, (P, S): the same for all pairs of an instruction."""
+    return logits.softmax(-1)[batch.pair_text] if logits is not None else None
+
+
+def add_named_source_loss(
+    out: Output, loss: torch.Tensor, logits: torch.Tensor | None, batch: Batch, w: float
+) -> torch.Tensor:
+    """``loss`` + ``w`` * the named-source loss (recorded as J_named), with a named-source head."""
+    j = named_source_loss(logits, batch) if logits is not None else None
+    if j is None:
+        return loss
+    out.losses["J_named"] = j.detach()
+    return loss + w * j
+
+
 class Backbone(nn.Module):
-    """Text encoder + MLP-I -> o_I per instruction; MLP-V on (CNN features, x_rel) -> o_V per pair."""
+    """Text encoder + MLP-I -> o_I per instruction; MLP-V on (CNN features, x_rel) -> o_V per pair;
+    with ``named_source`` also the named-source head on the token features."""
 
     def __init__(self, cfg: MTCMConfig) -> None:
         super().__init__()
         self.text = TextEncoder(cfg)
         self.mlp_i = make_mlp([self.text.out_dim, *cfg.mlp_i], dropout=cfg.dropout)
         self.mlp_v = make_mlp([cfg.img_dim + cfg.rel_dim, *cfg.mlp_v], dropout=cfg.dropout)
+        self.named_src = NamedSourceHead(self.text.in_dim, cfg.n_sources) if cfg.named_source else None
 
     def visual(self, batch: Batch) -> torch.Tensor:
         return self.mlp_v(torch.cat([batch.img, batch.rel], dim=-1))  # (P, d_V)
 
-    def forward(self, batch: Batch) -> tuple[torch.Tensor, torch.Tensor]:
-        o_text = self.mlp_i(self.text(batch))  # (U, d_I)
+    def encode(self, batch: Batch) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        """(o_I per pair, o_V per pair, named-source logits per instruction or None)."""
+        x = self.text.inputs(batch)  # (U, T, D)
+        o_text = self.mlp_i(self.text(batch, x))  # (U, d_I)
         # each pair's o_I as a one-hot product, not an index: its backward is a matmul, deterministic
         # on CPU, where the backward of indexing accumulates repeated rows in a thread-dependent order
         pick = nn.functional.one_hot(batch.pair_text, o_text.shape[0]).to(o_text.dtype)  # (P, U)
-        return pick @ o_text, self.visual(batch)  # (P, d_I), (P, d_V)
+        named = self.named_src(x, batch.text_len) if self.named_src is not None else None
+        return pick @ o_text, self.visual(batch), named  # (P, d_I), (P, d_V), (U, S)
+
+    def forward(self, batch: Batch) -> tuple[torch.Tensor, torch.Tensor]:
+        o_I, o_V, _ = self.encode(batch)
+        return o_I, o_V
 
 
 class SourceHead(nn.Module):

@@ -19,11 +19,14 @@ from torch import nn
 from mtcm_model.batch import Batch
 from mtcm_model.configuration_ctx import MTCMCtxConfig
 from mtcm_model.modeling_common import (
+    NamedSourceHead,
     Output,
     TargetSourceModel,
     TokenInputs,
+    add_named_source_loss,
     add_source_loss,
     listwise_loss,
+    named_source_probs,
     pair_slots,
 )
 
@@ -90,19 +93,20 @@ class MTCMCtx(TargetSourceModel):
         self.type_embed = nn.Embedding(2, d)
         # region-to-region attention bias per head from their relative geometry ("next to", "leftmost", "larger")
         self.geometry_bias = nn.Sequential(nn.Linear(5, 32), nn.GELU(), nn.Linear(32, cfg.n_heads))
-        self.layers = nn.ModuleList(
-            ContextLayer(d, cfg.n_heads, cfg.ff_dim, cfg.dropout) for _ in range(cfg.n_layers)
-        )
+        self.layers = nn.ModuleList(ContextLayer(d, cfg.n_heads, cfg.ff_dim, cfg.dropout) for _ in range(cfg.n_layers))
         self.norm = nn.LayerNorm(d)
         self.targ_head = nn.Sequential(nn.Linear(d, d), nn.GELU(), nn.Linear(d, 2))
         self.src_head = nn.Linear(d, cfg.n_sources) if cfg.source_head else None
+        self.named_src = NamedSourceHead(self.text.in_dim, cfg.n_sources) if cfg.named_source else None
 
     def attach_text_encoder(self, bert: nn.Module) -> None:
         self.text.attach_bert(bert)
 
-    def encode(self, batch: Batch) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """(region states per pair (P, d), region-to-region attention per pair (P, K), slots (P,))."""
+    def encode(self, batch: Batch) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        """(region states per pair (P, d), region-to-region attention per pair (P, K), slots (P,),
+        named-source logits per instruction (U, S) or None)."""
         x = self.text.inputs(batch)  # (U, T, D_text)
+        named = self.named_src(x, batch.text_len) if self.named_src is not None else None
         U, T = x.shape[:2]
         dev = x.device
         tok = self.text_proj(x) + sinusoid(T, self.cfg.d_model, dev) + self.type_embed.weight[TOKEN]  # (U, T, d)
@@ -126,10 +130,10 @@ class MTCMCtx(TargetSourceModel):
         h = self.norm(h)
         u = batch.pair_text
         region_attn = w[:, T:, T:][u, slot]  # (P, K): from each pair's region to the scene's regions
-        return h[:, T:][u, slot], region_attn, slot  # (P, d)
+        return h[:, T:][u, slot], region_attn, slot, named  # (P, d)
 
     def forward(self, batch: Batch) -> Output:
-        h, attn, slot = self.encode(batch)
+        h, attn, slot, named = self.encode(batch)
         logits = self.targ_head(h)  # (P, 2)
         src_logits = self.src_head(h) if self.src_head is not None else None  # (P, S)
         others = attn.scatter(1, slot[:, None], -1.0)  # not itself; padded regions have weight 0
@@ -138,6 +142,7 @@ class MTCMCtx(TargetSourceModel):
         out = Output(
             y_targ=logits.softmax(-1)[:, 1],
             y_src=src_logits.softmax(-1) if src_logits is not None else None,
+            y_named_src=named_source_probs(named, batch),
             attended=torch.where(alone, torch.full_like(attended, -1), attended),
             attention=weight.clamp(min=0).detach(),
         )
@@ -149,5 +154,6 @@ class MTCMCtx(TargetSourceModel):
                 j_list = listwise_loss(logits[:, 1] - logits[:, 0], batch)
                 out.losses["J_list"] = j_list.detach()
                 loss = loss + self.cfg.lambda_list * j_list
+            loss = add_named_source_loss(out, loss, named, batch, self.cfg.lambda2)
             add_source_loss(out, loss, src_logits, batch, self.cfg)
         return out

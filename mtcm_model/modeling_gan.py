@@ -19,7 +19,16 @@ from torch.nn import functional as F
 from mtcm_model.batch import Batch
 from mtcm_model.configuration_gan import MTCMGANConfig
 from mtcm_model.configuration_train import TrainConfig
-from mtcm_model.modeling_common import Forward, Output, TargetSourceModel, add_source_loss, make_mlp, similarity
+from mtcm_model.modeling_common import (
+    Forward,
+    Output,
+    TargetSourceModel,
+    add_named_source_loss,
+    add_source_loss,
+    make_mlp,
+    named_source_probs,
+    similarity,
+)
 from mtcm_model.modeling_mtcm import MTCM
 
 LEGACY_PREFIXES = ("backbone.", "targ_head.", "src_head.")  # checkpoint format 1 kept the MTCM part at the top
@@ -108,7 +117,7 @@ class MTCMGAN(TargetSourceModel):
             real = torch.ones(s_fake.shape[0], dtype=torch.long, device=s_fake.device)
             j_g = F.cross_entropy(s_fake, real)
             return Output(y_targ=s_fake.softmax(-1)[:, 1], loss=j_g, losses={"J_G": j_g.detach()})
-        o_I, o_V = self.mtcm.backbone(batch)  # (P, d_I), (P, d_V)
+        o_I, o_V, named = self.mtcm.backbone.encode(batch)  # (P, d_I), (P, d_V), (U, S) or None
         x_real = torch.tanh(torch.cat([o_I, o_V], dim=-1))  # (P, dim(o_I) + dim(o_V))
         s_real, targ_logits = self.D(x_real)
         src_logits = self.mtcm.source_logits(o_I, o_V)  # (P, S)
@@ -116,6 +125,7 @@ class MTCMGAN(TargetSourceModel):
             y_targ=targ_logits.softmax(-1)[:, 1],
             y_src=src_logits.softmax(-1) if src_logits is not None else None,
             y_sim=similarity(o_I, o_V),
+            y_named_src=named_source_probs(named, batch),
         )
 
         if batch.has_labels:
@@ -128,5 +138,6 @@ class MTCMGAN(TargetSourceModel):
             j_mtcm = F.cross_entropy(self.mtcm.target_logits(o_I, o_V), batch.y_targ)
             loss = j_s + self.cfg.gan_lambda * j + self.cfg.mtcm.lambda1 * j_mtcm
             out.losses.update(J_S=j_s.detach(), J_targ=j.detach(), J_mtcm=j_mtcm.detach())
+            loss = add_named_source_loss(out, loss, named, batch, self.cfg.mtcm.lambda2)
             add_source_loss(out, loss, src_logits, batch, self.cfg.mtcm)
         return out

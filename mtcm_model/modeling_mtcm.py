@@ -12,9 +12,11 @@ from mtcm_model.modeling_common import (
     Output,
     SourceHead,
     TargetSourceModel,
+    add_named_source_loss,
     add_source_loss,
     listwise_loss,
     make_mlp,
+    named_source_probs,
     similarity,
 )
 
@@ -42,13 +44,14 @@ class MTCM(TargetSourceModel):
         return self.targ_head(torch.cat(parts, dim=-1))  # (P, 2)
 
     def forward(self, batch: Batch) -> Output:
-        o_I, o_V = self.backbone(batch)  # (P, d_I), (P, d_V)
+        o_I, o_V, named = self.backbone.encode(batch)  # (P, d_I), (P, d_V), (U, S) or None
         logits = self.target_logits(o_I, o_V)  # (P, 2)
         src_logits = self.source_logits(o_I, o_V)  # (P, S)
         out = Output(
             y_targ=logits.softmax(-1)[:, 1],
             y_src=src_logits.softmax(-1) if src_logits is not None else None,
             y_sim=similarity(o_I, o_V),  # for top-1 by similarity matching, as the paper reports it
+            y_named_src=named_source_probs(named, batch),
         )
         if batch.has_labels:
             j_targ = nn.functional.cross_entropy(logits, batch.y_targ)
@@ -58,5 +61,6 @@ class MTCM(TargetSourceModel):
                 j_list = listwise_loss(logits[:, 1] - logits[:, 0], batch)
                 out.losses["J_list"] = j_list.detach()
                 loss = loss + self.cfg.lambda_list * j_list
+            loss = add_named_source_loss(out, loss, named, batch, self.cfg.lambda2)
             add_source_loss(out, loss, src_logits, batch, self.cfg)
         return out

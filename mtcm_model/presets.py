@@ -35,7 +35,7 @@ def _known(model_type: str) -> str:
     return model_type
 
 
-CTX = MTCMCtxConfig()  # not in the paper: the same small setting in both presets
+CTX = MTCMCtxConfig(named_source=True)  # not in the paper: the same small setting in both presets
 CTX_TRAIN = TrainConfig(lr=5e-4, betas=(0.9, 0.999), batch_size=256, epochs=6, negatives="all")
 
 
@@ -73,6 +73,7 @@ DEMO: Final = _preset(  # small enough to train on 2 CPU cores in a few minutes,
         dropout=0.1,
         fusion="product",  # recipe (the paper is silent on how o_I and o_V meet)
         lambda_list=1.0,  # recipe: J_list
+        named_source=True,  # recipe: the source the words name, for triage's wrong_source
     ),
     MTCMGANConfig(g_hidden=(128, 128, 128, 128)),
     TrainConfig(lr=1e-3, betas=(0.9, 0.999), batch_size=64, epochs=25, gamma=2, gan_lr=5e-4, negatives="all"),

@@ -19,6 +19,10 @@ from mtcm_viz.metrics import brier, ece
 EPS: Final = 1e-6
 DEFAULT_THRESHOLD: Final = 0.5  # checkpoints without a calibration
 RELIABLE_SOURCE: Final = 0.9  # source accuracy on the calibration split above which triage reads MLP-S
+# the named-source head's confident readings must match the target's source this often on the calibration
+# split; wrong-source instructions count against it, so 0.8 leaves room for a fifth of those readings
+RELIABLE_NAMED: Final = 0.8
+MIN_NAMED_READINGS: Final = 5  # and at least this many of them
 
 
 @dataclass(frozen=True)
@@ -31,6 +35,9 @@ class Calibration:
     method: str = "platt"
     rule: str = ""  # how the calibration split was carved
     source_accuracy: float | None = None  # MLP-S at the target on the calibration split (None: no source head)
+    named_source_confidence: float | None = None  # named-source head: read when max p >= this (None: unreliable)
+    named_source_precision: float | None = None  # share of those readings that match the target's source
+    named_source_share: float | None = None  # share of calibration instructions read that confidently
     fit: dict[str, Any] = field(default_factory=dict)  # pairs, samples, ECE / Brier before and after
 
     def apply(self, p: np.ndarray) -> np.ndarray:
@@ -40,8 +47,15 @@ class Calibration:
 
     @property
     def reads_sources(self) -> bool:
-        """Whether MLP-S was reliable enough on the calibration split for triage to trust it (wrong_source)."""
+        """Whether the source reader was reliable enough on the calibration split for triage to trust it
+        (wrong_source): the named-source head's confident readings, else MLP-S at the target."""
+        if self.named_source_share is not None:  # the model has a named-source head
+            return self.named_source_confidence is not None
         return self.source_accuracy is not None and self.source_accuracy >= RELIABLE_SOURCE
+
+    def triage_options(self) -> dict[str, Any]:
+        """``triage_samples``' keyword arguments for the source reader: whether and how sure."""
+        return {"read_sources": self.reads_sources, "source_confidence": self.named_source_confidence}
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -103,20 +117,55 @@ def best_f1_threshold(p: np.ndarray, y: np.ndarray) -> float:
     return float(np.clip((ps[k] + nxt) / 2, 1e-3, 1 - 1e-3))
 
 
+def named_source_reliability(named: list[np.ndarray] | None, sources: list[int | None]) -> dict[str, float | None]:
+    """When to trust the named-source head, from the calibration split: the lowest confidence (max p) at
+    which its readings, taken from the most confident down, still match the target's source at least
+    ``RELIABLE_NAMED`` of the time (over instructions whose target is in the scene). Returns the
+    Calibration fields; ``named_source_confidence`` None when no confidence qualifies (or no head)."""
+    out: dict[str, float | None] = {
+        "named_source_confidence": None,
+        "named_source_precision": None,
+        "named_source_share": None,
+    }
+    if named is None:
+        return out
+    known = [(float(np.max(p)), int(np.argmax(p)) == s) for p, s in zip(named, sources) if s is not None]
+    out["named_source_share"] = 0.0
+    if not known:
+        return out
+    conf = np.array([c for c, _ in known])
+    right = np.array([r for _, r in known], dtype=np.float64)
+    order = np.argsort(-conf, kind="mergesort")
+    precision = np.cumsum(right[order]) / np.arange(1, len(order) + 1)
+    last = np.r_[conf[order][1:] != conf[order][:-1], True]  # cut only between distinct confidences
+    ok = np.flatnonzero((precision >= RELIABLE_NAMED) & last & (np.arange(1, len(order) + 1) >= MIN_NAMED_READINGS))
+    if len(ok):
+        k = int(ok[-1])
+        out.update(
+            named_source_confidence=float(conf[order][k]),
+            named_source_precision=float(precision[k]),
+            named_source_share=(k + 1) / len(known),
+        )
+    return out
+
+
 def fit_calibration(
     likelihoods: list[np.ndarray],
     targets: list[int | None],
     *,
     rule: str = "",
     source_accuracy: float | None = None,
+    named_source: dict[str, float | None] | None = None,
 ) -> Calibration:
-    """Platt scaling and the best-F1 threshold from a calibration split's likelihood tables."""
+    """Platt scaling and the best-F1 threshold from a calibration split's likelihood tables; the source
+    readers' reliability (``source_accuracy``, ``named_source`` = (precision, share)) is stored with it."""
     p, y = pairs_of(likelihoods, targets)
+    readers = named_source or {}
     if source_accuracy is not None and source_accuracy != source_accuracy:  # NaN: no sample to measure it on
         source_accuracy = None
     if len(p) == 0 or y.min() == y.max():
         fit = {"pairs": int(len(p)), "note": "one class only"}
-        return Calibration(method="none", rule=rule, fit=fit, source_accuracy=source_accuracy)
+        return Calibration(method="none", rule=rule, fit=fit, source_accuracy=source_accuracy, **readers)
     a, b = fit_platt(p, y)
     cal = Calibration(a=a, b=b, rule=rule)
     q = cal.apply(p)
@@ -129,7 +178,7 @@ def fit_calibration(
         "brier_after": brier(q, y),
     }
     threshold = best_f1_threshold(q.astype(np.float64), y)
-    return Calibration(a=a, b=b, threshold=threshold, rule=rule, fit=fit, source_accuracy=source_accuracy)
+    return Calibration(a=a, b=b, threshold=threshold, rule=rule, fit=fit, source_accuracy=source_accuracy, **readers)
 
 
 def calibration_scenes(n_scenes: int, fraction: float, seed: int) -> np.ndarray:

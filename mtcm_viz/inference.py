@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -38,7 +39,7 @@ class Inference:
 
 def calibrate_scores(sc: Scores, cal: Calibration) -> Scores:
     """The same scores with calibrated target likelihoods."""
-    return Scores([cal.apply(lik) for lik in sc.likelihood], sc.source, sc.similarity)
+    return dataclasses.replace(sc, likelihood=[cal.apply(lik) for lik in sc.likelihood])
 
 
 def resolve_threshold(threshold: float | None, cal: Calibration) -> float:

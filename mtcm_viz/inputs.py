@@ -215,6 +215,10 @@ class Scores:
     likelihood: list[np.ndarray]  # (N_c,) per sample
     source: list[np.ndarray | None]  # (N_c, S) per sample, None without a source head
     similarity: list[np.ndarray] | None = None  # (N_c,) per sample: cos(o_I, o_V), when the model gives it
+    named_source: list[np.ndarray] | None = None  # (S,) per sample: the source its words name (named-source head)
+    attended: list[np.ndarray] | None = None  # (N_c,) per sample (mtcm-ctx): the other candidate each attended to
+    # most in the last layer, -1 when alone
+    attention: list[np.ndarray] | None = None  # (N_c,) per sample: that attention weight
 
 
 def score_all(
@@ -225,6 +229,9 @@ def score_all(
     liks: list[np.ndarray] = []
     srcs: list[np.ndarray | None] = []
     sims: list[np.ndarray] = []
+    att: list[np.ndarray] = []
+    named: list[np.ndarray] = []
+    att_w: list[np.ndarray] = []
     todo = [int(s) for s in (range(fs.n_samples) if samples is None else samples)]
     k = 0
     with torch.inference_mode():
@@ -241,11 +248,21 @@ def score_all(
             y = out.y_targ.float().cpu().numpy()
             ysrc = out.y_src.float().cpu().numpy() if out.y_src is not None else None
             ysim = out.y_sim.float().cpu().numpy() if out.y_sim is not None else None
+            # a sample's pairs are consecutive, in candidate order: a pair's slot is its candidate index
+            ynamed = out.y_named_src.float().cpu().numpy() if out.y_named_src is not None else None
+            yatt = out.attended.cpu().numpy() if out.attended is not None else None
+            yatt_w = out.attention.float().cpu().numpy() if out.attention is not None else None
             start = 0
             for n in bounds:
                 liks.append(y[start : start + n])
                 srcs.append(ysrc[start : start + n] if ysrc is not None else None)
                 if ysim is not None:
                     sims.append(ysim[start : start + n])
+                if ynamed is not None:
+                    named.append(ynamed[start])
+                if yatt is not None:
+                    att.append(yatt[start : start + n])
+                    att_w.append(yatt_w[start : start + n])
                 start += n
-    return Scores(liks, srcs, sims if len(sims) == len(liks) else None)
+    complete = lambda xs: xs if len(xs) == len(liks) else None
+    return Scores(liks, srcs, complete(sims), complete(named), complete(att), complete(att_w))

@@ -72,7 +72,7 @@ def predict(
         return log_predictions(
             inf.ds,
             scores,
-            triage_samples(inf.ds.samples, scores, threshold, read_sources=inf.calibration.reads_sources),
+            triage_samples(inf.ds.samples, scores, threshold, **inf.calibration.triage_options()),
             sink,
             run=run_properties(inf, threshold=threshold, only_errors=only_errors, **props),
             threshold=threshold,
@@ -83,6 +83,8 @@ def predict(
                 "b": inf.calibration.b,
                 "calibrated_threshold": inf.calibration.threshold,
                 "source_accuracy": inf.calibration.source_accuracy or float("nan"),
+                "named_source_confidence": inf.calibration.named_source_confidence or float("nan"),
+                "named_source_precision": inf.calibration.named_source_precision or float("nan"),
                 "reads_sources": str(inf.calibration.reads_sources),
             },
             progress=log_progress,

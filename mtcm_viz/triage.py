@@ -5,10 +5,12 @@ The paper triaged its errors by hand (Fig. 5); this does it automatically. "Like
 in this priority order (the first that holds wins):
 
 Samples whose target is in the scene:
-1. ``wrong_source``  -- the source the instruction names (MLP-S at the top candidate, confident:
-                        p >= 0.5) is not where the top candidate lies: the words point at a source
-                        that does not hold the best-fitting object. Only with ``read_sources``:
-                        predict sets it when MLP-S was reliable on the calibration split.
+1. ``wrong_source``  -- the source the instruction names (the named-source head, which reads the
+                        words alone; without one, MLP-S at the top candidate), confidently (p at least
+                        the confidence calibrated for it, else 0.5),
+                        is not where the top candidate lies: the words point at a source that does
+                        not hold the best-fitting object. Only with ``read_sources``: predict sets it
+                        when that reader was reliable on the calibration split.
 
 2. ``correct``       -- the target is the top candidate, likely, and no other likely candidate
                         comes within ``margin`` of it.
@@ -75,8 +77,10 @@ def categorize(
     candidate_sources: list[int],
     target_source: int | None,
     source_probs: np.ndarray | None = None,
+    named_source: np.ndarray | None = None,
     margin: float = MARGIN,
     read_sources: bool = True,
+    source_confidence: float = SOURCE_CONFIDENCE,
 ) -> SampleTriage:
     """The category of one sample (see the module docstring for the priority order)."""
     lik = np.asarray(likelihood, dtype=np.float64)
@@ -90,11 +94,12 @@ def categorize(
         cat = "correct_reject" if not likely else "false_accept"
         return SampleTriage(cat, oc, None, float(lik[top]), top, pred_src, None)
     near_top = {k for k in likely if lik[k] >= lik[top] - margin}
+    named = named_source if named_source is not None else source_probs[top] if source_probs is not None else None
     names_other_source = (
         read_sources
-        and source_probs is not None
-        and float(source_probs[top][pred_src]) >= SOURCE_CONFIDENCE
-        and pred_src != candidate_sources[top]
+        and named is not None
+        and float(np.max(named)) >= source_confidence
+        and int(np.argmax(named)) != candidate_sources[top]
     )
     if names_other_source:
         cat = "wrong_source"
@@ -117,8 +122,11 @@ def categorize(
     )
 
 
-def triage_samples(samples: list, scores, threshold: float, *, read_sources: bool = True) -> list[SampleTriage]:
-    """The triage of every sample of a split from its scores (``inputs.Scores``)."""
+def triage_samples(
+    samples: list, scores, threshold: float, *, read_sources: bool = True, source_confidence: float | None = None
+) -> list[SampleTriage]:
+    """The triage of every sample of a split from its scores (``inputs.Scores``); ``source_confidence``:
+    how sure the source reader must be (the calibrated one; default ``SOURCE_CONFIDENCE``)."""
     return [
         categorize(
             scores.likelihood[i],
@@ -127,7 +135,9 @@ def triage_samples(samples: list, scores, threshold: float, *, read_sources: boo
             candidate_sources=s.scene.candidate_sources,
             target_source=s.target_source,
             source_probs=scores.source[i],
+            named_source=scores.named_source[i] if scores.named_source is not None else None,
             read_sources=read_sources,
+            source_confidence=SOURCE_CONFIDENCE if source_confidence is None else source_confidence,
         )
         for i, s in enumerate(samples)
     ]

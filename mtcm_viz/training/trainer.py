@@ -21,7 +21,7 @@ import numpy as np
 import torch
 
 from mtcm_model import PRESETS, ModelConfig, TrainConfig, build_model
-from mtcm_viz.calibration import calibration_scenes, fit_calibration, split_rule
+from mtcm_viz.calibration import calibration_scenes, fit_calibration, named_source_reliability, split_rule
 from mtcm_viz.checkpoint import OPTIM_FILE, Checkpoint, load_checkpoint, load_optimizers, save_checkpoint
 from mtcm_viz.data import load_split
 from mtcm_viz.data.schema import Dataset
@@ -217,7 +217,8 @@ def calibrate(model: torch.nn.Module, fs: FeatureSet, samples: np.ndarray, devic
     ]
     sources = [int(fs.sample_source[s]) if fs.sample_source[s] >= 0 else None for s in samples]
     src_acc = source_accuracy(sc.source, targets, sources) if sc.source[0] is not None else None
-    return fit_calibration(sc.likelihood, targets, rule=rule, source_accuracy=src_acc)
+    named = named_source_reliability(sc.named_source, sources)
+    return fit_calibration(sc.likelihood, targets, rule=rule, source_accuracy=src_acc, named_source=named)
 
 
 def validate(model: torch.nn.Module, fs: FeatureSet, ds: Dataset, device: str) -> dict[str, float]:

@@ -160,6 +160,7 @@ class _Columns:
         self.steps: list[int] = []
         self.cand: dict[str, list] = {k: [] for k in ("centers", "half_sizes", "class_ids", "radii", "labels", "n")}
         self.src: dict[str, list] = {k: [] for k in ("centers", "half_sizes", "class_ids", "radii", "labels", "n")}
+        self.ctx: dict[str, list] = {"strips": [], "labels": [], "n": []}  # mtcm-ctx attention lines
         self.text: list[str] = []
         self.values: dict[str, list] = {}
         self.triage: dict[str, tuple[list[int], list[str]]] = {}
@@ -209,7 +210,21 @@ class _Columns:
         def src_name(k):
             return sc.sources[k].name if k is not None and k < len(sc.sources) else "-"
 
-        self.text.append(_markdown(i, s, t, lik, threshold, src_name))
+        attended, attention = -1, None
+        if scores.attended is not None:
+            attended = int(scores.attended[i][t.top_candidate])
+            attention = float(scores.attention[i][t.top_candidate])
+            if attended >= 0:
+                a, b = sc.candidates[t.top_candidate], sc.candidates[attended]
+                self.ctx["strips"].append(np.array([_centre(a), _centre(b)], dtype=np.float32))
+                self.ctx["labels"].append(f"{t.top_candidate} attends to {attended} ({attention:.2f})")
+            self.ctx["n"].append(1 if attended >= 0 else 0)
+
+        named = ""
+        if scores.named_source is not None:
+            p = scores.named_source[i]
+            named = f"{src_name(int(np.argmax(p)))} ({float(np.max(p)):.2f})"
+        self.text.append(_markdown(i, s, t, lik, threshold, src_name, attended, attention, named))
         row = SampleRow(
             index=i,
             scene=sc.scene_id,
@@ -224,6 +239,8 @@ class _Columns:
             correct=t.category in ("correct", "correct_reject"),
             predicted_source=src_name(t.predicted_source),
             target_source=src_name(s.target_source),
+            attended=attended,
+            attention=attention,
         )
         for k, v in row.to_values().items():
             self.values.setdefault(k, []).append(v)
@@ -260,6 +277,18 @@ class _Columns:
                     labels=d["labels"],
                 ).partition(d["n"]),
             )
+        if self.ctx["strips"]:
+            strips, n = self.ctx["strips"], self.ctx["n"]
+            rec.send_columns(
+                schema.CONTEXT,
+                indexes=seq(self.steps),
+                columns=rr.LineStrips2D.columns(
+                    strips=strips,
+                    labels=self.ctx["labels"],
+                    colors=[(255, 0, 255)] * len(strips),
+                    radii=[-2.0] * len(strips),
+                ).partition(n),
+            )
         rec.send_columns(
             schema.INSTRUCTION,
             indexes=seq(self.steps),
@@ -272,7 +301,12 @@ class _Columns:
             rec.send_columns(f"{schema.METRICS}/{k}", indexes=seq(steps), columns=rr.Scalars.columns(scalars=vals))
 
 
-def _markdown(i, s: Sample, t: SampleTriage, lik, threshold, src_name) -> str:
+def _centre(box) -> tuple[float, float]:
+    x, y, w, h = box.as_xywh()
+    return x + w / 2, y + h / 2
+
+
+def _markdown(i, s: Sample, t: SampleTriage, lik, threshold, src_name, attended=-1, attention=None, named="") -> str:
     likely = [k for k in np.argsort(-lik) if is_likely(t.outcomes[k])]
     gt = "absent from the scene" if s.target is None else f"candidate {s.target} (source {src_name(s.target_source)})"
     pred = ", ".join(f"{k} ({lik[k]:.2f})" for k in likely) or "none likely"
@@ -284,6 +318,8 @@ def _markdown(i, s: Sample, t: SampleTriage, lik, threshold, src_name) -> str:
         ("target likelihood", "-" if t.target_likelihood is None else f"{t.target_likelihood:.3f}"),
         ("top false positive", "-" if t.top_fp_likelihood is None else f"{t.top_fp_likelihood:.3f}"),
         ("predicted source", src_name(t.predicted_source)),
+        *([("source the words name", named)] if named else []),
+        *([("top candidate attended to", f"candidate {attended} ({attention:.2f})")] if attended >= 0 else []),
         ("threshold", f"{threshold:g}"),
         ("sample", f"#{i}, scene `{s.scene.scene_id}`, line {s.line}"),
     ]

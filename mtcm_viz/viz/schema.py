@@ -15,6 +15,7 @@ TIMELINE: Final = "sample"  # one step per logged instruction, samples ordered b
 
 SCENE_IMAGE: Final = "scene/image"  # encoded PNG / JPEG, logged once per scene
 CANDIDATES: Final = "scene/candidates"  # candidate boxes; class ids TP=0 TN=1 FP=2 FN=3
+CONTEXT: Final = "scene/context"  # mtcm-ctx: a line from the top candidate to the candidate it attended to most
 SOURCES: Final = "scene/sources"  # source boxes; class ids other=0 predicted=1 ground truth=2 both=3
 INSTRUCTION: Final = "instruction"  # markdown: text, ground truth, prediction, likelihoods, category
 SAMPLES: Final = "samples"  # one SampleRow per step (AnyValues, for the dataframe view)
@@ -46,6 +47,8 @@ class SampleRow:
     correct: bool
     predicted_source: str = field(metadata=_REPORT)
     target_source: str
+    attended: int = -1  # mtcm-ctx: the candidate the top candidate attended to most (-1: none, other models)
+    attention: float | None = None  # that attention weight
 
     def to_values(self) -> dict[str, Any]:
         """The row as the file stores it: tags joined, None as NaN."""
@@ -58,7 +61,9 @@ class SampleRow:
         """The row from the file's values (tags split, NaN as None)."""
         d = {f: values.get(f) for f in FIELDS}
         d["tags"] = tuple(t for t in (d["tags"] or "").split(",") if t)
-        for f in ("target_likelihood", "top_fp_likelihood"):
+        if d["attended"] is None:  # recordings of other models, or written before mtcm-ctx
+            d["attended"] = -1
+        for f in ("target_likelihood", "top_fp_likelihood", "attention"):
             if isinstance(d[f], float) and d[f] != d[f]:
                 d[f] = None
         return cls(**d)

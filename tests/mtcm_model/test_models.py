@@ -63,7 +63,7 @@ def test_no_source_head_ablation():
 
 
 def test_mtcm_loss_is_lambda_weighted_sum():
-    cfg = SMALL["mtcm"].replace(lambda1=1.0, lambda2=0.7, lambda_list=0.0)  # the paper's J_MTCM
+    cfg = SMALL["mtcm"].replace(lambda1=1.0, lambda2=0.7, lambda_list=0.0, named_source=False)  # the paper's J_MTCM
     out = build_model(cfg)(_batch(cfg))
     assert float(out.losses["loss"]) == pytest.approx(float(out.losses["J_targ"] + 0.7 * out.losses["J_src"]), rel=1e-5)
 
@@ -167,7 +167,24 @@ def test_listwise_loss_is_the_targets_cross_entropy_among_its_candidates():
     cfg = SMALL["mtcm"].replace(lambda_list=0.5)
     out = build_model(cfg)(_batch(cfg))
     assert float(out.losses["loss"]) == pytest.approx(
-        float(out.losses["J_targ"] + 0.5 * out.losses["J_list"] + 0.7 * out.losses["J_src"]), rel=1e-5
+        float(out.losses["J_targ"] + 0.5 * out.losses["J_list"] + 0.7 * (out.losses["J_src"] + out.losses["J_named"])),
+        rel=1e-5,
     )
     paper = SMALL["mtcm"].replace(lambda_list=0.0)
     assert "J_list" not in build_model(paper)(_batch(paper)).losses  # the paper's J_MTCM
+
+
+@pytest.mark.parametrize("model", ["mtcm", "mtcm-gan", "classic"])
+def test_named_source_reads_the_words_alone(model):
+    cfg = SMALL[model]
+    net = build_model(cfg.replace(named_source=True))
+    b = _batch(cfg)
+    out = net(b)
+    assert "J_named" in out.losses and out.y_named_src.shape == (18, 4)
+    net.eval()
+    with torch.no_grad():
+        a = net(b.without_labels()).y_named_src
+        moved = Batch(**{**b.without_labels().__dict__, "img": torch.randn_like(b.img), "rel": torch.rand_like(b.rel)})
+        c = net(moved).y_named_src
+    torch.testing.assert_close(a, c)  # the candidates do not change what the words name
+    torch.testing.assert_close(a[0], a[2])  # the same for every pair of an instruction

@@ -119,7 +119,7 @@ def test_triage_read_back_equals_what_predict_computed(two_runs, synth_data, tmp
     rep = json.loads((tmp_path / "t.json").read_text())
     inf = prepare_inference(root / "run1", synth_data, cache_dir=cache)
     cal = inf.calibration  # what predict used
-    tri = triage_samples(inf.ds.samples, inf.score(), cal.threshold, read_sources=cal.reads_sources)
+    tri = triage_samples(inf.ds.samples, inf.score(), cal.threshold, **cal.triage_options())
     assert [r["category"] for r in rep["rows"]] == [t.category for t in tri]
     assert [r["index"] for r in rep["rows"]] == list(range(len(tri)))
     assert sum(v["count"] for v in rep["categories"].values()) == rep["samples"] == len(tri)

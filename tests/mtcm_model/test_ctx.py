@@ -1,0 +1,117 @@
+"""mtcm-ctx: only the scene can tell two identical cans apart; a neighbour moves mtcm-ctx's likelihood, not MTCM's."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from mtcm_model import DEMO, MTCMCtxConfig, TrainConfig, build_model
+from mtcm_model.batch import Batch
+
+D_TEXT, D_IMG = 8, 6
+CAN, CUP, BALL = torch.eye(D_IMG)[0], torch.eye(D_IMG)[1], torch.eye(D_IMG)[2]
+
+
+def _scenes(n: int, g: torch.Generator, text: torch.Tensor) -> tuple[Batch, torch.Tensor]:
+    """n scenes of two identical red cans, a cup and a ball; "the red can next to the cup" is the can
+    nearer the cup. Candidate order is random, so nothing but the geometry tells them apart."""
+    imgs, rels, ys, pair_text, targets = [], [], [], [], []
+    for u in range(n):
+        pos = torch.rand(4, 2, generator=g) * 0.8
+        feats = torch.stack([CAN, CAN, CUP, BALL])
+        near = int(torch.argmin(((pos[:2] - pos[2]) ** 2).sum(-1)))
+        perm = torch.randperm(4, generator=g)
+        rel = torch.cat([pos, torch.full((4, 2), 0.1), torch.full((4, 1), 0.01)], dim=1)
+        imgs.append(feats[perm])
+        rels.append(rel[perm])
+        target = int((perm == near).nonzero())
+        ys.append((torch.arange(4) == target).long())
+        pair_text.append(torch.full((4,), u))
+        targets.append(target)
+    batch = Batch(
+        text_len=torch.full((n,), text.shape[0]),
+        pair_text=torch.cat(pair_text),
+        img=torch.cat(imgs),
+        rel=torch.cat(rels),
+        text=text.expand(n, -1, -1).clone(),
+        y_targ=torch.cat(ys),
+        y_src=torch.zeros(4 * n, dtype=torch.long),
+    )
+    return batch, torch.tensor(targets)
+
+
+def _config(model: str):
+    dims = dict(text_dim=D_TEXT, img_dim=D_IMG, rel_dim=5, n_sources=1)
+    if model == "mtcm-ctx":
+        return MTCMCtxConfig(d_model=32, n_layers=2, n_heads=2, ff_dim=64, dropout=0.0, **dims)
+    small = dict(lstm_hidden=16, mlp_i=(32, 32), mlp_v=(32, 32), mlp_s=(16, 8), targ_hidden=32, dropout=0.0)
+    return DEMO.model_config("mtcm").replace(**dims, **small)
+
+
+def _top1(net, batch: Batch, targets: torch.Tensor) -> float:
+    net.eval()
+    with torch.no_grad():
+        y = net(batch.without_labels()).y_targ.view(-1, 4)
+    return float((y.argmax(1) == targets).float().mean())
+
+
+def _train(model: str, steps: int = 150):
+    torch.manual_seed(0)
+    g = torch.Generator().manual_seed(1)
+    text = torch.randn(6, D_TEXT, generator=g)  # "the red can next to the cup"
+    net = build_model(_config(model))
+    opts = net.configure_optimizers(TrainConfig(lr=3e-3, betas=(0.9, 0.999)))
+    for _ in range(steps):
+        net.train()
+        net.training_step(net, _scenes(32, g, text)[0], opts)
+    return net, g, text
+
+
+def test_only_the_context_model_finds_the_can_next_to_the_cup():
+    ctx, g, text = _train("mtcm-ctx")
+    test_batch, targets = _scenes(200, g, text)
+    assert _top1(ctx, test_batch, targets) >= 0.9
+    mtcm, _, _ = _train("mtcm")
+    assert _top1(mtcm, test_batch, targets) <= 0.7  # the two cans look alike pair by pair: a coin toss
+
+
+def test_a_neighbour_changes_the_context_likelihood_and_not_mtcms():
+    g = torch.Generator().manual_seed(2)
+    text = torch.randn(6, D_TEXT, generator=g)
+    batch, _ = _scenes(1, g, text)
+    moved = Batch(**{**batch.__dict__, "rel": batch.rel.clone()})
+    cup = int((batch.img[:, 1] == 1).nonzero())
+    moved.rel[cup, :2] = 1.0 - moved.rel[cup, :2]  # the cup elsewhere; the cans untouched
+    cans = (batch.img[:, 0] == 1).nonzero().flatten()
+    for model, changes in (("mtcm-ctx", True), ("mtcm", False)):
+        torch.manual_seed(0)
+        net = build_model(_config(model)).eval()
+        with torch.no_grad():
+            before = net(batch.without_labels()).y_targ[cans]
+            after = net(moved.without_labels()).y_targ[cans]
+        assert (not torch.allclose(before, after)) == changes, model
+
+
+def test_scores_do_not_depend_on_candidate_order_and_attention_points_at_another_candidate():
+    g = torch.Generator().manual_seed(3)
+    text = torch.randn(5, D_TEXT, generator=g)
+    batch, _ = _scenes(3, g, text)
+    torch.manual_seed(0)
+    net = build_model(_config("mtcm-ctx")).eval()
+    perm = torch.cat([torch.randperm(4, generator=g) + 4 * u for u in range(3)])
+    shuffled = Batch(**{**batch.__dict__, "img": batch.img[perm], "rel": batch.rel[perm], "y_targ": None})
+    with torch.no_grad():
+        out = net(batch.without_labels())
+        out_p = net(shuffled.without_labels())
+    torch.testing.assert_close(out_p.y_targ, out.y_targ[perm], rtol=1e-5, atol=1e-6)
+    slot = torch.arange(12) % 4
+    assert ((out.attended >= 0) & (out.attended < 4) & (out.attended != slot)).all()
+    assert ((out.attention > 0) & (out.attention <= 1)).all()
+    torch.testing.assert_close(out.y_src.sum(-1), torch.ones(12))
+
+
+def test_ctx_config_checks():
+    with pytest.raises(ValueError, match="multiple of n_heads"):
+        MTCMCtxConfig(d_model=30, n_heads=4)
+    assert MTCMCtxConfig.from_dict(MTCMCtxConfig().to_dict()) == MTCMCtxConfig()
+    assert DEMO.train_config("mtcm-ctx").negatives == "all"
