@@ -6,7 +6,7 @@ import contextlib
 import signal
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 
 import typer
 
@@ -20,8 +20,9 @@ def fail(message: str, code: int = 1) -> typer.Exit:
 
 
 @contextlib.contextmanager
-def user_errors() -> Iterator[None]:
-    """The library's UserError becomes a one-line error, exit 1; Ctrl-C and SIGTERM exit 130 after cleanup."""
+def user_errors(on_interrupt: Callable[[], str] | None = None) -> Iterator[None]:
+    """The library's UserError becomes a one-line error, exit 1; Ctrl-C and SIGTERM exit 130 after cleanup,
+    saying what is on disk (``on_interrupt()``; default: nothing at the output path)."""
     from mtcm_viz.errors import UserError
 
     def on_term(signum, frame):  # a kill cleans up (temporary files) like Ctrl-C
@@ -33,7 +34,8 @@ def user_errors() -> Iterator[None]:
     except UserError as e:
         raise fail(str(e)) from None
     except KeyboardInterrupt:
-        typer.echo("interrupted: nothing was written at the output path", err=True)
+        what = on_interrupt() if on_interrupt else "nothing was written at the output path"
+        typer.echo(f"interrupted: {what}", err=True)
         raise typer.Exit(code=130) from None
     finally:
         signal.signal(signal.SIGTERM, old)

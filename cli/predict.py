@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 from enum import Enum
 from pathlib import Path
 from typing import Annotated, Optional
@@ -26,7 +27,12 @@ def predict(
     save: Annotated[Optional[Path], typer.Option(help="Write the recording to this .rrd file.")] = None,
     spawn: Annotated[bool, typer.Option("--spawn", help="Stream to a new Rerun viewer.")] = False,
     connect: Annotated[Optional[str], typer.Option(help="Stream to a running viewer (gRPC URL).")] = None,
-    serve_web: Annotated[bool, typer.Option("--serve-web", help="Serve a web viewer.")] = False,
+    serve_web: Annotated[
+        bool, typer.Option("--serve-web", help="Serve a web viewer (on --bind, 127.0.0.1 unless told).")
+    ] = False,
+    bind: Annotated[
+        str, typer.Option(help="--serve-web listens on this address only; 0.0.0.0 exposes it to the network.")
+    ] = "127.0.0.1",
     threshold: Annotated[
         Optional[float],
         typer.Option(help="Likely when likelihood >= threshold (default: the checkpoint's calibrated one, else 0.5)."),
@@ -40,17 +46,52 @@ def predict(
 
     Example: mtcm-viz predict --save run.rrd
     """
-    from mtcm_viz.predict import predict as run_predict
+    import tempfile
+
     from mtcm_viz.viz.stream import Sink
 
     if sum([save is not None, spawn, connect is not None, serve_web]) != 1:
         raise fail("choose exactly one of --save FILE, --spawn, --connect URL, --serve-web")
+    with contextlib.ExitStack() as stack:
+        target = save
+        if serve_web:  # a recording file in a private folder, served by the viewer, removed afterwards
+            target = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="mtcm-viz-serve-"))) / "predict.rrd"
+        _predict(checkpoint, data, split, lang, Sink(target, spawn, connect), threshold, limit, only, device, cache_dir)
+        if save is not None:
+            typer.echo(f"wrote {save.resolve()}")
+            typer.echo(f"open it with: mtcm-viz open {save}   (or: rerun {save})")
+        if serve_web:
+            _serve(target, bind)
+
+
+def _serve(path: Path, bind: str) -> None:
+    import subprocess
+
+    from mtcm_viz.viz.stream import GRPC_PORT, WEB_PORT, serve_command
+
+    host = "localhost" if bind in ("127.0.0.1", "localhost", "::1") else bind
+    typer.echo(f"serving the web viewer at http://{host}:{WEB_PORT} on {bind} only (Ctrl-C to stop)")
+    if host == "localhost":
+        typer.echo(
+            f"from another machine: ssh -L {WEB_PORT}:localhost:{WEB_PORT} -L {GRPC_PORT}:localhost:{GRPC_PORT} THIS_HOST"
+        )
+    try:
+        code = subprocess.call(serve_command(path, bind=bind))
+    except KeyboardInterrupt:
+        return
+    if code not in (0, -2, 130):
+        raise fail(f"the viewer stopped serving (exit {code}): is port {WEB_PORT} or {GRPC_PORT} in use?")
+
+
+def _predict(checkpoint, data, split, lang, sink, threshold, limit, only, device, cache_dir) -> None:
+    from mtcm_viz.predict import predict as run_predict
+
     with user_errors():
         with progress_bars() as progress:
             res = run_predict(
                 checkpoint=checkpoint,
                 data=data,
-                sink=Sink(save, spawn, connect, serve_web),
+                sink=sink,
                 split=split,
                 lang=lang.value,
                 threshold=threshold,
@@ -68,18 +109,6 @@ def predict(
         f"(all pairs) {pct(m['region_accuracy'])}, source {pct(m['source_accuracy'])}"
     )
     typer.echo("categories: " + ", ".join(f"{c} {n}" for c, n in res.categories.items() if n))
-    if save is not None:
-        typer.echo(f"wrote {save.resolve()}")
-        typer.echo(f"open it with: mtcm-viz open {save}   (or: rerun {save})")
-    if res.stream is not None:
-        import time
-
-        typer.echo("serving the web viewer at http://localhost:9090 (Ctrl-C to stop)")
-        try:
-            while True:
-                time.sleep(1)
-        except KeyboardInterrupt:
-            res.stream.disconnect()
 
 
 def open_(

@@ -46,6 +46,17 @@ class Preset(str, Enum):
     demo = "demo"
 
 
+def on_disk(out: Path) -> str:
+    """What an interrupted training run left in its run folder."""
+    import json
+
+    try:
+        epoch = json.loads((out / "config.json").read_text(encoding="utf-8"))["info"]["epoch"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return f"no checkpoint in {out}"
+    return f"{out} holds the complete checkpoint of epoch {epoch} (continue with --resume)"
+
+
 def train(
     data: DataArg,
     out: Annotated[Path, typer.Option(help="Run folder for the checkpoint.")],
@@ -60,6 +71,9 @@ def train(
     train_fraction: Annotated[float, typer.Option(help="Use this share of the training samples.")] = 1.0,
     device: DeviceOpt = Device.cpu,
     resume: Annotated[bool, typer.Option("--resume", help="Continue from the checkpoint in --out.")] = False,
+    overwrite: Annotated[
+        bool, typer.Option("--overwrite", help="Replace a checkpoint already in --out (refused otherwise).")
+    ] = False,
     rrd: Annotated[Optional[Path], typer.Option(help="Log losses and validation metrics to this .rrd.")] = None,
     text_encoder: TextEncOpt = "minilm",
     image_encoder: ImageEncOpt = "efficientnet-lite0",
@@ -79,7 +93,7 @@ def train(
     from mtcm_viz.training.trainer import train as run_train
 
     given = lambda **kw: {k: v for k, v in kw.items() if v is not None}
-    with user_errors():
+    with user_errors(on_interrupt=lambda: on_disk(out)):
         opts = TrainOptions(
             model=model.value,
             preset=preset.value,
@@ -98,6 +112,7 @@ def train(
             encoders=encoder_spec(text_encoder, image_encoder, text_layer),
             device=device.value,
             resume=resume,
+            overwrite=overwrite,
             rrd=rrd,
             lang=lang.value,
             cache_dir=cache_dir,

@@ -36,6 +36,8 @@ class MTCMCtxConfig(ConfigMixin):
     n_heads: int = 4
     ff_dim: int = 384  # feed-forward width in each layer
     dropout: float = 0.1
+    warmup_steps: int = 50  # linear learning-rate warm-up
+    clip_norm: float = 1.0  # gradient norm clipping (0: none)
     source_head: bool = True  # per-region source distribution and J_src
     named_source: bool = False  # the source the words name, from the words alone (triage: wrong_source)
 
@@ -52,7 +54,7 @@ class MTCMCtxConfig(ConfigMixin):
         check_positive_ints(
             self, "text_dim", "img_dim", "n_sources", "word_dim", "d_model", "n_layers", "n_heads", "ff_dim"
         )
-        check_non_negative(self, "rel_dim", "lambda1", "lambda2", "lambda_list")
+        check_non_negative(self, "rel_dim", "lambda1", "lambda2", "lambda_list", "warmup_steps", "clip_norm")
         if self.d_model % self.n_heads:
             raise ValueError(f"d_model ({self.d_model}) must be a multiple of n_heads ({self.n_heads})")
         if self.text_finetune and self.text_mode != "subword":

@@ -11,7 +11,7 @@ not depend on where it sits in the batch.
 from __future__ import annotations
 
 import math
-from typing import ClassVar
+from typing import ClassVar, Final
 
 import torch
 from torch import nn
@@ -54,9 +54,14 @@ class ContextLayer(nn.Module):
         return x + self.drop(self.ff(self.ln2(x))), w
 
 
-def pair_geometry(rel: torch.Tensor) -> torch.Tensor:
-    """(U, K, K, 5) geometry of region j seen from region i, from x_rel's box (x, y, w, h) / image size:
-    centre offsets, their distance, and log width and height ratios."""
+NEAREST: Final = 3  # j is i's 1st / 2nd / 3rd nearest other region: one-hot geometry features
+GEOMETRY_DIM: Final = 5 + NEAREST
+
+
+def pair_geometry(rel: torch.Tensor, pad: torch.Tensor) -> torch.Tensor:
+    """(U, K, K, GEOMETRY_DIM) geometry of region j seen from region i, from x_rel's box (x, y, w, h) /
+    image size: centre offsets, their distance, log width and height ratios, and whether j is i's
+    first, second or third nearest other region (``pad``: (U, K) padded regions, never near)."""
     x, y, w, h = rel[..., 0], rel[..., 1], rel[..., 2].clamp(min=1e-4), rel[..., 3].clamp(min=1e-4)
     cx, cy = x + w / 2, y + h / 2
     dx = cx[:, None, :] - cx[:, :, None]
@@ -64,7 +69,11 @@ def pair_geometry(rel: torch.Tensor) -> torch.Tensor:
     dist = torch.sqrt(dx * dx + dy * dy + 1e-8)
     lw = torch.log(w[:, None, :] / w[:, :, None])
     lh = torch.log(h[:, None, :] / h[:, :, None])
-    return torch.stack([dx, dy, dist, lw, lh], dim=-1)
+    K = rel.shape[1]
+    away = dist.masked_fill(torch.eye(K, dtype=torch.bool, device=rel.device)[None] | pad[:, None, :], torch.inf)
+    rank = away.argsort(dim=-1, stable=True).argsort(dim=-1, stable=True)  # (U, K, K): j's rank from i
+    near = [((rank == r) & torch.isfinite(away)).to(rel.dtype) for r in range(NEAREST)]
+    return torch.stack([dx, dy, dist, lw, lh, *near], dim=-1)
 
 
 def sinusoid(n: int, d: int, device: torch.device) -> torch.Tensor:
@@ -92,15 +101,34 @@ class MTCMCtx(TargetSourceModel):
         self.rel_proj = nn.Sequential(nn.Linear(cfg.rel_dim, d), nn.GELU(), nn.Linear(d, d))  # where it lies
         self.type_embed = nn.Embedding(2, d)
         # region-to-region attention bias per head from their relative geometry ("next to", "leftmost", "larger")
-        self.geometry_bias = nn.Sequential(nn.Linear(5, 32), nn.GELU(), nn.Linear(32, cfg.n_heads))
+        self.geometry_bias = nn.Sequential(nn.Linear(GEOMETRY_DIM, 32), nn.GELU(), nn.Linear(32, cfg.n_heads))
         self.layers = nn.ModuleList(ContextLayer(d, cfg.n_heads, cfg.ff_dim, cfg.dropout) for _ in range(cfg.n_layers))
         self.norm = nn.LayerNorm(d)
         self.targ_head = nn.Sequential(nn.Linear(d, d), nn.GELU(), nn.Linear(d, 2))
         self.src_head = nn.Linear(d, cfg.n_sources) if cfg.source_head else None
+        self.register_buffer("steps_done", torch.zeros((), dtype=torch.long))  # optimisation steps taken
         self.named_src = NamedSourceHead(self.text.in_dim, cfg.n_sources) if cfg.named_source else None
 
     def attach_text_encoder(self, bert: nn.Module) -> None:
         self.text.attach_bert(bert)
+
+    def training_step(self, forward, batch: Batch, optimizers: dict[str, torch.optim.Optimizer]):
+        """Adam with a linear learning-rate warm-up over ``warmup_steps`` and gradients clipped at
+        norm ``clip_norm``, the usual guards of a transformer trained from scratch (the step count is
+        a buffer, so ``--resume`` continues the warm-up where it stopped)."""
+        opt = optimizers["model"]
+        scale = min(1.0, float(self.steps_done + 1) / self.cfg.warmup_steps) if self.cfg.warmup_steps else 1.0
+        for g in opt.param_groups:
+            g.setdefault("base_lr", g["lr"])
+            g["lr"] = g["base_lr"] * scale
+        opt.zero_grad(set_to_none=True)
+        out = forward(batch)
+        out.loss.backward()
+        if self.cfg.clip_norm > 0:
+            nn.utils.clip_grad_norm_(self.parameters(), self.cfg.clip_norm)
+        opt.step()
+        self.steps_done += 1
+        return out.losses
 
     def encode(self, batch: Batch) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor | None]:
         """(region states per pair (P, d), region-to-region attention per pair (P, K), slots (P,),
@@ -119,7 +147,7 @@ class MTCMCtx(TargetSourceModel):
         reg_pad = torch.arange(K, device=dev)[None] >= counts[:, None]  # (U, K)
 
         boxes = batch.rel.new_zeros(U, K, 4).index_put((batch.pair_text, slot), batch.rel[:, :4])  # (U, K, 4)
-        geo = self.geometry_bias(pair_geometry(boxes)).permute(0, 3, 1, 2)  # (U, heads, K, K)
+        geo = self.geometry_bias(pair_geometry(boxes, reg_pad)).permute(0, 3, 1, 2)  # (U, heads, K, K)
         bias = nn.functional.pad(geo, (T, 0, T, 0))  # no bias to or from the tokens: (U, heads, L, L)
 
         h = torch.cat([tok, table], dim=1)  # (U, T + K, d)

@@ -43,6 +43,7 @@ class Checkpoint:
     vocab: dict[str, int] | None
     info: dict[str, Any] = field(default_factory=dict)  # epoch, seed, data hashes, history
     calibration: Calibration | None = None  # fitted on the calibration split carved from training
+    files: dict[str, str] = field(default_factory=dict)  # file name -> sha256 of the weights written with it
 
     @property
     def model_type(self) -> str:
@@ -55,6 +56,7 @@ class Checkpoint:
         """Load model.safetensors into ``model`` (strict); a one-line error when they do not fit."""
         from safetensors.torch import load_file
 
+        self.verify(MODEL_FILE)
         state = load_file(str(self.path / MODEL_FILE), device="cpu")
         try:
             model.load_state_dict(state, strict=True)
@@ -84,7 +86,28 @@ class Checkpoint:
             "vocab": self.vocab,
             "info": self.info,
             "calibration": self.calibration.to_dict() if self.calibration is not None else None,
+            "files": self.files,
         }
+
+    def verify(self, name: str) -> None:
+        """A one-line error unless ``name`` is the file written with this config.json (no torn run folder)."""
+        want = self.files.get(name)
+        if want is not None and file_sha256(self.path / name) != want:
+            raise UserError(
+                f"{self.path / name}: does not match {CONFIG_FILE} (a write of this run folder was interrupted "
+                f"between its files); retrain, or resume from a complete run folder"
+            )
+
+
+def file_sha256(path: Path) -> str:
+    """The sha256 of a file, read in 1 MiB blocks."""
+    import hashlib
+
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
 
 
 def _check_safetensors(path: Path) -> None:
@@ -153,6 +176,7 @@ def checkpoint_from_json(meta: Any, path: Path, *, where: Path | str) -> Checkpo
         meta.get("vocab"),
         meta.get("info", {}),
         cal,
+        files=meta.get("files") if isinstance(meta.get("files"), dict) else {},
     )
 
 
@@ -194,18 +218,26 @@ def migrate_v1(meta: dict[str, Any]) -> dict[str, Any]:
 def save_checkpoint(
     ck: Checkpoint, model: torch.nn.Module, optimizers: dict[str, torch.optim.Optimizer] | None = None
 ) -> Path:
-    """Write model.safetensors, config.json and optimizer.safetensors to ``ck.path`` (each atomically)."""
+    """Write model.safetensors, optimizer.safetensors, then config.json to ``ck.path``, each atomically.
+
+    config.json, written last, records the sha256 of the weights written with it, and loading checks
+    them: a kill between the files leaves a folder that refuses to load instead of mixing epochs.
+    """
     from safetensors.torch import save_file
 
     out = ck.path
     out.mkdir(parents=True, exist_ok=True)
     state = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
+    files = {}
     with atomic_path(out / MODEL_FILE) as tmp:
         save_file(state, str(tmp), metadata={"format": FORMAT})
+        files[MODEL_FILE] = file_sha256(tmp)
     if optimizers:
         tensors, groups = _flatten_optimizers(optimizers)
         with atomic_path(out / OPTIM_FILE) as tmp:
             save_file(tensors, str(tmp), metadata={"param_groups": json.dumps(groups)})
+            files[OPTIM_FILE] = file_sha256(tmp)
+    ck = dataclasses.replace(ck, files=files)
     write_text_atomic(out / CONFIG_FILE, json.dumps(ck.to_json(), indent=1, ensure_ascii=False))
     return out
 

@@ -3,11 +3,17 @@
 from __future__ import annotations
 
 import contextlib
+import hashlib
+import logging
 import os
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Final
 
 from mtcm_viz.errors import UserError
+
+log = logging.getLogger(__name__)
+MAX_STEM: Final = 200  # bytes of the target's name kept in a temporary name (file names stop at 255)
 
 
 def check_writable(path: Path) -> None:
@@ -30,13 +36,50 @@ def atomic_path(path: Path | str) -> Iterator[Path]:
     """
     path = Path(path)
     check_writable(path)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.partial")
+    remove_stale_partials(path)
+    tmp = path.with_name(f".{_stem(path)}.{os.getpid()}.partial")
     try:
         yield tmp
         os.replace(tmp, path)
     finally:
         with contextlib.suppress(FileNotFoundError):
             tmp.unlink()
+
+
+def _stem(path: Path) -> str:
+    """The target's name in its temporary names; a hash of it when the name is long."""
+    name = path.name
+    if len(name.encode("utf-8")) <= MAX_STEM:
+        return name
+    return "long-" + hashlib.sha256(name.encode("utf-8")).hexdigest()[:24]
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # someone else's live process
+        return True
+    return True
+
+
+def remove_stale_partials(path: Path) -> list[Path]:
+    """Remove temporary files of ``path`` left by writers that died (``kill -9``); says so, returns them."""
+    prefix = f".{_stem(path)}."
+    removed = []
+    with contextlib.suppress(OSError):
+        for p in path.parent.iterdir():
+            n = p.name
+            if not (n.startswith(prefix) and n.endswith(".partial")):
+                continue
+            pid = n[len(prefix) : -len(".partial")]
+            if pid.isdigit() and int(pid) != os.getpid() and not _alive(int(pid)):
+                with contextlib.suppress(FileNotFoundError):
+                    p.unlink()
+                    removed.append(p)
+                    log.warning("removed %s, left by process %s that is no longer running", p, pid)
+    return removed
 
 
 def write_text_atomic(path: Path | str, text: str) -> Path:

@@ -22,7 +22,15 @@ import torch
 
 from mtcm_model import PRESETS, ModelConfig, TrainConfig, build_model
 from mtcm_viz.calibration import calibration_scenes, fit_calibration, named_source_reliability, split_rule
-from mtcm_viz.checkpoint import OPTIM_FILE, Checkpoint, load_checkpoint, load_optimizers, save_checkpoint
+from mtcm_viz.checkpoint import (
+    CONFIG_FILE,
+    MODEL_FILE,
+    OPTIM_FILE,
+    Checkpoint,
+    load_checkpoint,
+    load_optimizers,
+    save_checkpoint,
+)
 from mtcm_viz.data import load_split
 from mtcm_viz.data.schema import Dataset
 from mtcm_viz.data.synth import read_manifest
@@ -49,6 +57,7 @@ class TrainOptions:
     encoders: EncoderSpec = field(default_factory=EncoderSpec)
     device: str = "cpu"
     resume: bool = False
+    overwrite: bool = False  # replace a checkpoint already in the run folder
     rrd: Path | None = None  # training curves recording
     lang: str = "en"
     cache_dir: Path | None = None
@@ -242,6 +251,7 @@ def train(data: Path, out: Path, opts: TrainOptions, progress: ProgressFactory |
     check_device(opts.device)
     model_cfg, train_cfg = resolve_configs(opts)
     finetune = model_cfg.backbone_config.text_finetune
+    check_run_folder(out, resume=opts.resume, overwrite=opts.overwrite)
     word = opts.encoders.text_encoder == "word"
     if word and finetune:
         raise UserError("--finetune-text needs a sub-word text encoder, not --text-encoder word")
@@ -327,6 +337,22 @@ def train(data: Path, out: Path, opts: TrainOptions, progress: ProgressFactory |
     return TrainResult(out, train_cfg.epochs, steps, time.perf_counter() - t_start, history, data_s, model_s)
 
 
+def check_run_folder(out: Path, *, resume: bool, overwrite: bool) -> None:
+    """Refuse to write over a run folder's checkpoint unless asked: ``--resume`` continues it,
+    ``--overwrite`` replaces it; ``--resume`` needs one."""
+    if resume and overwrite:
+        raise UserError("--resume continues the checkpoint in --out, --overwrite replaces it: choose one")
+    if out.exists() and not out.is_dir():
+        raise UserError(f"{out}: exists and is not a folder; --out must be a run folder")
+    held = [n for n in (CONFIG_FILE, MODEL_FILE, OPTIM_FILE) if (out / n).exists()]
+    if resume and CONFIG_FILE not in held:
+        raise UserError(f"{out}: no checkpoint to resume (no {CONFIG_FILE})")
+    if held and not resume and not overwrite:
+        raise UserError(
+            f"{out}: already holds {', '.join(held)}; pass --resume to continue it or --overwrite to replace it"
+        )
+
+
 def _resume(ck: Checkpoint, model: torch.nn.Module, optimizers: dict) -> tuple[int, list]:
     """Weights, optimiser state, epoch and history of the checkpoint in ``ck.path`` (same configs)."""
     saved = load_checkpoint(ck.path)
@@ -339,6 +365,7 @@ def _resume(ck: Checkpoint, model: torch.nn.Module, optimizers: dict) -> tuple[i
         raise UserError(f"{ck.path}: --resume with another model / preset / data than the checkpoint's")
     saved.load_weights(model)
     if (ck.path / OPTIM_FILE).is_file():
+        saved.verify(OPTIM_FILE)
         load_optimizers(ck.path, optimizers)
     return int(saved.info.get("epoch", 0)), list(saved.info.get("history", []))
 

@@ -48,7 +48,6 @@ class PredictSummary:
     scenes: int
     metrics: dict[str, float | None]
     categories: dict[str, int]
-    stream: object | None = None  # the RecordingStream still serving (--serve-web)
 
 
 def blueprint():
@@ -131,9 +130,7 @@ def log_predictions(
             schema.SUMMARY_PROPERTY,
             rr.AnyValues(samples=len(order), scenes=scenes, **summary, **{f"n_{c}": n for c, n in counts.items()}),
         )
-    return PredictSummary(
-        sink.save, len(order), scenes, metrics.values(), counts, stream=rec if sink.serve_web else None
-    )
+    return PredictSummary(sink.save, len(order), scenes, metrics.values(), counts)
 
 
 def _encoded_image(path: Path) -> tuple[bytes, str]:

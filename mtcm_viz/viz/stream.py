@@ -6,18 +6,24 @@ import contextlib
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Final
 
 from mtcm_viz.io import atomic_path
 
 
+LOCALHOST: Final = "127.0.0.1"
+WEB_PORT: Final = 9090
+GRPC_PORT: Final = 9876
+
+
 @dataclass
 class Sink:
-    """A file (written atomically), a spawned viewer, a gRPC URL, or a served web viewer."""
+    """A file (written atomically), a spawned viewer, or a gRPC URL. (A web viewer serves a file:
+    ``serve_recording``.)"""
 
     save: Path | None = None
     spawn: bool = False
     connect: str | None = None
-    serve_web: bool = False
 
 
 @contextlib.contextmanager
@@ -25,8 +31,7 @@ def open_stream(sink: Sink, *, application_id: str, recording_id: str | None = N
     """An explicit ``rr.RecordingStream`` for the sink, flushed and closed on exit.
 
     A file goes to a temporary name beside the target and is renamed only when complete: an
-    exception (Ctrl-C included) leaves nothing at the path. A served web viewer stays open: the
-    caller disconnects the stream when done.
+    exception (Ctrl-C included) leaves nothing at the path.
     """
     import rerun as rr
 
@@ -45,9 +50,18 @@ def open_stream(sink: Sink, *, application_id: str, recording_id: str | None = N
     elif sink.connect:
         rec.connect_grpc(sink.connect, default_blueprint=blueprint)
     else:
-        uri = rec.serve_grpc(default_blueprint=blueprint)
-        rr.serve_web_viewer(connect_to=uri, open_browser=False)
+        raise ValueError("a Sink needs save, spawn or connect")
     yield rec
     rec.flush()
-    if not sink.serve_web:
-        rec.disconnect()
+    rec.disconnect()
+
+
+def serve_command(path: Path, *, bind: str = LOCALHOST, web_port: int = WEB_PORT, grpc_port: int = GRPC_PORT):
+    """The viewer's command that serves a recording file to browsers: the web viewer on ``web_port`` and
+    its gRPC server on ``grpc_port``, both listening on ``bind`` only (127.0.0.1 by default: not the
+    network)."""
+    import shutil
+    import sys
+
+    exe = shutil.which("rerun") or str(Path(sys.executable).parent / "rerun")
+    return [exe, "--serve-web", "--bind", bind, "--web-viewer-port", str(web_port), "--port", str(grpc_port), str(path)]
