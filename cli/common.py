@@ -33,6 +33,10 @@ def user_errors(on_interrupt: Callable[[], str] | None = None) -> Iterator[None]
         yield
     except UserError as e:
         raise fail(str(e)) from None
+    except OSError as e:  # a file the user named that cannot be read or written (permissions, a folder, ...)
+        if e.filename is None or isinstance(e, (BrokenPipeError, ConnectionError)):
+            raise
+        raise fail(f"{e.filename}: {e.strerror or type(e).__name__}") from None
     except KeyboardInterrupt:
         what = on_interrupt() if on_interrupt else "nothing was written at the output path"
         typer.echo(f"interrupted: {what}", err=True)

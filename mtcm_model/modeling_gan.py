@@ -107,8 +107,13 @@ class MTCMGAN(TargetSourceModel):
 
     def load_state_dict(self, state_dict: dict[str, Any], strict: bool = True, assign: bool = False):
         """Also reads format-1 checkpoints, which stored the MTCM part's weights without the ``mtcm.`` prefix."""
-        state = {(f"mtcm.{k}" if k.startswith(LEGACY_PREFIXES) else k): v for k, v in state_dict.items()}
+        state = {self.migrate_key(k): v for k, v in state_dict.items()}
         return super().load_state_dict(state, strict=strict, assign=assign)
+
+    @staticmethod
+    def migrate_key(key: str) -> str:
+        """A state-dict key as this version names it (format 1 had no ``mtcm.`` prefix)."""
+        return f"mtcm.{key}" if key.startswith(LEGACY_PREFIXES) else key
 
     def forward(self, batch: Batch, phase: str = "d") -> Output:
         if phase == "g":  # J_G = -log D(S = real | G(z, o_V)); D is not stepped on this loss

@@ -10,6 +10,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import json
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Final
@@ -28,6 +29,7 @@ PICKLE_SUFFIXES: Final = (".pt", ".pth", ".pkl", ".pickle", ".bin", ".ckpt", ".t
 MODEL_FILE: Final = "model.safetensors"
 CONFIG_FILE: Final = "config.json"
 OPTIM_FILE: Final = "optimizer.safetensors"
+MAX_PARAMETERS: Final = 2_000_000_000  # values in model.safetensors (8 GB of float32): larger is refused
 
 
 @dataclass
@@ -58,6 +60,9 @@ class Checkpoint:
 
         self.verify(MODEL_FILE)
         state = load_file(str(self.path / MODEL_FILE), device="cpu")
+        for name, t in state.items():
+            if t.is_floating_point() and not bool(torch.isfinite(t).all()):
+                raise UserError(f"{self.path / MODEL_FILE}: {name} holds NaN or infinite values; refused")
         try:
             model.load_state_dict(state, strict=True)
         except RuntimeError as e:
@@ -65,8 +70,39 @@ class Checkpoint:
             raise UserError(f"{self.path / MODEL_FILE}: weights do not fit its config.json ({first})") from None
         return model
 
+    def check_header(self) -> None:
+        """The config's model, built on the meta device (no memory), against the names and shapes in the
+        safetensors header (no data read): a one-line error before anything large is allocated."""
+        from safetensors import safe_open
+
+        file = self.path / MODEL_FILE
+        with safe_open(str(file), framework="pt") as f:
+            header = {k: tuple(f.get_slice(k).get_shape()) for k in f.keys()}
+        n = sum(math.prod(s) for s in header.values())
+        if n > MAX_PARAMETERS:
+            raise UserError(f"{file}: holds {n:,} values, more than the {MAX_PARAMETERS:,} a checkpoint may have")
+        if self.model_config.backbone_config.text_finetune:
+            return  # the fine-tuned encoder's architecture comes from its own config: checked on load
+        try:
+            with torch.device("meta"):
+                meta_model = build_model(self.model_config)
+            want = {k: tuple(v.shape) for k, v in meta_model.state_dict().items()}
+        except (ValueError, TypeError, RuntimeError) as e:
+            raise UserError(f"{self.path / CONFIG_FILE}: model_config does not describe a model ({e})") from None
+        migrate = getattr(meta_model, "migrate_key", None)
+        if migrate is not None:
+            header = {migrate(k): s for k, s in header.items()}
+        for k in sorted(set(want) | set(header)):
+            if want.get(k) != header.get(k):
+                what = "missing" if k not in header else "unexpected" if k not in want else f"shape {header[k]}"
+                raise UserError(
+                    f"{file}: {k} is {what}, but {CONFIG_FILE} describes "
+                    f"{want[k] if k in want else 'no such tensor'}: the weights do not fit the config"
+                )
+
     def build(self, device: str = "cpu") -> torch.nn.Module:
-        """The model with its trained weights, in eval mode."""
+        """The model with its trained weights, in eval mode (the header is checked first)."""
+        self.check_header()
         model = build_model(self.model_config)
         if self.model_config.backbone_config.text_finetune:  # the fine-tuned encoder's architecture first
             from mtcm_viz.features.encoders import load_text_encoder
@@ -113,7 +149,10 @@ def file_sha256(path: Path) -> str:
 def _check_safetensors(path: Path) -> None:
     from safetensors import safe_open
 
-    head = path.read_bytes()[:8] if path.is_file() else b""
+    head = b""
+    if path.is_file():
+        with open(path, "rb") as f:  # 8 bytes, not the whole file
+            head = f.read(8)
     if head[:1] == b"\x80" or head[:2] == b"PK":  # a pickle protocol marker or a zip (torch.save)
         raise UserError(f"{path}: is a pickle / torch.save file, not safetensors; refused (never unpickled)")
     try:

@@ -6,6 +6,7 @@ import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 import torch
 
 from mtcm_viz.calibration import IDENTITY, Calibration
@@ -34,6 +35,11 @@ class Inference:
     def score(self, *, calibrated: bool = True) -> Scores:
         """Likelihoods (calibrated by default) and source probabilities of every (instruction, candidate) pair."""
         raw = score_all(self.model, self.fs, device=self.device)
+        bad = next((i for i, lik in enumerate(raw.likelihood) if not np.isfinite(lik).all()), None)
+        if bad is not None:
+            raise UserError(
+                f"{self.ck.path}: the model gives non-finite likelihoods (sample {bad} of {self.ds.split}); refused"
+            )
         return calibrate_scores(raw, self.calibration) if calibrated else raw
 
 

@@ -117,6 +117,12 @@ def compare(a: RunRecord, b: RunRecord) -> dict[str, Any]:
     ib = {s["index"]: s for s in b.samples}
     if set(ia) != set(ib):
         raise UserError(f"{a.path} and {b.path} logged different samples (--limit / --only differ?)")
+    for i in sorted(ia):  # the same data hash is not enough: the same instruction on the same scene
+        if (ia[i]["scene"], ia[i]["instruction"]) != (ib[i]["scene"], ib[i]["instruction"]):
+            raise UserError(
+                f"{a.path} and {b.path} differ at sample {i}: scene {ia[i]['scene']!r} / {ib[i]['scene']!r}, "
+                f"instruction {ia[i]['instruction']!r} / {ib[i]['instruction']!r}; compare runs on the same split"
+            )
     ok = lambda s: s["category"] in ("correct", "correct_reject")
     fixed = [_pair(ia[i], ib[i]) for i in sorted(ia) if not ok(ia[i]) and ok(ib[i])]
     broken = [_pair(ia[i], ib[i]) for i in sorted(ia) if ok(ia[i]) and not ok(ib[i])]

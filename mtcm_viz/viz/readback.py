@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from mtcm_viz.errors import UserError
+from mtcm_viz.triage import CATEGORIES
 from mtcm_viz.viz import schema
 from mtcm_viz.viz.schema import FIELDS, SampleRow
 
@@ -57,6 +58,8 @@ def read_run(path: Path | str) -> RunRecord:
             if v is None or len(parts) != 3 or parts[1] not in groups:
                 continue
             groups[parts[1]][parts[2]] = v[0] if isinstance(v, list) and v else v
+    if not summary:
+        raise UserError(f"{path}: incomplete recording (the run summary, written last, is missing: truncated?)")
     samples = []
     for r in rows:
         if r.get(category) is None:
@@ -65,7 +68,15 @@ def read_run(path: Path | str) -> RunRecord:
         for f in FIELDS:
             v = r.get(schema.column(schema.SAMPLES, f))
             values[f] = v[0] if isinstance(v, list) and v else v
-        row = SampleRow.from_values(values)
+        try:
+            row = SampleRow.from_values(values)
+        except (ValueError, TypeError) as e:
+            raise UserError(f"{path}: sample at step {r.get(schema.TIMELINE)}: {e}") from None
+        if row.category not in CATEGORIES:
+            raise UserError(
+                f"{path}: sample at step {r.get(schema.TIMELINE)} has unknown category {row.category!r} "
+                f"(known: {', '.join(CATEGORIES)})"
+            )
         samples.append({"step": r[schema.TIMELINE], **{f: getattr(row, f) for f in FIELDS}, "tags": list(row.tags)})
     return RunRecord(path, run, summary, samples, calibration)
 

@@ -58,8 +58,16 @@ class SampleRow:
 
     @classmethod
     def from_values(cls, values: dict[str, Any]) -> SampleRow:
-        """The row from the file's values (tags split, NaN as None)."""
+        """The row from the file's values (tags split, NaN as None); a ValueError names a field of the
+        wrong type."""
         d = {f: values.get(f) for f in FIELDS}
+        for f, kinds in _TYPES.items():
+            v = d[f]
+            if v is not None and (not isinstance(v, kinds) or (isinstance(v, bool) and bool not in kinds)):
+                raise ValueError(f"field {f} is {type(v).__name__} {v!r}, expected {kinds[0].__name__}")
+        for f in ("index", "scene", "instruction", "category"):
+            if d[f] is None:
+                raise ValueError(f"field {f} is missing")
         d["tags"] = tuple(t for t in (d["tags"] or "").split(",") if t)
         if d["attended"] is None:  # recordings of other models, or written before mtcm-ctx
             d["attended"] = -1
@@ -70,6 +78,23 @@ class SampleRow:
 
 
 FIELDS: Final = tuple(f.name for f in dataclasses.fields(SampleRow))
+_TYPES: Final = {  # what each field must be in the file (None allowed: missing)
+    "index": (int,),
+    "scene": (str,),
+    "instruction": (str,),
+    "category": (str,),
+    "tags": (str,),
+    "target": (int,),
+    "target_likelihood": (float, int),
+    "top_likelihood": (float, int),
+    "top_fp_likelihood": (float, int),
+    "top_candidate": (int,),
+    "correct": (bool,),
+    "predicted_source": (str,),
+    "target_source": (str,),
+    "attended": (int,),
+    "attention": (float, int),
+}
 REPORT_FIELDS: Final = tuple(f.name for f in dataclasses.fields(SampleRow) if f.metadata.get("report"))
 
 

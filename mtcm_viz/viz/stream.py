@@ -10,7 +10,6 @@ from typing import Final
 
 from mtcm_viz.io import atomic_path
 
-
 LOCALHOST: Final = "127.0.0.1"
 WEB_PORT: Final = 9090
 GRPC_PORT: Final = 9876

@@ -73,7 +73,7 @@ def _v1_of(meta: dict) -> dict:
         gan_batch_size=t["batch_size"] if gan else 64,
     )
     flat.setdefault("margin", 0.1)
-    rest = {k: v for k, v in meta.items() if k not in ("model_type", "preset", "model_config", "train_config")}
+    rest = {k: v for k, v in meta.items() if k not in ("model_type", "preset", "model_config", "train_config", "files")}
     return {**rest, "format": "mtcm-viz-checkpoint/1", "model_config": flat}
 
 

@@ -198,12 +198,13 @@ def test_bad_recordings_one_line_error(two_runs, tmp_path, pfn):
     assert runner.invoke(app, ["dataset", "view", str(pfn), "--save", str(gt)]).exit_code == 0
     for path, msg in (
         (not_rrd, "not a readable Rerun recording"),
-        (trunc, "not a readable Rerun recording"),
+        (trunc, "not a readable Rerun recording|incomplete recording"),  # where the cut falls decides which
         (gt, "not an mtcm-viz predict recording"),
         (tmp_path / "nope.rrd", "no such file"),
     ):
         res = runner.invoke(app, ["triage", str(path)])
         assert res.exit_code == 1, (path, res.output)
-        assert msg in res.stderr and len(res.stderr.strip().splitlines()) == 1 and "Traceback" not in res.output
+        assert any(m in res.stderr for m in msg.split("|")), res.stderr
+        assert len(res.stderr.strip().splitlines()) == 1 and "Traceback" not in res.output
     res = runner.invoke(app, ["triage", str(a), "--category", "nonsense"])
     assert res.exit_code == 1 and "unknown category" in res.stderr

@@ -1,0 +1,229 @@
+"""A hostile user's inputs, built here, small and fast: each must end in one line naming the path and
+what is wrong, exit 1, and leave the output or run path as it was."""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import subprocess
+import time
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from cli.main import app
+from mtcm_viz.checkpoint import file_sha256
+from tests.conftest import cli_predict, cli_train
+
+runner = CliRunner()
+
+
+@pytest.fixture(scope="module")
+def run(synth_data, tmp_path_factory):
+    root = tmp_path_factory.mktemp("hostile")
+    cache, out = root / "cache", root / "run"
+    cli_train(synth_data, out, cache, epochs=1)
+    return out, cache
+
+
+def _snapshot(folder: Path) -> dict[str, str]:
+    return {p.name: file_sha256(p) for p in sorted(folder.iterdir()) if p.is_file()}
+
+
+def _one_line_error(res, *needles: str) -> None:
+    assert res.exit_code == 1, res.output
+    err = res.stderr.strip()
+    assert len(err.splitlines()) == 1 and "Traceback" not in res.output, err
+    for n in needles:
+        assert n in err, err
+
+
+def _copy_run(run: Path, to: Path) -> Path:
+    to.mkdir()
+    for p in run.iterdir():
+        (to / p.name).write_bytes(p.read_bytes())
+    return to
+
+
+def _predict(ck: Path, synth_data: Path, cache: Path, save: Path, *extra: str):
+    args = ["predict", "--checkpoint", str(ck), "--data", str(synth_data), "--save", str(save)]
+    return runner.invoke(app, [*args, "--cache-dir", str(cache), *extra])
+
+
+# --- 3. silent data loss ------------------------------------------------------------------------
+
+
+def test_train_refuses_to_overwrite_a_run_without_resume_or_overwrite(run, synth_data, tmp_path):
+    out, cache = run
+    before = _snapshot(out)
+    args = ["train", str(synth_data), "--out", str(out), "--image-encoder", "tiny", "--epochs", "1"]
+    res = runner.invoke(app, [*args, "--cache-dir", str(cache)])
+    _one_line_error(res, str(out), "--resume", "--overwrite")
+    assert _snapshot(out) == before
+    other = tmp_path / "someone"
+    other.mkdir()
+    (other / "config.json").write_text('{"mine": true}')
+    res = runner.invoke(app, [*args[:3], str(other), *args[4:], "--cache-dir", str(cache)])
+    _one_line_error(res, "already holds config.json")
+    assert (other / "config.json").read_text() == '{"mine": true}'
+    res = runner.invoke(app, [*args[:3], str(tmp_path / "empty"), *args[4:], "--resume", "--cache-dir", str(cache)])
+    _one_line_error(res, "no checkpoint to resume")
+    copy = _copy_run(out, tmp_path / "copy")
+    cli_train(synth_data, copy, cache, "--overwrite", epochs=1)  # asked for: replaced
+    assert json.loads((copy / "config.json").read_text())["info"]["epoch"] == 1
+
+
+def test_a_torn_run_folder_refuses_to_load(run, synth_data, tmp_path):
+    out, cache = run
+    torn = _copy_run(out, tmp_path / "torn")
+    cli_train(synth_data, tmp_path / "other", cache, "--seed", "5", epochs=1)
+    (torn / "model.safetensors").write_bytes((tmp_path / "other" / "model.safetensors").read_bytes())
+    res = _predict(torn, synth_data, cache, tmp_path / "x.rrd")
+    _one_line_error(res, "model.safetensors: does not match config.json")
+    assert not (tmp_path / "x.rrd").exists()
+
+
+# --- 1. small files that cost gigabytes -----------------------------------------------------------
+
+
+def test_a_config_claiming_a_huge_model_is_refused_before_allocating(run, synth_data, tmp_path):
+    out, cache = run
+    for field, value in (("lstm_hidden", 1_000_000_000), ("n_sources", 10**9), ("lstm_hidden", 15000)):
+        bad = _copy_run(out, tmp_path / f"{field}-{value}")
+        meta = json.loads((bad / "config.json").read_text())
+        meta["model_config"][field] = value
+        (bad / "config.json").write_text(json.dumps(meta))
+        res = _predict(bad, synth_data, cache, tmp_path / "x.rrd")
+        _one_line_error(res, str(bad))  # the header check, or the config's own overflow, before any allocation
+        assert "do not fit the config" in res.stderr or "does not describe a model" in res.stderr
+
+
+def test_a_sparse_4gb_model_file_is_not_read_whole(run, synth_data, tmp_path):
+    out, cache = run
+    bad = _copy_run(out, tmp_path / "sparse")
+    with open(bad / "model.safetensors", "wb") as f:
+        f.truncate(4 << 30)  # sparse: no disk, and reading it whole would take 4 GiB
+    res = _predict(bad, synth_data, cache, tmp_path / "x.rrd")
+    _one_line_error(res, "not a valid safetensors file")
+
+
+# --- 4. silent nonsense ---------------------------------------------------------------------------
+
+
+def test_nan_weights_are_refused(run, synth_data, tmp_path):
+    from safetensors.torch import load_file, save_file
+
+    out, cache = run
+    bad = _copy_run(out, tmp_path / "nan")
+    state = {
+        k: v.float().fill_(float("nan")) if v.is_floating_point() else v
+        for k, v in load_file(out / "model.safetensors").items()
+    }
+    save_file(state, str(bad / "model.safetensors"))
+    meta = json.loads((bad / "config.json").read_text())
+    meta["files"]["model.safetensors"] = file_sha256(bad / "model.safetensors")  # a consistent folder
+    (bad / "config.json").write_text(json.dumps(meta))
+    res = _predict(bad, synth_data, cache, tmp_path / "x.rrd")
+    _one_line_error(res, "NaN or infinite")
+    assert not (tmp_path / "x.rrd").exists()
+
+
+def _rewrite_samples(src: Path, dst: Path, mode: str) -> None:
+    import sys
+
+    cmd = [sys.executable, "-m", "tests.hostile.rewrite", str(src), str(dst), mode]
+    subprocess.run(cmd, check=True, cwd=Path(__file__).parents[2], capture_output=True)
+
+
+def test_recordings_with_unknown_categories_wrong_types_or_other_instructions(run, synth_data, tmp_path):
+    out, cache = run
+    good = tmp_path / "good.rrd"
+    cli_predict(out, synth_data, good, cache)
+    unknown = tmp_path / "unknown.rrd"
+    _rewrite_samples(good, unknown, "unknown-category")
+    _one_line_error(runner.invoke(app, ["triage", str(unknown)]), str(unknown), "unknown category 'bogus'")
+    typed = tmp_path / "typed.rrd"
+    _rewrite_samples(good, typed, "int-instruction")
+    _one_line_error(runner.invoke(app, ["triage", str(typed)]), str(typed), "field instruction is int")
+    other = tmp_path / "other.rrd"  # the same data hash, but not the same instructions
+    _rewrite_samples(good, other, "other-instructions")
+    _one_line_error(runner.invoke(app, ["compare", str(good), str(other)]), "differ at sample")
+
+
+# --- 5. leftovers and names -----------------------------------------------------------------------
+
+
+def test_stale_partials_of_dead_writers_are_removed_and_said(run, synth_data, tmp_path, caplog):
+    out, cache = run
+    dead = subprocess.Popen(["true"])
+    dead.wait()
+    stale = tmp_path / f".run.rrd.{dead.pid}.partial"
+    stale.write_bytes(b"half a recording")
+    mine = tmp_path / f".run.rrd.{os.getppid()}.partial"  # a live process's: kept
+    mine.write_bytes(b"busy")
+    res = _predict(out, synth_data, cache, tmp_path / "run.rrd")
+    assert res.exit_code == 0, res.output
+    assert not stale.exists() and mine.exists() and (tmp_path / "run.rrd").is_file()
+    assert f"removed {stale}, left by process {dead.pid}" in caplog.text  # a warning: stderr outside pytest
+
+
+def test_a_long_output_name_is_written(run, synth_data, tmp_path):
+    out, cache = run
+    name = "r" * 236 + ".rrd"  # 240 characters: the name limit is 255, a temporary name must fit too
+    res = _predict(out, synth_data, cache, tmp_path / name)
+    assert res.exit_code == 0, res.output
+    assert (tmp_path / name).is_file() and [p.name for p in tmp_path.iterdir()] == [name]
+
+
+def test_unreadable_checkpoint_files_give_one_line(run, synth_data, tmp_path):
+    out, cache = run
+    bad = _copy_run(out, tmp_path / "locked")
+    (bad / "config.json").chmod(0)
+    if os.access(bad / "config.json", os.R_OK):
+        pytest.skip("running as root with CAP_DAC_OVERRIDE: every file is readable")
+    _one_line_error(_predict(bad, synth_data, cache, tmp_path / "x.rrd"), "config.json", "ermission")
+
+
+# --- 6. exposure ----------------------------------------------------------------------------------
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _listening(port: int) -> set[str]:
+    """Local addresses listening on ``port`` (from /proc/net/tcp{,6})."""
+    found = set()
+    for table in ("/proc/net/tcp", "/proc/net/tcp6"):
+        if not os.path.exists(table):
+            continue
+        for line in Path(table).read_text().splitlines()[1:]:
+            local, state = line.split()[1], line.split()[3]
+            addr, p = local.rsplit(":", 1)
+            if state == "0A" and int(p, 16) == port:
+                found.add(addr)
+    return found
+
+
+def test_the_served_web_viewer_listens_on_localhost_only(run, synth_data, tmp_path):
+    from mtcm_viz.viz.stream import serve_command
+
+    out, cache = run
+    rrd = tmp_path / "run.rrd"
+    cli_predict(out, synth_data, rrd, cache)
+    web, grpc = _free_port(), _free_port()
+    proc = subprocess.Popen(
+        serve_command(rrd, web_port=web, grpc_port=grpc), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+    )
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and not (_listening(web) and _listening(grpc)):
+            time.sleep(0.2)
+        assert _listening(web) == {"0100007F"} and _listening(grpc) == {"0100007F"}  # 127.0.0.1, nothing else
+    finally:
+        proc.terminate()
+        proc.wait(timeout=30)
