@@ -65,6 +65,8 @@ def predict(
 
 
 def _serve(path: Path, bind: str) -> None:
+    import os
+    import signal
     import subprocess
 
     from mtcm_viz.viz.stream import GRPC_PORT, WEB_PORT, serve_command
@@ -75,11 +77,17 @@ def _serve(path: Path, bind: str) -> None:
         typer.echo(
             f"from another machine: ssh -L {WEB_PORT}:localhost:{WEB_PORT} -L {GRPC_PORT}:localhost:{GRPC_PORT} THIS_HOST"
         )
+    proc = subprocess.Popen(serve_command(path, bind=bind), start_new_session=True)  # its own group: stopped as one
+    old = signal.signal(signal.SIGTERM, lambda *_: os.killpg(proc.pid, signal.SIGTERM))
     try:
-        code = subprocess.call(serve_command(path, bind=bind))
+        code = proc.wait()
     except KeyboardInterrupt:
+        os.killpg(proc.pid, signal.SIGTERM)
+        proc.wait()
         return
-    if code not in (0, -2, 130):
+    finally:
+        signal.signal(signal.SIGTERM, old)
+    if code not in (0, -signal.SIGTERM, -signal.SIGINT, 130):
         raise fail(f"the viewer stopped serving (exit {code}): is port {WEB_PORT} or {GRPC_PORT} in use?")
 
 

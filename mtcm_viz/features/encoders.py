@@ -76,12 +76,18 @@ def load_text_encoder(name: str):
     try:
         tok = transformers.AutoTokenizer.from_pretrained(path, local_files_only=local_only)
         model = transformers.AutoModel.from_pretrained(path, local_files_only=local_only)
-    except OSError:
+    except OSError as e:
+        if Path(str(path)).is_dir():  # a folder that is there but is not a usable model
+            first = str(e).splitlines()[0] if str(e) else type(e).__name__
+            raise UserError(f"--text-encoder {name}: not a Hugging Face model folder ({first})") from None
         raise UserError(
             f"text encoder {name!r} is not on this machine (looked in the local Hugging Face cache; "
             f"set MTCM_VIZ_ALLOW_DOWNLOAD=1 to fetch it, or use the offline default "
             f"--text-encoder {DEFAULT_TEXT})"
         ) from None
+    except (ValueError, KeyError, TypeError) as e:  # a config.json / tokenizer files transformers cannot use
+        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        raise UserError(f"--text-encoder {name}: not a usable Hugging Face model ({first})") from None
     return tok, model.eval()
 
 

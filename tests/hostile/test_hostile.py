@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import socket
 import subprocess
 import time
@@ -178,12 +179,25 @@ def test_a_long_output_name_is_written(run, synth_data, tmp_path):
 
 
 def test_unreadable_checkpoint_files_give_one_line(run, synth_data, tmp_path):
+    """Root reads everything: run the CLI without CAP_DAC_OVERRIDE / CAP_DAC_READ_SEARCH (setpriv)."""
+    import shutil
+    import sys
+
     out, cache = run
-    bad = _copy_run(out, tmp_path / "locked")
-    (bad / "config.json").chmod(0)
-    if os.access(bad / "config.json", os.R_OK):
-        pytest.skip("running as root with CAP_DAC_OVERRIDE: every file is readable")
-    _one_line_error(_predict(bad, synth_data, cache, tmp_path / "x.rrd"), "config.json", "ermission")
+    for name in ("config.json", "model.safetensors"):
+        bad = _copy_run(out, tmp_path / f"locked-{name}")
+        (bad / name).chmod(0)
+        cmd = [sys.executable, "-c", "from cli.main import main; main()", "predict", "--checkpoint", str(bad)]
+        cmd += ["--data", str(synth_data), "--save", str(tmp_path / "x.rrd"), "--cache-dir", str(cache)]
+        if os.geteuid() == 0:
+            if not shutil.which("setpriv"):
+                pytest.skip("root without setpriv: cannot drop the capability to read every file")
+            cmd = ["setpriv", "--bounding-set=-dac_override,-dac_read_search", *cmd]
+        res = subprocess.run(cmd, capture_output=True, text=True, cwd=Path(__file__).parents[2], timeout=300)
+        assert res.returncode == 1, res.stderr
+        err = res.stderr.strip()
+        assert len(err.splitlines()) == 1 and str(bad / name) in err and "ermission denied" in err, err
+        assert not (tmp_path / "x.rrd").exists()
 
 
 # --- 6. exposure ----------------------------------------------------------------------------------
@@ -216,8 +230,11 @@ def test_the_served_web_viewer_listens_on_localhost_only(run, synth_data, tmp_pa
     rrd = tmp_path / "run.rrd"
     cli_predict(out, synth_data, rrd, cache)
     web, grpc = _free_port(), _free_port()
-    proc = subprocess.Popen(
-        serve_command(rrd, web_port=web, grpc_port=grpc), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+    proc = subprocess.Popen(  # its own session: the viewer's launcher starts the real binary as a child
+        serve_command(rrd, web_port=web, grpc_port=grpc),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
     )
     try:
         deadline = time.monotonic() + 60
@@ -225,5 +242,5 @@ def test_the_served_web_viewer_listens_on_localhost_only(run, synth_data, tmp_pa
             time.sleep(0.2)
         assert _listening(web) == {"0100007F"} and _listening(grpc) == {"0100007F"}  # 127.0.0.1, nothing else
     finally:
-        proc.terminate()
+        os.killpg(proc.pid, signal.SIGTERM)
         proc.wait(timeout=30)
