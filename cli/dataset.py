@@ -62,6 +62,8 @@ def _report_skipped(ds) -> None:
         typer.echo(f"skipped: {msg}", err=True)
     if ds.skipped:
         typer.echo(f"skipped {len(ds.skipped)} invalid line(s) in {ds.split}", err=True)
+    if ds.truncated:
+        typer.echo(f"truncated {ds.truncated} over-long instruction(s) in {ds.split}", err=True)
 
 
 @app.command()

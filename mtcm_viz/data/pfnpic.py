@@ -25,6 +25,7 @@ from __future__ import annotations
 import hashlib
 import io
 import json
+import logging
 import math
 import warnings
 from pathlib import Path
@@ -45,6 +46,8 @@ from mtcm_viz.data.schema import (
 )
 from mtcm_viz.errors import DatasetError, UserError
 
+log = logging.getLogger(__name__)
+MAX_INSTRUCTION_CHARS: Final = 2000  # longer instructions are truncated (PFN-PIC's are a sentence)
 MAX_IMAGE_PIXELS: Final = 50_000_000  # refuse images whose header claims more (decompression bombs)
 BOX_TOLERANCE_PX: Final = 1.0  # boxes may poke this far outside the image (annotation rounding)
 SPLITS: Final = ("train", "validation", "test")
@@ -107,7 +110,21 @@ def load_split(
         samples.extend(scene_samples)
     if not samples:
         raise DatasetError(f"{path}: no valid samples in this split")
-    return Dataset(root, split, lang, scenes, samples, skipped, digest.hexdigest()[:16])
+    truncated = 0
+    for s in samples:  # no encoder reads more: a 50 MB "instruction" must not reach the tokenizer whole
+        if len(s.instruction) > MAX_INSTRUCTION_CHARS:
+            s.instruction = s.instruction[:MAX_INSTRUCTION_CHARS]
+            truncated += 1
+    if truncated:
+        first = next(s.line for s in samples if len(s.instruction) == MAX_INSTRUCTION_CHARS)
+        log.warning(
+            "%s: %d instruction(s) longer than %d characters truncated to that length (first on line %d)",
+            path,
+            truncated,
+            MAX_INSTRUCTION_CHARS,
+            first,
+        )
+    return Dataset(root, split, lang, scenes, samples, skipped, digest.hexdigest()[:16], truncated=truncated)
 
 
 # --- one line -------------------------------------------------------------------------------
@@ -129,6 +146,8 @@ def _parse_line(
     image_file = rec.get("image_file")
     if not isinstance(image_file, str) or not image_file.strip():
         raise _LineError("image_file: missing or not a string")
+    if "\x00" in image_file or len(image_file.encode("utf-8", "replace")) > 1024:
+        raise _LineError("image_file: not a usable file name (a NUL byte, or longer than 1024 bytes)")
     width, height, img_hash = _check_image(root, image_file, image_cache)
     if "objects" not in rec:
         raise _LineError("missing field 'objects'")

@@ -90,6 +90,7 @@ class Dataset:
     samples: list[Sample]
     skipped: list[str] = field(default_factory=list)  # messages of skipped lines (--skip-invalid)
     content_hash: str = ""
+    truncated: int = 0  # instructions cut to MAX_INSTRUCTION_CHARS at load time
 
 
 def x_rel(boxes: list[Box], width: float, height: float) -> np.ndarray:

@@ -24,6 +24,7 @@ def split_stats(ds: Dataset) -> dict:
         "sources_per_image": round(sum(len(s.sources) for s in ds.scenes) / max(len(ds.scenes), 1), 2),
         "tags": dict(sorted(tags.items())),
         "skipped_lines": len(ds.skipped),
+        "truncated_instructions": ds.truncated,  # longer than MAX_INSTRUCTION_CHARS, cut at load time
     }
 
 

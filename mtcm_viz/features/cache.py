@@ -198,7 +198,8 @@ def crops_of(image, boxes: list[list[float]], size: int) -> np.ndarray:
 def extract_images(
     ds: Dataset, encoder: str, *, device: str = "cpu", batch_size: int = 64, progress: Progress | None = None
 ):
-    """CNN features of every candidate crop and every source crop, batched across scenes."""
+    """CNN features of every candidate crop and every source crop, batched across scenes; never more
+    than ``batch_size`` crops in memory at once (a scene with thousands of objects included)."""
     from PIL import Image
 
     enc = IMAGE_ENCODERS[encoder]
@@ -215,7 +216,7 @@ def extract_images(
             return
         x = torch.from_numpy(np.concatenate(pending)).to(device).permute(0, 3, 1, 2).float() / 255.0
         with torch.inference_mode():
-            feats.append(net((x - mean) / std).float().cpu())  # (B, D_img)
+            feats.append(net((x - mean) / std).float().cpu())  # (B <= batch_size, D_img)
         if progress:
             progress(n_pending)
         pending.clear()
@@ -228,13 +229,17 @@ def extract_images(
         with Image.open(sc.image_path) as im:
             rgb = im.convert("RGB")
         boxes = [b.as_xywh() for b in sc.candidates] + [s.box.as_xywh() for s in sc.sources]
-        pending.append(crops_of(rgb, boxes, enc.size))
-        n_pending += len(boxes)
         cand_rows.extend(range(row, row + sc.n_candidates))
         src_rows.extend(range(row + sc.n_candidates, row + len(boxes)))
         row += len(boxes)
-        if n_pending >= batch_size:
-            flush()
+        k = 0
+        while k < len(boxes):  # crops of this image, as many as fill the batch
+            take = boxes[k : k + batch_size - n_pending]
+            pending.append(crops_of(rgb, take, enc.size))
+            n_pending += len(take)
+            k += len(take)
+            if n_pending >= batch_size:
+                flush()
     flush()
     allf = torch.cat(feats)
     cand_off = np.cumsum([0] + [sc.n_candidates for sc in ds.scenes]).astype(np.int64)

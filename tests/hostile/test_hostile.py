@@ -244,3 +244,57 @@ def test_the_served_web_viewer_listens_on_localhost_only(run, synth_data, tmp_pa
     finally:
         os.killpg(proc.pid, signal.SIGTERM)
         proc.wait(timeout=30)
+
+
+# --- 1 (continued): inputs that would make the encoders allocate gigabytes -----------------------
+
+
+def test_a_50mb_instruction_is_truncated_with_one_warning(tmp_path, caplog):
+    from mtcm_viz.data import load_split
+    from mtcm_viz.data.pfnpic import MAX_INSTRUCTION_CHARS
+    from tests.conftest import obj, write_image, write_split
+
+    root = tmp_path / "big"
+    write_image(root / "image_file" / "1.png")
+    huge = "bring the red can " * 3_000_000  # 54 MB
+    write_split(root, [{"image_file": "1.png", "objects": [obj(2, 2, 10, 10, huge), obj(30, 20, 8, 8, "a cup")]}])
+    ds = load_split(root, "validation")
+    assert len(ds.samples[0].instruction) == MAX_INSTRUCTION_CHARS and ds.truncated == 1
+    assert "1 instruction(s) longer than 2000 characters truncated" in caplog.text
+    res = runner.invoke(app, ["dataset", "stats", str(root), "--json", str(tmp_path / "s.json")])
+    assert res.exit_code == 0 and "truncated 1 over-long instruction(s)" in res.stderr
+    assert json.loads((tmp_path / "s.json").read_text())["splits"][0]["truncated_instructions"] == 1
+
+
+def test_a_nul_byte_in_image_file_is_one_line(tmp_path):
+    from tests.conftest import obj, write_image, write_split
+
+    root = tmp_path / "nul"
+    write_image(root / "image_file" / "1.png")
+    write_split(root, [{"image_file": "1.png\u0000x", "objects": [obj(2, 2, 10, 10, "the can")]}])
+    res = runner.invoke(app, ["dataset", "stats", str(root)])
+    _one_line_error(res, "validation.jsonl:1", "image_file: not a usable file name")
+
+
+def test_thousands_of_objects_in_one_image_extract_in_bounded_batches(tmp_path):
+    """2,000 candidates in one image: features come out right while at most one batch of crops exists."""
+    import torch
+
+    from mtcm_viz.data import load_split
+    from mtcm_viz.features import cache
+    from tests.conftest import obj, write_image, write_split
+
+    root = tmp_path / "crowd"
+    write_image(root / "image_file" / "1.png", size=(400, 300))
+    objects = [obj(1 + (k % 50) * 7.5, 1 + (k // 50) * 7, 6, 6, f"object {k}") for k in range(2000)]
+    write_split(root, [{"image_file": "1.png", "objects": objects}])
+    ds = load_split(root, "validation")
+    seen = []
+    real = cache.crops_of
+    cache.crops_of = lambda image, boxes, size: seen.append(len(boxes)) or real(image, boxes, size)
+    try:
+        img, _, off, _ = cache.extract_images(ds, "tiny", batch_size=64)
+    finally:
+        cache.crops_of = real
+    assert img.shape[0] == 2000 and int(off[-1]) == 2000 and max(seen) <= 64
+    assert torch.isfinite(img).all()
