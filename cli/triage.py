@@ -54,7 +54,20 @@ def triage(
             *(str(rep["tags"][tag]["count"]) if tag in rep["tags"] else "" for tag in tags),
         )
         console.print(x)
-    for name, a in rep["agreement"].items():
+    fx = Table(title="category x facet (from the words: MTCM-AB's error taxonomy, automatic)")
+    fx.add_column("category")
+    facet_cols = [*rep["facets"], "(none)"]
+    for f in facet_cols:
+        fx.add_column(f, justify="right")
+    for c, row in rep["facet_crosstab"].items():
+        fx.add_row(c, *(str(row.get(f, 0)) for f in facet_cols))
+    console.print(fx)
+    if not rep["tags"]:  # PFN-PIC and most user data: agreement with tags would read "0.0 %"
+        console.print("tag agreement: no tags in this data (nothing to compare the categories with)", markup=False)
+    for name, a in rep["agreement"].items() if rep["tags"] else ():
+        if not a["tagged"]:
+            console.print(f"{name}: no sample carries this tag in this data", markup=False, highlight=False)
+            continue
         p = "-" if a["precision"] is None else f"{100 * a['precision']:.1f} %"
         r = "-" if a["recall"] is None else f"{100 * a['recall']:.1f} %"
         console.print(

@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Any, Final
 
 from mtcm_viz.errors import UserError
+from mtcm_viz.facets import FACETS
 from mtcm_viz.io import write_text_atomic
 from mtcm_viz.triage import CATEGORIES, agreement
 from mtcm_viz.viz.readback import RunRecord, read_run
@@ -51,6 +52,12 @@ def report(rec: RunRecord, *, category: str | None = None) -> dict[str, Any]:
     n = len(samples)
     cats = Counter(s["category"] for s in samples)
     tags = Counter(t for s in samples for t in s["tags"])
+    facet_counts = Counter(f for s in samples for f in s["facets"])
+    by_facet: dict[str, dict[str, int]] = {}
+    for s in samples:
+        for f in s["facets"] or ["(none)"]:
+            by_facet.setdefault(s["category"], {}).setdefault(f, 0)
+            by_facet[s["category"]][f] += 1
     cross: dict[str, dict[str, int]] = {}
     for s in samples:
         for t in s["tags"] or [NO_TAG]:
@@ -64,8 +71,10 @@ def report(rec: RunRecord, *, category: str | None = None) -> dict[str, Any]:
         "categories": {c: {"count": cats.get(c, 0), "share": share(cats.get(c, 0))} for c in CATEGORIES},
         "tags": {t: {"count": c, "share": share(c)} for t, c in sorted(tags.items())},
         "crosstab": {c: dict(sorted(cross[c].items())) for c in CATEGORIES if c in cross},
+        "facets": {f: {"count": facet_counts.get(f, 0), "share": share(facet_counts.get(f, 0))} for f in FACETS},
+        "facet_crosstab": {c: by_facet[c] for c in CATEGORIES if c in by_facet},
         "agreement": agreement_table([s["category"] for s in samples], [tuple(s["tags"]) for s in samples]),
-        "rows": [{f: (",".join(s[f]) if f == "tags" else s[f]) for f in ROW_FIELDS} for s in samples],
+        "rows": [{f: (",".join(s[f]) if f in ("tags", "facets") else s[f]) for f in ROW_FIELDS} for s in samples],
     }
     if category is not None:
         out["selected"] = {
@@ -92,6 +101,9 @@ def to_csv(rep: dict[str, Any]) -> str:
     for c, row in rep["crosstab"].items():
         for t, k in row.items():
             w.writerow({"kind": "crosstab", "name": c, "tag": t, "count": k})
+    for c, row in rep["facet_crosstab"].items():
+        for f, k in row.items():
+            w.writerow({"kind": "facet_crosstab", "name": c, "tag": f, "count": k})
     for r in rep["rows"]:
         w.writerow({"kind": "sample", **r})
     return buf.getvalue()

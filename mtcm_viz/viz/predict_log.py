@@ -15,6 +15,7 @@ from typing import Callable, Final
 import numpy as np
 
 from mtcm_viz.data.schema import Dataset, Sample
+from mtcm_viz.facets import facet_names, facets
 from mtcm_viz.inputs import Scores
 from mtcm_viz.metrics import RunningMetrics
 from mtcm_viz.triage import CATEGORIES, ERROR_CATEGORIES, OUTCOMES, SampleTriage, is_likely
@@ -238,6 +239,7 @@ class _Columns:
             target_source=src_name(s.target_source),
             attended=attended,
             attention=attention,
+            facets=facet_names(facets(s.instruction)),
         )
         for k, v in row.to_values().items():
             self.values.setdefault(k, []).append(v)
@@ -310,6 +312,7 @@ def _markdown(i, s: Sample, t: SampleTriage, lik, threshold, src_name, attended=
     rows = [
         ("category", f"**{t.category}**"),
         ("dataset tags", ", ".join(s.tags) or "-"),
+        ("facets (from the words)", ", ".join(facet_names(facets(s.instruction))) or "-"),
         ("ground truth", gt),
         ("likely candidates", pred),
         ("target likelihood", "-" if t.target_likelihood is None else f"{t.target_likelihood:.3f}"),

@@ -77,7 +77,14 @@ def read_run(path: Path | str) -> RunRecord:
                 f"{path}: sample at step {r.get(schema.TIMELINE)} has unknown category {row.category!r} "
                 f"(known: {', '.join(CATEGORIES)})"
             )
-        samples.append({"step": r[schema.TIMELINE], **{f: getattr(row, f) for f in FIELDS}, "tags": list(row.tags)})
+        samples.append(
+            {
+                "step": r[schema.TIMELINE],
+                **{f: getattr(row, f) for f in FIELDS},
+                "tags": list(row.tags),
+                "facets": list(row.facets),
+            }
+        )
     return RunRecord(path, run, summary, samples, calibration)
 
 

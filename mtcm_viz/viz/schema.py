@@ -47,6 +47,7 @@ class SampleRow:
     correct: bool
     predicted_source: str = field(metadata=_REPORT)
     target_source: str
+    facets: tuple[str, ...] = field(default=(), metadata=_REPORT)  # from the words (mtcm_viz.facets), comma-joined
     attended: int = -1  # mtcm-ctx: the candidate the top candidate attended to most (-1: none, other models)
     attention: float | None = None  # that attention weight
 
@@ -54,6 +55,7 @@ class SampleRow:
         """The row as the file stores it: tags joined, None as NaN."""
         d = {f: getattr(self, f) for f in FIELDS}  # not asdict: it deep-copies, 490 rows cost 30 ms
         d["tags"] = ",".join(self.tags)
+        d["facets"] = ",".join(self.facets)
         return {k: (float("nan") if v is None else v) for k, v in d.items()}
 
     @classmethod
@@ -69,6 +71,7 @@ class SampleRow:
             if d[f] is None:
                 raise ValueError(f"field {f} is missing")
         d["tags"] = tuple(t for t in (d["tags"] or "").split(",") if t)
+        d["facets"] = tuple(t for t in (d["facets"] or "").split(",") if t)
         if d["attended"] is None:  # recordings of other models, or written before mtcm-ctx
             d["attended"] = -1
         for f in ("target_likelihood", "top_fp_likelihood", "attention"):
@@ -92,6 +95,7 @@ _TYPES: Final = {  # what each field must be in the file (None allowed: missing)
     "correct": (bool,),
     "predicted_source": (str,),
     "target_source": (str,),
+    "facets": (str,),
     "attended": (int,),
     "attention": (float, int),
 }

@@ -134,7 +134,12 @@ def test_triage_read_back_equals_what_predict_computed(two_runs, synth_data, tmp
         "target_likelihood",
         "top_fp_likelihood",
         "predicted_source",
+        "facets",
     }
+    from mtcm_viz.facets import facet_names, facets
+
+    assert [r["facets"] for r in rep["rows"]] == [",".join(facet_names(facets(s.instruction))) for s in inf.ds.samples]
+    assert sum(sum(row.values()) for row in rep["facet_crosstab"].values()) >= len(tri)
     rows = list(csv.DictReader(io.StringIO((tmp_path / "t.csv").read_text())))
     by_kind = {}
     for r in rows:
@@ -144,6 +149,8 @@ def test_triage_read_back_equals_what_predict_computed(two_runs, synth_data, tmp
         c: v["count"] for c, v in rep["categories"].items()
     }
     assert [r["category"] for r in by_kind["sample"]] == [t.category for t in tri]
+    assert [r["facets"] for r in by_kind["sample"]] == [r["facets"] for r in rep["rows"]]
+    assert "facet_crosstab" in by_kind
 
 
 def test_compare_two_runs(two_runs, tmp_path):
@@ -208,3 +215,12 @@ def test_bad_recordings_one_line_error(two_runs, tmp_path, pfn):
         assert len(res.stderr.strip().splitlines()) == 1 and "Traceback" not in res.output
     res = runner.invoke(app, ["triage", str(a), "--category", "nonsense"])
     assert res.exit_code == 1 and "unknown category" in res.stderr
+
+
+def test_data_without_tags_says_so_instead_of_zero_precision(two_runs, tmp_path, pfn):
+    _, root, cache = two_runs
+    rrd = tmp_path / "untagged.rrd"
+    cli_predict(root / "run1", pfn, rrd, cache)
+    res = runner.invoke(app, ["triage", str(rrd)])
+    assert res.exit_code == 0, res.output
+    assert "no tags in this data" in res.output and "precision" not in res.output

@@ -1,0 +1,131 @@
+"""Peak memory of the hostile inputs of issue 11, each in its own process, beside a normal small run.
+
+Builds a tiny synthetic data set and a 1-epoch checkpoint (tiny CNN), then runs the CLI on: the
+normal data (baseline), a config claiming lstm_hidden 10^9 / 15,000, a sparse 4 GiB
+model.safetensors, one image with 2,000 objects (`predict --limit 5`), and a 50 MB instruction
+(`dataset stats`). Prints the exit code, the first line of stderr and the peak RSS of each child
+(ru_maxrss of the waited-for process). Usage: python bench/hostile_memory.py [--work DIR]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+
+def cli(*args: str) -> list[str]:
+    return [sys.executable, "-c", "from cli.main import main; main()", *args]
+
+
+def run(cmd: list[str]) -> tuple[int, str, float]:
+    """(exit code, last stderr line, peak RSS in MiB), measured with wait4 on the child."""
+    p = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, cwd=ROOT)
+    err = p.stderr.read().decode("utf-8", "replace")
+    _, status, usage = os.wait4(p.pid, 0)
+    code = os.waitstatus_to_exitcode(status)
+    return code, (err.strip().splitlines() or [""])[-1][:110], usage.ru_maxrss / 1024
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--work", type=Path, default=None)
+    args = ap.parse_args()
+    work = args.work or Path(tempfile.mkdtemp(prefix="mtcm-hostile-"))
+    from mtcm_viz.data.synth import generate
+    from tests.conftest import obj, write_image, write_split
+
+    data, cache, run_dir = work / "data", work / "cache", work / "run"
+    if not data.exists():
+        generate(data, scenes=4, val_scenes=2, seed=1)
+    if not run_dir.exists():
+        subprocess.run(
+            cli(
+                "train",
+                str(data),
+                "--out",
+                str(run_dir),
+                "--image-encoder",
+                "tiny",
+                "--epochs",
+                "1",
+                "--cache-dir",
+                str(cache),
+            ),
+            check=True,
+            cwd=ROOT,
+            capture_output=True,
+        )
+
+    def variant(name: str, change) -> Path:
+        d = work / name
+        shutil.rmtree(d, ignore_errors=True)
+        shutil.copytree(run_dir, d)
+        change(d)
+        return d
+
+    def config(field: str, value):
+        def change(d: Path) -> None:
+            meta = json.loads((d / "config.json").read_text())
+            meta["model_config"][field] = value
+            (d / "config.json").write_text(json.dumps(meta))
+
+        return change
+
+    def sparse(d: Path) -> None:
+        with open(d / "model.safetensors", "wb") as f:
+            f.truncate(4 << 30)
+
+    crowd = work / "crowd"
+    write_image(crowd / "image_file" / "1.png", size=(400, 300))
+    write_split(
+        crowd,
+        [
+            {
+                "image_file": "1.png",
+                "objects": [obj(1 + (k % 50) * 7.5, 1 + (k // 50) * 7, 6, 6, f"the object {k}") for k in range(2000)],
+            }
+        ],
+    )
+    big = work / "big"
+    write_image(big / "image_file" / "1.png")
+    write_split(big, [{"image_file": "1.png", "objects": [obj(2, 2, 10, 10, "bring the red can " * 3_000_000)]}])
+
+    predict = lambda ck, d, *extra: cli(
+        "predict",
+        "--checkpoint",
+        str(ck),
+        "--data",
+        str(d),
+        "--save",
+        str(work / "x.rrd"),
+        "--cache-dir",
+        str(cache),
+        *extra,
+    )
+    cases = [
+        ("normal small predict (baseline)", predict(run_dir, data)),
+        ("config lstm_hidden = 10^9", predict(variant("h9", config("lstm_hidden", 10**9)), data)),
+        ("config lstm_hidden = 15000", predict(variant("h15k", config("lstm_hidden", 15000)), data)),
+        ("config n_sources = 10^9", predict(variant("s9", config("n_sources", 10**9)), data)),
+        ("sparse 4 GiB model.safetensors", predict(variant("sparse", sparse), data)),
+        ("2,000 objects in one image, --limit 5", predict(run_dir, crowd, "--limit", "5")),
+        ("50 MB instruction, dataset stats", cli("dataset", "stats", str(big))),
+    ]
+    print("| case | exit | peak RSS (MiB) | last stderr line |")
+    print("|---|---|---|---|")
+    for name, cmd in cases:
+        code, line, rss = run(cmd)
+        print(f"| {name} | {code} | {rss:.0f} | {line.replace('|', '/')} |")
+
+
+if __name__ == "__main__":
+    main()

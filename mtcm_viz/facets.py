@@ -1,0 +1,87 @@
+"""Facets of an instruction from its words alone (English; a few Japanese cues), for any data set.
+
+What an instruction uses, in the spirit of MTCM-AB's hand-made error taxonomy of PFN-PIC (relation
+to a landmark, relation to the source, negation, source error): whether it names a source (and
+which: a corner or side of the scene, or a named place), a destination, a relation to a landmark,
+an ordinal or comparative, a negation, colour and size words. Nothing here knows how a data set
+was made: plain word lists and patterns, measured against the synthetic benchmark's tags in
+the README.
+"""
+
+from __future__ import annotations
+
+import re
+from typing import Final
+
+FACETS: Final = ("source", "destination", "relation", "ordinal", "negation", "colour", "size")
+
+COLOUR_WORDS: Final = frozenset(
+    "red green blue yellow orange purple violet pink brown black white gray grey beige cyan magenta "
+    "gold golden silver navy teal turquoise maroon khaki olive lime".split()
+)
+SIZE_WORDS: Final = frozenset("big small large little tiny huge giant mini short long tall".split())
+_VERT = r"(?:upper|top|lower|bottom)"
+_HORZ = r"(?:left|right)"
+_POSITION = rf"(?:{_VERT}[\s-]?{_HORZ}|{_HORZ}[\s-]?{_VERT}|{_VERT}|{_HORZ})"
+_PLACE = (
+    r"(?:box|bin|basket|container|tray|shelf|table|desk|counter|cabinet|drawer|crate|area|corner|side|sofa|couch|"
+    r"bed|chair|floor|stool|bench|rack|cupboard|sink|stand|nightstand|dresser|windowsill|"
+    r"section|compartment)"
+)
+# a place after a preposition: "from the upper left box", "on the dark desk", "into the top-right bin"
+MENTION: Final = re.compile(
+    rf"(?:(?<=\s)|^)(?P<prep>from|out of|off|in|on|inside|at|to|into|onto|towards?)\s+(?:the\s+)?"
+    rf"(?P<what>{_POSITION}(?:\s+(?:one|{_PLACE}))?\b|(?:[a-z]+\s+){{0,2}}?{_PLACE}\b)"
+)
+_TO_WORDS: Final = ("to", "into", "onto", "toward", "towards")
+_PUT_VERB: Final = re.compile(r"\b(?:put|place|drop|move|throw|leave|set|store|carry)\b[^,.;]*$")
+_LANDMARK: Final = re.compile(r"\b(?:next|close|near|adjacent)\s+$")
+RELATION: Final = re.compile(
+    r"\b(?:next to|beside|besides|near|nearby|close to|by the|adjacent to|left of|right of|behind|"
+    r"in front of|between|under|underneath|below|above|on top of|beneath|alongside)\b"
+)
+ORDINAL: Final = re.compile(
+    r"\b(?:\w+most|furthest|farthest|nearest|closest|first|second|third|last|middle|"
+    r"larger|smaller|bigger|biggest|largest|smallest|taller|shorter|longer|tallest|shortest|longest)\b"
+)
+NEGATION: Final = re.compile(r"\b(?:not|no|never|except|other than|without|instead of|but not|isn't|don't)\b|n't\b")
+JA_SOURCE: Final = re.compile(r"(?:左上|右上|左下|右下|上|下|左|右)の(?:箱|ボックス|棚|かご)(?:から|の|にある)")
+JA_DESTINATION: Final = re.compile(r"(?:箱|ボックス|棚|かご)(?:に|へ)")
+JA_RELATION: Final = re.compile(r"(?:隣|横|近く|そば)")
+JA_NEGATION: Final = re.compile(r"(?:ではない|じゃない|以外)")
+
+
+def facets(text: str) -> dict[str, str | bool]:
+    """The instruction's facets: ``source`` / ``destination`` (the words naming the place, or "" when
+    none), and True / False for relation, ordinal, negation, colour, size."""
+    t = " ".join(text.lower().split())
+    source = destination = ""
+    found = [m for m in MENTION.finditer(t) if not _LANDMARK.search(t[: m.start()])]
+    for k, m in enumerate(found):
+        prep, what = m.group("prep"), m.group("what")
+        later_to = any(x.group("prep") in _TO_WORDS for x in found[k + 1 :])
+        goes = prep in _TO_WORDS or (
+            prep in ("in", "on", "inside") and _PUT_VERB.search(t[: m.start()]) is not None and not later_to
+        )
+        if goes:
+            destination = destination or what
+        else:
+            source = source or what
+    source = source or (m.group(0) if (m := JA_SOURCE.search(text)) else "")
+    destination = destination or (m.group(0) if (m := JA_DESTINATION.search(text)) else "")
+    tokens = set(re.findall(r"[a-z]+", t))
+    ordinal = bool(ORDINAL.search(re.sub(r"\b(?:upper|lower|top|bottom)most\b", "", t)))
+    return {
+        "source": source,
+        "destination": destination,
+        "relation": bool(RELATION.search(t) or JA_RELATION.search(text)),
+        "ordinal": ordinal,
+        "negation": bool(NEGATION.search(t) or JA_NEGATION.search(text)),
+        "colour": bool(tokens & COLOUR_WORDS),
+        "size": bool(tokens & SIZE_WORDS),
+    }
+
+
+def facet_names(f: dict[str, str | bool]) -> tuple[str, ...]:
+    """The facets that hold, in FACETS order (``source`` / ``destination`` when a position is named)."""
+    return tuple(k for k in FACETS if f[k])
