@@ -42,6 +42,12 @@ def synth(
     val_scenes: Annotated[Optional[int], typer.Option(min=1, help="Validation images (default: the size's).")] = None,
     seed: Annotated[int, typer.Option(help="Random seed; same seed, same bytes.")] = 0,
     layout: Annotated[Layout, typer.Option(help="bins: four bins (PFN-PIC); wrs: furniture.")] = Layout.bins,
+    label_noise: Annotated[
+        float,
+        typer.Option(
+            min=0.0, max=0.99, help="File this share of instructions under another object (tagged label_noise)."
+        ),
+    ] = 0.0,
 ) -> None:
     """Write a synthetic benchmark in the PFN-PIC layout.
 
@@ -52,7 +58,14 @@ def synth(
     if out.exists() and not out.is_dir():
         raise fail(f"{out}: exists and is not a folder")
     n_train, n_val = SIZES[size]
-    counts = generate(out, scenes=scenes or n_train, val_scenes=val_scenes or n_val, seed=seed, layout=layout.value)
+    counts = generate(
+        out,
+        scenes=scenes or n_train,
+        val_scenes=val_scenes or n_val,
+        seed=seed,
+        layout=layout.value,
+        label_noise=label_noise,
+    )
 
     typer.echo(f"wrote {counts['train']} train and {counts['validation']} validation images to {out}")
 

@@ -18,6 +18,10 @@ def triage(
     category: Annotated[Optional[str], typer.Option(help="List the samples of this category.")] = None,
     json_out: JsonOpt = None,
     csv_out: Annotated[Optional[Path], typer.Option("--csv", help="Write the report as CSV.")] = None,
+    n_suspects: Annotated[
+        Optional[int],
+        typer.Option("--suspects", min=1, help="List the N samples whose label the model most disputes."),
+    ] = None,
 ) -> None:
     """Count and share per category and tag, the category x tag table, tag agreement.
 
@@ -29,7 +33,7 @@ def triage(
     from mtcm_viz.triage_report import triage_recording
 
     with user_errors():
-        rep = triage_recording(recording, category=category, json_out=json_out, csv_out=csv_out)
+        rep = triage_recording(recording, category=category, json_out=json_out, csv_out=csv_out, n_suspects=n_suspects)
     console = Console()
     t = Table(
         title=f"{recording.name}: {rep['samples']} samples ({rep['run'].get('model', '?')} on "
@@ -75,6 +79,26 @@ def triage(
             markup=False,
             highlight=False,
         )
+    if n_suspects is not None:
+        console.print(
+            f"[bold]suspect labels[/bold]: the model prefers another candidate (top {n_suspects} by margin; "
+            "step, scene, annotated -> preferred, likelihoods, instruction)"
+        )
+        for r in rep["suspects"]:
+            console.print(
+                f"  {r['step']:>5}  {r['scene']}  {r['annotated']} -> {r['preferred']}  "
+                f"{r['annotated_likelihood']:.2f} vs {r['preferred_likelihood']:.2f}  {r['instruction']}",
+                markup=False,
+                highlight=False,
+            )
+        sp = rep["suspects_precision"]
+        if sp is not None:
+            console.print(
+                f"suspects vs tag {sp['tag']}: precision@{sp['k']} {100 * sp['precision_at_k']:.1f} % "
+                f"({sp['hits']} of the top {sp['k']})",
+                markup=False,
+                highlight=False,
+            )
     if category is not None:
         sel = rep["selected"]["samples"]
         console.print(f"[bold]{category}[/bold]: {len(sel)} samples (step on the `sample` timeline, instruction)")

@@ -25,10 +25,15 @@ NO_TAG: Final = "(no tag)"
 
 
 def triage_recording(
-    path: Path, *, category: str | None = None, json_out: Path | None = None, csv_out: Path | None = None
+    path: Path,
+    *,
+    category: str | None = None,
+    json_out: Path | None = None,
+    csv_out: Path | None = None,
+    n_suspects: int | None = None,
 ) -> dict[str, Any]:
     """The triage report of a predict recording (see ``report``), also written as JSON / CSV when asked."""
-    rep = report(read_run(path), category=category)
+    rep = report(read_run(path), category=category, n_suspects=n_suspects)
     if json_out:
         write_text_atomic(json_out, json.dumps(rep, indent=2, ensure_ascii=False))
     if csv_out:
@@ -44,7 +49,43 @@ def compare_recordings(a: Path, b: Path, *, json_out: Path | None = None) -> dic
     return cmp
 
 
-def report(rec: RunRecord, *, category: str | None = None) -> dict[str, Any]:
+def suspects(samples: list[dict[str, Any]], n: int | None = None) -> list[dict[str, Any]]:
+    """Samples whose label the model most confidently disputes: it prefers another candidate over the
+    annotated one, ranked by the margin (preferred − annotated likelihood, calibrated), as cleanlab
+    ranks label issues by self-confidence. The first ``n`` (all when None)."""
+    rows = []
+    for s in samples:
+        if s["target"] < 0 or s["target_likelihood"] is None or s["top_candidate"] == s["target"]:
+            continue
+        rows.append(
+            {
+                "step": s["step"],
+                "index": s["index"],
+                "scene": s["scene"],
+                "instruction": s["instruction"],
+                "annotated": s["target"],
+                "preferred": s["top_candidate"],
+                "annotated_likelihood": s["target_likelihood"],
+                "preferred_likelihood": s["top_likelihood"],
+                "margin": s["top_likelihood"] - s["target_likelihood"],
+                "tags": s["tags"],
+            }
+        )
+    rows.sort(key=lambda r: (-r["margin"], r["index"]))
+    return rows if n is None else rows[:n]
+
+
+def suspects_precision(samples: list[dict[str, Any]], tag: str = "label_noise") -> dict[str, Any] | None:
+    """Precision@K of the suspects against a tag, K = the number of samples tagged (None if none is)."""
+    k = sum(tag in s["tags"] for s in samples)
+    if not k:
+        return None
+    top = suspects(samples, k)
+    hits = sum(tag in r["tags"] for r in top)
+    return {"tag": tag, "k": k, "hits": hits, "precision_at_k": hits / k}
+
+
+def report(rec: RunRecord, *, category: str | None = None, n_suspects: int | None = None) -> dict[str, Any]:
     """Counts and shares per category and tag, the category x tag table, tag agreement, one row per sample."""
     samples = rec.samples
     if category is not None and category not in CATEGORIES:
@@ -76,6 +117,9 @@ def report(rec: RunRecord, *, category: str | None = None) -> dict[str, Any]:
         "agreement": agreement_table([s["category"] for s in samples], [tuple(s["tags"]) for s in samples]),
         "rows": [{f: (",".join(s[f]) if f in ("tags", "facets") else s[f]) for f in ROW_FIELDS} for s in samples],
     }
+    if n_suspects is not None:
+        out["suspects"] = suspects(samples, n_suspects)
+        out["suspects_precision"] = suspects_precision(samples)
     if category is not None:
         out["selected"] = {
             "category": category,

@@ -55,10 +55,26 @@ class SynthScene:
     png: bytes
 
 
+LABEL_NOISE_TAG: Final = "label_noise"  # the instruction was moved to another object of its image
+
+
 def generate(
-    out: Path | str, *, scenes: int = 80, val_scenes: int = 10, seed: int = 0, layout: str = "bins"
+    out: Path | str,
+    *,
+    scenes: int = 80,
+    val_scenes: int = 10,
+    seed: int = 0,
+    layout: str = "bins",
+    label_noise: float = 0.0,
 ) -> dict[str, int]:
-    """Write ``en.train.jsonl``, ``en.validation.jsonl`` and ``image_file/`` under ``out``."""
+    """Write ``en.train.jsonl``, ``en.validation.jsonl`` and ``image_file/`` under ``out``.
+
+    ``label_noise`` P: each instruction, with probability P, is filed under another (random) object
+    of its image, tagged ``label_noise``: annotation errors for the suspects ranking to find.
+    Objects keep at least one instruction of their own. P = 0 writes the same bytes as before.
+    """
+    if not 0 <= label_noise < 1:
+        raise ValueError(f"label_noise must be in [0, 1), got {label_noise}")
     if layout not in LAYOUTS:
         raise ValueError(f"layout must be one of {LAYOUTS}, got {layout!r}")
     if scenes < 1 or val_scenes < 1:
@@ -66,7 +82,11 @@ def generate(
     out = Path(out)
     (out / "image_file").mkdir(parents=True, exist_ok=True)
     lines: dict[str, list[str]] = {"train": [], "validation": []}
+    noise = random.Random(f"{seed}-label-noise")
+    moved = 0
     for split, sc in iter_scenes(scenes=scenes, val_scenes=val_scenes, seed=seed, layout=layout):
+        if label_noise > 0:
+            moved += _move_labels(sc, noise, label_noise)
         (out / "image_file" / sc.image_file).write_bytes(sc.png)
         lines[split].append(json.dumps(to_record(sc, layout), ensure_ascii=False))
     for split, rows in lines.items():
@@ -78,9 +98,29 @@ def generate(
         "val_scenes": val_scenes,
         "seed": seed,
         "layout": layout,
+        **({"label_noise": label_noise, "moved_instructions": moved} if label_noise > 0 else {}),
     }
     (out / MANIFEST).write_text(json.dumps(manifest, indent=1) + "\n", encoding="utf-8")
     return counts
+
+
+def _move_labels(sc: SynthScene, rng: random.Random, p: float) -> int:
+    """File a share ``p`` of the scene's instructions under another object (tagged); returns how many."""
+    n = len(sc.objects)
+    if n < 2:
+        return 0
+    moves = []
+    for k, specs in enumerate(sc.instructions):
+        keep = list(specs)
+        for spec in specs:
+            if len(keep) > 1 and rng.random() < p:
+                keep.remove(spec)
+                j = rng.choice([i for i in range(n) if i != k])
+                moves.append((j, replace(spec, tags=[*spec.tags, LABEL_NOISE_TAG])))
+        sc.instructions[k] = keep
+    for j, spec in moves:
+        sc.instructions[j].append(spec)
+    return len(moves)
 
 
 def iter_scenes(*, scenes: int, val_scenes: int, seed: int, layout: str):

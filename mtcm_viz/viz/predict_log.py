@@ -36,6 +36,7 @@ SOURCE_CLASSES: Final = [
     (2, "ground-truth source", (255, 200, 0)),
     (3, "predicted = ground truth", (0, 220, 255)),
 ]
+SUSPECT_MARGIN: Final = 0.5  # triage/suspects: the preferred candidate beats the annotated one by this much
 LIKELY_RADIUS: Final = -3.0  # UI points: predicted-positive boxes thick
 UNLIKELY_RADIUS: Final = -1.0  # predicted-negative boxes thin (the viewer has no dotted lines)
 
@@ -246,6 +247,15 @@ class _Columns:
         steps, texts = self.triage.setdefault(t.category, ([], []))
         steps.append(step)
         texts.append(f"#{i} {s.instruction}")
+        if t.target_likelihood is not None and t.top_candidate != s.target:
+            margin = float(lik[t.top_candidate]) - t.target_likelihood
+            if margin >= SUSPECT_MARGIN:  # the model confidently prefers another candidate: a label to check
+                steps, texts = self.triage.setdefault("suspects", ([], []))
+                steps.append(step)
+                texts.append(
+                    f"#{i} annotated {s.target} ({t.target_likelihood:.2f}) but prefers {t.top_candidate} "
+                    f"({float(lik[t.top_candidate]):.2f}): {s.instruction}"
+                )
 
     def metrics(self, step: int, values: dict[str, float | None]) -> None:
         for k, v in values.items():
