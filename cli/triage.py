@@ -18,6 +18,10 @@ def triage(
     category: Annotated[Optional[str], typer.Option(help="List the samples of this category.")] = None,
     json_out: JsonOpt = None,
     csv_out: Annotated[Optional[Path], typer.Option("--csv", help="Write the report as CSV.")] = None,
+    threshold: Annotated[
+        Optional[float], typer.Option(help="Re-triage at this threshold from the stored likelihoods (no model).")
+    ] = None,
+    with_sweep: Annotated[bool, typer.Option("--sweep", help="Categories and region metrics over thresholds.")] = False,
     n_suspects: Annotated[
         Optional[int],
         typer.Option("--suspects", min=1, help="List the N samples whose label the model most disputes."),
@@ -33,7 +37,15 @@ def triage(
     from mtcm_viz.triage_report import triage_recording
 
     with user_errors():
-        rep = triage_recording(recording, category=category, json_out=json_out, csv_out=csv_out, n_suspects=n_suspects)
+        rep = triage_recording(
+            recording,
+            category=category,
+            json_out=json_out,
+            csv_out=csv_out,
+            n_suspects=n_suspects,
+            threshold=threshold,
+            with_sweep=with_sweep,
+        )
     console = Console()
     t = Table(
         title=f"{recording.name}: {rep['samples']} samples ({rep['run'].get('model', '?')} on "
@@ -79,6 +91,18 @@ def triage(
             markup=False,
             highlight=False,
         )
+    if with_sweep:
+        sw = Table(title="threshold sweep (from the stored likelihoods)")
+        for col in ("threshold", "region acc.", "F1", *rep["categories"]):
+            sw.add_column(col, justify="right")
+        for r in rep["sweep"]:
+            sw.add_row(
+                f"{r['threshold']:.2f}",
+                f"{100 * r['region_accuracy']:.1f} %",
+                f"{r['f1']:.3f}",
+                *(str(r["categories"][c]) for c in rep["categories"]),
+            )
+        console.print(sw)
     if n_suspects is not None:
         console.print(
             f"[bold]suspect labels[/bold]: the model prefers another candidate (top {n_suspects} by margin; "

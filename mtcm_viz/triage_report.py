@@ -3,16 +3,20 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
 import io
 import json
 from collections import Counter
 from pathlib import Path
 from typing import Any, Final
 
+import numpy as np
+
 from mtcm_viz.errors import UserError
 from mtcm_viz.facets import FACETS
 from mtcm_viz.io import write_text_atomic
-from mtcm_viz.triage import CATEGORIES, agreement
+from mtcm_viz.metrics import accuracy, f1
+from mtcm_viz.triage import CATEGORIES, SOURCE_CONFIDENCE, agreement, categorize
 from mtcm_viz.viz.readback import RunRecord, read_run
 from mtcm_viz.viz.schema import REPORT_FIELDS as ROW_FIELDS
 
@@ -31,9 +35,18 @@ def triage_recording(
     json_out: Path | None = None,
     csv_out: Path | None = None,
     n_suspects: int | None = None,
+    threshold: float | None = None,
+    with_sweep: bool = False,
 ) -> dict[str, Any]:
-    """The triage report of a predict recording (see ``report``), also written as JSON / CSV when asked."""
-    rep = report(read_run(path), category=category, n_suspects=n_suspects)
+    """The triage report of a predict recording (see ``report``), also written as JSON / CSV when asked;
+    ``threshold``: re-triaged at that threshold from the stored likelihoods; ``with_sweep``: the
+    categories and region-wise numbers over thresholds (key ``sweep``)."""
+    rec = read_run(path)
+    if threshold is not None:
+        rec = rethreshold(rec, threshold)
+    rep = report(rec, category=category, n_suspects=n_suspects)
+    if with_sweep:
+        rep["sweep"] = sweep(rec)
     if json_out:
         write_text_atomic(json_out, json.dumps(rep, indent=2, ensure_ascii=False))
     if csv_out:
@@ -47,6 +60,69 @@ def compare_recordings(a: Path, b: Path, *, json_out: Path | None = None) -> dic
     if json_out:
         write_text_atomic(json_out, json.dumps(cmp, indent=2, ensure_ascii=False))
     return cmp
+
+
+SWEEP: Final = tuple(round(0.05 * k, 2) for k in range(1, 20))  # thresholds of --sweep
+
+
+def _floats(s: str) -> np.ndarray:
+    return np.array([float(x) for x in s.split(",")], dtype=np.float64) if s else np.zeros(0)
+
+
+def _reader_options(rec: RunRecord) -> dict[str, Any]:
+    """How predict read the sources (from the recording's calibration property)."""
+    reads = str(rec.calibration.get("reads_sources", "False")) == "True"
+    conf = rec.calibration.get("named_source_confidence")
+    conf = None if conf is None or conf != conf else float(conf)  # NaN: none calibrated
+    return {"read_sources": reads, "source_confidence": SOURCE_CONFIDENCE if conf is None else conf}
+
+
+def rethreshold(rec: RunRecord, threshold: float) -> RunRecord:
+    """The recording's samples re-triaged at ``threshold`` from their stored likelihoods (no model)."""
+    if not 0 < threshold < 1:
+        raise UserError(f"--threshold must be in (0, 1), got {threshold}")
+    opts = _reader_options(rec)
+    out = []
+    for s in rec.samples:
+        lik = _floats(s["likelihoods"])
+        if not len(lik):
+            raise UserError(f"{rec.path}: written before likelihoods were stored per candidate; run predict again")
+        reader = _floats(s["source_reader"])
+        t = categorize(
+            lik,
+            None if s["target"] < 0 else s["target"],
+            threshold,
+            candidate_sources=[int(x) for x in s["candidate_sources"].split(",")],
+            target_source=None if s["target_source_index"] < 0 else s["target_source_index"],
+            named_source=reader if len(reader) else None,
+            **opts,
+        )
+        out.append({**s, "category": t.category, "correct": t.category in ("correct", "correct_reject")})
+    return dataclasses.replace(rec, samples=out, run={**rec.run, "threshold": threshold})
+
+
+def sweep(rec: RunRecord, thresholds: tuple[float, ...] = SWEEP) -> list[dict[str, Any]]:
+    """Per threshold: the categories and the region-wise numbers over every pair (likely vs target)."""
+    rows = []
+    for th in thresholds:
+        r = rethreshold(rec, th)
+        cats = Counter(s["category"] for s in r.samples)
+        scores, labels = [], []
+        for s in rec.samples:
+            lik = _floats(s["likelihoods"])
+            scores.append(lik)
+            labels.append(np.arange(len(lik)) == s["target"])
+        p, y = np.concatenate(scores), np.concatenate(labels).astype(np.int64)
+        rows.append(
+            {
+                "threshold": th,
+                "categories": {c: cats.get(c, 0) for c in CATEGORIES},
+                "region_accuracy": accuracy(p, y, th),
+                "f1": f1(p, y, th),
+                "top1": float(np.mean([s["top_candidate"] == s["target"] for s in rec.samples if s["target"] >= 0])),
+            }
+        )
+    return rows
 
 
 def suspects(samples: list[dict[str, Any]], n: int | None = None) -> list[dict[str, Any]]:

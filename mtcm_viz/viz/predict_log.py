@@ -219,6 +219,13 @@ class _Columns:
                 self.ctx["labels"].append(f"{t.top_candidate} attends to {attended} ({attention:.2f})")
             self.ctx["n"].append(1 if attended >= 0 else 0)
 
+        reader = (
+            scores.named_source[i]
+            if scores.named_source is not None
+            else scores.source[i][t.top_candidate]
+            if scores.source[i] is not None
+            else None
+        )
         named = ""
         if scores.named_source is not None:
             p = scores.named_source[i]
@@ -241,6 +248,10 @@ class _Columns:
             attended=attended,
             attention=attention,
             facets=facet_names(facets(s.instruction)),
+            likelihoods=",".join(f"{v:.6g}" for v in lik),
+            candidate_sources=",".join(str(int(c)) for c in sc.candidate_sources),
+            target_source_index=-1 if s.target_source is None else int(s.target_source),
+            source_reader=",".join(f"{v:.6g}" for v in reader) if reader is not None else "",
         )
         for k, v in row.to_values().items():
             self.values.setdefault(k, []).append(v)

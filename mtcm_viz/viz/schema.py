@@ -47,6 +47,10 @@ class SampleRow:
     correct: bool
     predicted_source: str = field(metadata=_REPORT)
     target_source: str
+    likelihoods: str = ""  # every candidate's (calibrated) likelihood, comma-joined: re-thresholding in triage
+    candidate_sources: str = ""  # every candidate's source index, comma-joined
+    target_source_index: int = -1  # the target's source index (-1: absent)
+    source_reader: str = ""  # the source distribution triage read (named-source head, else MLP-S at the top)
     facets: tuple[str, ...] = field(default=(), metadata=_REPORT)  # from the words (mtcm_viz.facets), comma-joined
     attended: int = -1  # mtcm-ctx: the candidate the top candidate attended to most (-1: none, other models)
     attention: float | None = None  # that attention weight
@@ -74,6 +78,14 @@ class SampleRow:
         d["facets"] = tuple(t for t in (d["facets"] or "").split(",") if t)
         if d["attended"] is None:  # recordings of other models, or written before mtcm-ctx
             d["attended"] = -1
+        for f, empty in (
+            ("likelihoods", ""),
+            ("candidate_sources", ""),
+            ("source_reader", ""),
+            ("target_source_index", -1),
+        ):
+            if d[f] is None:  # recordings written before these fields
+                d[f] = empty
         for f in ("target_likelihood", "top_fp_likelihood", "attention"):
             if isinstance(d[f], float) and d[f] != d[f]:
                 d[f] = None
@@ -96,6 +108,10 @@ _TYPES: Final = {  # what each field must be in the file (None allowed: missing)
     "predicted_source": (str,),
     "target_source": (str,),
     "facets": (str,),
+    "likelihoods": (str,),
+    "candidate_sources": (str,),
+    "target_source_index": (int,),
+    "source_reader": (str,),
     "attended": (int,),
     "attention": (float, int),
 }

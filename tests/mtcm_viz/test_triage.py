@@ -11,7 +11,7 @@ import pytest
 from typer.testing import CliRunner
 
 from cli.main import app
-from mtcm_viz.triage import agreement, categorize
+from mtcm_viz.triage import agreement, categorize, triage_samples
 from tests.conftest import cli_predict, cli_train
 
 runner = CliRunner()
@@ -224,3 +224,24 @@ def test_data_without_tags_says_so_instead_of_zero_precision(two_runs, tmp_path,
     res = runner.invoke(app, ["triage", str(rrd)])
     assert res.exit_code == 0, res.output
     assert "no tags in this data" in res.output and "precision" not in res.output
+
+
+def test_rethreshold_and_sweep_from_the_recording_match_the_model(two_runs, synth_data, tmp_path):
+    from mtcm_viz.inference import prepare_inference
+
+    (a, _), root, cache = two_runs
+    inf = prepare_inference(root / "run1", synth_data, cache_dir=cache)
+    cal = inf.calibration
+    sc = inf.score()
+    for th in (0.2, 0.7):
+        res = runner.invoke(app, ["triage", str(a), "--threshold", str(th), "--json", str(tmp_path / "t.json")])
+        assert res.exit_code == 0, res.output
+        rep = json.loads((tmp_path / "t.json").read_text())
+        tri = triage_samples(inf.ds.samples, sc, th, **cal.triage_options())
+        assert [r["category"] for r in rep["rows"]] == [t.category for t in tri]  # as if predict had used th
+    res = runner.invoke(app, ["triage", str(a), "--sweep", "--json", str(tmp_path / "s.json")])
+    assert res.exit_code == 0 and "threshold sweep" in res.output
+    sweep = json.loads((tmp_path / "s.json").read_text())["sweep"]
+    assert [r["threshold"] for r in sweep] == [round(0.05 * k, 2) for k in range(1, 20)]
+    likely = [sum(r["categories"][c] for c in ("none_likely", "correct_reject")) for r in sweep]
+    assert likely == sorted(likely)  # a higher threshold never makes more candidates likely
