@@ -23,6 +23,7 @@ RELIABLE_SOURCE: Final = 0.9  # source accuracy on the calibration split above w
 # split; wrong-source instructions count against it, so 0.8 leaves room for a fifth of those readings
 RELIABLE_NAMED: Final = 0.8
 MIN_NAMED_READINGS: Final = 5  # and at least this many of them
+NAMED_FLOOR: Final = 0.5  # a reading puts more than half its mass on one source, whatever the split says
 
 
 @dataclass(frozen=True)
@@ -118,10 +119,12 @@ def best_f1_threshold(p: np.ndarray, y: np.ndarray) -> float:
 
 
 def named_source_reliability(named: list[np.ndarray] | None, sources: list[int | None]) -> dict[str, float | None]:
-    """When to trust the named-source head, from the calibration split: the lowest confidence (max p) at
-    which its readings, taken from the most confident down, still match the target's source at least
-    ``RELIABLE_NAMED`` of the time (over instructions whose target is in the scene). Returns the
-    Calibration fields; ``named_source_confidence`` None when no confidence qualifies (or no head)."""
+    """When to trust the named-source head, from the calibration split: the lowest confidence (max p),
+    at least ``NAMED_FLOOR``, at which its readings, taken from the most confident down, still match the
+    target's source at least ``RELIABLE_NAMED`` of the time (over instructions whose target is in the
+    scene). The floor keeps out the guesses on instructions that name no source: a cumulative share
+    stays high while the marginal readings near 1 / #sources are mostly wrong. Returns the Calibration
+    fields; ``named_source_confidence`` None when no confidence qualifies (or no head)."""
     out: dict[str, float | None] = {
         "named_source_confidence": None,
         "named_source_precision": None,
@@ -138,7 +141,8 @@ def named_source_reliability(named: list[np.ndarray] | None, sources: list[int |
     order = np.argsort(-conf, kind="mergesort")
     precision = np.cumsum(right[order]) / np.arange(1, len(order) + 1)
     last = np.r_[conf[order][1:] != conf[order][:-1], True]  # cut only between distinct confidences
-    ok = np.flatnonzero((precision >= RELIABLE_NAMED) & last & (np.arange(1, len(order) + 1) >= MIN_NAMED_READINGS))
+    enough = np.arange(1, len(order) + 1) >= MIN_NAMED_READINGS
+    ok = np.flatnonzero((precision >= RELIABLE_NAMED) & last & enough & (conf[order] >= NAMED_FLOOR))
     if len(ok):
         k = int(ok[-1])
         out.update(

@@ -100,3 +100,44 @@ def cli_predict(checkpoint: Path, data: Path, save: Path, cache: Path, *extra: s
     res = CliRunner().invoke(app, [*args, "--cache-dir", str(cache), *extra])
     assert res.exit_code == 0, res.output
     return res
+
+
+def screenshot(rrd: Path, shot: Path, display: str = ":96"):
+    """The real viewer's screenshot of a recording (Xvfb + Vulkan), as an RGB array."""
+    import os
+    import shutil
+    import subprocess
+    import sys
+    import time
+
+    import numpy as np
+
+    xvfb = subprocess.Popen(
+        ["Xvfb", display, "-screen", "0", "1280x720x24"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+    )
+    try:
+        time.sleep(1.0)
+        exe = shutil.which("rerun") or str(Path(sys.executable).parent / "rerun")
+        env = {**os.environ, "DISPLAY": display, "WGPU_BACKEND": "vulkan", "RERUN_TELEMETRY_ENABLED": "false"}
+        res = subprocess.run(
+            [exe, str(rrd), "--screenshot-to", str(shot), "--window-size", "1280x720"],
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=240,
+        )
+        assert shot.is_file(), res.stderr[-3000:]
+        return np.asarray(Image.open(shot).convert("RGB"), dtype=np.int32)
+    finally:
+        xvfb.terminate()
+        xvfb.wait(timeout=10)
+
+
+def blueprint_values(rrd: Path, suffix: str) -> list:
+    """The values of every blueprint column ending in ``suffix`` (e.g. ``VisibleTimeRanges:ranges``)."""
+    from rerun.chunk import RrdReader
+
+    r = RrdReader(rrd)
+    store = r.stream(store=r.blueprints()[0]).collect()
+    table = store.reader(index="log_time", contents="/**").to_arrow_table()
+    return [v for c in table.column_names if c.endswith(suffix) for v in table.column(c).to_pylist() if v is not None]

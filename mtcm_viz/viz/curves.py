@@ -29,18 +29,29 @@ class TrainingCurves:
             self.rec.log(f"validation/{k}", self._rr.Scalars(v))
 
 
+def whole_timeline(timeline: str):
+    """A view's visible time range covering the whole ``timeline`` (not a window around the cursor)."""
+    import rerun.blueprint as rrb
+
+    inf = rrb.TimeRangeBoundary.infinite()
+    return rrb.VisibleTimeRange(timeline, start=inf, end=inf)
+
+
 @contextlib.contextmanager
 def training_curves(path: Path, *, model_type: str, preset: str) -> Iterator[TrainingCurves]:
     """A curves recording written atomically to ``path``."""
     import rerun as rr
     import rerun.blueprint as rrb
 
-    bp = rrb.Blueprint(
+    whole = whole_timeline("step")
+    bp = rrb.Blueprint(  # every step in view and the time cursor at the end, as TensorBoard and W&B open
         rrb.Vertical(
-            rrb.TimeSeriesView(name="losses", origin="train"),
-            rrb.TimeSeriesView(name="validation", origin="validation"),
+            rrb.TimeSeriesView(name="losses", origin="train", time_ranges=whole),
+            rrb.TimeSeriesView(name="validation", origin="validation", time_ranges=whole),
         ),
-        collapse_panels=True,
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
+        rrb.TimePanel(state="collapsed", timeline="step", play_state="following"),
     )
     with open_stream(Sink(save=path), application_id="mtcm-viz-train", blueprint=bp) as rec:
         rec.send_property("config", rr.AnyValues(model=model_type, preset=preset))

@@ -20,6 +20,7 @@ from mtcm_viz.inputs import Scores
 from mtcm_viz.metrics import RunningMetrics
 from mtcm_viz.triage import CATEGORIES, ERROR_CATEGORIES, OUTCOMES, SampleTriage, is_likely
 from mtcm_viz.viz import schema
+from mtcm_viz.viz.curves import whole_timeline
 from mtcm_viz.viz.dataset_view import md_escape
 from mtcm_viz.viz.schema import SampleRow
 from mtcm_viz.viz.stream import Sink, open_stream
@@ -61,7 +62,7 @@ def blueprint():
             rrb.Spatial2DView(name="scene", origin="scene"),
             rrb.Vertical(
                 rrb.TextDocumentView(name="instruction", origin=schema.INSTRUCTION),
-                rrb.TimeSeriesView(name="metrics", origin=schema.METRICS),
+                rrb.TimeSeriesView(name="metrics", origin=schema.METRICS, time_ranges=whole_timeline(schema.TIMELINE)),
                 # no explicit DataframeQuery: building one imports pandas (~0.5 s); the only
                 # timeline in the file is `sample`, which the view then uses
                 rrb.DataframeView(name="samples", origin=schema.SAMPLES),
