@@ -22,6 +22,10 @@ def triage(
         Optional[float], typer.Option(help="Re-triage at this threshold from the stored likelihoods (no model).")
     ] = None,
     with_sweep: Annotated[bool, typer.Option("--sweep", help="Categories and region metrics over thresholds.")] = False,
+    sheet: Annotated[
+        Optional[Path], typer.Option(help="Write a PNG contact sheet of the most confident errors (of --category).")
+    ] = None,
+    n: Annotated[int, typer.Option(min=1, help="Tiles on the contact sheet.")] = 24,
     n_suspects: Annotated[
         Optional[int],
         typer.Option("--suspects", min=1, help="List the N samples whose label the model most disputes."),
@@ -47,6 +51,12 @@ def triage(
             with_sweep=with_sweep,
         )
     console = Console()
+    if sheet is not None:
+        from mtcm_viz.viz.contact_sheet import contact_sheet
+
+        with user_errors():
+            tiles = contact_sheet(recording, sheet, category=category, n=n)
+        console.print(f"wrote {sheet} ({tiles} tiles)", markup=False, highlight=False)
     t = Table(
         title=f"{recording.name}: {rep['samples']} samples ({rep['run'].get('model', '?')} on "
         f"{rep['run'].get('split', '?')})"

@@ -15,7 +15,9 @@ Samples whose target is in the scene:
 2. ``correct``       -- the target is the top candidate, likely, and no other likely candidate
                         comes within ``margin`` of it.
 3. ``ambiguous``     -- the target is likely and another likely candidate comes within ``margin``
-                        of the top one: the words fit several candidates about equally.
+                        of the top one: the words fit several candidates about equally. When the
+                        source reader is read and sure, only candidates in the source the words
+                        name count (a look-alike in another bin does not fit "from the left box").
 4. ``none_likely``   -- no candidate is likely: the target is a false negative.
 5. ``misclassified`` -- any other error (another candidate clearly preferred).
 
@@ -95,12 +97,10 @@ def categorize(
         return SampleTriage(cat, oc, None, float(lik[top]), top, pred_src, None)
     near_top = {k for k in likely if lik[k] >= lik[top] - margin}
     named = named_source if named_source is not None else source_probs[top] if source_probs is not None else None
-    names_other_source = (
-        read_sources
-        and named is not None
-        and float(np.max(named)) >= source_confidence
-        and int(np.argmax(named)) != candidate_sources[top]
-    )
+    reads = read_sources and named is not None and float(np.max(named)) >= source_confidence
+    names_other_source = reads and int(np.argmax(named)) != candidate_sources[top]
+    if reads:  # look-alikes in other sources do not fit words that name the top candidate's source
+        near_top = {k for k in near_top if candidate_sources[k] == int(np.argmax(named))}
     if names_other_source:
         cat = "wrong_source"
     elif top == target and near_top == {target}:

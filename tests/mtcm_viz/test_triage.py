@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import io
 import json
+import re
 
 import numpy as np
 import pytest
@@ -245,3 +246,22 @@ def test_rethreshold_and_sweep_from_the_recording_match_the_model(two_runs, synt
     assert [r["threshold"] for r in sweep] == [round(0.05 * k, 2) for k in range(1, 20)]
     likely = [sum(r["categories"][c] for c in ("none_likely", "correct_reject")) for r in sweep]
     assert likely == sorted(likely)  # a higher threshold never makes more candidates likely
+
+
+def test_contact_sheet_of_the_most_confident_errors(two_runs, tmp_path):
+    from PIL import Image
+
+    from mtcm_viz.viz.contact_sheet import TEXT_H, TILE
+
+    (a, _), _, _ = two_runs
+    out = tmp_path / "errors.png"
+    res = runner.invoke(app, ["triage", str(a), "--sheet", str(out), "--n", "4"])
+    assert res.exit_code == 0, res.output
+    m = re.search(r"\((\d+) tiles\)", " ".join(res.output.split()))
+    assert m and 1 <= int(m.group(1)) <= 4
+    img = np.asarray(Image.open(out).convert("RGB"))
+    assert img.shape[0] == TILE[1] + TEXT_H and img.shape[1] == 6 * TILE[0]
+    tile = img[: TILE[1], : TILE[0]].reshape(-1, 3)
+    assert any(tuple(c) in {(255, 40, 40), (0, 255, 0), (140, 0, 0)} for c in tile[::7])  # the boxes' colours
+    res = runner.invoke(app, ["triage", str(a), "--sheet", str(tmp_path / "x.png"), "--category", "nonsense"])
+    assert res.exit_code == 1 and not (tmp_path / "x.png").exists()
