@@ -56,16 +56,39 @@ class PredictSummary:
 def blueprint():
     """The default layout: the scene large, instruction, metrics and the samples table."""
     import rerun.blueprint as rrb
+    import rerun.blueprint.archetypes as rrba
+    import rerun.blueprint.encodings as rrbe
+
+    def one_category(cat: str):  # its samples only: a click on a row moves the scene to that sample
+        query = rrba.DataframeQuery(
+            timeline=schema.TIMELINE,
+            filter_is_not_null=rrbe.ComponentColumnSelector(
+                entity_path=f"/{schema.TRIAGE}/{cat}", component="TextLog:text"
+            ),
+        )
+        return rrb.DataframeView(
+            name=cat, origin="/", contents=[f"/{schema.SAMPLES}", f"/{schema.TRIAGE}/{cat}"], query=query
+        )
 
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Spatial2DView(name="scene", origin="scene"),
             rrb.Vertical(
                 rrb.TextDocumentView(name="instruction", origin=schema.INSTRUCTION),
-                rrb.TimeSeriesView(name="metrics", origin=schema.METRICS, time_ranges=whole_timeline(schema.TIMELINE)),
-                # no explicit DataframeQuery: building one imports pandas (~0.5 s); the only
-                # timeline in the file is `sample`, which the view then uses
-                rrb.DataframeView(name="samples", origin=schema.SAMPLES),
+                rrb.Tabs(
+                    rrb.TimeSeriesView(
+                        name="metrics", origin=schema.METRICS, time_ranges=whole_timeline(schema.TIMELINE)
+                    ),
+                    rrb.BarChartView(name="categories", origin=f"{schema.PLOTS}/categories"),
+                    rrb.BarChartView(
+                        name="reliability (observed share per 1/15 of likelihood)", origin=f"{schema.PLOTS}/reliability"
+                    ),
+                    rrb.Spatial2DView(name="precision-recall", origin=f"{schema.PLOTS}/precision_recall"),
+                ),
+                rrb.Tabs(
+                    rrb.DataframeView(name="samples", origin=schema.SAMPLES),
+                    *(one_category(c) for c in ("suspects", *ERROR_CATEGORIES)),
+                ),
                 row_shares=[2, 1, 2],
             ),
             column_shares=[3, 2],
@@ -124,6 +147,7 @@ def log_predictions(
                 progress(1)
         cols.send(rr, rec)
         counts = {c: sum(1 for i in order if triage[i].category == c) for c in CATEGORIES}
+        log_plots(rec, counts, [scores.likelihood[i] for i in order], [ds.samples[i].target for i in order], threshold)
         summary = {k: (v if v is not None else float("nan")) for k, v in metrics.values().items()}
         rec.send_property(schema.RUN_PROPERTY, rr.AnyValues(**run))
         if calibration:
@@ -134,6 +158,60 @@ def log_predictions(
             rr.AnyValues(samples=len(order), scenes=scenes, **summary, **{f"n_{c}": n for c, n in counts.items()}),
         )
     return PredictSummary(sink.save, len(order), scenes, metrics.values(), counts)
+
+
+PLOT_PX: Final = 400  # the precision-recall plot's square, in scene units
+
+
+def log_plots(rec, counts: dict[str, int], likelihoods: list[np.ndarray], targets: list, threshold: float) -> None:
+    """Static plots: one bar per category (a legend entry each), the reliability bars (share of targets
+    per likelihood bin; ideal: the bin's centre), and the precision-recall curve over all pairs with
+    the threshold's point."""
+    import rerun as rr
+
+    from mtcm_viz.calibration import pairs_of
+    from mtcm_viz.metrics import reliability
+
+    for k, (cat, n) in enumerate(counts.items()):
+        rec.log(f"{schema.PLOTS}/categories/{cat}", rr.BarChart([n], abscissa=[k]), static=True)
+    p, y = pairs_of(likelihoods, targets)
+    if len(p) == 0:
+        return
+    bins = reliability(p, y)
+    centres = [(b["lo"] + b["hi"]) / 2 for b in bins]
+    rec.log(
+        f"{schema.PLOTS}/reliability/observed",
+        rr.BarChart([0.0 if b["count"] == 0 else b["accuracy"] for b in bins], abscissa=centres, widths=[1 / 15] * 15),
+        static=True,
+    )
+    order = np.argsort(-p, kind="mergesort")
+    tp = np.cumsum(y[order])
+    precision = tp / np.arange(1, len(p) + 1)
+    recall = tp / max(int(y.sum()), 1)
+    s = PLOT_PX
+    curve = np.stack([recall * s, (1 - precision) * s], axis=1).astype(np.float32)  # y grows downwards
+    rec.log(
+        f"{schema.PLOTS}/precision_recall/frame",
+        rr.LineStrips2D(
+            [[[0, 0], [s, 0], [s, s], [0, s], [0, 0]]],
+            colors=[(120, 120, 120)],
+            labels=["recall → (x), precision ↑ (y)"],
+        ),
+        static=True,
+    )
+    rec.log(f"{schema.PLOTS}/precision_recall/curve", rr.LineStrips2D([curve], colors=[(0, 200, 255)]), static=True)
+    at = int(np.searchsorted(-p[order], -threshold, side="right")) - 1
+    if at >= 0:
+        rec.log(
+            f"{schema.PLOTS}/precision_recall/threshold",
+            rr.Points2D(
+                [curve[at]],
+                radii=[-6.0],
+                colors=[(255, 200, 0)],
+                labels=[f"threshold {threshold:.2f}: P {precision[at]:.2f} R {recall[at]:.2f}"],
+            ),
+            static=True,
+        )
 
 
 def _encoded_image(path: Path) -> tuple[bytes, str]:
@@ -315,7 +393,10 @@ class _Columns:
             indexes=seq(self.steps),
             columns=rr.TextDocument.columns(text=self.text, media_type=[rr.MediaType.MARKDOWN] * len(self.text)),
         )
-        rec.send_columns(schema.SAMPLES, indexes=seq(self.steps), columns=rr.AnyValues.columns(**self.values))
+        shown = {k: v for k, v in self.values.items() if k not in schema.RAW_FIELDS}
+        raw = {k: v for k, v in self.values.items() if k in schema.RAW_FIELDS}
+        rec.send_columns(schema.SAMPLES, indexes=seq(self.steps), columns=rr.AnyValues.columns(**shown))
+        rec.send_columns(schema.SAMPLES_RAW, indexes=seq(self.steps), columns=rr.AnyValues.columns(**raw))
         for cat, (steps, texts) in self.triage.items():
             rec.send_columns(f"{schema.TRIAGE}/{cat}", indexes=seq(steps), columns=rr.TextLog.columns(text=texts))
         for k, (steps, vals) in self.metric.items():

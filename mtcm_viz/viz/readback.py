@@ -36,7 +36,8 @@ def read_run(path: Path | str) -> RunRecord:
             warnings.simplefilter("ignore")
             store = RrdReader(path).stream().collect()
             names = {c.name for c in store.schema()}
-            rows = _pylist(store.reader(index=schema.TIMELINE, contents=f"/{schema.SAMPLES}").to_arrow_table())
+            contents = [f"/{schema.SAMPLES}", f"/{schema.SAMPLES_RAW}"]
+            rows = _pylist(store.reader(index=schema.TIMELINE, contents=contents).to_arrow_table())
             props = (
                 _pylist(store.reader(index=None, contents="/__properties/**").to_arrow_table())
                 if any(n.startswith(f"property:{schema.RUN_PROPERTY}:") for n in names)
@@ -66,7 +67,7 @@ def read_run(path: Path | str) -> RunRecord:
             continue
         values = {}
         for f in FIELDS:
-            v = r.get(schema.column(schema.SAMPLES, f))
+            v = r.get(schema.column(schema.entity_of(f), f))
             values[f] = v[0] if isinstance(v, list) and v else v
         try:
             row = SampleRow.from_values(values)

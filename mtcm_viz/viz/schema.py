@@ -19,7 +19,9 @@ CONTEXT: Final = "scene/context"  # mtcm-ctx: a line from the top candidate to t
 SOURCES: Final = "scene/sources"  # source boxes; class ids other=0 predicted=1 ground truth=2 both=3
 INSTRUCTION: Final = "instruction"  # markdown: text, ground truth, prediction, likelihoods, category
 SAMPLES: Final = "samples"  # one SampleRow per step (AnyValues, for the dataframe view)
+SAMPLES_RAW: Final = "samples_raw"  # the row's raw fields (per-candidate lists for re-triage), kept out of the table
 TRIAGE: Final = "triage"  # triage/<category>: a text log entry only at that category's samples
+PLOTS: Final = "plots"  # plots/categories/<c> bars, plots/reliability, plots/precision_recall (static)
 METRICS: Final = "metrics"  # metrics/<name>: running top-1, region-wise and source accuracy
 
 RUN_PROPERTY: Final = "run"  # checkpoint, model, dataset, split, lang, data_hash, threshold, ...
@@ -28,6 +30,7 @@ CALIBRATION_PROPERTY: Final = "calibration"  # method, a, b, calibrated_threshol
 
 
 _REPORT: Final = {"report": True}  # also a column of the triage report's sample rows
+_RAW: Final = {"raw": True}  # stored under SAMPLES_RAW: not shown in the samples table
 
 
 @dataclass
@@ -47,10 +50,10 @@ class SampleRow:
     correct: bool
     predicted_source: str = field(metadata=_REPORT)
     target_source: str
-    likelihoods: str = ""  # every candidate's (calibrated) likelihood, comma-joined: re-thresholding in triage
-    candidate_sources: str = ""  # every candidate's source index, comma-joined
-    target_source_index: int = -1  # the target's source index (-1: absent)
-    source_reader: str = ""  # the source distribution triage read (named-source head, else MLP-S at the top)
+    likelihoods: str = field(default="", metadata=_RAW)  # every candidate's likelihood, comma-joined (re-triage)
+    candidate_sources: str = field(default="", metadata=_RAW)  # every candidate's source index, comma-joined
+    target_source_index: int = field(default=-1, metadata=_RAW)  # the target's source index (-1: absent)
+    source_reader: str = field(default="", metadata=_RAW)  # the source distribution triage read, comma-joined
     facets: tuple[str, ...] = field(default=(), metadata=_REPORT)  # from the words (mtcm_viz.facets), comma-joined
     attended: int = -1  # mtcm-ctx: the candidate the top candidate attended to most (-1: none, other models)
     attention: float | None = None  # that attention weight
@@ -115,6 +118,14 @@ _TYPES: Final = {  # what each field must be in the file (None allowed: missing)
     "attended": (int,),
     "attention": (float, int),
 }
+RAW_FIELDS: Final = tuple(f.name for f in dataclasses.fields(SampleRow) if f.metadata.get("raw"))
+
+
+def entity_of(field_name: str) -> str:
+    """The entity that stores a SampleRow field."""
+    return SAMPLES_RAW if field_name in RAW_FIELDS else SAMPLES
+
+
 REPORT_FIELDS: Final = tuple(f.name for f in dataclasses.fields(SampleRow) if f.metadata.get("report"))
 
 

@@ -23,7 +23,8 @@ def main(src: str, dst: str, mode: str) -> None:
     stream.save(dst)
     cols: dict[str, list] = {}
     for s in rec.samples:
-        values = CHANGES[mode]({**{k: s[k] for k in schema.FIELDS}, "tags": ",".join(s["tags"])})
+        row = {**{k: s[k] for k in schema.FIELDS}, "tags": ",".join(s["tags"]), "facets": ",".join(s["facets"])}
+        values = CHANGES[mode](row)
         for k, v in values.items():
             cols.setdefault(k, []).append(float("nan") if v is None else v)
     stream.send_columns(

@@ -16,8 +16,8 @@ from typer.testing import CliRunner
 from cli.main import app
 from mtcm_viz.errors import UserError
 from mtcm_viz.inference import prepare_inference
-from mtcm_viz.triage import outcomes
-from tests.conftest import cli_predict, cli_train
+from mtcm_viz.triage import ERROR_CATEGORIES, outcomes
+from tests.conftest import blueprint_values, cli_predict, cli_train
 
 runner = CliRunner()
 
@@ -236,6 +236,11 @@ def test_real_viewer_renders_the_recording(run, synth_data, tmp_path):
         assert img.std() > 10  # not blank
         colours = {tuple(c) for c in img.reshape(-1, 3)[::37]}
         assert len(colours) > 50
+        # one table per error category (and the suspects), each filtered to that category's samples
+        filters = {f[0]["column"]["entity_path"] for f in blueprint_values(path, "filter_is_not_null")}
+        assert filters == {f"/triage/{c}" for c in ("suspects", *ERROR_CATEGORIES)}
+        names = {n[0] for n in blueprint_values(path, "ViewBlueprint:display_name")}
+        assert {"samples", "categories", "precision-recall", *ERROR_CATEGORIES} <= names
     finally:
         xvfb.terminate()
         xvfb.wait(timeout=10)
