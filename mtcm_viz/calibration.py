@@ -90,18 +90,33 @@ def pairs_of(likelihoods: list[np.ndarray], targets: list[int | None]) -> tuple[
 
 
 def fit_platt(p: np.ndarray, y: np.ndarray, *, iters: int = 100, l2: float = 1e-4) -> tuple[float, float]:
-    """(a, b) maximising the likelihood of y under sigmoid(a * logit(p) + b) (Newton's method)."""
+    """(a, b) maximising the likelihood of y under sigmoid(a * logit(p) + b): Newton's method with
+    step halving, so every step lowers the (slightly L2-penalised) loss; (nearly) separable pairs
+    no longer send a and b to infinity."""
     x = _logit(p)
     w = np.array([1.0, 0.0])
     X = np.stack([x, np.ones_like(x)], axis=1)  # (N, 2)
+
+    def loss(v: np.ndarray) -> float:
+        z = X @ v
+        return float(np.sum(np.logaddexp(0.0, z) - y * z) + 0.5 * l2 * len(x) * v @ v)
+
+    current = loss(w)
     for _ in range(iters):
         q = 1.0 / (1.0 + np.exp(-(X @ w)))
-        grad = X.T @ (q - y) + l2 * w
-        hess = (X * (q * (1 - q))[:, None]).T @ X + l2 * np.eye(2)
+        grad = X.T @ (q - y) + l2 * len(x) * w
+        hess = (X * (q * (1 - q))[:, None]).T @ X + l2 * len(x) * np.eye(2)
         step = np.linalg.solve(hess, grad)
-        w = w - step
-        if np.abs(step).max() < 1e-9:
+        t = 1.0
+        while t > 1e-6 and loss(w - t * step) > current:
+            t /= 2
+        if t <= 1e-6:
             break
+        w = w - t * step
+        new = loss(w)
+        if current - new < 1e-10 * max(1.0, abs(current)):
+            break
+        current = new
     return float(w[0]), float(w[1])
 
 

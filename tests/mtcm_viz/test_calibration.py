@@ -93,3 +93,16 @@ def test_training_calibrates_on_held_out_training_scenes(synth_data, tmp_path):
         assert float(rec.run["threshold"]) == pytest.approx(expect) and rec.calibration["method"] == "platt"
         assert rec.calibration["a"] == pytest.approx(cal.a)
         assert rec.calibration["calibrated_threshold"] == pytest.approx(cal.threshold)
+
+
+def test_platt_stays_finite_and_helps_on_nearly_separable_pairs():
+    from mtcm_viz.calibration import fit_platt
+    from mtcm_viz.metrics import ece
+
+    rng = np.random.default_rng(0)
+    y = (rng.random(7000) < 0.05).astype(np.int64)
+    p = np.where(y == 1, rng.uniform(0.6, 0.99, len(y)), rng.uniform(0.0, 0.3, len(y)))  # separable
+    a, b = fit_platt(p, y)
+    assert np.isfinite(a) and np.isfinite(b) and abs(a) < 1e3 and abs(b) < 1e3
+    q = 1 / (1 + np.exp(-(a * np.log(p / (1 - p)) + b)))
+    assert ece(q, y) <= ece(p, y) + 1e-9
