@@ -298,3 +298,23 @@ def test_thousands_of_objects_in_one_image_extract_in_bounded_batches(tmp_path):
         cache.crops_of = real
     assert img.shape[0] == 2000 and int(off[-1]) == 2000 and max(seen) <= 64
     assert torch.isfinite(img).all()
+
+
+def test_an_interrupted_train_says_what_is_on_disk(run, synth_data, tmp_path):
+    """SIGTERM during the second epoch: the message names the complete checkpoint the first one left."""
+    import sys
+
+    out, cache = run
+    target = tmp_path / "interrupted"
+    cmd = [sys.executable, "-c", "from cli.main import main; main()", "train", str(synth_data), "--out", str(target)]
+    cmd += ["--image-encoder", "tiny", "--epochs", "200", "--cache-dir", str(cache)]
+    proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True, cwd=Path(__file__).parents[2])
+    deadline = time.monotonic() + 240
+    while time.monotonic() < deadline and not (target / "config.json").exists():
+        time.sleep(0.2)
+    time.sleep(0.5)
+    proc.send_signal(signal.SIGTERM)
+    err = proc.communicate(timeout=120)[1]
+    assert proc.returncode == 130, err
+    epoch = json.loads((target / "config.json").read_text())["info"]["epoch"]
+    assert f"interrupted: {target} holds the complete checkpoint of epoch {epoch}" in " ".join(err.split())
