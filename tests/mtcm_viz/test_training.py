@@ -137,7 +137,8 @@ def test_checkpoint_that_does_not_fit_the_data(synth_data, cache, tmp_path):
     assert res.exit_code == 1 and "does not fit" in res.stderr and "1280-d" in res.stderr
 
 
-def test_torchrun_two_cpu_processes(synth_data, cache, tmp_path):
+@pytest.mark.parametrize("model", ["mtcm", "mtcm-ctx"])
+def test_torchrun_two_cpu_processes(synth_data, cache, tmp_path, model):
     exe = shutil.which("mtcm-viz") or str(Path(sys.executable).parent / "mtcm-viz")
     out = tmp_path / "ddp"
     _train(synth_data, tmp_path / "warm", cache)  # features cached
@@ -158,13 +159,15 @@ def test_torchrun_two_cpu_processes(synth_data, cache, tmp_path):
         "tiny",
         "--epochs",
         "1",
+        "--model",
+        model,
         "--cache-dir",
         str(cache),
     ]
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env={**os.environ, "OMP_NUM_THREADS": "1"})
     assert res.returncode == 0, res.stderr[-3000:]
     meta = json.loads((out / "config.json").read_text())
-    assert meta["info"]["world_size"] == 2
+    assert meta["info"]["world_size"] == 2 and meta["model_type"] == model
     ck = load_checkpoint(out)
     assert ck.build() is not None
 
