@@ -89,7 +89,7 @@ def test_tolerated_input(tmp_path):
     root = tmp_path / "ok"
     write_image(root / "image_file" / "g.png", mode="L")
     write_image(root / "image_file" / "r.png", mode="RGBA")
-    long = "take the " + "very " * 500 + "red can 🥫"
+    long = "take the " + "very " * 300 + "red can 🥫"  # 1,518 characters: kept whole (the cap is 2,000)
     lines = [
         {"image_file": "g.png", "objects": [obj(1, 1, 5, 5, long)]},
         {"image_file": "r.png", "objects": [obj(1, 1, 5, 5, "赤い缶")]},
