@@ -264,6 +264,27 @@ def add_source_loss(
     return out
 
 
+def add_recipe_loss(
+    out: Output,
+    logits: torch.Tensor,
+    src_logits: torch.Tensor | None,
+    named: torch.Tensor | None,
+    batch: Batch,
+    cfg,
+) -> Output:
+    """lambda1 J_targ (+ lambda_list J_list, the target against its look-alikes) + lambda2 (J_named + J_src),
+    from a model's 2-way target logits (P, 2), source logits and named-source logits; the parts recorded."""
+    j_targ = nn.functional.cross_entropy(logits, batch.y_targ)
+    out.losses["J_targ"] = j_targ.detach()
+    loss = cfg.lambda1 * j_targ
+    if cfg.lambda_list > 0:
+        j_list = listwise_loss(logits[:, 1] - logits[:, 0], batch)
+        out.losses["J_list"] = j_list.detach()
+        loss = loss + cfg.lambda_list * j_list
+    loss = add_named_source_loss(out, loss, named, batch, cfg.lambda2)
+    return add_source_loss(out, loss, src_logits, batch, cfg)
+
+
 Forward = Callable[..., Output]  # the model itself, or its DistributedDataParallel wrapper
 
 

@@ -23,9 +23,7 @@ from mtcm_model.modeling_common import (
     Output,
     TargetSourceModel,
     TokenInputs,
-    add_named_source_loss,
-    add_source_loss,
-    listwise_loss,
+    add_recipe_loss,
     named_source_probs,
     pair_slots,
 )
@@ -175,13 +173,5 @@ class MTCMCtx(TargetSourceModel):
             attention=weight.clamp(min=0).detach(),
         )
         if batch.has_labels:
-            j_targ = nn.functional.cross_entropy(logits, batch.y_targ)
-            out.losses["J_targ"] = j_targ.detach()
-            loss = self.cfg.lambda1 * j_targ
-            if self.cfg.lambda_list > 0:
-                j_list = listwise_loss(logits[:, 1] - logits[:, 0], batch)
-                out.losses["J_list"] = j_list.detach()
-                loss = loss + self.cfg.lambda_list * j_list
-            loss = add_named_source_loss(out, loss, named, batch, self.cfg.lambda2)
-            add_source_loss(out, loss, src_logits, batch, self.cfg)
+            add_recipe_loss(out, logits, src_logits, named, batch, self.cfg)
         return out

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import torch
-from torch import nn
 
 from mtcm_model.batch import Batch
 from mtcm_model.configuration_mtcm import MTCMConfig
@@ -12,9 +11,7 @@ from mtcm_model.modeling_common import (
     Output,
     SourceHead,
     TargetSourceModel,
-    add_named_source_loss,
-    add_source_loss,
-    listwise_loss,
+    add_recipe_loss,
     make_mlp,
     named_source_probs,
     similarity,
@@ -54,13 +51,5 @@ class MTCM(TargetSourceModel):
             y_named_src=named_source_probs(named, batch),
         )
         if batch.has_labels:
-            j_targ = nn.functional.cross_entropy(logits, batch.y_targ)
-            out.losses["J_targ"] = j_targ.detach()
-            loss = self.cfg.lambda1 * j_targ
-            if self.cfg.lambda_list > 0:  # recipe: the target against its look-alikes
-                j_list = listwise_loss(logits[:, 1] - logits[:, 0], batch)
-                out.losses["J_list"] = j_list.detach()
-                loss = loss + self.cfg.lambda_list * j_list
-            loss = add_named_source_loss(out, loss, named, batch, self.cfg.lambda2)
-            add_source_loss(out, loss, src_logits, batch, self.cfg)
+            add_recipe_loss(out, logits, src_logits, named, batch, self.cfg)
         return out

@@ -17,7 +17,7 @@ from cli.main import app
 from mtcm_viz.errors import UserError
 from mtcm_viz.inference import prepare_inference
 from mtcm_viz.triage import ERROR_CATEGORIES, outcomes
-from tests.conftest import blueprint_values, cli_predict, cli_train
+from tests.conftest import blueprint_values, cli_predict, cli_train, screenshot
 
 runner = CliRunner()
 
@@ -210,40 +210,18 @@ def _xvfb_ready():
 
 @pytest.mark.skipif(not _xvfb_ready() and os.environ.get("CI") != "true", reason="Xvfb not installed")
 def test_real_viewer_renders_the_recording(run, synth_data, tmp_path):
-    from PIL import Image
-
     path = tmp_path / "view.rrd"
     _predict(run, synth_data, path, "--limit", "20")
-    display = ":97"
-    xvfb = subprocess.Popen(
-        ["Xvfb", display, "-screen", "0", "1280x720x24"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
-    )
-    try:
-        time.sleep(1.0)
-        shot = tmp_path / "shot.png"
-        rerun_exe = shutil.which("rerun") or str(Path(sys.executable).parent / "rerun")
-        env = {**os.environ, "DISPLAY": display, "WGPU_BACKEND": "vulkan", "RERUN_TELEMETRY_ENABLED": "false"}
-        res = subprocess.run(
-            [rerun_exe, str(path), "--screenshot-to", str(shot), "--window-size", "1280x720"],
-            env=env,
-            capture_output=True,
-            text=True,
-            timeout=240,
-        )
-        assert shot.is_file(), res.stderr[-3000:]
-        img = np.asarray(Image.open(shot).convert("RGB"), dtype=np.int32)
-        assert img.shape[0] >= 600 and img.shape[1] >= 1000
-        assert img.std() > 10  # not blank
-        colours = {tuple(c) for c in img.reshape(-1, 3)[::37]}
-        assert len(colours) > 50
-        # one table per error category (and the suspects), each filtered to that category's samples
-        filters = {f[0]["column"]["entity_path"] for f in blueprint_values(path, "filter_is_not_null")}
-        assert filters == {f"/triage/{c}" for c in ("suspects", *ERROR_CATEGORIES)}
-        names = {n[0] for n in blueprint_values(path, "ViewBlueprint:display_name")}
-        assert {"samples", "categories", "precision-recall", *ERROR_CATEGORIES} <= names
-    finally:
-        xvfb.terminate()
-        xvfb.wait(timeout=10)
+    img = screenshot(path, tmp_path / "shot.png", display=":97")
+    assert img.shape[0] >= 600 and img.shape[1] >= 1000
+    assert img.std() > 10  # not blank
+    colours = {tuple(c) for c in img.reshape(-1, 3)[::37]}
+    assert len(colours) > 50
+    # one table per error category (and the suspects), each filtered to that category's samples
+    filters = {f[0]["column"]["entity_path"] for f in blueprint_values(path, "filter_is_not_null")}
+    assert filters == {f"/triage/{c}" for c in ("suspects", *ERROR_CATEGORIES)}
+    names = {n[0] for n in blueprint_values(path, "ViewBlueprint:display_name")}
+    assert {"samples", "categories", "precision-recall", *ERROR_CATEGORIES} <= names
 
 
 def test_embedded_demo_runs_with_no_arguments(tmp_path, monkeypatch):
