@@ -3,10 +3,13 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import ClassVar, Final
 
 from mtcm_model.configuration_mtcm import TEXT_LAYERS, TEXT_MODES
 from mtcm_model.configuration_utils import ConfigMixin, check_non_negative, check_positive_ints
+
+
+NEAREST: Final = 3  # nearest-neighbour ranks the geometry knows (1st / 2nd / 3rd)
 
 
 @dataclass
@@ -40,6 +43,7 @@ class MTCMCtxConfig(ConfigMixin):
     clip_norm: float = 1.0  # gradient norm clipping (0: none)
     source_head: bool = True  # per-region source distribution and J_src
     named_source: bool = False  # the source the words name, from the words alone (triage: wrong_source)
+    neighbours: int = 0  # each region also carries its 1st ... n-th nearest other region's features ("next to")
 
     # --- loss: J = lambda1 J_targ + lambda_list J_list + lambda2 J_src, as MTCM's recipe ---
     lambda1: float = 1.0
@@ -54,7 +58,9 @@ class MTCMCtxConfig(ConfigMixin):
         check_positive_ints(
             self, "text_dim", "img_dim", "n_sources", "word_dim", "d_model", "n_layers", "n_heads", "ff_dim"
         )
-        check_non_negative(self, "rel_dim", "lambda1", "lambda2", "lambda_list", "warmup_steps", "clip_norm")
+        check_non_negative(self, "rel_dim", "neighbours", "lambda1", "lambda2", "lambda_list", "warmup_steps", "clip_norm")
+        if self.neighbours > NEAREST:
+            raise ValueError(f"neighbours must be at most {NEAREST}, got {self.neighbours}")
         if self.d_model % self.n_heads:
             raise ValueError(f"d_model ({self.d_model}) must be a multiple of n_heads ({self.n_heads})")
         if self.text_finetune and self.text_mode != "subword":

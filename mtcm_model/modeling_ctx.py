@@ -17,7 +17,7 @@ import torch
 from torch import nn
 
 from mtcm_model.batch import Batch
-from mtcm_model.configuration_ctx import MTCMCtxConfig
+from mtcm_model.configuration_ctx import NEAREST, MTCMCtxConfig
 from mtcm_model.modeling_common import (
     NamedSourceHead,
     Output,
@@ -52,14 +52,16 @@ class ContextLayer(nn.Module):
         return x + self.drop(self.ff(self.ln2(x))), w
 
 
-NEAREST: Final = 3  # j is i's 1st / 2nd / 3rd nearest other region: one-hot geometry features
-GEOMETRY_DIM: Final = 5 + NEAREST
+GEOMETRY_DIM: Final = 5 + NEAREST  # + whether j is i's 1st / 2nd / 3rd nearest other region (one-hot)
 
 
-def pair_geometry(rel: torch.Tensor, pad: torch.Tensor) -> torch.Tensor:
-    """(U, K, K, GEOMETRY_DIM) geometry of region j seen from region i, from x_rel's box (x, y, w, h) /
-    image size: centre offsets, their distance, log width and height ratios, and whether j is i's
-    first, second or third nearest other region (``pad``: (U, K) padded regions, never near)."""
+def pair_geometry(rel: torch.Tensor, pad: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Geometry of region j seen from region i, from x_rel's box (x, y, w, h) / image size (``pad``:
+    (U, K) padded regions, never near).
+
+    Returns (U, K, K, GEOMETRY_DIM) features: centre offsets, their distance, log width and height
+    ratios, and whether j is i's first, second or third nearest other region; and (U, K, NEAREST) the
+    index of i's r-th nearest other region with (U, K, NEAREST) whether there is one."""
     x, y, w, h = rel[..., 0], rel[..., 1], rel[..., 2].clamp(min=1e-4), rel[..., 3].clamp(min=1e-4)
     cx, cy = x + w / 2, y + h / 2
     dx = cx[:, None, :] - cx[:, :, None]
@@ -69,9 +71,12 @@ def pair_geometry(rel: torch.Tensor, pad: torch.Tensor) -> torch.Tensor:
     lh = torch.log(h[:, None, :] / h[:, :, None])
     K = rel.shape[1]
     away = dist.masked_fill(torch.eye(K, dtype=torch.bool, device=rel.device)[None] | pad[:, None, :], torch.inf)
-    rank = away.argsort(dim=-1, stable=True).argsort(dim=-1, stable=True)  # (U, K, K): j's rank from i
+    order = away.argsort(dim=-1, stable=True)  # (U, K, K): i's other regions, nearest first
+    rank = order.argsort(dim=-1, stable=True)  # (U, K, K): j's rank from i
     near = [((rank == r) & torch.isfinite(away)).to(rel.dtype) for r in range(NEAREST)]
-    return torch.stack([dx, dy, dist, lw, lh, *near], dim=-1)
+    nearest = nn.functional.pad(order, (0, max(0, NEAREST - K)))[..., :NEAREST]  # (U, K, NEAREST)
+    found = torch.isfinite(away.gather(-1, nearest.clamp(max=K - 1))) & (torch.arange(NEAREST, device=rel.device) < K)
+    return torch.stack([dx, dy, dist, lw, lh, *near], dim=-1), nearest, found
 
 
 def sinusoid(n: int, d: int, device: torch.device) -> torch.Tensor:
@@ -98,6 +103,11 @@ class MTCMCtx(TargetSourceModel):
         self.img_proj = nn.Sequential(nn.Linear(cfg.img_dim, d), nn.LayerNorm(d))
         self.rel_proj = nn.Sequential(nn.Linear(cfg.rel_dim, d), nn.GELU(), nn.Linear(d, d))  # where it lies
         self.type_embed = nn.Embedding(2, d)
+        # "next to the cup": the r-th nearest other region's features in a channel of their own (MTCM-AB's context
+        # branch around each candidate), so the words about a landmark meet the landmark in its neighbour's state
+        self.neighbour_proj = nn.ModuleList(
+            nn.Sequential(nn.Linear(cfg.img_dim + cfg.rel_dim, d), nn.LayerNorm(d)) for _ in range(cfg.neighbours)
+        )
         # region-to-region attention bias per head from their relative geometry ("next to", "leftmost", "larger")
         self.geometry_bias = nn.Sequential(nn.Linear(GEOMETRY_DIM, 32), nn.GELU(), nn.Linear(32, cfg.n_heads))
         self.layers = nn.ModuleList(ContextLayer(d, cfg.n_heads, cfg.ff_dim, cfg.dropout) for _ in range(cfg.n_layers))
@@ -145,7 +155,14 @@ class MTCMCtx(TargetSourceModel):
         reg_pad = torch.arange(K, device=dev)[None] >= counts[:, None]  # (U, K)
 
         boxes = batch.rel.new_zeros(U, K, 4).index_put((batch.pair_text, slot), batch.rel[:, :4])  # (U, K, 4)
-        geo = self.geometry_bias(pair_geometry(boxes, reg_pad)).permute(0, 3, 1, 2)  # (U, heads, K, K)
+        geometry, nearest, found = pair_geometry(boxes, reg_pad)
+        geo = self.geometry_bias(geometry).permute(0, 3, 1, 2)  # (U, heads, K, K)
+        if self.cfg.neighbours:
+            raw = torch.cat([batch.img, batch.rel], dim=-1)
+            raw = raw.new_zeros(U, K, raw.shape[-1]).index_put((batch.pair_text, slot), raw)  # (U, K, img + rel)
+            for r, proj in enumerate(self.neighbour_proj):
+                nb = raw.gather(1, nearest[..., r, None].expand(-1, -1, raw.shape[-1]))  # (U, K, img + rel)
+                table = table + proj(nb) * found[..., r, None]
         bias = nn.functional.pad(geo, (T, 0, T, 0))  # no bias to or from the tokens: (U, heads, L, L)
 
         h = torch.cat([tok, table], dim=1)  # (U, T + K, d)
