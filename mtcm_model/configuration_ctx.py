@@ -43,7 +43,7 @@ class MTCMCtxConfig(ConfigMixin):
     clip_norm: float = 1.0  # gradient norm clipping (0: none)
     source_head: bool = True  # per-region source distribution and J_src
     named_source: bool = False  # the source the words name, from the words alone (triage: wrong_source)
-    neighbours: int = 0  # each region also carries its 1st ... n-th nearest other region's features ("next to")
+    neighbours: int = 0  # relationship module ("next to the cup") over each region's n nearest others (0: none)
 
     # --- loss: J = lambda1 J_targ + lambda_list J_list + lambda2 J_src, as MTCM's recipe ---
     lambda1: float = 1.0

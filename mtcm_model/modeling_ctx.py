@@ -89,6 +89,40 @@ def sinusoid(n: int, d: int, device: torch.device) -> torch.Tensor:
     return pe
 
 
+class RelationModule(nn.Module):
+    """MAttNet's relationship module (Yu et al., CVPR 2018), on the nearest other regions.
+
+    The words attend to what they say about a landmark ("next to the blue cup"): a learned word
+    attention pools the token features into a phrase embedding q. Each of a candidate's ``n``
+    nearest other regions (its CNN features and x_rel, and the pair geometry from the candidate)
+    is matched with q; the candidate's relation score is the best match, times a gate read from the
+    words (how much this instruction is about a landmark at all). A candidate alone scores 0.
+    """
+
+    def __init__(self, text_dim: int, region_dim: int, d: int) -> None:
+        super().__init__()
+        self.word_attn = nn.Linear(text_dim, 1)
+        self.query = nn.Sequential(nn.Linear(text_dim, d), nn.GELU(), nn.Linear(d, d))
+        self.value = nn.Sequential(nn.Linear(region_dim + GEOMETRY_DIM, d), nn.GELU(), nn.Linear(d, d))
+        self.gate = nn.Linear(text_dim, 1)
+        self.scale = d**-0.5
+
+    def forward(
+        self, x: torch.Tensor, tok_pad: torch.Tensor, nb: torch.Tensor, geo: torch.Tensor, found: torch.Tensor
+    ) -> torch.Tensor:
+        """x (U, T, D) tokens, tok_pad (U, T); nb (U, K, n, F) neighbours, geo (U, K, n, G), found (U, K, n)
+        -> (U, K) relation scores."""
+        a = self.word_attn(x).squeeze(-1).masked_fill(tok_pad, -torch.inf).softmax(-1)  # (U, T)
+        phrase = (a[..., None] * x).sum(1)  # (U, D)
+        q = self.query(phrase)  # (U, d)
+        v = self.value(torch.cat([nb, geo], dim=-1))  # (U, K, n, d)
+        match = (v * q[:, None, None, :]).sum(-1) * self.scale  # (U, K, n)
+        best = match.masked_fill(~found, -torch.inf).amax(-1)  # (U, K)
+        best = torch.where(found.any(-1), best, torch.zeros_like(best))
+        mean = x.masked_fill(tok_pad[..., None], 0).sum(1) / (~tok_pad).sum(1, keepdim=True).clamp(min=1)
+        return torch.sigmoid(self.gate(mean)) * best  # (U, 1) * (U, K)
+
+
 class MTCMCtx(TargetSourceModel):
     """[tokens; regions] -> ``n_layers`` of self-attention -> per region: target logits (2) and source logits (S)."""
 
@@ -103,11 +137,8 @@ class MTCMCtx(TargetSourceModel):
         self.img_proj = nn.Sequential(nn.Linear(cfg.img_dim, d), nn.LayerNorm(d))
         self.rel_proj = nn.Sequential(nn.Linear(cfg.rel_dim, d), nn.GELU(), nn.Linear(d, d))  # where it lies
         self.type_embed = nn.Embedding(2, d)
-        # "next to the cup": the r-th nearest other region's features in a channel of their own (MTCM-AB's context
-        # branch around each candidate), so the words about a landmark meet the landmark in its neighbour's state
-        self.neighbour_proj = nn.ModuleList(
-            nn.Sequential(nn.Linear(cfg.img_dim + cfg.rel_dim, d), nn.LayerNorm(d)) for _ in range(cfg.neighbours)
-        )
+        # "next to the cup": MAttNet's relationship module (Yu et al. 2018) over the nearest other regions
+        self.relation = RelationModule(self.text.in_dim, cfg.img_dim + cfg.rel_dim, d) if cfg.neighbours else None
         # region-to-region attention bias per head from their relative geometry ("next to", "leftmost", "larger")
         self.geometry_bias = nn.Sequential(nn.Linear(GEOMETRY_DIM, 32), nn.GELU(), nn.Linear(32, cfg.n_heads))
         self.layers = nn.ModuleList(ContextLayer(d, cfg.n_heads, cfg.ff_dim, cfg.dropout) for _ in range(cfg.n_layers))
@@ -138,9 +169,9 @@ class MTCMCtx(TargetSourceModel):
         self.steps_done += 1
         return out.losses
 
-    def encode(self, batch: Batch) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor | None]:
+    def encode(self, batch: Batch):
         """(region states per pair (P, d), region-to-region attention per pair (P, K), slots (P,),
-        named-source logits per instruction (U, S) or None)."""
+        named-source logits per instruction (U, S) or None, relation score per pair (P,) or None)."""
         x = self.text.inputs(batch)  # (U, T, D_text)
         named = self.named_src(x, batch.text_len) if self.named_src is not None else None
         U, T = x.shape[:2]
@@ -157,12 +188,15 @@ class MTCMCtx(TargetSourceModel):
         boxes = batch.rel.new_zeros(U, K, 4).index_put((batch.pair_text, slot), batch.rel[:, :4])  # (U, K, 4)
         geometry, nearest, found = pair_geometry(boxes, reg_pad)
         geo = self.geometry_bias(geometry).permute(0, 3, 1, 2)  # (U, heads, K, K)
-        if self.cfg.neighbours:
+        relation = None
+        if self.relation is not None:
+            n = self.cfg.neighbours
             raw = torch.cat([batch.img, batch.rel], dim=-1)
             raw = raw.new_zeros(U, K, raw.shape[-1]).index_put((batch.pair_text, slot), raw)  # (U, K, img + rel)
-            for r, proj in enumerate(self.neighbour_proj):
-                nb = raw.gather(1, nearest[..., r, None].expand(-1, -1, raw.shape[-1]))  # (U, K, img + rel)
-                table = table + proj(nb) * found[..., r, None]
+            idx = nearest[..., :n]  # (U, K, n)
+            nb = raw[torch.arange(U, device=dev)[:, None, None], idx]  # (U, K, n, img + rel)
+            geo_nb = geometry.gather(2, idx[..., None].expand(-1, -1, -1, geometry.shape[-1]))  # (U, K, n, G)
+            relation = self.relation(x, tok_pad, nb, geo_nb, found[..., :n])  # (U, K)
         bias = nn.functional.pad(geo, (T, 0, T, 0))  # no bias to or from the tokens: (U, heads, L, L)
 
         h = torch.cat([tok, table], dim=1)  # (U, T + K, d)
@@ -173,15 +207,18 @@ class MTCMCtx(TargetSourceModel):
         h = self.norm(h)
         u = batch.pair_text
         region_attn = w[:, T:, T:][u, slot]  # (P, K): from each pair's region to the scene's regions
-        return h[:, T:][u, slot], region_attn, slot, named  # (P, d)
+        rel_score = relation[u, slot] if relation is not None else None  # (P,)
+        return h[:, T:][u, slot], region_attn, slot, named, rel_score
 
     def forward(self, batch: Batch) -> Output:
-        h, attn, slot, named = self.encode(batch)
+        h, attn, slot, named, rel_score = self.encode(batch)
         logits = self.targ_head(h)  # (P, 2)
+        if rel_score is not None:  # the relationship module votes for "likely"
+            logits = logits + torch.stack([torch.zeros_like(rel_score), rel_score], dim=-1)
         src_logits = self.src_head(h) if self.src_head is not None else None  # (P, S)
         others = attn.scatter(1, slot[:, None], -1.0)  # not itself; padded regions have weight 0
         weight, attended = others.max(dim=1)
-        alone = weight < 0
+        alone = weight <= 0  # no other candidate: only padded slots (weight 0) and itself (-1) are left
         out = Output(
             y_targ=logits.softmax(-1)[:, 1],
             y_src=src_logits.softmax(-1) if src_logits is not None else None,

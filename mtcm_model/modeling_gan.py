@@ -4,7 +4,10 @@ The MTCM part (an ``MTCM``: Bi-LSTM, MLP-I, MLP-V, its target head and MLP-S) is
 as in MTCM; its pairs x_real = (o_I, o_V) feed the GAN. G(z, o_V) generates fake pairs; D takes real
 or fake pairs and outputs p_D(S = real) and the target likelihood p_D(y_targ).
 J_D = J_S + lambda * J (J on real pairs, whose labels are known; its gradient also reaches the
-MTCM part), J_G = -J_S (non-saturating form). Real pairs pass through tanh so that real and
+MTCM part), J_G = -J_S (non-saturating form). With the recipe's ``lambda_list`` > 0 (demo preset, not
+the paper's) J_list ranks each instruction's target above its other candidates on D's likelihoods and
+on the MTCM part's: with every other candidate as a negative and only the pairwise J, D learns to call
+everything unlikely (12 % top-1 on the PFN-PIC-sized benchmark). Real pairs pass through tanh so that real and
 generated features share G's tanh range. At inference the target likelihood comes from D.
 """
 
@@ -25,6 +28,7 @@ from mtcm_model.modeling_common import (
     TargetSourceModel,
     add_named_source_loss,
     add_source_loss,
+    listwise_loss,
     make_mlp,
     named_source_probs,
     similarity,
@@ -140,9 +144,15 @@ class MTCMGAN(TargetSourceModel):
             ones = torch.ones(s_real.shape[0], dtype=torch.long, device=s_real.device)
             j_s = 0.5 * F.cross_entropy(s_real_d, ones) + 0.5 * F.cross_entropy(s_fake, 0 * ones)
             j = F.cross_entropy(targ_logits, batch.y_targ)
-            j_mtcm = F.cross_entropy(self.mtcm.target_logits(o_I, o_V), batch.y_targ)
+            mtcm_logits = self.mtcm.target_logits(o_I, o_V)
+            j_mtcm = F.cross_entropy(mtcm_logits, batch.y_targ)
             loss = j_s + self.cfg.gan_lambda * j + self.cfg.mtcm.lambda1 * j_mtcm
             out.losses.update(J_S=j_s.detach(), J_targ=j.detach(), J_mtcm=j_mtcm.detach())
+            if self.cfg.mtcm.lambda_list > 0:  # recipe: J_list on D's likelihoods (they are the output) and MTCM's
+                j_list = listwise_loss(targ_logits[:, 1] - targ_logits[:, 0], batch)
+                j_list_mtcm = listwise_loss(mtcm_logits[:, 1] - mtcm_logits[:, 0], batch)
+                loss = loss + self.cfg.mtcm.lambda_list * (j_list + j_list_mtcm)
+                out.losses.update(J_list=j_list.detach(), J_list_mtcm=j_list_mtcm.detach())
             loss = add_named_source_loss(out, loss, named, batch, self.cfg.mtcm.lambda2)
             add_source_loss(out, loss, src_logits, batch, self.cfg.mtcm)
         return out

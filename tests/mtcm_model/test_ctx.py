@@ -7,6 +7,8 @@ import torch
 
 from mtcm_model import DEMO, MTCMCtxConfig, TrainConfig, build_model
 from mtcm_model.batch import Batch
+from mtcm_model.configuration_ctx import NEAREST
+from mtcm_model.modeling_ctx import pair_geometry
 
 D_TEXT, D_IMG = 8, 6
 CAN, CUP, BALL = torch.eye(D_IMG)[0], torch.eye(D_IMG)[1], torch.eye(D_IMG)[2]
@@ -43,7 +45,7 @@ def _scenes(n: int, g: torch.Generator, text: torch.Tensor) -> tuple[Batch, torc
 def _config(model: str):
     dims = dict(text_dim=D_TEXT, img_dim=D_IMG, rel_dim=5, n_sources=1)
     if model == "mtcm-ctx":
-        return MTCMCtxConfig(d_model=32, n_layers=2, n_heads=2, ff_dim=64, dropout=0.0, **dims)
+        return MTCMCtxConfig(d_model=32, n_layers=2, n_heads=2, ff_dim=64, dropout=0.0, neighbours=NEAREST, **dims)
     small = dict(lstm_hidden=16, mlp_i=(32, 32), mlp_v=(32, 32), mlp_s=(16, 8), targ_hidden=32, dropout=0.0)
     return DEMO.model_config("mtcm").replace(**dims, **small)
 
@@ -110,7 +112,32 @@ def test_scores_do_not_depend_on_candidate_order_and_attention_points_at_another
     torch.testing.assert_close(out.y_src.sum(-1), torch.ones(12))
 
 
+def test_nearest_other_regions_and_scenes_with_fewer_candidates():
+    # one scene of three regions on a line (0 - 1 - 2, 1 nearer 2), one of a lone region (padded to 3)
+    rel = torch.tensor([[[0.0, 0, 0.1, 0.1], [0.3, 0, 0.1, 0.1], [0.45, 0, 0.1, 0.1]], [[0.5, 0.5, 0.1, 0.1]] * 3])
+    pad = torch.tensor([[False, False, False], [False, True, True]])
+    geometry, nearest, found = pair_geometry(rel, pad)
+    assert nearest[0, :, 0].tolist() == [1, 2, 1] and nearest[0, :, 1].tolist() == [2, 0, 0]
+    assert found[0, :, :2].all() and not found[0, :, 2].any() and not found[1, 0].any()
+    assert geometry[0, 0, 1, 5] == 1 and geometry[0, 0, 2, 6] == 1  # 1st / 2nd nearest one-hot
+    # the model scores a lone candidate and a two-candidate scene (fewer than NEAREST others)
+    net = build_model(_config("mtcm-ctx")).eval()
+    g = torch.Generator().manual_seed(4)
+    batch = Batch(
+        text_len=torch.tensor([3, 3]),
+        pair_text=torch.tensor([0, 1, 1]),
+        img=torch.randn(3, D_IMG, generator=g),
+        rel=torch.rand(3, 5, generator=g),
+        text=torch.randn(2, 3, D_TEXT, generator=g),
+    )
+    with torch.no_grad():
+        out = net(batch)
+    assert torch.isfinite(out.y_targ).all() and out.attended.tolist() == [-1, 2 - 1, 0]
+
+
 def test_ctx_config_checks():
+    with pytest.raises(ValueError, match="neighbours must be at most"):
+        MTCMCtxConfig(neighbours=NEAREST + 1)
     with pytest.raises(ValueError, match="multiple of n_heads"):
         MTCMCtxConfig(d_model=30, n_heads=4)
     assert MTCMCtxConfig.from_dict(MTCMCtxConfig().to_dict()) == MTCMCtxConfig()
