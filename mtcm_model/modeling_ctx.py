@@ -94,8 +94,8 @@ class RelationModule(nn.Module):
 
     The words attend to what they say about a landmark ("next to the blue cup"): a learned word
     attention pools the token features into a phrase embedding q. Each of a candidate's ``n``
-    nearest other regions (its CNN features and x_rel, and the pair geometry from the candidate)
-    is matched with q; the candidate's relation score is the best match, times a gate read from the
+    nearest other regions (its final state from the context encoder, which has read the words,
+    and the pair geometry from the candidate) is matched with q; the candidate's relation score is the best match, times a gate read from the
     words (how much this instruction is about a landmark at all). A candidate alone scores 0.
     """
 
@@ -138,7 +138,7 @@ class MTCMCtx(TargetSourceModel):
         self.rel_proj = nn.Sequential(nn.Linear(cfg.rel_dim, d), nn.GELU(), nn.Linear(d, d))  # where it lies
         self.type_embed = nn.Embedding(2, d)
         # "next to the cup": MAttNet's relationship module (Yu et al. 2018) over the nearest other regions
-        self.relation = RelationModule(self.text.in_dim, cfg.img_dim + cfg.rel_dim, d) if cfg.neighbours else None
+        self.relation = RelationModule(self.text.in_dim, d, d) if cfg.neighbours else None
         # region-to-region attention bias per head from their relative geometry ("next to", "leftmost", "larger")
         self.geometry_bias = nn.Sequential(nn.Linear(GEOMETRY_DIM, 32), nn.GELU(), nn.Linear(32, cfg.n_heads))
         self.layers = nn.ModuleList(ContextLayer(d, cfg.n_heads, cfg.ff_dim, cfg.dropout) for _ in range(cfg.n_layers))
@@ -188,23 +188,18 @@ class MTCMCtx(TargetSourceModel):
         boxes = batch.rel.new_zeros(U, K, 4).index_put((batch.pair_text, slot), batch.rel[:, :4])  # (U, K, 4)
         geometry, nearest, found = pair_geometry(boxes, reg_pad)
         geo = self.geometry_bias(geometry).permute(0, 3, 1, 2)  # (U, heads, K, K)
-        relation = None
-        if self.relation is not None:
-            n = self.cfg.neighbours
-            raw = torch.cat([batch.img, batch.rel], dim=-1)
-            raw = raw.new_zeros(U, K, raw.shape[-1]).index_put((batch.pair_text, slot), raw)  # (U, K, img + rel)
-            idx = nearest[..., :n]  # (U, K, n)
-            nb = raw[torch.arange(U, device=dev)[:, None, None], idx]  # (U, K, n, img + rel)
-            geo_nb = geometry.gather(2, idx[..., None].expand(-1, -1, -1, geometry.shape[-1]))  # (U, K, n, G)
-            relation = self.relation(x, tok_pad, nb, geo_nb, found[..., :n])  # (U, K)
-        bias = nn.functional.pad(geo, (T, 0, T, 0))  # no bias to or from the tokens: (U, heads, L, L)
-
         h = torch.cat([tok, table], dim=1)  # (U, T + K, d)
         pad = torch.cat([tok_pad, reg_pad], dim=1)
         w = None
         for i, layer in enumerate(self.layers):
             h, w = layer(h, pad, bias, need_weights=i == len(self.layers) - 1)
         h = self.norm(h)
+        relation = None
+        if self.relation is not None:  # the second hop: what each neighbour's state says about the landmark words
+            idx = nearest[..., : self.cfg.neighbours]  # (U, K, n)
+            nb = h[:, T:][torch.arange(U, device=dev)[:, None, None], idx]  # (U, K, n, d)
+            geo_nb = geometry.gather(2, idx[..., None].expand(-1, -1, -1, geometry.shape[-1]))  # (U, K, n, G)
+            relation = self.relation(x, tok_pad, nb, geo_nb, found[..., : self.cfg.neighbours])  # (U, K)
         u = batch.pair_text
         region_attn = w[:, T:, T:][u, slot]  # (P, K): from each pair's region to the scene's regions
         rel_score = relation[u, slot] if relation is not None else None  # (P,)
