@@ -188,6 +188,7 @@ class MTCMCtx(TargetSourceModel):
         boxes = batch.rel.new_zeros(U, K, 4).index_put((batch.pair_text, slot), batch.rel[:, :4])  # (U, K, 4)
         geometry, nearest, found = pair_geometry(boxes, reg_pad)
         geo = self.geometry_bias(geometry).permute(0, 3, 1, 2)  # (U, heads, K, K)
+        bias = nn.functional.pad(geo, (T, 0, T, 0))  # no bias to or from the tokens: (U, heads, L, L)
         h = torch.cat([tok, table], dim=1)  # (U, T + K, d)
         pad = torch.cat([tok_pad, reg_pad], dim=1)
         w = None
