@@ -8,7 +8,6 @@ from typing import ClassVar, Final
 from mtcm_model.configuration_mtcm import TEXT_LAYERS, TEXT_MODES
 from mtcm_model.configuration_utils import ConfigMixin, check_non_negative, check_positive_ints
 
-
 NEAREST: Final = 3  # nearest-neighbour ranks the geometry knows (1st / 2nd / 3rd)
 
 
@@ -43,6 +42,7 @@ class MTCMCtxConfig(ConfigMixin):
     clip_norm: float = 1.0  # gradient norm clipping (0: none)
     source_head: bool = True  # per-region source distribution and J_src
     named_source: bool = False  # the source the words name, from the words alone (triage: wrong_source)
+    superlatives: bool = False  # "the leftmost / larger one": counts of fitting others by direction and size
     neighbours: int = 0  # relationship module ("next to the cup") over each region's n nearest others (0: none)
 
     # --- loss: J = lambda1 J_targ + lambda_list J_list + lambda2 J_src, as MTCM's recipe ---
@@ -58,7 +58,9 @@ class MTCMCtxConfig(ConfigMixin):
         check_positive_ints(
             self, "text_dim", "img_dim", "n_sources", "word_dim", "d_model", "n_layers", "n_heads", "ff_dim"
         )
-        check_non_negative(self, "rel_dim", "neighbours", "lambda1", "lambda2", "lambda_list", "warmup_steps", "clip_norm")
+        check_non_negative(
+            self, "rel_dim", "neighbours", "lambda1", "lambda2", "lambda_list", "warmup_steps", "clip_norm"
+        )
         if self.neighbours > NEAREST:
             raise ValueError(f"neighbours must be at most {NEAREST}, got {self.neighbours}")
         if self.d_model % self.n_heads:

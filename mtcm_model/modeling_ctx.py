@@ -11,7 +11,7 @@ not depend on where it sits in the batch.
 from __future__ import annotations
 
 import math
-from typing import ClassVar, Final
+from typing import ClassVar, Final, NamedTuple
 
 import torch
 from torch import nn
@@ -29,6 +29,15 @@ from mtcm_model.modeling_common import (
 )
 
 TOKEN, REGION = 0, 1  # type embeddings
+
+
+class Scene(NamedTuple):
+    """What the heads need of an instruction's scene besides the region states."""
+
+    slot: torch.Tensor  # (P,) each pair's place among its instruction's regions
+    boxes: torch.Tensor  # (U, K, 4) x_rel's box of each region
+    pad: torch.Tensor  # (U, K) padded regions
+    text: torch.Tensor  # (U, D) mean token feature
 
 
 class ContextLayer(nn.Module):
@@ -123,6 +132,44 @@ class RelationModule(nn.Module):
         return torch.sigmoid(self.gate(mean)) * best  # (U, 1) * (U, K)
 
 
+SUPERLATIVES: Final = 6  # fitting others to the left, right, above, below; larger, smaller
+
+
+class SuperlativeModule(nn.Module):
+    """ "The leftmost ball", "the larger box": how many other regions that fit the words lie to a
+    candidate's left / right / above / below or are larger / smaller, weighed by the words.
+
+    "Fit the words" is the target head's own first reading (sigmoid of its logit margin, detached, so
+    this module cannot bend it); the comparisons are soft (sigmoid of the centre offset / 0.02 image
+    widths, of the log area ratio / 0.1). Per instruction six weights read from the mean token
+    feature (zero at the start) turn the six counts into a score: "leftmost" learns a large negative
+    weight on "fitting others to my left". The location module of MAttNet compares a candidate with
+    the same-category objects around it; here the learned reading of the words stands in for "same
+    category".
+    """
+
+    def __init__(self, text_dim: int) -> None:
+        super().__init__()
+        self.weights = nn.Linear(text_dim, SUPERLATIVES)
+        nn.init.zeros_(self.weights.weight)
+        nn.init.zeros_(self.weights.bias)
+
+    def forward(self, text: torch.Tensor, fit: torch.Tensor, boxes: torch.Tensor, pad: torch.Tensor) -> torch.Tensor:
+        """text (U, D) mean token feature, fit (U, K) in [0, 1], boxes (U, K, 4), pad (U, K) -> (U, K)."""
+        x, y, w, h = boxes.unbind(-1)
+        cx, cy = x + w / 2, y + h / 2
+        area = torch.log(w.clamp(min=1e-4) * h.clamp(min=1e-4))
+        left = torch.sigmoid((cx[:, :, None] - cx[:, None, :]) / 0.02)  # (U, K, K): j is left of i
+        above = torch.sigmoid((cy[:, :, None] - cy[:, None, :]) / 0.02)
+        larger = torch.sigmoid((area[:, None, :] - area[:, :, None]) / 0.1)
+        K = fit.shape[1]
+        others = fit.masked_fill(pad, 0)[:, None, :] * (1 - torch.eye(K, device=fit.device))  # (U, K, K)
+        counts = torch.stack(
+            [(others * c).sum(-1) for c in (left, 1 - left, above, 1 - above, larger, 1 - larger)], dim=-1
+        )  # (U, K, 6)
+        return (counts * self.weights(text)[:, None, :]).sum(-1)  # (U, K)
+
+
 class MTCMCtx(TargetSourceModel):
     """[tokens; regions] -> ``n_layers`` of self-attention -> per region: target logits (2) and source logits (S)."""
 
@@ -139,6 +186,7 @@ class MTCMCtx(TargetSourceModel):
         self.type_embed = nn.Embedding(2, d)
         # "next to the cup": MAttNet's relationship module (Yu et al. 2018) over the nearest other regions
         self.relation = RelationModule(self.text.in_dim, d, d) if cfg.neighbours else None
+        self.superlative = SuperlativeModule(self.text.in_dim) if cfg.superlatives else None
         # region-to-region attention bias per head from their relative geometry ("next to", "leftmost", "larger")
         self.geometry_bias = nn.Sequential(nn.Linear(GEOMETRY_DIM, 32), nn.GELU(), nn.Linear(32, cfg.n_heads))
         self.layers = nn.ModuleList(ContextLayer(d, cfg.n_heads, cfg.ff_dim, cfg.dropout) for _ in range(cfg.n_layers))
@@ -170,8 +218,8 @@ class MTCMCtx(TargetSourceModel):
         return out.losses
 
     def encode(self, batch: Batch):
-        """(region states per pair (P, d), region-to-region attention per pair (P, K), slots (P,),
-        named-source logits per instruction (U, S) or None, relation score per pair (P,) or None)."""
+        """(region states per pair (P, d), region-to-region attention per pair (P, K), named-source
+        logits per instruction (U, S) or None, relation score per pair (P,) or None, the Scene)."""
         x = self.text.inputs(batch)  # (U, T, D_text)
         named = self.named_src(x, batch.text_len) if self.named_src is not None else None
         U, T = x.shape[:2]
@@ -204,13 +252,22 @@ class MTCMCtx(TargetSourceModel):
         u = batch.pair_text
         region_attn = w[:, T:, T:][u, slot]  # (P, K): from each pair's region to the scene's regions
         rel_score = relation[u, slot] if relation is not None else None  # (P,)
-        return h[:, T:][u, slot], region_attn, slot, named, rel_score
+        mean = x.masked_fill(tok_pad[..., None], 0).sum(1) / (~tok_pad).sum(1, keepdim=True).clamp(min=1)  # (U, D)
+        scene = Scene(slot, boxes, reg_pad, mean)
+        return h[:, T:][u, slot], region_attn, named, rel_score, scene
 
     def forward(self, batch: Batch) -> Output:
-        h, attn, slot, named, rel_score = self.encode(batch)
+        h, attn, named, rel_score, scene = self.encode(batch)
+        slot, u = scene.slot, batch.pair_text
         logits = self.targ_head(h)  # (P, 2)
-        if rel_score is not None:  # the relationship module votes for "likely"
-            logits = logits + torch.stack([torch.zeros_like(rel_score), rel_score], dim=-1)
+        vote = torch.zeros_like(logits[:, 1])  # the modules vote for "likely"
+        if self.superlative is not None:
+            fit = torch.sigmoid(logits[:, 1] - logits[:, 0]).detach()
+            fit = fit.new_zeros(scene.pad.shape).index_put((u, slot), fit)  # (U, K)
+            vote = vote + self.superlative(scene.text, fit, scene.boxes, scene.pad)[u, slot]
+        if rel_score is not None:
+            vote = vote + rel_score
+        logits = logits + torch.stack([torch.zeros_like(vote), vote], dim=-1)
         src_logits = self.src_head(h) if self.src_head is not None else None  # (P, S)
         others = attn.scatter(1, slot[:, None], -1.0)  # not itself; padded regions have weight 0
         weight, attended = others.max(dim=1)

@@ -35,7 +35,9 @@ def _known(model_type: str) -> str:
     return model_type
 
 
-CTX = MTCMCtxConfig(named_source=True, neighbours=3)  # not in the paper: the same small setting in both presets
+CTX = MTCMCtxConfig(
+    named_source=True, neighbours=3, superlatives=True
+)  # not in the paper: the same small setting in both presets
 CTX_TRAIN = TrainConfig(lr=5e-4, betas=(0.9, 0.999), batch_size=256, epochs=6, negatives="all")
 
 

@@ -8,20 +8,24 @@ import torch
 from mtcm_model import DEMO, MTCMCtxConfig, TrainConfig, build_model
 from mtcm_model.batch import Batch
 from mtcm_model.configuration_ctx import NEAREST
-from mtcm_model.modeling_ctx import pair_geometry
+from mtcm_model.modeling_ctx import SuperlativeModule, pair_geometry
 
 D_TEXT, D_IMG = 8, 6
 CAN, CUP, BALL = torch.eye(D_IMG)[0], torch.eye(D_IMG)[1], torch.eye(D_IMG)[2]
 
 
-def _scenes(n: int, g: torch.Generator, text: torch.Tensor) -> tuple[Batch, torch.Tensor]:
-    """n scenes of two identical red cans, a cup and a ball; "the red can next to the cup" is the can
-    nearer the cup. Candidate order is random, so nothing but the geometry tells them apart."""
+def _scenes(n: int, g: torch.Generator, text: torch.Tensor, rule: str = "near") -> tuple[Batch, torch.Tensor]:
+    """n scenes of two identical red cans, a cup and a ball; "the red can next to the cup" (``rule``
+    near) is the can nearer the cup, "the leftmost / rightmost red can" the can further left / right.
+    Candidate order is random, so nothing but the geometry tells them apart."""
     imgs, rels, ys, pair_text, targets = [], [], [], [], []
     for u in range(n):
         pos = torch.rand(4, 2, generator=g) * 0.8
         feats = torch.stack([CAN, CAN, CUP, BALL])
-        near = int(torch.argmin(((pos[:2] - pos[2]) ** 2).sum(-1)))
+        if rule == "near":
+            near = int(torch.argmin(((pos[:2] - pos[2]) ** 2).sum(-1)))
+        else:
+            near = int(torch.argmin(pos[:2, 0]) if rule == "leftmost" else torch.argmax(pos[:2, 0]))
         perm = torch.randperm(4, generator=g)
         rel = torch.cat([pos, torch.full((4, 2), 0.1), torch.full((4, 1), 0.01)], dim=1)
         imgs.append(feats[perm])
@@ -45,7 +49,9 @@ def _scenes(n: int, g: torch.Generator, text: torch.Tensor) -> tuple[Batch, torc
 def _config(model: str):
     dims = dict(text_dim=D_TEXT, img_dim=D_IMG, rel_dim=5, n_sources=1)
     if model == "mtcm-ctx":
-        return MTCMCtxConfig(d_model=32, n_layers=2, n_heads=2, ff_dim=64, dropout=0.0, neighbours=NEAREST, **dims)
+        return MTCMCtxConfig(
+            d_model=32, n_layers=2, n_heads=2, ff_dim=64, dropout=0.0, neighbours=NEAREST, superlatives=True, **dims
+        )
     small = dict(lstm_hidden=16, mlp_i=(32, 32), mlp_v=(32, 32), mlp_s=(16, 8), targ_hidden=32, dropout=0.0)
     return DEMO.model_config("mtcm").replace(**dims, **small)
 
@@ -57,16 +63,18 @@ def _top1(net, batch: Batch, targets: torch.Tensor) -> float:
     return float((y.argmax(1) == targets).float().mean())
 
 
-def _train(model: str, steps: int = 150):
+def _train(model: str, steps: int = 150, rules: tuple[str, ...] = ("near",)):
+    """A model trained on ``rules`` in turn, each with its own instruction (token features)."""
     torch.manual_seed(0)
     g = torch.Generator().manual_seed(1)
-    text = torch.randn(6, D_TEXT, generator=g)  # "the red can next to the cup"
+    texts = [torch.randn(6, D_TEXT, generator=g) for _ in rules]  # "the red can next to the cup", ...
     net = build_model(_config(model))
     opts = net.configure_optimizers(TrainConfig(lr=3e-3, betas=(0.9, 0.999)))
-    for _ in range(steps):
+    for step in range(steps):
         net.train()
-        net.training_step(net, _scenes(32, g, text)[0], opts)
-    return net, g, text
+        k = step % len(rules)
+        net.training_step(net, _scenes(32, g, texts[k], rules[k])[0], opts)
+    return net, g, texts[0] if len(rules) == 1 else texts
 
 
 def test_only_the_context_model_finds_the_can_next_to_the_cup():
@@ -75,6 +83,25 @@ def test_only_the_context_model_finds_the_can_next_to_the_cup():
     assert _top1(ctx, test_batch, targets) >= 0.9
     mtcm, _, _ = _train("mtcm")
     assert _top1(mtcm, test_batch, targets) <= 0.7  # the two cans look alike pair by pair: a coin toss
+
+
+def test_the_context_model_tells_the_leftmost_can_from_the_rightmost():
+    rules = ("leftmost", "rightmost")
+    ctx, g, texts = _train("mtcm-ctx", steps=200, rules=rules)
+    for text, rule in zip(texts, rules, strict=True):
+        test_batch, targets = _scenes(200, g, text, rule)
+        assert _top1(ctx, test_batch, targets) >= 0.9, rule
+
+
+def test_superlative_counts_the_fitting_others_to_the_left():
+    module = SuperlativeModule(2)
+    with torch.no_grad():
+        module.weights.bias.copy_(torch.tensor([-10.0, 0, 0, 0, 0, 0]))  # "leftmost": others to my left count against
+    boxes = torch.tensor([[[0.5, 0, 0.1, 0.1], [0.1, 0, 0.1, 0.1], [0.3, 0, 0.1, 0.1], [0.0, 0, 0.1, 0.1]]])
+    fit = torch.tensor([[1.0, 1.0, 0.0, 0.9]])  # the third does not fit the words; the fourth is padding
+    pad = torch.tensor([[False, False, False, True]])
+    score = module(torch.zeros(1, 2), fit, boxes, pad)[0]
+    torch.testing.assert_close(score[:3], torch.tensor([-10.0, 0.0, -10.0]), atol=1e-3, rtol=0)
 
 
 def test_a_neighbour_changes_the_context_likelihood_and_not_mtcms():
