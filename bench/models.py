@@ -6,7 +6,9 @@ over the seeds. Each model's preset defaults (demo) except ``--epochs``. Nothing
 validation split: thresholds and calibration come from the calibration split carved from training.
 
 Usage: python bench/models.py DATA --out bench/out/models [--seeds 0 1 2] [--model mtcm-ctx ...]
-       [--epochs M=N ...]
+       [--epochs M=N ...] [--measure-on OTHER_DATA]
+``--measure-on``: measure the runs trained on DATA on another benchmark's validation split (say one
+generated with another seed: images no design decision has seen), writing models-OTHER.json.
 Run folders that exist are measured again, not retrained (so runs can be added seed by seed).
 """
 
@@ -69,15 +71,27 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--model", action="append", choices=MODELS)
     ap.add_argument("--epochs", action="append", default=[], help="M=N: train model M for N epochs")
+    ap.add_argument(
+        "--measure-on", type=Path, help="measure the runs trained on DATA on this data set's validation split"
+    )
     ap.add_argument("--cache-dir", type=Path, default=Path.home() / ".cache" / "mtcm-viz")
     args = ap.parse_args()
     epochs = {k: int(v) for k, v in (e.split("=") for e in args.epochs)}
     args.out.mkdir(parents=True, exist_ok=True)
-    results = args.out / f"models-{args.data.name}.json"
+    results = args.out / f"models-{(args.measure_on or args.data).name}.json"
     rows = json.loads(results.read_text()) if results.is_file() else []
     for m in args.model or MODELS:
         for seed in args.seeds:
-            r = study(args.data, args.out, "default", epochs=epochs.get(m), seed=seed, cache=args.cache_dir, model=m)
+            r = study(
+                args.data,
+                args.out,
+                "default",
+                epochs=epochs.get(m),
+                seed=seed,
+                cache=args.cache_dir,
+                model=m,
+                measure_on=args.measure_on,
+            )
             rows = [x for x in rows if (x["model"], x["seed"]) != (m, seed)] + [r]
             results.write_text(json.dumps(rows, indent=1))
             ag = {k: (a["precision"], a["recall"]) for k, a in r["agreement"].items()}

@@ -27,8 +27,19 @@ RECIPES = {  # name -> (train config overrides, architecture overrides); demo si
 }
 
 
-def study(data: Path, out: Path, name: str, *, epochs: int | None, seed: int, cache: Path, model: str = "mtcm") -> dict:
-    """Train one recipe (unless its run folder exists) and measure it on the validation split."""
+def study(
+    data: Path,
+    out: Path,
+    name: str,
+    *,
+    epochs: int | None,
+    seed: int,
+    cache: Path,
+    model: str = "mtcm",
+    measure_on: Path | None = None,
+) -> dict:
+    """Train one recipe on ``data`` (unless its run folder exists) and measure it on the validation
+    split of ``measure_on`` (default: ``data``'s)."""
     from ceiling import words_ceiling
 
     from mtcm_viz.evaluate import evaluate
@@ -48,8 +59,11 @@ def study(data: Path, out: Path, name: str, *, epochs: int | None, seed: int, ca
             model_overrides=arch,
             train_overrides={**train_over, "seed": seed, **({"epochs": epochs} if epochs is not None else {})},
         )
+        if measure_on is not None:
+            raise SystemExit(f"{run}: no trained run to measure on {measure_on}")
         train(data, run, opts)
     seconds = time.perf_counter() - t
+    data = measure_on or data
     ev = evaluate(run, data, gammas=[1], trials=5, cache_dir=cache)
     ceil = words_ceiling(data)
     inf = prepare_inference(run, data, cache_dir=cache)
