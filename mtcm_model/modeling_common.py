@@ -53,6 +53,9 @@ class Output:
     attended: torch.Tensor | None = None  # (P,) mtcm-ctx: position (among its instruction's pairs) of the
     # other candidate this pair's region attended to most in the last layer, -1 when alone
     attention: torch.Tensor | None = None  # (P,) that attention weight (heads averaged)
+    landmark: torch.Tensor | None = None  # (P,) mtcm-ctx's relationship module: position of the neighbour
+    # that matched the words about a landmark best, -1 when alone
+    landmark_vote: torch.Tensor | None = None  # (P,) what that match added to the target logit
     loss: torch.Tensor | None = None  # scalar, the loss to minimise (J_D for MTCM-GAN)
     losses: dict[str, torch.Tensor] = field(default_factory=dict)  # named parts, detached scalars, for logging
 

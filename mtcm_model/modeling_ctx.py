@@ -118,18 +118,19 @@ class RelationModule(nn.Module):
 
     def forward(
         self, x: torch.Tensor, tok_pad: torch.Tensor, nb: torch.Tensor, geo: torch.Tensor, found: torch.Tensor
-    ) -> torch.Tensor:
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """x (U, T, D) tokens, tok_pad (U, T); nb (U, K, n, F) neighbours, geo (U, K, n, G), found (U, K, n)
-        -> (U, K) relation scores."""
+        -> (U, K) relation scores and (U, K) which of the n neighbours matched best (-1: none)."""
         a = self.word_attn(x).squeeze(-1).masked_fill(tok_pad, -torch.inf).softmax(-1)  # (U, T)
         phrase = (a[..., None] * x).sum(1)  # (U, D)
         q = self.query(phrase)  # (U, d)
         v = self.value(torch.cat([nb, geo], dim=-1))  # (U, K, n, d)
         match = (v * q[:, None, None, :]).sum(-1) * self.scale  # (U, K, n)
-        best = match.masked_fill(~found, -torch.inf).amax(-1)  # (U, K)
-        best = torch.where(found.any(-1), best, torch.zeros_like(best))
+        best, which = match.masked_fill(~found, -torch.inf).max(-1)  # (U, K)
+        alone = ~found.any(-1)
+        best = torch.where(alone, torch.zeros_like(best), best)
         mean = x.masked_fill(tok_pad[..., None], 0).sum(1) / (~tok_pad).sum(1, keepdim=True).clamp(min=1)
-        return torch.sigmoid(self.gate(mean)) * best  # (U, 1) * (U, K)
+        return torch.sigmoid(self.gate(mean)) * best, which.masked_fill(alone, -1)  # (U, 1) * (U, K)
 
 
 SUPERLATIVES: Final = 6  # fitting others to the left, right, above, below; larger, smaller
@@ -243,21 +244,22 @@ class MTCMCtx(TargetSourceModel):
         for i, layer in enumerate(self.layers):
             h, w = layer(h, pad, bias, need_weights=i == len(self.layers) - 1)
         h = self.norm(h)
-        relation = None
+        relation = landmark = None
         if self.relation is not None:  # the second hop: what each neighbour's state says about the landmark words
             idx = nearest[..., : self.cfg.neighbours]  # (U, K, n)
             nb = h[:, T:][torch.arange(U, device=dev)[:, None, None], idx]  # (U, K, n, d)
             geo_nb = geometry.gather(2, idx[..., None].expand(-1, -1, -1, geometry.shape[-1]))  # (U, K, n, G)
-            relation = self.relation(x, tok_pad, nb, geo_nb, found[..., : self.cfg.neighbours])  # (U, K)
+            relation, which = self.relation(x, tok_pad, nb, geo_nb, found[..., : self.cfg.neighbours])  # (U, K)
+            landmark = torch.where(which >= 0, idx.gather(-1, which.clamp(min=0)[..., None])[..., 0], which)
         u = batch.pair_text
         region_attn = w[:, T:, T:][u, slot]  # (P, K): from each pair's region to the scene's regions
-        rel_score = relation[u, slot] if relation is not None else None  # (P,)
+        rel = (relation[u, slot], landmark[u, slot]) if relation is not None else None  # (P,), (P,)
         mean = x.masked_fill(tok_pad[..., None], 0).sum(1) / (~tok_pad).sum(1, keepdim=True).clamp(min=1)  # (U, D)
         scene = Scene(slot, boxes, reg_pad, mean)
-        return h[:, T:][u, slot], region_attn, named, rel_score, scene
+        return h[:, T:][u, slot], region_attn, named, rel, scene
 
     def forward(self, batch: Batch) -> Output:
-        h, attn, named, rel_score, scene = self.encode(batch)
+        h, attn, named, rel, scene = self.encode(batch)
         slot, u = scene.slot, batch.pair_text
         logits = self.targ_head(h)  # (P, 2)
         vote = torch.zeros_like(logits[:, 1])  # the modules vote for "likely"
@@ -265,8 +267,8 @@ class MTCMCtx(TargetSourceModel):
             fit = torch.sigmoid(logits[:, 1] - logits[:, 0]).detach()
             fit = fit.new_zeros(scene.pad.shape).index_put((u, slot), fit)  # (U, K)
             vote = vote + self.superlative(scene.text, fit, scene.boxes, scene.pad)[u, slot]
-        if rel_score is not None:
-            vote = vote + rel_score
+        if rel is not None:
+            vote = vote + rel[0]
         logits = logits + torch.stack([torch.zeros_like(vote), vote], dim=-1)
         src_logits = self.src_head(h) if self.src_head is not None else None  # (P, S)
         others = attn.scatter(1, slot[:, None], -1.0)  # not itself; padded regions have weight 0
@@ -278,6 +280,8 @@ class MTCMCtx(TargetSourceModel):
             y_named_src=named_source_probs(named, batch),
             attended=torch.where(alone, torch.full_like(attended, -1), attended),
             attention=weight.clamp(min=0).detach(),
+            landmark=rel[1] if rel is not None else None,
+            landmark_vote=rel[0].detach() if rel is not None else None,
         )
         if batch.has_labels:
             add_recipe_loss(out, logits, src_logits, named, batch, self.cfg)

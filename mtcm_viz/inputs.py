@@ -219,6 +219,9 @@ class Scores:
     attended: list[np.ndarray] | None = None  # (N_c,) per sample (mtcm-ctx): the other candidate each attended to
     # most in the last layer, -1 when alone
     attention: list[np.ndarray] | None = None  # (N_c,) per sample: that attention weight
+    landmark: list[np.ndarray] | None = None  # (N_c,) per sample (mtcm-ctx): the neighbour that matched the
+    # words about a landmark best (relationship module), -1 when alone
+    landmark_vote: list[np.ndarray] | None = None  # (N_c,) per sample: what that match added to the target logit
 
 
 def score_all(
@@ -232,6 +235,8 @@ def score_all(
     att: list[np.ndarray] = []
     named: list[np.ndarray] = []
     att_w: list[np.ndarray] = []
+    lm: list[np.ndarray] = []
+    lm_v: list[np.ndarray] = []
     todo = [int(s) for s in (range(fs.n_samples) if samples is None else samples)]
     k = 0
     with torch.inference_mode():
@@ -252,6 +257,8 @@ def score_all(
             ynamed = out.y_named_src.float().cpu().numpy() if out.y_named_src is not None else None
             yatt = out.attended.cpu().numpy() if out.attended is not None else None
             yatt_w = out.attention.float().cpu().numpy() if out.attention is not None else None
+            ylm = out.landmark.cpu().numpy() if out.landmark is not None else None
+            ylm_v = out.landmark_vote.float().cpu().numpy() if out.landmark_vote is not None else None
             start = 0
             for n in bounds:
                 liks.append(y[start : start + n])
@@ -263,6 +270,11 @@ def score_all(
                 if yatt is not None:
                     att.append(yatt[start : start + n])
                     att_w.append(yatt_w[start : start + n])
+                if ylm is not None:
+                    lm.append(ylm[start : start + n])
+                    lm_v.append(ylm_v[start : start + n])
                 start += n
     complete = lambda xs: xs if len(xs) == len(liks) else None
-    return Scores(liks, srcs, complete(sims), complete(named), complete(att), complete(att_w))
+    return Scores(
+        liks, srcs, complete(sims), complete(named), complete(att), complete(att_w), complete(lm), complete(lm_v)
+    )

@@ -239,6 +239,7 @@ class _Columns:
         self.cand: dict[str, list] = {k: [] for k in ("centers", "half_sizes", "class_ids", "radii", "labels", "n")}
         self.src: dict[str, list] = {k: [] for k in ("centers", "half_sizes", "class_ids", "radii", "labels", "n")}
         self.ctx: dict[str, list] = {"strips": [], "labels": [], "n": []}  # mtcm-ctx attention lines
+        self.lm: dict[str, list] = {"strips": [], "labels": [], "n": []}  # mtcm-ctx landmark lines
         self.text: list[str] = []
         self.values: dict[str, list] = {}
         self.triage: dict[str, tuple[list[int], list[str]]] = {}
@@ -297,6 +298,16 @@ class _Columns:
                 self.ctx["strips"].append(np.array([_centre(a), _centre(b)], dtype=np.float32))
                 self.ctx["labels"].append(f"{t.top_candidate} attends to {attended} ({attention:.2f})")
             self.ctx["n"].append(1 if attended >= 0 else 0)
+        landmark, vote = -1, None
+        if scores.landmark is not None:
+            landmark = int(scores.landmark[i][t.top_candidate])
+            vote = float(scores.landmark_vote[i][t.top_candidate]) if landmark >= 0 else None
+            drawn = landmark >= 0 and vote >= schema.LANDMARK_MIN_VOTE
+            if drawn:
+                a, b = sc.candidates[t.top_candidate], sc.candidates[landmark]
+                self.lm["strips"].append(np.array([_centre(a), _centre(b)], dtype=np.float32))
+                self.lm["labels"].append(f"landmark {landmark} ({vote:+.1f})")
+            self.lm["n"].append(1 if drawn else 0)
 
         reader = (
             scores.named_source[i]
@@ -309,7 +320,7 @@ class _Columns:
         if scores.named_source is not None:
             p = scores.named_source[i]
             named = f"{src_name(int(np.argmax(p)))} ({float(np.max(p)):.2f})"
-        self.text.append(_markdown(i, s, t, lik, threshold, src_name, attended, attention, named))
+        self.text.append(_markdown(i, s, t, lik, threshold, src_name, attended, attention, named, landmark, vote))
         row = SampleRow(
             index=i,
             scene=sc.scene_id,
@@ -326,6 +337,8 @@ class _Columns:
             target_source=src_name(s.target_source),
             attended=attended,
             attention=attention,
+            landmark=landmark,
+            landmark_vote=vote,
             facets=facet_names(facets(s.instruction)),
             likelihoods=",".join(f"{v:.6g}" for v in lik),
             candidate_sources=",".join(str(int(c)) for c in sc.candidate_sources),
@@ -388,6 +401,18 @@ class _Columns:
                     radii=[-2.0] * len(strips),
                 ).partition(n),
             )
+        if self.lm["strips"]:
+            strips, n = self.lm["strips"], self.lm["n"]
+            rec.send_columns(
+                schema.LANDMARK,
+                indexes=seq(self.steps),
+                columns=rr.LineStrips2D.columns(
+                    strips=strips,
+                    labels=self.lm["labels"],
+                    colors=[(255, 160, 0)] * len(strips),
+                    radii=[-3.0] * len(strips),
+                ).partition(n),
+            )
         rec.send_columns(
             schema.INSTRUCTION,
             indexes=seq(self.steps),
@@ -408,7 +433,19 @@ def _centre(box) -> tuple[float, float]:
     return x + w / 2, y + h / 2
 
 
-def _markdown(i, s: Sample, t: SampleTriage, lik, threshold, src_name, attended=-1, attention=None, named="") -> str:
+def _markdown(
+    i,
+    s: Sample,
+    t: SampleTriage,
+    lik,
+    threshold,
+    src_name,
+    attended=-1,
+    attention=None,
+    named="",
+    landmark=-1,
+    vote=None,
+) -> str:
     likely = [k for k in np.argsort(-lik) if is_likely(t.outcomes[k])]
     gt = "absent from the scene" if s.target is None else f"candidate {s.target} (source {src_name(s.target_source)})"
     pred = ", ".join(f"{k} ({lik[k]:.2f})" for k in likely) or "none likely"
@@ -423,6 +460,7 @@ def _markdown(i, s: Sample, t: SampleTriage, lik, threshold, src_name, attended=
         ("predicted source", src_name(t.predicted_source)),
         *([("source the words name", named)] if named else []),
         *([("top candidate attended to", f"candidate {attended} ({attention:.2f})")] if attended >= 0 else []),
+        *([("landmark (relationship module)", f"candidate {landmark} (logit {vote:+.2f})")] if landmark >= 0 else []),
         ("threshold", f"{threshold:g}"),
         ("sample", f"#{i}, scene `{s.scene.scene_id}`, line {s.line}"),
     ]

@@ -16,6 +16,9 @@ TIMELINE: Final = "sample"  # one step per logged instruction, samples ordered b
 SCENE_IMAGE: Final = "scene/image"  # encoded PNG / JPEG, logged once per scene
 CANDIDATES: Final = "scene/candidates"  # candidate boxes; class ids TP=0 TN=1 FP=2 FN=3
 CONTEXT: Final = "scene/context"  # mtcm-ctx: a line from the top candidate to the candidate it attended to most
+LANDMARK: Final = "scene/landmark"  # mtcm-ctx: a line from the top candidate to the neighbour its relationship
+# module matched with the words about a landmark, where that match added at least LANDMARK_MIN_VOTE
+LANDMARK_MIN_VOTE: Final = 1.0  # logit: the match multiplied the top candidate's odds by e or more
 SOURCES: Final = "scene/sources"  # source boxes; class ids other=0 predicted=1 ground truth=2 both=3
 INSTRUCTION: Final = "instruction"  # markdown: text, ground truth, prediction, likelihoods, category
 SAMPLES: Final = "samples"  # one SampleRow per step (AnyValues, for the dataframe view)
@@ -57,6 +60,8 @@ class SampleRow:
     facets: tuple[str, ...] = field(default=(), metadata=_REPORT)  # from the words (mtcm_viz.facets), comma-joined
     attended: int = -1  # mtcm-ctx: the candidate the top candidate attended to most (-1: none, other models)
     attention: float | None = None  # that attention weight
+    landmark: int = -1  # mtcm-ctx: the neighbour the relationship module matched best (-1: none, other models)
+    landmark_vote: float | None = None  # what that match added to the top candidate's target logit
 
     def to_values(self) -> dict[str, Any]:
         """The row as the file stores it: tags joined, None as NaN."""
@@ -79,8 +84,9 @@ class SampleRow:
                 raise ValueError(f"field {f} is missing")
         d["tags"] = tuple(t for t in (d["tags"] or "").split(",") if t)
         d["facets"] = tuple(t for t in (d["facets"] or "").split(",") if t)
-        if d["attended"] is None:  # recordings of other models, or written before mtcm-ctx
-            d["attended"] = -1
+        for f in ("attended", "landmark"):
+            if d[f] is None:  # recordings of other models, or written before mtcm-ctx / its relationship module
+                d[f] = -1
         for f, empty in (
             ("likelihoods", ""),
             ("candidate_sources", ""),
@@ -89,7 +95,7 @@ class SampleRow:
         ):
             if d[f] is None:  # recordings written before these fields
                 d[f] = empty
-        for f in ("target_likelihood", "top_fp_likelihood", "attention"):
+        for f in ("target_likelihood", "top_fp_likelihood", "attention", "landmark_vote"):
             if isinstance(d[f], float) and d[f] != d[f]:
                 d[f] = None
         return cls(**d)
@@ -117,6 +123,8 @@ _TYPES: Final = {  # what each field must be in the file (None allowed: missing)
     "source_reader": (str,),
     "attended": (int,),
     "attention": (float, int),
+    "landmark": (int,),
+    "landmark_vote": (float, int),
 }
 RAW_FIELDS: Final = tuple(f.name for f in dataclasses.fields(SampleRow) if f.metadata.get("raw"))
 

@@ -10,6 +10,7 @@ from typer.testing import CliRunner
 from cli.main import app
 from mtcm_viz.inference import prepare_inference
 from mtcm_viz.viz.readback import read_run
+from mtcm_viz.viz import schema
 from tests.conftest import cli_predict, cli_train
 
 runner = CliRunner()
@@ -21,7 +22,7 @@ def _table(path, contents):
     return RrdReader(path).stream().collect().reader(index="sample", contents=contents).to_arrow_table().to_pylist()
 
 
-def test_ctx_trains_resumes_predicts_and_logs_what_it_attended_to(synth_data, tmp_path):
+def test_ctx_trains_resumes_predicts_and_logs_what_it_attended_to(synth_data, tmp_path, monkeypatch):
     out, cache, rrd = tmp_path / "run", tmp_path / "cache", tmp_path / "ctx.rrd"
     cli_train(synth_data, out, cache, "--model", "mtcm-ctx", epochs=1)
     cli_train(synth_data, out, cache, "--model", "mtcm-ctx", "--resume", epochs=2)
@@ -34,15 +35,22 @@ def test_ctx_trains_resumes_predicts_and_logs_what_it_attended_to(synth_data, tm
     assert res.exit_code == 0, res.output
     assert 0 <= json.loads((tmp_path / "e.json").read_text())["top1"] <= 1
 
-    cli_predict(out, synth_data, rrd, cache)
     inf = prepare_inference(out, synth_data, cache_dir=cache)
     sc = inf.score()
+    tops = [int(np.argmax(lik)) for lik in sc.likelihood]
+    # two epochs on the tiny set leave the relationship module's votes small: draw the stronger half
+    min_vote = float(np.median([v[t] for v, t in zip(sc.landmark_vote, tops, strict=True)]))
+    monkeypatch.setattr(schema, "LANDMARK_MIN_VOTE", min_vote)
+    cli_predict(out, synth_data, rrd, cache)
     rec = read_run(rrd)
     assert rec.run["model"] == "mtcm-ctx"
     for row in rec.samples:  # the top candidate's most-attended other candidate, as the model computed it
         i, top = row["index"], row["top_candidate"]
         assert row["attended"] == int(sc.attended[i][top]) != top
         assert row["attention"] == np.float32(sc.attention[i][top])
+        # the neighbour the relationship module matched, and what it added to the top candidate's logit
+        assert row["landmark"] == int(sc.landmark[i][top]) != top and row["landmark"] >= 0
+        assert row["landmark_vote"] == np.float32(sc.landmark_vote[i][top])
     lines = [r for r in _table(rrd, "/scene/context") if r.get("/scene/context:LineStrips2D:strips")]
     assert len(lines) == len(rec.samples)
     first = rec.samples[0]
@@ -50,6 +58,10 @@ def test_ctx_trains_resumes_predicts_and_logs_what_it_attended_to(synth_data, tm
     centre = lambda k: [boxes[k][0] + boxes[k][2] / 2, boxes[k][1] + boxes[k][3] / 2]
     strip = lines[0]["/scene/context:LineStrips2D:strips"][0]
     np.testing.assert_allclose(strip, [centre(first["top_candidate"]), centre(first["attended"])], rtol=1e-5)
+    # a landmark line exactly where the match added at least LANDMARK_MIN_VOTE
+    drawn = {r["sample"] for r in _table(rrd, "/scene/landmark") if r.get("/scene/landmark:LineStrips2D:strips")}
+    strong = {row["step"] for row in rec.samples if row["landmark_vote"] >= min_vote}
+    assert drawn == strong and 0 < len(strong) < len(rec.samples)
 
     res = runner.invoke(app, ["triage", str(rrd)])
     assert res.exit_code == 0 and "correct" in res.output
