@@ -9,8 +9,8 @@ from typer.testing import CliRunner
 
 from cli.main import app
 from mtcm_viz.inference import prepare_inference
-from mtcm_viz.viz.readback import read_run
 from mtcm_viz.viz import schema
+from mtcm_viz.viz.readback import read_run
 from tests.conftest import cli_predict, cli_train
 
 runner = CliRunner()
