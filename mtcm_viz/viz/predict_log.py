@@ -301,7 +301,8 @@ class _Columns:
         landmark, vote = -1, None
         if scores.landmark is not None:
             landmark = int(scores.landmark[i][t.top_candidate])
-            vote = float(scores.landmark_vote[i][t.top_candidate]) if landmark >= 0 else None
+            votes = scores.landmark_vote[i]  # above the scene's median candidate: what singles the top one out
+            vote = float(votes[t.top_candidate] - np.median(votes)) if landmark >= 0 else None
             drawn = landmark >= 0 and vote >= schema.LANDMARK_MIN_VOTE
             if drawn:
                 a, b = sc.candidates[t.top_candidate], sc.candidates[landmark]

@@ -17,8 +17,9 @@ SCENE_IMAGE: Final = "scene/image"  # encoded PNG / JPEG, logged once per scene
 CANDIDATES: Final = "scene/candidates"  # candidate boxes; class ids TP=0 TN=1 FP=2 FN=3
 CONTEXT: Final = "scene/context"  # mtcm-ctx: a line from the top candidate to the candidate it attended to most
 LANDMARK: Final = "scene/landmark"  # mtcm-ctx: a line from the top candidate to the neighbour its relationship
-# module matched with the words about a landmark, where that match added at least LANDMARK_MIN_VOTE
-LANDMARK_MIN_VOTE: Final = 1.0  # logit: the match multiplied the top candidate's odds by e or more
+# module matched with the words about a landmark, where that match added LANDMARK_MIN_VOTE more to its logit
+# than to the scene's median candidate's
+LANDMARK_MIN_VOTE: Final = 2.0  # PFN-PIC-sized calibration split: 95 % of relation instructions, 6.5 % of others
 SOURCES: Final = "scene/sources"  # source boxes; class ids other=0 predicted=1 ground truth=2 both=3
 INSTRUCTION: Final = "instruction"  # markdown: text, ground truth, prediction, likelihoods, category
 SAMPLES: Final = "samples"  # one SampleRow per step (AnyValues, for the dataframe view)
@@ -61,7 +62,8 @@ class SampleRow:
     attended: int = -1  # mtcm-ctx: the candidate the top candidate attended to most (-1: none, other models)
     attention: float | None = None  # that attention weight
     landmark: int = -1  # mtcm-ctx: the neighbour the relationship module matched best (-1: none, other models)
-    landmark_vote: float | None = None  # what that match added to the top candidate's target logit
+    landmark_vote: float | None = None  # what that match added to the top candidate's target logit, less what it
+    # added to the scene's median candidate's
 
     def to_values(self) -> dict[str, Any]:
         """The row as the file stores it: tags joined, None as NaN."""

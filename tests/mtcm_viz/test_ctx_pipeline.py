@@ -39,7 +39,7 @@ def test_ctx_trains_resumes_predicts_and_logs_what_it_attended_to(synth_data, tm
     sc = inf.score()
     tops = [int(np.argmax(lik)) for lik in sc.likelihood]
     # two epochs on the tiny set leave the relationship module's votes small: draw the stronger half
-    min_vote = float(np.median([v[t] for v, t in zip(sc.landmark_vote, tops, strict=True)]))
+    min_vote = float(np.median([v[t] - np.median(v) for v, t in zip(sc.landmark_vote, tops, strict=True)]))
     monkeypatch.setattr(schema, "LANDMARK_MIN_VOTE", min_vote)
     cli_predict(out, synth_data, rrd, cache)
     rec = read_run(rrd)
@@ -50,7 +50,7 @@ def test_ctx_trains_resumes_predicts_and_logs_what_it_attended_to(synth_data, tm
         assert row["attention"] == np.float32(sc.attention[i][top])
         # the neighbour the relationship module matched, and what it added to the top candidate's logit
         assert row["landmark"] == int(sc.landmark[i][top]) != top and row["landmark"] >= 0
-        assert row["landmark_vote"] == np.float32(sc.landmark_vote[i][top])
+        assert row["landmark_vote"] == np.float32(sc.landmark_vote[i][top] - np.median(sc.landmark_vote[i]))
     lines = [r for r in _table(rrd, "/scene/context") if r.get("/scene/context:LineStrips2D:strips")]
     assert len(lines) == len(rec.samples)
     first = rec.samples[0]
