@@ -16,7 +16,9 @@ import numpy as np
 
 from mtcm_viz.metrics import brier, ece
 
-EPS: Final = 1e-6
+EPS: Final = 1e-6  # the fit's clip of raw likelihoods
+TINY: Final = 1e-45  # apply's: float32's smallest positive, so that no two raw likelihoods meet (MTCM-GAN's D
+# puts whole scenes below 1e-6; clipped there, they tied and top-1 fell from 59.5 to 40.7 %)
 DEFAULT_THRESHOLD: Final = 0.5  # checkpoints without a calibration
 RELIABLE_SOURCE: Final = 0.9  # source accuracy on the calibration split above which triage reads MLP-S
 # the named-source head's confident readings must match the target's source this often on the calibration
@@ -43,7 +45,7 @@ class Calibration:
 
     def apply(self, p: np.ndarray) -> np.ndarray:
         """Calibrated likelihoods of raw ones (same shape)."""
-        x = _logit(np.asarray(p, dtype=np.float64))
+        x = _logit(np.asarray(p, dtype=np.float64), TINY)  # strictly increasing down to float32's resolution
         return (1.0 / (1.0 + np.exp(-(self.a * x + self.b)))).astype(np.float32)
 
     @property
@@ -75,8 +77,8 @@ class Calibration:
 IDENTITY: Final = Calibration(method="none")
 
 
-def _logit(p: np.ndarray) -> np.ndarray:
-    p = np.clip(p, EPS, 1 - EPS)
+def _logit(p: np.ndarray, eps: float = EPS) -> np.ndarray:
+    p = np.clip(p, eps, 1 - EPS)
     return np.log(p) - np.log1p(-p)
 
 

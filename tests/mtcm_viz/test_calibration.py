@@ -10,7 +10,14 @@ import pytest
 from typer.testing import CliRunner
 
 from cli.main import app
-from mtcm_viz.calibration import Calibration, best_f1_threshold, calibration_scenes, fit_calibration, fit_platt
+from mtcm_viz.calibration import (
+    IDENTITY,
+    Calibration,
+    best_f1_threshold,
+    calibration_scenes,
+    fit_calibration,
+    fit_platt,
+)
 from mtcm_viz.metrics import brier, ece
 from tests.conftest import cli_predict, cli_train
 
@@ -106,3 +113,11 @@ def test_platt_stays_finite_and_helps_on_nearly_separable_pairs():
     assert np.isfinite(a) and np.isfinite(b) and abs(a) < 1e3 and abs(b) < 1e3
     q = 1 / (1 + np.exp(-(a * np.log(p / (1 - p)) + b)))
     assert ece(q, y) <= ece(p, y) + 1e-9
+
+
+def test_calibration_keeps_the_order_of_tiny_likelihoods():
+    """A scene whose raw likelihoods all lie far below 1e-6 keeps its ranking (and so its top-1)."""
+    raw = np.array([3e-7, 2e-9, 5e-12, 1e-20, 0.7], dtype=np.float32)
+    for cal in (Calibration(method="platt", a=0.34, b=1.56, threshold=0.04), IDENTITY):
+        out = cal.apply(raw)
+        assert np.all(np.diff(out[:4]) < 0) and out[4] > out[0], cal.method
