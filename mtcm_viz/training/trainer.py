@@ -134,10 +134,19 @@ def teardown_distributed(dist: Dist) -> None:
 # --- one epoch ---------------------------------------------------------------------------------
 
 
+def epoch_chunks(n: int, per_batch: int) -> list[slice]:
+    """Batches of ``per_batch`` samples over ``n``; a last batch of one instruction joins the one before
+    (batch normalisation over one instruction fails: MLP-I's BatchNorm1d)."""
+    starts = list(range(0, n, per_batch))
+    if len(starts) > 1 and n - starts[-1] == 1:
+        starts.pop()
+    return [slice(a, b) for a, b in zip(starts, [*starts[1:], n], strict=True)]
+
+
 def batches_per_epoch(n_train: int, cfg: TrainConfig, world: int) -> int:
     """Steps every rank takes per epoch (the same number on every rank)."""
     per_batch = max(1, cfg.batch_size // (cfg.gamma + 1))
-    return len(range(0, n_train, per_batch)) // world
+    return len(epoch_chunks(n_train, per_batch)) // world
 
 
 @dataclass
@@ -167,7 +176,7 @@ def train_one_epoch(
     """One pass over this rank's share of the training samples, in seeded random order."""
     per_batch = max(1, cfg.batch_size // (cfg.gamma + 1))
     order = np.random.default_rng([cfg.seed, epoch]).permutation(train_idx)
-    chunks = [order[i : i + per_batch] for i in range(0, len(order), per_batch)]
+    chunks = [order[c] for c in epoch_chunks(len(order), per_batch)]
     chunks = chunks[dist.rank :: dist.world][: batches_per_epoch(len(train_idx), cfg, dist.world)]
     rng = np.random.default_rng([cfg.seed, epoch, dist.rank])
     triplets = model.pair_sampling == "triplets"

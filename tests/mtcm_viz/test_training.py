@@ -187,3 +187,18 @@ def test_finetune_text_encoder_end_to_end(synth_data, cache, tmp_path):
     assert len(changed) > 10  # the encoder itself was trained
     res = evaluate(out, synth_data, gammas=[1], trials=1, cache_dir=cache)
     assert 0 <= res["region"]["1"]["mean"] <= 1
+
+
+def test_a_last_batch_of_one_instruction_joins_the_one_before():
+    """MLP-I's batch normalisation cannot train on one instruction (it crashed MTCM-GAN's seed 1 on the
+    PFN-PIC-sized set): every epoch batch holds at least two, and the step count agrees."""
+    from mtcm_model import TrainConfig
+    from mtcm_viz.training.trainer import batches_per_epoch, epoch_chunks
+
+    assert epoch_chunks(9, 4) == [slice(0, 4), slice(4, 9)]
+    assert epoch_chunks(10, 4) == [slice(0, 4), slice(4, 8), slice(8, 10)]
+    assert epoch_chunks(1, 4) == [slice(0, 1)]
+    for n in range(2, 40):
+        chunks = epoch_chunks(n, 4)
+        assert sum(c.stop - c.start for c in chunks) == n and min(c.stop - c.start for c in chunks) >= 2
+        assert batches_per_epoch(n, TrainConfig(batch_size=8, gamma=1), 1) == len(chunks)
