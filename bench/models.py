@@ -82,6 +82,9 @@ def main() -> None:
     rows = json.loads(results.read_text()) if results.is_file() else []
     for m in args.model or MODELS:
         for seed in args.seeds:
+            if args.measure_on is not None and not (args.out / f"{m}-default-s{seed}" / "config.json").is_file():
+                print(f"{m} seed {seed}: no trained run in {args.out}, skipped")
+                continue
             r = study(
                 args.data,
                 args.out,
