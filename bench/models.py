@@ -82,9 +82,6 @@ def main() -> None:
     rows = json.loads(results.read_text()) if results.is_file() else []
     for m in args.model or MODELS:
         for seed in args.seeds:
-            if args.measure_on is not None and not (args.out / f"{m}-default-s{seed}" / "config.json").is_file():
-                print(f"{m} seed {seed}: no trained run in {args.out}, skipped")
-                continue
             r = study(
                 args.data,
                 args.out,
@@ -95,6 +92,9 @@ def main() -> None:
                 model=m,
                 measure_on=args.measure_on,
             )
+            if r is None:
+                print(f"{m} seed {seed}: no trained run in {args.out}, skipped")
+                continue
             rows = [x for x in rows if (x["model"], x["seed"]) != (m, seed)] + [r]
             results.write_text(json.dumps(rows, indent=1))
             ag = {k: (a["precision"], a["recall"]) for k, a in r["agreement"].items()}

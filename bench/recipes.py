@@ -37,9 +37,9 @@ def study(
     cache: Path,
     model: str = "mtcm",
     measure_on: Path | None = None,
-) -> dict:
+) -> dict | None:
     """Train one recipe on ``data`` (unless its run folder exists) and measure it on the validation
-    split of ``measure_on`` (default: ``data``'s)."""
+    split of ``measure_on`` (default: ``data``'s); with ``measure_on``, None when there is no trained run."""
     from ceiling import words_ceiling
 
     from mtcm_viz.evaluate import evaluate
@@ -52,6 +52,8 @@ def study(
     run = out / f"{model}-{name}-s{seed}"
     t = time.perf_counter()
     if not (run / "config.json").is_file():
+        if measure_on is not None:
+            return None
         opts = TrainOptions(
             model=model,
             preset="demo",
@@ -59,8 +61,6 @@ def study(
             model_overrides=arch,
             train_overrides={**train_over, "seed": seed, **({"epochs": epochs} if epochs is not None else {})},
         )
-        if measure_on is not None:
-            raise SystemExit(f"{run}: no trained run to measure on {measure_on}")
         train(data, run, opts)
     seconds = time.perf_counter() - t
     data = measure_on or data

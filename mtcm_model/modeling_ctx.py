@@ -117,10 +117,17 @@ class RelationModule(nn.Module):
         self.scale = d**-0.5
 
     def forward(
-        self, x: torch.Tensor, tok_pad: torch.Tensor, nb: torch.Tensor, geo: torch.Tensor, found: torch.Tensor
+        self,
+        x: torch.Tensor,
+        tok_pad: torch.Tensor,
+        mean: torch.Tensor,
+        nb: torch.Tensor,
+        geo: torch.Tensor,
+        found: torch.Tensor,
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """x (U, T, D) tokens, tok_pad (U, T); nb (U, K, n, F) neighbours, geo (U, K, n, G), found (U, K, n)
-        -> (U, K) relation scores and (U, K) which of the n neighbours matched best (-1: none)."""
+        """x (U, T, D) tokens, tok_pad (U, T), mean (U, D) their mean; nb (U, K, n, F) neighbours, geo
+        (U, K, n, G), found (U, K, n) -> (U, K) relation scores and (U, K) which of the n neighbours
+        matched best (-1: none)."""
         a = self.word_attn(x).squeeze(-1).masked_fill(tok_pad, -torch.inf).softmax(-1)  # (U, T)
         phrase = (a[..., None] * x).sum(1)  # (U, D)
         q = self.query(phrase)  # (U, d)
@@ -129,7 +136,6 @@ class RelationModule(nn.Module):
         best, which = match.masked_fill(~found, -torch.inf).max(-1)  # (U, K)
         alone = ~found.any(-1)
         best = torch.where(alone, torch.zeros_like(best), best)
-        mean = x.masked_fill(tok_pad[..., None], 0).sum(1) / (~tok_pad).sum(1, keepdim=True).clamp(min=1)
         return torch.sigmoid(self.gate(mean)) * best, which.masked_fill(alone, -1)  # (U, 1) * (U, K)
 
 
@@ -244,17 +250,17 @@ class MTCMCtx(TargetSourceModel):
         for i, layer in enumerate(self.layers):
             h, w = layer(h, pad, bias, need_weights=i == len(self.layers) - 1)
         h = self.norm(h)
+        mean = x.masked_fill(tok_pad[..., None], 0).sum(1) / (~tok_pad).sum(1, keepdim=True).clamp(min=1)  # (U, D)
         relation = landmark = None
         if self.relation is not None:  # the second hop: what each neighbour's state says about the landmark words
             idx = nearest[..., : self.cfg.neighbours]  # (U, K, n)
             nb = h[:, T:][torch.arange(U, device=dev)[:, None, None], idx]  # (U, K, n, d)
             geo_nb = geometry.gather(2, idx[..., None].expand(-1, -1, -1, geometry.shape[-1]))  # (U, K, n, G)
-            relation, which = self.relation(x, tok_pad, nb, geo_nb, found[..., : self.cfg.neighbours])  # (U, K)
+            relation, which = self.relation(x, tok_pad, mean, nb, geo_nb, found[..., : self.cfg.neighbours])  # (U, K)
             landmark = torch.where(which >= 0, idx.gather(-1, which.clamp(min=0)[..., None])[..., 0], which)
         u = batch.pair_text
         region_attn = w[:, T:, T:][u, slot]  # (P, K): from each pair's region to the scene's regions
         rel = (relation[u, slot], landmark[u, slot]) if relation is not None else None  # (P,), (P,)
-        mean = x.masked_fill(tok_pad[..., None], 0).sum(1) / (~tok_pad).sum(1, keepdim=True).clamp(min=1)  # (U, D)
         scene = Scene(slot, boxes, reg_pad, mean)
         return h[:, T:][u, slot], region_attn, named, rel, scene
 

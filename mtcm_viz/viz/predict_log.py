@@ -40,6 +40,10 @@ SOURCE_CLASSES: Final = [
 SUSPECT_MARGIN: Final = 0.5  # triage/suspects: the preferred candidate beats the annotated one by this much
 LIKELY_RADIUS: Final = -3.0  # UI points: predicted-positive boxes thick
 UNLIKELY_RADIUS: Final = -1.0  # predicted-negative boxes thin (the viewer has no dotted lines)
+LINE_STYLES: Final = {  # entity -> (colour, radius in UI points)
+    schema.CONTEXT: ((255, 0, 255), -2.0),  # magenta: the candidate attended to most
+    schema.LANDMARK: ((255, 160, 0), -3.0),  # orange: the landmark the relationship module matched
+}
 
 
 @dataclass
@@ -238,8 +242,8 @@ class _Columns:
         self.steps: list[int] = []
         self.cand: dict[str, list] = {k: [] for k in ("centers", "half_sizes", "class_ids", "radii", "labels", "n")}
         self.src: dict[str, list] = {k: [] for k in ("centers", "half_sizes", "class_ids", "radii", "labels", "n")}
-        self.ctx: dict[str, list] = {"strips": [], "labels": [], "n": []}  # mtcm-ctx attention lines
-        self.lm: dict[str, list] = {"strips": [], "labels": [], "n": []}  # mtcm-ctx landmark lines
+        # mtcm-ctx's lines from the top candidate: to the candidate it attended to, to the landmark it matched
+        self.lines: dict[str, dict[str, list]] = {e: {"strips": [], "labels": [], "n": []} for e in LINE_STYLES}
         self.text: list[str] = []
         self.values: dict[str, list] = {}
         self.triage: dict[str, tuple[list[int], list[str]]] = {}
@@ -250,6 +254,14 @@ class _Columns:
         self.img_steps.append(step)
         self.img_blobs.append(blob)
         self.img_types.append(media)
+
+    def _line(self, entity: str, sc, a: int, b: int | None, label: str = "") -> None:
+        """One sample's line on ``entity`` from candidate a to candidate b (none when b is None)."""
+        into = self.lines[entity]
+        if b is not None:
+            into["strips"].append(np.array([_centre(sc.candidates[a]), _centre(sc.candidates[b])], dtype=np.float32))
+            into["labels"].append(label)
+        into["n"].append(0 if b is None else 1)
 
     @staticmethod
     def _boxes(into: dict[str, list], xywh: np.ndarray, class_ids, radii, labels) -> None:
@@ -293,22 +305,16 @@ class _Columns:
         if scores.attended is not None:
             attended = int(scores.attended[i][t.top_candidate])
             attention = float(scores.attention[i][t.top_candidate])
-            if attended >= 0:
-                a, b = sc.candidates[t.top_candidate], sc.candidates[attended]
-                self.ctx["strips"].append(np.array([_centre(a), _centre(b)], dtype=np.float32))
-                self.ctx["labels"].append(f"{t.top_candidate} attends to {attended} ({attention:.2f})")
-            self.ctx["n"].append(1 if attended >= 0 else 0)
+            label = f"{t.top_candidate} attends to {attended} ({attention:.2f})"
+            self._line(schema.CONTEXT, sc, t.top_candidate, attended if attended >= 0 else None, label)
         landmark, vote = -1, None
         if scores.landmark is not None:
             landmark = int(scores.landmark[i][t.top_candidate])
             votes = scores.landmark_vote[i]  # above the scene's median candidate: what singles the top one out
             vote = float(votes[t.top_candidate] - np.median(votes)) if landmark >= 0 else None
             drawn = landmark >= 0 and vote >= schema.LANDMARK_MIN_VOTE
-            if drawn:
-                a, b = sc.candidates[t.top_candidate], sc.candidates[landmark]
-                self.lm["strips"].append(np.array([_centre(a), _centre(b)], dtype=np.float32))
-                self.lm["labels"].append(f"landmark {landmark} ({vote:+.1f})")
-            self.lm["n"].append(1 if drawn else 0)
+            label = f"landmark {landmark} ({vote:+.1f})" if drawn else ""
+            self._line(schema.LANDMARK, sc, t.top_candidate, landmark if drawn else None, label)
 
         reader = (
             scores.named_source[i]
@@ -390,29 +396,19 @@ class _Columns:
                     labels=d["labels"],
                 ).partition(d["n"]),
             )
-        if self.ctx["strips"]:
-            strips, n = self.ctx["strips"], self.ctx["n"]
+        for entity, d in self.lines.items():
+            if not d["strips"]:
+                continue
+            colour, radius = LINE_STYLES[entity]
             rec.send_columns(
-                schema.CONTEXT,
+                entity,
                 indexes=seq(self.steps),
                 columns=rr.LineStrips2D.columns(
-                    strips=strips,
-                    labels=self.ctx["labels"],
-                    colors=[(255, 0, 255)] * len(strips),
-                    radii=[-2.0] * len(strips),
-                ).partition(n),
-            )
-        if self.lm["strips"]:
-            strips, n = self.lm["strips"], self.lm["n"]
-            rec.send_columns(
-                schema.LANDMARK,
-                indexes=seq(self.steps),
-                columns=rr.LineStrips2D.columns(
-                    strips=strips,
-                    labels=self.lm["labels"],
-                    colors=[(255, 160, 0)] * len(strips),
-                    radii=[-3.0] * len(strips),
-                ).partition(n),
+                    strips=d["strips"],
+                    labels=d["labels"],
+                    colors=[colour] * len(d["strips"]),
+                    radii=[radius] * len(d["strips"]),
+                ).partition(d["n"]),
             )
         rec.send_columns(
             schema.INSTRUCTION,
