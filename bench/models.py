@@ -1,7 +1,7 @@
 """Classic / MTCM / MTCM-GAN / mtcm-ctx side by side: what a plain `mtcm-viz train DATA --model M` gives.
 
 Per model and training seed: top-1 and model / words ceiling, top-1 per phrase tag, region-wise
-gamma = 1 at the calibrated threshold, ECE, and triage against the tags; then mean +- sample std
+gamma = 1 at the calibrated (best-F1) threshold and at the calibration split's gamma = 1 threshold, ECE, and triage against the tags; then mean +- sample std
 over the seeds. Each model's preset defaults (demo) except ``--epochs``. Nothing is tuned on the
 validation split: thresholds and calibration come from the calibration split carved from training.
 
@@ -36,7 +36,7 @@ def mean_std(xs: list[float]) -> str:
 
 def table(rows: list[dict]) -> str:
     """Markdown: per model, top-1 (model / ceiling), region gamma = 1, and top-1 per tag."""
-    head = ["model", "seeds", "top-1", "/ ceiling", "region γ=1", *TAGS]
+    head = ["model", "seeds", "top-1", "/ ceiling", "region γ=1", "(γ's thr.)", *TAGS]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     ceil = rows[0]["ceiling_by_tag"] if rows else {}
     for m in MODELS:
@@ -49,13 +49,14 @@ def table(rows: list[dict]) -> str:
             mean_std([r["top1"] for r in rs]),
             mean_std([r["top1_over_ceiling"] for r in rs]),
             mean_std([r["region_g1"] for r in rs]),
+            mean_std([r.get("region_g1_own") for r in rs]),
             *[mean_std([r["top1_by_tag"].get(t) for r in rs]) for t in TAGS],
         ]
         lines.append("| " + " | ".join(cells) + " |")
     lines.append(
         "| words ceiling | | "
         + mean_std([rows[0]["ceiling"]])
-        + " | | | "
+        + " | | | | "
         + " | ".join(mean_std([ceil.get(t)]) for t in TAGS)
         + " |"
     )

@@ -82,6 +82,7 @@ def study(
         "ceiling": ceil["top1"],
         "top1_over_ceiling": ev["top1"] / ceil["top1"],
         "region_g1": ev["region"]["1"]["mean"],
+        "region_g1_own": (ev["region_gamma_threshold"].get("1") or {}).get("mean"),
         "source_accuracy": ev["source_accuracy"],
         "threshold": ev["threshold"],
         "ece": ev["ece"],

@@ -62,12 +62,16 @@ def print_table(res: dict) -> None:
         title=f"{res['model']} ({res['preset']}) on {res['data']} [{res['split']}], "
         f"{res['samples']} samples, {res['trials']} trials"
     )
-    t.add_column("metric")
+    t.add_column("metric", no_wrap=True)
     t.add_column("top-1", justify="right")
     for x in g:
         t.add_column(f"gamma={x}", justify="right")
     pct = lambda d: "-" if d["mean"] is None else f"{100 * d['mean']:.1f}±{100 * d['std']:.2f}"
     t.add_row("region-wise [%]", f"{100 * res['top1']:.1f}", *(pct(res["region"][x]) for x in g))
+    own = res["region_gamma_threshold"]
+    if own:  # the calibration chose a threshold per gamma
+        t.add_row("  at gamma's thr. [%]", "", *(pct(own[x]) if x in own else "-" for x in g))
+        t.add_row("  gamma's threshold", "", *(f"{own[x]['threshold']:.3f}" if x in own else "-" for x in g))
     t.add_row("F1 [%]", "", *(pct(res["f1"][x]) for x in g))
     t.add_row("ROC AUC [%]", "", *(pct(res["auc"][x]) for x in g))
     Console().print(t)

@@ -5,6 +5,12 @@ to the same side), held out from training; the validation split is never used. O
 (instruction, candidate) pair is a labelled example (1 for the target). Platt scaling fits
 p' = sigmoid(a * logit(p) + b) by maximum likelihood (temperature scaling is the special case
 b = 0, T = 1 / a). The threshold is the one of best F1 over all pairs of the calibration split.
+
+The paper's region-wise accuracy pairs each target with gamma other candidates of its image, so its
+share of positives (1 / (1 + gamma)) is far above the all-pairs one the F1 threshold was chosen for
+(about 1 / #candidates): a likelihood that is rightly "unlikely" among ten candidates can be rightly
+"target" against one. The calibration therefore also stores, per gamma of the paper, the threshold
+of best expected region-wise accuracy on the calibration split (``region_thresholds``).
 """
 
 from __future__ import annotations
@@ -26,6 +32,7 @@ RELIABLE_SOURCE: Final = 0.9  # source accuracy on the calibration split above w
 RELIABLE_NAMED: Final = 0.8
 MIN_NAMED_READINGS: Final = 5  # and at least this many of them
 NAMED_FLOOR: Final = 0.5  # a reading puts more than half its mass on one source, whatever the split says
+REGION_GAMMAS: Final = (1, 2, 4, 5, 10)  # the paper's Table I
 
 
 @dataclass(frozen=True)
@@ -42,6 +49,7 @@ class Calibration:
     named_source_precision: float | None = None  # share of those readings that match the target's source
     named_source_share: float | None = None  # share of calibration instructions read that confidently
     fit: dict[str, Any] = field(default_factory=dict)  # pairs, samples, ECE / Brier before and after
+    region_thresholds: dict[str, float] = field(default_factory=dict)  # str(gamma) -> region-wise threshold
 
     def apply(self, p: np.ndarray) -> np.ndarray:
         """Calibrated likelihoods of raw ones (same shape)."""
@@ -71,6 +79,9 @@ class Calibration:
         cal = cls(**d)
         if not (np.isfinite(cal.a) and np.isfinite(cal.b) and 0 < cal.threshold < 1):
             raise ValueError(f"calibration needs finite a, b and a threshold in (0, 1), got {d}")
+        region = cal.region_thresholds
+        if not isinstance(region, dict) or not all(isinstance(v, (int, float)) and 0 < v < 1 for v in region.values()):
+            raise ValueError(f"calibration's region_thresholds must map gamma to a threshold in (0, 1), got {region}")
         return cal
 
 
@@ -135,6 +146,31 @@ def best_f1_threshold(p: np.ndarray, y: np.ndarray) -> float:
     return float(np.clip((ps[k] + nxt) / 2, 1e-3, 1 - 1e-3))
 
 
+def best_region_threshold(likelihoods: list[np.ndarray], targets: list[int | None], gamma: int) -> float | None:
+    """The threshold of best *expected* region-wise accuracy at ``gamma``: each target instruction's
+    target pair weighs 1 and each of its n - 1 other candidates gamma / (n - 1), the mean of the
+    protocol's random draws; halfway between neighbouring likelihoods. None without such instructions."""
+    ps, ws, ys = [], [], []
+    for lik, t in zip(likelihoods, targets):
+        if t is None or len(lik) < 2:
+            continue
+        n = len(lik)
+        ps.append(np.asarray(lik, dtype=np.float64))
+        ys.append(np.arange(n) == t)
+        ws.append(np.where(ys[-1], 1.0, gamma / (n - 1)))
+    if not ps:
+        return None
+    p, w, y = np.concatenate(ps), np.concatenate(ws), np.concatenate(ys)
+    order = np.argsort(-p, kind="mergesort")
+    p, w, y = p[order], w[order], y[order]
+    # predicting the first k+1 as likely: right on the positives among them and the negatives after
+    right = np.cumsum(np.where(y, w, 0.0)) + (w[~y].sum() - np.cumsum(np.where(y, 0.0, w)))
+    last = np.r_[p[1:] != p[:-1], True]  # only cut between distinct values
+    k = int(np.argmax(np.where(last, right, -1)))
+    nxt = p[k + 1] if k + 1 < len(p) else 0.0
+    return float(np.clip((p[k] + nxt) / 2, 1e-6, 1 - 1e-6))
+
+
 def named_source_reliability(named: list[np.ndarray] | None, sources: list[int | None]) -> dict[str, float | None]:
     """When to trust the named-source head, from the calibration split: the lowest confidence (max p),
     at least ``NAMED_FLOOR``, at which its readings, taken from the most confident down, still match the
@@ -178,8 +214,8 @@ def fit_calibration(
     source_accuracy: float | None = None,
     named_source: dict[str, float | None] | None = None,
 ) -> Calibration:
-    """Platt scaling and the best-F1 threshold from a calibration split's likelihood tables; the source
-    readers' reliability (``source_accuracy``, ``named_source`` = (precision, share)) is stored with it."""
+    """Platt scaling, the best-F1 threshold and the region-wise ones per gamma from a calibration split's
+    likelihood tables; the source readers' reliability (``source_accuracy``, ``named_source`` = (precision, share)) is stored with it."""
     p, y = pairs_of(likelihoods, targets)
     readers = named_source or {}
     if source_accuracy is not None and source_accuracy != source_accuracy:  # NaN: no sample to measure it on
@@ -199,7 +235,18 @@ def fit_calibration(
         "brier_after": brier(q, y),
     }
     threshold = best_f1_threshold(q.astype(np.float64), y)
-    return Calibration(a=a, b=b, threshold=threshold, rule=rule, fit=fit, source_accuracy=source_accuracy, **readers)
+    calibrated = [cal.apply(lik) for lik in likelihoods]
+    region = {str(g): best_region_threshold(calibrated, targets, g) for g in REGION_GAMMAS}
+    return Calibration(
+        a=a,
+        b=b,
+        threshold=threshold,
+        rule=rule,
+        fit=fit,
+        source_accuracy=source_accuracy,
+        region_thresholds={g: t for g, t in region.items() if t is not None},
+        **readers,
+    )
 
 
 def calibration_scenes(n_scenes: int, fraction: float, seed: int) -> np.ndarray:

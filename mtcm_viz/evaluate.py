@@ -28,9 +28,20 @@ from mtcm_viz.metrics import (
 
 
 def evaluate_scores(
-    sc: Scores, targets: list, sources: list, *, gammas: list[int], trials: int, threshold: float
+    sc: Scores,
+    targets: list,
+    sources: list,
+    *,
+    gammas: list[int],
+    trials: int,
+    threshold: float,
+    region_thresholds: dict[str, float] | None = None,
 ) -> dict:
-    """Metrics from likelihood tables; each trial samples the incorrect pairs with its own seed."""
+    """Metrics from likelihood tables; each trial samples the incorrect pairs with its own seed.
+
+    ``region`` is region-wise accuracy at ``threshold``; ``region_gamma_threshold`` (gammas with a threshold in
+    ``region_thresholds``, the calibration's) at the threshold chosen for that gamma on the calibration
+    split, with the same draws."""
     if trials < 1:
         raise UserError(f"--trials must be >= 1, got {trials}")
     if any(g < 1 for g in gammas):
@@ -42,19 +53,26 @@ def evaluate_scores(
         "threshold": threshold,
         "trials": trials,
         "region": {},
+        "region_gamma_threshold": {},
         "f1": {},
         "auc": {},
     }
     for g in gammas:
-        accs, f1s, aucs = [], [], []
+        own = (region_thresholds or {}).get(str(g))
+        accs, owns, f1s, aucs = [], [], [], []
         for trial in range(trials):
             scores, labels = region_pairs(sc.likelihood, targets, g, np.random.default_rng([trial, g]))
             accs.append(accuracy(scores, labels, threshold))
+            if own is not None:
+                owns.append(accuracy(scores, labels, own))
             f1s.append(f1(scores, labels, threshold))
             aucs.append(roc_auc(scores, labels))
         for key, vals in (("region", accs), ("f1", f1s), ("auc", aucs)):
             m, s = mean_std(vals)
             res[key][str(g)] = {"mean": m, "std": s, "values": vals}
+        if own is not None:
+            m, s = mean_std(owns)
+            res["region_gamma_threshold"][str(g)] = {"mean": m, "std": s, "values": owns, "threshold": own}
     return _no_nan(res)
 
 
@@ -97,7 +115,13 @@ def evaluate(
     ds = inf.ds
     targets = [s.target for s in ds.samples]
     res = evaluate_scores(
-        sc, targets, [s.target_source for s in ds.samples], gammas=list(gammas), trials=trials, threshold=threshold
+        sc,
+        targets,
+        [s.target_source for s in ds.samples],
+        gammas=list(gammas),
+        trials=trials,
+        threshold=threshold,
+        region_thresholds=inf.calibration.region_thresholds,
     )
     p_raw, y = pairs_of(raw.likelihood, targets)
     p_cal, _ = pairs_of(sc.likelihood, targets)

@@ -14,6 +14,7 @@ from mtcm_viz.calibration import (
     IDENTITY,
     Calibration,
     best_f1_threshold,
+    best_region_threshold,
     calibration_scenes,
     fit_calibration,
     fit_platt,
@@ -47,6 +48,47 @@ def test_best_f1_threshold_and_fit_on_tables():
         Calibration.from_dict({**cal.to_dict(), "threshold": 1.5})
 
 
+def _expected_region_accuracy(liks, targets, gamma, th):
+    """The protocol's region-wise accuracy averaged over every draw: the slow way."""
+    right = total = 0.0
+    for lik, t in zip(liks, targets):
+        others = [lik[j] for j in range(len(lik)) if j != t]
+        right += (lik[t] >= th) + gamma * np.mean([p < th for p in others])
+        total += 1 + gamma
+    return right / total
+
+
+def test_region_threshold_is_the_best_for_its_gamma():
+    """The region-wise protocol pairs each target with gamma others: its best threshold lies below the
+    all-pairs F1 one and rises with gamma, and no threshold does better on the expected accuracy."""
+    rng = np.random.default_rng(1)
+    liks, targets = [], []
+    for _ in range(300):  # ten candidates: the target mostly ahead, but often below 0.5
+        n = 10
+        lik = rng.beta(0.5, 8, n)
+        t = int(rng.integers(n))
+        lik[t] = rng.beta(2, 3)
+        liks.append(lik)
+        targets.append(t)
+    liks.append(np.array([0.4]))  # a lone candidate and a target-absent instruction do not count
+    targets.append(0)
+    liks.append(np.array([0.9, 0.8]))
+    targets.append(None)
+    th = {g: best_region_threshold(liks, targets, g) for g in (1, 10)}
+    p, y = np.concatenate(liks[:300]), np.concatenate([np.arange(10) == t for t in targets[:300]])
+    assert th[1] < th[10] and th[1] < best_f1_threshold(p, y.astype(np.int64))
+    for g in (1, 10):
+        best = _expected_region_accuracy(liks[:300], targets[:300], g, th[g])
+        grid = np.linspace(0.001, 0.999, 400)
+        assert best >= max(_expected_region_accuracy(liks[:300], targets[:300], g, x) for x in grid) - 1e-12
+    assert best_region_threshold([np.array([0.4])], [0], 1) is None
+    cal = fit_calibration(liks, targets)
+    assert set(cal.region_thresholds) == {"1", "2", "4", "5", "10"}
+    assert cal.region_thresholds["1"] == pytest.approx(best_region_threshold([cal.apply(x) for x in liks], targets, 1))
+    with pytest.raises(ValueError, match="region_thresholds"):
+        Calibration.from_dict({**cal.to_dict(), "region_thresholds": {"1": 2.0}})
+
+
 def test_calibration_scenes_are_seeded_and_a_strict_subset():
     a, b = calibration_scenes(50, 0.1, seed=3), calibration_scenes(50, 0.1, seed=3)
     assert np.array_equal(a, b) and len(a) == 5 and len(set(a.tolist())) == 5
@@ -58,6 +100,7 @@ def test_calibration_scenes_are_seeded_and_a_strict_subset():
 def test_training_calibrates_on_held_out_training_scenes(synth_data, tmp_path):
     from mtcm_viz.checkpoint import load_checkpoint
     from mtcm_viz.data import load_split
+    from mtcm_viz.evaluate import evaluate
     from mtcm_viz.inference import prepare_inference
     from mtcm_viz.training.trainer import split_training_samples
 
@@ -89,6 +132,13 @@ def test_training_calibrates_on_held_out_training_scenes(synth_data, tmp_path):
     ev = json.loads((tmp_path / "e.json").read_text())
     assert ev["threshold"] == pytest.approx(cal.threshold) and ev["calibration"]["a"] == pytest.approx(cal.a)
     assert {"ece", "ece_uncalibrated", "brier", "brier_uncalibrated"} <= set(ev) and 0 <= ev["ece"] <= 1
+    # region-wise also at the calibration split's threshold for each gamma, with the same draws
+    own = ev["region_gamma_threshold"]
+    assert set(own) == set(ev["region"]) and "at gamma's thr. [%]" in res.output
+    for g, r in own.items():
+        assert r["threshold"] == pytest.approx(cal.region_thresholds[g])
+        ev_at = evaluate(out, synth_data, gammas=[int(g)], trials=5, threshold=r["threshold"], cache_dir=cache)
+        assert ev_at["region"][g]["values"] == pytest.approx(r["values"])
     assert sum(v["n"] for t, v in ev["top1_by_tag"].items() if t == "colour") > 0
     # predict records the threshold it used: the calibrated one unless --threshold says otherwise
     from mtcm_viz.viz.readback import read_run
