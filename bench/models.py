@@ -9,7 +9,9 @@ Usage: python bench/models.py DATA --out bench/out/models [--seeds 0 1 2] [--mod
        [--epochs M=N ...] [--measure-on OTHER_DATA]
 ``--measure-on``: measure the runs trained on DATA on another benchmark's validation split (say one
 generated with another seed: images no design decision has seen), writing models-OTHER.json.
-Run folders that exist are measured again, not retrained (so runs can be added seed by seed).
+Run folders that exist are measured again, not retrained (so runs can be added seed by seed); one
+whose checkpoint stopped before its last epoch (a killed run) is continued with --resume first
+(under --measure-on it is skipped).
 """
 
 from __future__ import annotations
@@ -94,7 +96,7 @@ def main() -> None:
                 measure_on=args.measure_on,
             )
             if r is None:
-                print(f"{m} seed {seed}: no trained run in {args.out}, skipped")
+                print(f"{m} seed {seed}: no finished run in {args.out}, skipped")
                 continue
             rows = [x for x in rows if (x["model"], x["seed"]) != (m, seed)] + [r]
             results.write_text(json.dumps(rows, indent=1))

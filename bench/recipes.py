@@ -39,7 +39,7 @@ def study(
     measure_on: Path | None = None,
 ) -> dict | None:
     """Train one recipe on ``data`` (unless its run folder exists) and measure it on the validation
-    split of ``measure_on`` (default: ``data``'s); with ``measure_on``, None when there is no trained run."""
+    split of ``measure_on`` (default: ``data``'s); with ``measure_on``, None when there is no finished run."""
     from ceiling import words_ceiling
 
     from mtcm_viz.evaluate import evaluate
@@ -51,7 +51,10 @@ def study(
     train_over, arch = RECIPES[name]
     run = out / f"{model}-{name}-s{seed}"
     t = time.perf_counter()
-    if not (run / "config.json").is_file():
+    saved = json.loads((run / "config.json").read_text()) if (run / "config.json").is_file() else None
+    # a run stopped mid-training keeps its last finished epoch's checkpoint: continue it, never measure it
+    unfinished = saved is not None and saved["info"].get("epoch", 0) < saved["train_config"]["epochs"]
+    if saved is None or unfinished:
         if measure_on is not None:
             return None
         opts = TrainOptions(
@@ -60,6 +63,7 @@ def study(
             cache_dir=cache,
             model_overrides=arch,
             train_overrides={**train_over, "seed": seed, **({"epochs": epochs} if epochs is not None else {})},
+            resume=unfinished,
         )
         train(data, run, opts)
     seconds = time.perf_counter() - t
