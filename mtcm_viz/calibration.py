@@ -133,17 +133,22 @@ def fit_platt(p: np.ndarray, y: np.ndarray, *, iters: int = 100, l2: float = 1e-
     return float(w[0]), float(w[1])
 
 
+def _best_cut(ps: np.ndarray, score: np.ndarray, floor: float) -> float:
+    """The threshold halfway below the k+1 highest likelihoods ``ps`` (sorted, highest first) where
+    ``score[k]`` (of predicting those as likely) is best, cutting only between distinct values."""
+    last = np.r_[ps[1:] != ps[:-1], True]
+    k = int(np.argmax(np.where(last, score, -1)))
+    nxt = ps[k + 1] if k + 1 < len(ps) else 0.0
+    return float(np.clip((ps[k] + nxt) / 2, floor, 1 - floor))
+
+
 def best_f1_threshold(p: np.ndarray, y: np.ndarray) -> float:
     """The threshold of best F1 (likely = p >= threshold), halfway between neighbouring likelihoods."""
     order = np.argsort(-p, kind="mergesort")
     ps, ys = p[order], y[order]
     tp = np.cumsum(ys)
     fp = np.cumsum(1 - ys)
-    f1s = 2 * tp / (tp + fp + ys.sum())  # predicting the first k+1 as likely
-    last = np.r_[ps[1:] != ps[:-1], True]  # only cut between distinct values
-    k = int(np.argmax(np.where(last, f1s, -1)))
-    nxt = ps[k + 1] if k + 1 < len(ps) else 0.0
-    return float(np.clip((ps[k] + nxt) / 2, 1e-3, 1 - 1e-3))
+    return _best_cut(ps, 2 * tp / (tp + fp + ys.sum()), 1e-3)
 
 
 def best_region_threshold(likelihoods: list[np.ndarray], targets: list[int | None], gamma: int) -> float | None:
@@ -165,10 +170,7 @@ def best_region_threshold(likelihoods: list[np.ndarray], targets: list[int | Non
     p, w, y = p[order], w[order], y[order]
     # predicting the first k+1 as likely: right on the positives among them and the negatives after
     right = np.cumsum(np.where(y, w, 0.0)) + (w[~y].sum() - np.cumsum(np.where(y, 0.0, w)))
-    last = np.r_[p[1:] != p[:-1], True]  # only cut between distinct values
-    k = int(np.argmax(np.where(last, right, -1)))
-    nxt = p[k + 1] if k + 1 < len(p) else 0.0
-    return float(np.clip((p[k] + nxt) / 2, 1e-6, 1 - 1e-6))
+    return _best_cut(p, right, 1e-6)
 
 
 def named_source_reliability(named: list[np.ndarray] | None, sources: list[int | None]) -> dict[str, float | None]:
@@ -225,7 +227,8 @@ def fit_calibration(
         return Calibration(method="none", rule=rule, fit=fit, source_accuracy=source_accuracy, **readers)
     a, b = fit_platt(p, y)
     cal = Calibration(a=a, b=b, rule=rule)
-    q = cal.apply(p)
+    calibrated = [cal.apply(lik) for lik in likelihoods]
+    q = np.concatenate(calibrated)  # pairs_of's order
     fit = {
         "samples": len(likelihoods),
         "pairs": int(len(p)),
@@ -235,7 +238,6 @@ def fit_calibration(
         "brier_after": brier(q, y),
     }
     threshold = best_f1_threshold(q.astype(np.float64), y)
-    calibrated = [cal.apply(lik) for lik in likelihoods]
     region = {str(g): best_region_threshold(calibrated, targets, g) for g in REGION_GAMMAS}
     return Calibration(
         a=a,
