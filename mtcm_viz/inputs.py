@@ -224,6 +224,19 @@ class Scores:
     landmark_vote: list[np.ndarray] | None = None  # (N_c,) per sample: what that match added to the target logit
 
 
+PER_PAIR: Final = {  # Scores field -> the model Output's optional per-pair tensor behind it
+    "similarity": "y_sim",
+    "attended": "attended",
+    "attention": "attention",
+    "landmark": "landmark",
+    "landmark_vote": "landmark_vote",
+}
+
+
+def _numpy(t: torch.Tensor | None) -> np.ndarray | None:
+    return None if t is None else (t.float() if t.is_floating_point() else t).cpu().numpy()
+
+
 def score_all(
     model: torch.nn.Module, fs: FeatureSet, *, device: str = "cpu", max_pairs: int = 4096, samples=None
 ) -> Scores:
@@ -231,12 +244,8 @@ def score_all(
     model.eval()
     liks: list[np.ndarray] = []
     srcs: list[np.ndarray | None] = []
-    sims: list[np.ndarray] = []
-    att: list[np.ndarray] = []
     named: list[np.ndarray] = []
-    att_w: list[np.ndarray] = []
-    lm: list[np.ndarray] = []
-    lm_v: list[np.ndarray] = []
+    per_pair: dict[str, list[np.ndarray]] = {f: [] for f in PER_PAIR}
     todo = [int(s) for s in (range(fs.n_samples) if samples is None else samples)]
     k = 0
     with torch.inference_mode():
@@ -250,31 +259,18 @@ def score_all(
                 k += 1
 
             out = model(make_batch(fs, np.concatenate(ps), np.concatenate(pc), device=device))
-            y = out.y_targ.float().cpu().numpy()
-            ysrc = out.y_src.float().cpu().numpy() if out.y_src is not None else None
-            ysim = out.y_sim.float().cpu().numpy() if out.y_sim is not None else None
+            y, ysrc, ynamed = _numpy(out.y_targ), _numpy(out.y_src), _numpy(out.y_named_src)
             # a sample's pairs are consecutive, in candidate order: a pair's slot is its candidate index
-            ynamed = out.y_named_src.float().cpu().numpy() if out.y_named_src is not None else None
-            yatt = out.attended.cpu().numpy() if out.attended is not None else None
-            yatt_w = out.attention.float().cpu().numpy() if out.attention is not None else None
-            ylm = out.landmark.cpu().numpy() if out.landmark is not None else None
-            ylm_v = out.landmark_vote.float().cpu().numpy() if out.landmark_vote is not None else None
+            ys = {f: _numpy(getattr(out, o)) for f, o in PER_PAIR.items()}
             start = 0
             for n in bounds:
                 liks.append(y[start : start + n])
                 srcs.append(ysrc[start : start + n] if ysrc is not None else None)
-                if ysim is not None:
-                    sims.append(ysim[start : start + n])
                 if ynamed is not None:
                     named.append(ynamed[start])
-                if yatt is not None:
-                    att.append(yatt[start : start + n])
-                    att_w.append(yatt_w[start : start + n])
-                if ylm is not None:
-                    lm.append(ylm[start : start + n])
-                    lm_v.append(ylm_v[start : start + n])
+                for f, v in ys.items():
+                    if v is not None:
+                        per_pair[f].append(v[start : start + n])
                 start += n
     complete = lambda xs: xs if len(xs) == len(liks) else None
-    return Scores(
-        liks, srcs, complete(sims), complete(named), complete(att), complete(att_w), complete(lm), complete(lm_v)
-    )
+    return Scores(liks, srcs, named_source=complete(named), **{f: complete(v) for f, v in per_pair.items()})
