@@ -42,6 +42,7 @@ def study(
     split of ``measure_on`` (default: ``data``'s); with ``measure_on``, None when there is no finished run."""
     from ceiling import words_ceiling
 
+    from mtcm_viz.checkpoint import load_checkpoint
     from mtcm_viz.evaluate import evaluate
     from mtcm_viz.inference import prepare_inference
     from mtcm_viz.training.trainer import TrainOptions, train
@@ -51,9 +52,9 @@ def study(
     train_over, arch = RECIPES[name]
     run = out / f"{model}-{name}-s{seed}"
     t = time.perf_counter()
-    saved = json.loads((run / "config.json").read_text()) if (run / "config.json").is_file() else None
+    saved = load_checkpoint(run) if (run / "config.json").is_file() else None
     # a run stopped mid-training keeps its last finished epoch's checkpoint: continue it, never measure it
-    unfinished = saved is not None and saved["info"].get("epoch", 0) < saved["train_config"]["epochs"]
+    unfinished = saved is not None and saved.info.get("epoch", 0) < saved.train_config.epochs
     if saved is None or unfinished:
         if measure_on is not None:
             return None
