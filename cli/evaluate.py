@@ -21,6 +21,9 @@ def evaluate(
         Optional[float],
         typer.Option(help="Likely when likelihood >= threshold (default: the checkpoint's calibrated one, else 0.5)."),
     ] = None,
+    coverage: Annotated[
+        float, typer.Option(help="Candidate sets hold the target for this share of instructions (conformal).")
+    ] = 0.9,
     json_out: Annotated[Optional[Path], typer.Option("--json", help="Write the results as JSON.")] = None,
     lang: LangOpt = Lang.en,
     device: DeviceOpt = Device.cpu,
@@ -45,6 +48,7 @@ def evaluate(
             gammas=gamma_list,
             trials=trials,
             threshold=threshold,
+            coverage=coverage,
             device=device.value,
             cache_dir=cache_dir,
             json_out=json_out,
@@ -92,6 +96,13 @@ def print_table(res: dict) -> None:
     )
     if res.get("top1_similarity") is not None:
         typer.echo(f"top-1 by similarity matching cos(o_I, o_V): {100 * res['top1_similarity']:.1f} %")
+    cs = res.get("candidate_sets")
+    if cs is not None:
+        p = lambda v: "-" if v is None else f"{100 * v:.1f} %"
+        typer.echo(
+            f"candidate sets at coverage {p(cs['coverage'])}: target in set {p(cs['empirical_coverage'])}, mean size "
+            f"{cs['mean_set_size'] or 0:.2f}, empty {p(cs['empty_sets'])}; N_acc {p(cs['n_acc'])}, T_acc {p(cs['t_acc'])}"
+        )
     by_tag = res["top1_by_tag"]
 
     if len(by_tag) > 1:

@@ -37,6 +37,10 @@ def predict(
         Optional[float],
         typer.Option(help="Likely when likelihood >= threshold (default: the checkpoint's calibrated one, else 0.5)."),
     ] = None,
+    coverage: Annotated[
+        float,
+        typer.Option(help="Candidate sets hold the target for this share of instructions (conformal calibration)."),
+    ] = 0.9,
     limit: Annotated[Optional[int], typer.Option(min=1, help="Only the first N samples.")] = None,
     only: Annotated[Optional[Only], typer.Option(help="errors: log only the samples triage calls errors.")] = None,
     device: DeviceOpt = Device.cpu,
@@ -56,7 +60,19 @@ def predict(
         target = save
         if serve_web:  # a recording file in a private folder, served by the viewer, removed afterwards
             target = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="mtcm-viz-serve-"))) / "predict.rrd"
-        _predict(checkpoint, data, split, lang, Sink(target, spawn, connect), threshold, limit, only, device, cache_dir)
+        _predict(
+            checkpoint,
+            data,
+            split,
+            lang,
+            Sink(target, spawn, connect),
+            threshold,
+            coverage,
+            limit,
+            only,
+            device,
+            cache_dir,
+        )
         if save is not None:
             typer.echo(f"wrote {save.resolve()}")
             typer.echo(f"open it with: mtcm-viz open {save}   (or: rerun {save})")
@@ -91,7 +107,7 @@ def _serve(path: Path, bind: str) -> None:
         raise fail(f"the viewer stopped serving (exit {code}): is port {WEB_PORT} or {GRPC_PORT} in use?")
 
 
-def _predict(checkpoint, data, split, lang, sink, threshold, limit, only, device, cache_dir) -> None:
+def _predict(checkpoint, data, split, lang, sink, threshold, coverage, limit, only, device, cache_dir) -> None:
     from mtcm_viz.predict import predict as run_predict
 
     with user_errors():
@@ -103,6 +119,7 @@ def _predict(checkpoint, data, split, lang, sink, threshold, limit, only, device
                 split=split,
                 lang=lang.value,
                 threshold=threshold,
+                coverage=coverage,
                 limit=limit,
                 only_errors=only is Only.errors,
                 device=device.value,
@@ -116,6 +133,11 @@ def _predict(checkpoint, data, split, lang, sink, threshold, limit, only, device
         f"{res.logged} samples over {res.scenes} scenes: top-1 {pct(m['top1'])}, region-wise "
         f"(all pairs) {pct(m['region_accuracy'])}, source {pct(m['source_accuracy'])}"
     )
+    if res.sets:
+        typer.echo(
+            f"candidate sets ({res.sets['rule']}): the target is in its set for {pct(res.sets['target_in_set'])} of "
+            f"samples with a target, mean size {res.sets['mean_set_size']:.2f}"
+        )
     typer.echo("categories: " + ", ".join(f"{c} {n}" for c, n in res.categories.items() if n))
 
 

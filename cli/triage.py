@@ -21,6 +21,10 @@ def triage(
     threshold: Annotated[
         Optional[float], typer.Option(help="Re-triage at this threshold from the stored likelihoods (no model).")
     ] = None,
+    coverage: Annotated[
+        Optional[float],
+        typer.Option(help="Re-derive the candidate sets at this coverage from the stored likelihoods (no model)."),
+    ] = None,
     with_sweep: Annotated[bool, typer.Option("--sweep", help="Categories and region metrics over thresholds.")] = False,
     sheet: Annotated[
         Optional[Path], typer.Option(help="Write a PNG contact sheet of the most confident errors (of --category).")
@@ -48,6 +52,7 @@ def triage(
             csv_out=csv_out,
             n_suspects=n_suspects,
             threshold=threshold,
+            coverage=coverage,
             with_sweep=with_sweep,
         )
     console = Console()
@@ -67,6 +72,18 @@ def triage(
     for c, v in rep["categories"].items():
         t.add_row(c, str(v["count"]), f"{100 * v['share']:.1f} %")
     console.print(t)
+    cov = rep["coverage"]
+    if cov is not None and cov["nominal"] is not None:
+        pct = lambda v: "-" if v is None else f"{100 * v:.1f} %"
+        console.print(
+            f"candidate sets at coverage {pct(cov['nominal'])}: the target is in its set for {pct(cov['empirical'])} "
+            f"of samples with a target; mean set size {cov['mean_set_size'] or 0:.2f}; empty sets {pct(cov['empty_sets'])}"
+            f" (absent targets with an empty set: {pct(cov['n_acc'])})",
+            markup=False,
+            highlight=False,
+        )
+    elif cov is not None:
+        console.print("candidate sets: the likely candidates (the checkpoint has no conformal calibration)")
     if rep["tags"]:
         tags = list(rep["tags"]) + ["(no tag)"]
         x = Table(title="category x dataset tag")

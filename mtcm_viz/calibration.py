@@ -20,6 +20,7 @@ from typing import Any, Final
 
 import numpy as np
 
+from mtcm_viz.conformal import DEFAULT_COVERAGE, Conformal, fit_conformal
 from mtcm_viz.metrics import brier, ece
 
 EPS: Final = 1e-6  # the fit's clip of raw likelihoods
@@ -50,6 +51,12 @@ class Calibration:
     named_source_share: float | None = None  # share of calibration instructions read that confidently
     fit: dict[str, Any] = field(default_factory=dict)  # pairs, samples, ECE / Brier before and after
     region_thresholds: dict[str, float] = field(default_factory=dict)  # str(gamma) -> region-wise threshold
+    conformal: dict[str, Any] = field(default_factory=dict)  # candidate sets (Conformal.to_dict); empty: none
+
+    @property
+    def sets(self) -> Conformal | None:
+        """The candidate sets' conformal calibration (None for checkpoints trained before it)."""
+        return Conformal.from_dict(self.conformal) if self.conformal else None
 
     def apply(self, p: np.ndarray) -> np.ndarray:
         """Calibrated likelihoods of raw ones (same shape)."""
@@ -82,6 +89,8 @@ class Calibration:
         region = cal.region_thresholds
         if not isinstance(region, dict) or not all(isinstance(v, (int, float)) and 0 < v < 1 for v in region.values()):
             raise ValueError(f"calibration's region_thresholds must map gamma to a threshold in (0, 1), got {region}")
+        if cal.conformal:
+            Conformal.from_dict(cal.conformal)  # a ValueError names the field
         return cal
 
 
@@ -215,9 +224,12 @@ def fit_calibration(
     rule: str = "",
     source_accuracy: float | None = None,
     named_source: dict[str, float | None] | None = None,
+    removed: list[np.ndarray] | None = None,
 ) -> Calibration:
-    """Platt scaling, the best-F1 threshold and the region-wise ones per gamma from a calibration split's
-    likelihood tables; the source readers' reliability (``source_accuracy``, ``named_source`` = (precision, share)) is stored with it."""
+    """Platt scaling, the best-F1 threshold, the region-wise ones per gamma and the candidate sets' conformal
+    scores from a calibration split's likelihood tables (``removed``: of copies of its instructions with the
+    target removed, for "none"); the source readers' reliability (``source_accuracy``, ``named_source`` =
+    (precision, share)) is stored with it."""
     p, y = pairs_of(likelihoods, targets)
     readers = named_source or {}
     if source_accuracy is not None and source_accuracy != source_accuracy:  # NaN: no sample to measure it on
@@ -239,6 +251,7 @@ def fit_calibration(
     }
     threshold = best_f1_threshold(q.astype(np.float64), y)
     region = {str(g): best_region_threshold(calibrated, targets, g) for g in REGION_GAMMAS}
+    sets = fit_conformal(calibrated, targets, [cal.apply(lik) for lik in removed] if removed else None)
     return Calibration(
         a=a,
         b=b,
@@ -247,6 +260,7 @@ def fit_calibration(
         fit=fit,
         source_accuracy=source_accuracy,
         region_thresholds={g: t for g, t in region.items() if t is not None},
+        conformal=sets.to_dict(DEFAULT_COVERAGE) if sets is not None else {},
         **readers,
     )
 

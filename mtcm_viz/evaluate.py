@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from mtcm_viz.calibration import pairs_of
+from mtcm_viz.conformal import DEFAULT_COVERAGE, check_coverage, coverage_report
 from mtcm_viz.errors import UserError
 from mtcm_viz.inference import Inference, calibrate_scores, prepare_inference, resolve_threshold
 from mtcm_viz.inputs import Scores
@@ -76,6 +77,13 @@ def evaluate_scores(
     return _no_nan(res)
 
 
+def _without_scores(cal: dict) -> dict:
+    """The calibration without the conformal score lists (thousands of numbers; they are in config.json)."""
+    if not cal.get("conformal"):
+        return cal
+    return {**cal, "conformal": {k: v for k, v in cal["conformal"].items() if not k.endswith("scores")}}
+
+
 def _no_nan(x):
     """NaN (a metric that does not apply, e.g. no source head) becomes null in JSON."""
     if isinstance(x, dict):
@@ -94,6 +102,7 @@ def evaluate(
     gammas: list[int] = (1, 2, 4, 5, 10),
     trials: int = 5,
     threshold: float | None = None,
+    coverage: float = DEFAULT_COVERAGE,
     device: str = "cpu",
     cache_dir: Path | None = None,
     progress=None,
@@ -110,6 +119,10 @@ def evaluate(
         run_dir, data, split=split, lang=lang, device=device, cache_dir=cache_dir, progress=progress
     )
     threshold = resolve_threshold(threshold, inf.calibration)
+    try:
+        coverage = check_coverage(coverage)
+    except ValueError as e:
+        raise UserError(f"--coverage: {e}") from None
     raw = inf.score(calibrated=False)
     sc = calibrate_scores(raw, inf.calibration)
     ds = inf.ds
@@ -123,6 +136,7 @@ def evaluate(
         threshold=threshold,
         region_thresholds=inf.calibration.region_thresholds,
     )
+    sets = inf.calibration.sets
     p_raw, y = pairs_of(raw.likelihood, targets)
     p_cal, _ = pairs_of(sc.likelihood, targets)
     res.update(
@@ -130,7 +144,8 @@ def evaluate(
         ece_uncalibrated=ece(p_raw, y),
         brier=brier(p_cal, y),
         brier_uncalibrated=brier(p_raw, y),
-        calibration=inf.calibration.to_dict(),
+        calibration=_without_scores(inf.calibration.to_dict()),
+        candidate_sets=coverage_report(sc.likelihood, targets, sets, coverage) if sets is not None else None,
         top1_by_tag=top1_by_tag(sc.likelihood, targets, [s.tags for s in ds.samples]),
         top1_similarity=top1(raw.similarity, targets) if raw.similarity is not None else None,
     )

@@ -238,21 +238,36 @@ def _numpy(t: torch.Tensor | None) -> np.ndarray | None:
 
 
 def score_all(
-    model: torch.nn.Module, fs: FeatureSet, *, device: str = "cpu", max_pairs: int = 4096, samples=None
+    model: torch.nn.Module,
+    fs: FeatureSet,
+    *,
+    device: str = "cpu",
+    max_pairs: int = 4096,
+    samples=None,
+    drop_target: bool = False,
 ) -> Scores:
-    """Likelihoods of all (instruction, candidate) pairs of ``samples`` (default: every sample), batched."""
+    """Likelihoods of all (instruction, candidate) pairs of ``samples`` (default: every sample), batched.
+    ``drop_target``: each sample's scene without its target (a copy whose target is absent; samples without
+    a target or without another candidate are left out), for the candidate sets' "none" calibration."""
     model.eval()
     liks: list[np.ndarray] = []
     srcs: list[np.ndarray | None] = []
     named: list[np.ndarray] = []
     per_pair: dict[str, list[np.ndarray]] = {f: [] for f in PER_PAIR}
     todo = [int(s) for s in (range(fs.n_samples) if samples is None else samples)]
+
+    def cands(s: int) -> np.ndarray:
+        c = fs.scene_candidates(s)
+        return c[c != fs.sample_target[s]] if drop_target else c
+
+    if drop_target:
+        todo = [s for s in todo if fs.sample_target[s] >= 0 and len(cands(s))]
     k = 0
     with torch.inference_mode():
         while k < len(todo):
             ps, pc, bounds = [], [], []
-            while k < len(todo) and (not ps or sum(bounds) + len(fs.scene_candidates(todo[k])) <= max_pairs):
-                c = fs.scene_candidates(todo[k])
+            while k < len(todo) and (not ps or sum(bounds) + len(cands(todo[k])) <= max_pairs):
+                c = cands(todo[k])
                 ps.append(np.full(len(c), todo[k]))
                 pc.append(c)
                 bounds.append(len(c))

@@ -9,9 +9,10 @@ from typing import Final
 
 from mtcm_viz.calibration import IDENTITY
 from mtcm_viz.checkpoint import load_checkpoint
+from mtcm_viz.conformal import DEFAULT_COVERAGE, check_coverage
 from mtcm_viz.errors import UserError
 from mtcm_viz.inference import Inference, prepare_inference, resolve_threshold
-from mtcm_viz.triage import triage_samples
+from mtcm_viz.triage import candidate_sets, triage_samples
 from mtcm_viz.viz.predict_log import PredictSummary, log_predictions
 from mtcm_viz.viz.stream import Sink
 
@@ -42,6 +43,7 @@ def predict(
     split: str = "validation",
     lang: str = "en",
     threshold: float | None = None,
+    coverage: float = DEFAULT_COVERAGE,
     limit: int | None = None,
     only_errors: bool = False,
     device: str = "cpu",
@@ -49,9 +51,14 @@ def predict(
     progress=None,
     log_progress=None,
 ) -> PredictSummary:
-    """Score a split (default: the embedded demo on its regenerated split) and log it to ``sink``."""
+    """Score a split (default: the embedded demo on its regenerated split) and log it to ``sink``; candidate
+    sets at ``coverage`` (the checkpoint's conformal calibration; the likely candidates without one)."""
     if threshold is not None:
         resolve_threshold(threshold, IDENTITY)  # a bad value fails before anything is loaded
+    try:
+        coverage = check_coverage(coverage)
+    except ValueError as e:
+        raise UserError(f"--coverage: {e}") from None
 
     ck = load_checkpoint(checkpoint or demo_checkpoint_path())
     props = {"embedded_demo": str(checkpoint is None)}
@@ -69,10 +76,15 @@ def predict(
         threshold = resolve_threshold(threshold, inf.calibration)
         if data is None:
             props["dataset_note"] = "synthetic demo split, generated on the fly"
+        conformal = inf.calibration.sets
+        sets = candidate_sets(scores.likelihood, threshold, conformal, coverage)
+        props["set_rule"] = "conformal" if conformal else "threshold"
+        if conformal:
+            props["coverage"] = str(coverage)
         return log_predictions(
             inf.ds,
             scores,
-            triage_samples(inf.ds.samples, scores, threshold, **inf.calibration.triage_options()),
+            triage_samples(inf.ds.samples, scores, threshold, sets=sets, **inf.calibration.triage_options()),
             sink,
             run=run_properties(inf, threshold=threshold, only_errors=only_errors, **props),
             threshold=threshold,
@@ -86,9 +98,22 @@ def predict(
                 "named_source_confidence": inf.calibration.named_source_confidence or float("nan"),
                 "named_source_precision": inf.calibration.named_source_precision or float("nan"),
                 "reads_sources": str(inf.calibration.reads_sources),
+                **conformal_properties(conformal),
             },
             progress=log_progress,
         )
+
+
+def conformal_properties(conformal) -> dict[str, str]:
+    """The candidate sets' calibration as recording properties (re-derived at any coverage by ``triage``)."""
+    if conformal is None:
+        return {}
+    return {
+        "conformal_rule": conformal.rule,
+        "conformal_scores": ",".join(f"{v:g}" for v in conformal.scores),
+        "conformal_none_scores": ",".join(f"{v:g}" for v in conformal.none_scores),
+        "conformal_none_from": conformal.none_from,
+    }
 
 
 def run_properties(inf: Inference, *, threshold: float, only_errors: bool, **extra: str) -> dict[str, str]:

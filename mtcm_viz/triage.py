@@ -1,29 +1,31 @@
-"""Error triage: one category per sample from its likelihoods, source predictions and the ground truth.
+"""Error triage: one category per sample from its candidate set, source predictions and the ground truth.
 
-The paper triaged its errors by hand (Fig. 5); this does it automatically. "Likely" means a
-(calibrated) likelihood >= the threshold; the top candidate is the most likely one. Categories,
-in this priority order (the first that holds wins):
+The paper triaged its errors by hand (Fig. 5); this does it automatically. Each instruction gets a
+*candidate set* (``mtcm_viz.conformal``): the candidates its words could mean, calibrated on the split
+carved from training so that the target is in it for a share >= the coverage (default 0.9) of
+instructions; it may hold no candidate ("none of these fits"). Checkpoints trained before the sets
+fall back to the candidates that are likely (calibrated likelihood >= the threshold). The threshold
+keeps deciding the boxes' TP / FP / TN / FN and region-wise accuracy. Categories, in this priority
+order (the first that holds wins):
 
 Samples whose target is in the scene:
-1. ``wrong_source``  -- the source the instruction names (the named-source head, which reads the
-                        words alone; without one, MLP-S at the top candidate), confidently (p at least
-                        the confidence calibrated for it, else 0.5),
-                        is not where the top candidate lies: the words point at a source that does
-                        not hold the best-fitting object. Only with ``read_sources``: predict sets it
-                        when that reader was reliable on the calibration split.
-
-2. ``correct``       -- the target is the top candidate, likely, and no other likely candidate
-                        comes within ``margin`` of it.
-3. ``ambiguous``     -- the target is likely and another likely candidate comes within ``margin``
-                        of the top one: the words fit several candidates about equally. When the
-                        source reader is read and sure, only candidates in the source the words
-                        name count (a look-alike in another bin does not fit "from the left box").
-4. ``none_likely``   -- no candidate is likely: the target is a false negative.
-5. ``misclassified`` -- any other error (another candidate clearly preferred).
+1. ``wrong_source``  -- the words name a source (the named-source head, which reads the words alone;
+                        without one, MLP-S at the top candidate; confidently: p at least the confidence
+                        calibrated for it, else 0.5) in which no set member lies (an empty set: where the
+                        top candidate does not lie): the words point at a source that does not hold what
+                        fits them. Only with ``read_sources``: predict sets it when that reader was
+                        reliable on the calibration split.
+2. ``correct``       -- the set is the target alone.
+3. ``ambiguous``     -- the set holds the target and at least one other candidate: the words fit
+                        several. When the source reader is read and sure, only members in the source the
+                        words name count (a look-alike in another bin does not fit "from the left box").
+4. ``none_likely``   -- the set holds no candidate: the model says nothing fits (target absent, or
+                        the words do not describe the target: the paper's "green ball" that is yellow).
+5. ``misclassified`` -- the set holds other candidates, not the target.
 
 Samples whose target is absent from the scene:
-- ``correct_reject`` -- no candidate is likely;
-- ``false_accept``   -- some candidate is likely.
+- ``correct_reject`` -- the set holds no candidate;
+- ``false_accept``   -- it holds some.
 """
 
 from __future__ import annotations
@@ -32,6 +34,8 @@ from dataclasses import dataclass
 from typing import Final
 
 import numpy as np
+
+from mtcm_viz.conformal import Conformal, candidates_of, set_members
 
 CATEGORIES: Final = (
     "correct",
@@ -44,7 +48,6 @@ CATEGORIES: Final = (
 )
 ERROR_CATEGORIES: Final = ("ambiguous", "none_likely", "wrong_source", "misclassified", "false_accept")
 OUTCOMES: Final = ("TP", "TN", "FP", "FN")  # class ids 0..3 of the candidate boxes
-MARGIN: Final = 0.1  # likely candidates within this much of the top one are "about equal"
 SOURCE_CONFIDENCE: Final = 0.5  # MLP-S must be at least this sure of the source it reads
 
 
@@ -59,6 +62,11 @@ class SampleTriage:
     top_candidate: int
     predicted_source: int | None  # argmax of y_src at the top candidate (its own source without MLP-S)
     top1_correct: bool | None
+    members: list[int]  # the candidate set (candidate indices, then NONE when "none of these" is in it)
+
+    @property
+    def set_candidates(self) -> list[int]:
+        return candidates_of(self.members)
 
 
 def outcomes(likelihood: np.ndarray, target: int | None, threshold: float) -> list[int]:
@@ -80,34 +88,33 @@ def categorize(
     target_source: int | None,
     source_probs: np.ndarray | None = None,
     named_source: np.ndarray | None = None,
-    margin: float = MARGIN,
+    members: list[int] | None = None,
     read_sources: bool = True,
     source_confidence: float = SOURCE_CONFIDENCE,
 ) -> SampleTriage:
-    """The category of one sample (see the module docstring for the priority order)."""
+    """The category of one sample from its candidate set ``members`` (default: the likely candidates; see
+    the module docstring for the priority order)."""
     lik = np.asarray(likelihood, dtype=np.float64)
-    likely = set(np.flatnonzero(lik >= threshold).tolist())
+    members = set_members(lik, threshold) if members is None else list(members)
+    in_set = candidates_of(members)
     top = int(np.argmax(lik))
     pred_src = int(np.argmax(source_probs[top])) if source_probs is not None else int(candidate_sources[top])
     others = [k for k in range(len(lik)) if k != target]
     top_fp = max(others, key=lambda k: lik[k]) if others else None
     oc = outcomes(lik, target, threshold)
     if target is None:
-        cat = "correct_reject" if not likely else "false_accept"
-        return SampleTriage(cat, oc, None, float(lik[top]), top, pred_src, None)
-    near_top = {k for k in likely if lik[k] >= lik[top] - margin}
+        cat = "correct_reject" if not in_set else "false_accept"
+        return SampleTriage(cat, oc, None, float(lik[top]), top, pred_src, None, members)
     named = named_source if named_source is not None else source_probs[top] if source_probs is not None else None
     reads = read_sources and named is not None and float(np.max(named)) >= source_confidence
-    names_other_source = reads and int(np.argmax(named)) != candidate_sources[top]
-    if reads:  # look-alikes in other sources do not fit words that name the top candidate's source
-        near_top = {k for k in near_top if candidate_sources[k] == int(np.argmax(named))}
-    if names_other_source:
+    fitting = in_set
+    if reads:  # look-alikes in other sources do not fit words that name a source
+        fitting = [k for k in in_set if candidate_sources[k] == int(np.argmax(named))]
+    if reads and not [k for k in in_set or [top] if candidate_sources[k] == int(np.argmax(named))]:
         cat = "wrong_source"
-    elif top == target and near_top == {target}:
-        cat = "correct"
-    elif target in near_top:
-        cat = "ambiguous"
-    elif not likely:
+    elif target in in_set:
+        cat = "correct" if not [k for k in fitting if k != target] else "ambiguous"
+    elif not in_set:
         cat = "none_likely"
     else:
         cat = "misclassified"
@@ -119,14 +126,32 @@ def categorize(
         top,
         pred_src,
         bool(top == target),
+        members,
     )
 
 
+def candidate_sets(
+    likelihoods: list[np.ndarray], threshold: float, conformal: Conformal | None, coverage: float
+) -> list[list[int]]:
+    """Every sample's candidate set: conformal at ``coverage`` when calibrated, else the likely candidates."""
+    if conformal is None:
+        return [set_members(lik, threshold) for lik in likelihoods]
+    q, qn = conformal.quantiles(coverage)
+    return [set_members(lik, 1.0 - q, qn) for lik in likelihoods]
+
+
 def triage_samples(
-    samples: list, scores, threshold: float, *, read_sources: bool = True, source_confidence: float | None = None
+    samples: list,
+    scores,
+    threshold: float,
+    *,
+    sets: list[list[int]] | None = None,
+    read_sources: bool = True,
+    source_confidence: float | None = None,
 ) -> list[SampleTriage]:
-    """The triage of every sample of a split from its scores (``inputs.Scores``); ``source_confidence``:
-    how sure the source reader must be (the calibrated one; default ``SOURCE_CONFIDENCE``)."""
+    """The triage of every sample of a split from its scores (``inputs.Scores``) and candidate sets (default:
+    the likely candidates); ``source_confidence``: how sure the source reader must be (the calibrated one;
+    default ``SOURCE_CONFIDENCE``)."""
     return [
         categorize(
             scores.likelihood[i],
@@ -136,6 +161,7 @@ def triage_samples(
             target_source=s.target_source,
             source_probs=scores.source[i],
             named_source=scores.named_source[i] if scores.named_source is not None else None,
+            members=None if sets is None else sets[i],
             read_sources=read_sources,
             source_confidence=SOURCE_CONFIDENCE if source_confidence is None else source_confidence,
         )

@@ -12,6 +12,7 @@ from typing import Any, Final
 
 import numpy as np
 
+from mtcm_viz.conformal import DEFAULT_COVERAGE, Conformal, check_coverage, set_members
 from mtcm_viz.errors import UserError
 from mtcm_viz.facets import FACETS
 from mtcm_viz.io import write_text_atomic
@@ -36,14 +37,16 @@ def triage_recording(
     csv_out: Path | None = None,
     n_suspects: int | None = None,
     threshold: float | None = None,
+    coverage: float | None = None,
     with_sweep: bool = False,
 ) -> dict[str, Any]:
     """The triage report of a predict recording (see ``report``), also written as JSON / CSV when asked;
-    ``threshold``: re-triaged at that threshold from the stored likelihoods; ``with_sweep``: the
-    categories and region-wise numbers over thresholds (key ``sweep``)."""
+    ``threshold`` / ``coverage``: re-triaged at that threshold / with the candidate sets at that coverage from
+    the stored likelihoods; ``with_sweep``: the categories and region-wise numbers over thresholds (key
+    ``sweep``)."""
     rec = read_run(path)
-    if threshold is not None:
-        rec = rethreshold(rec, threshold)
+    if threshold is not None or coverage is not None:
+        rec = retriage(rec, threshold=threshold, coverage=coverage)
     rep = report(rec, category=category, n_suspects=n_suspects)
     if with_sweep:
         rep["sweep"] = sweep(rec)
@@ -77,10 +80,44 @@ def _reader_options(rec: RunRecord) -> dict[str, Any]:
     return {"read_sources": reads, "source_confidence": SOURCE_CONFIDENCE if conf is None else conf}
 
 
-def rethreshold(rec: RunRecord, threshold: float) -> RunRecord:
-    """The recording's samples re-triaged at ``threshold`` from their stored likelihoods (no model)."""
-    if not 0 < threshold < 1:
+def recorded_conformal(rec: RunRecord) -> Conformal | None:
+    """The candidate sets' calibration a recording carries (None: written by a checkpoint without one)."""
+    cal = rec.calibration
+    if not cal.get("conformal_scores"):
+        return None
+    try:
+        return Conformal.from_dict(
+            {
+                "scores": list(_floats(str(cal["conformal_scores"]))),
+                "none_scores": list(_floats(str(cal.get("conformal_none_scores") or ""))),
+                "none_from": str(cal.get("conformal_none_from") or ""),
+                "rule": str(cal.get("conformal_rule") or ""),
+            }
+        )
+    except ValueError as e:
+        raise UserError(f"{rec.path}: calibration property conformal_scores: {e}") from None
+
+
+def retriage(rec: RunRecord, *, threshold: float | None = None, coverage: float | None = None) -> RunRecord:
+    """The recording's samples re-triaged from their stored likelihoods (no model): at ``threshold`` (likely /
+    unlikely boxes; the candidate sets too for a recording without a conformal calibration) and with the
+    candidate sets at ``coverage``; each defaults to the recorded one."""
+    if threshold is not None and not 0 < threshold < 1:
         raise UserError(f"--threshold must be in (0, 1), got {threshold}")
+    conformal = recorded_conformal(rec)
+    if coverage is not None:
+        try:
+            coverage = check_coverage(coverage)
+        except ValueError as e:
+            raise UserError(f"--coverage: {e}") from None
+        if conformal is None:
+            raise UserError(
+                f"{rec.path}: recorded without candidate sets (its checkpoint has no conformal calibration); "
+                "--coverage needs a checkpoint trained with them"
+            )
+    th = threshold if threshold is not None else _recorded_float(rec, "threshold", 0.5)
+    cover = coverage if coverage is not None else _recorded_float(rec, "coverage", DEFAULT_COVERAGE)
+    q, qn = conformal.quantiles(cover) if conformal is not None else (None, None)
     opts = _reader_options(rec)
     out = []
     for s in rec.samples:
@@ -88,24 +125,74 @@ def rethreshold(rec: RunRecord, threshold: float) -> RunRecord:
         if not len(lik):
             raise UserError(f"{rec.path}: written before likelihoods were stored per candidate; run predict again")
         reader = _floats(s["source_reader"])
+        target = None if s["target"] < 0 else s["target"]
         t = categorize(
             lik,
-            None if s["target"] < 0 else s["target"],
-            threshold,
+            target,
+            th,
             candidate_sources=[int(x) for x in s["candidate_sources"].split(",")],
             target_source=None if s["target_source_index"] < 0 else s["target_source_index"],
             named_source=reader if len(reader) else None,
+            members=set_members(lik, th) if q is None else set_members(lik, 1.0 - q, qn),
             **opts,
         )
-        out.append({**s, "category": t.category, "correct": t.category in ("correct", "correct_reject")})
-    return dataclasses.replace(rec, samples=out, run={**rec.run, "threshold": threshold})
+        cands = t.set_candidates
+        out.append(
+            {
+                **s,
+                "category": t.category,
+                "correct": t.category in ("correct", "correct_reject"),
+                "set_size": len(cands),
+                "target_in_set": (target in cands) if target is not None else not cands,
+                "set_members": ",".join(str(k) for k in t.members),
+            }
+        )
+    run = {**rec.run, "threshold": th}
+    if conformal is not None:
+        run["coverage"] = cover
+    return dataclasses.replace(rec, samples=out, run=run)
+
+
+def _recorded_float(rec: RunRecord, key: str, default: float) -> float:
+    try:
+        v = float(rec.run.get(key) or default)
+    except (TypeError, ValueError):
+        raise UserError(f"{rec.path}: run property {key} is {rec.run.get(key)!r}, not a number") from None
+    if not 0 < v < 1:
+        raise UserError(f"{rec.path}: run property {key} is {v}, not in (0, 1)")
+    return v
+
+
+def set_summary(rec: RunRecord) -> dict[str, Any] | None:
+    """What the candidate sets did over the recording: the coverage asked for and the one measured (share of
+    samples with a target whose set holds it), mean set size (all, and on samples not tagged ambiguous when
+    the data has tags), N_acc / T_acc (GREC: absent targets with an empty set, targets with a non-empty one).
+    None for a recording written before sets."""
+    samples = [s for s in rec.samples if s["set_size"] >= 0]
+    if not samples:
+        return None
+    with_t = [s for s in samples if s["target"] >= 0]
+    absent = [s for s in samples if s["target"] < 0]
+    mean = lambda xs: float(np.mean(xs)) if len(xs) else None
+    tagged = any(s["tags"] for s in samples)
+    single = [s["set_size"] for s in with_t if "ambiguous" not in s["tags"]] if tagged else []
+    return {
+        "rule": rec.run.get("set_rule", "conformal" if recorded_conformal(rec) else "threshold"),
+        "nominal": float(rec.run["coverage"]) if rec.run.get("coverage") else None,
+        "empirical": mean([s["target_in_set"] for s in with_t]),
+        "mean_set_size": mean([s["set_size"] for s in with_t]),
+        "mean_set_size_untagged_ambiguous": mean(single) if tagged else None,
+        "empty_sets": mean([s["set_size"] == 0 for s in samples]),
+        "n_acc": mean([s["set_size"] == 0 for s in absent]),
+        "t_acc": mean([s["set_size"] > 0 for s in with_t]),
+    }
 
 
 def sweep(rec: RunRecord, thresholds: tuple[float, ...] = SWEEP) -> list[dict[str, Any]]:
     """Per threshold: the categories and the region-wise numbers over every pair (likely vs target)."""
     rows = []
     for th in thresholds:
-        r = rethreshold(rec, th)
+        r = retriage(rec, threshold=th)
         cats = Counter(s["category"] for s in r.samples)
         scores, labels = [], []
         for s in rec.samples:
@@ -185,6 +272,7 @@ def report(rec: RunRecord, *, category: str | None = None, n_suspects: int | Non
         "recording": str(rec.path),
         "run": rec.run,
         "samples": n,
+        "coverage": set_summary(rec),
         "categories": {c: {"count": cats.get(c, 0), "share": share(cats.get(c, 0))} for c in CATEGORIES},
         "tags": {t: {"count": c, "share": share(c)} for t, c in sorted(tags.items())},
         "crosstab": {c: dict(sorted(cross[c].items())) for c in CATEGORIES if c in cross},

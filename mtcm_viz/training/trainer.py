@@ -31,6 +31,7 @@ from mtcm_viz.checkpoint import (
     load_optimizers,
     save_checkpoint,
 )
+from mtcm_viz.conformal import MIN_NONE
 from mtcm_viz.data import load_split
 from mtcm_viz.data.schema import Dataset
 from mtcm_viz.data.synth import read_manifest
@@ -236,7 +237,12 @@ def calibrate(model: torch.nn.Module, fs: FeatureSet, samples: np.ndarray, devic
     sources = [int(fs.sample_source[s]) if fs.sample_source[s] >= 0 else None for s in samples]
     src_acc = source_accuracy(sc.source, targets, sources) if sc.source[0] is not None else None
     named = named_source_reliability(sc.named_source, sources)
-    return fit_calibration(sc.likelihood, targets, rule=rule, source_accuracy=src_acc, named_source=named)
+    removed = None  # "none" is calibrated on copies with the target removed when the data has few absent targets
+    if sum(t is None for t in targets) < MIN_NONE:
+        removed = score_all(model, fs, device=device, samples=samples, drop_target=True).likelihood
+    return fit_calibration(
+        sc.likelihood, targets, rule=rule, source_accuracy=src_acc, named_source=named, removed=removed
+    )
 
 
 def validate(model: torch.nn.Module, fs: FeatureSet, ds: Dataset, device: str) -> dict[str, float]:

@@ -14,6 +14,7 @@ from typing import Callable, Final
 
 import numpy as np
 
+from mtcm_viz.conformal import NONE
 from mtcm_viz.data.schema import Dataset, Sample
 from mtcm_viz.facets import facet_names, facets
 from mtcm_viz.inputs import Scores
@@ -55,6 +56,7 @@ class PredictSummary:
     scenes: int
     metrics: dict[str, float | None]
     categories: dict[str, int]
+    sets: dict | None = None  # rule, target_in_set (share of samples with a target), mean_set_size
 
 
 def blueprint():
@@ -129,7 +131,8 @@ def log_predictions(
         rec.log(schema.CANDIDATES, rr.AnnotationContext(CANDIDATE_CLASSES), static=True)
         rec.log(schema.SOURCES, rr.AnnotationContext(SOURCE_CLASSES), static=True)
         metrics = RunningMetrics()
-        cols = _Columns()
+        cover = run.get("coverage")
+        cols = _Columns(f"candidate set ({float(cover):.0%} coverage)" if cover else "candidate set (likely ones)")
         last_scene = None
         scenes = 0
         for step, i in enumerate(order):
@@ -153,15 +156,28 @@ def log_predictions(
         counts = {c: sum(1 for i in order if triage[i].category == c) for c in CATEGORIES}
         log_plots(rec, counts, [scores.likelihood[i] for i in order], [ds.samples[i].target for i in order], threshold)
         summary = {k: (v if v is not None else float("nan")) for k, v in metrics.values().items()}
+        with_t = [(triage[i], ds.samples[i].target) for i in order if ds.samples[i].target is not None]
+        sets = {
+            "rule": run.get("set_rule", "threshold"),
+            "target_in_set": float(np.mean([tg in t.set_candidates for t, tg in with_t])) if with_t else float("nan"),
+            "mean_set_size": float(np.mean([len(t.set_candidates) for t, _ in with_t])) if with_t else float("nan"),
+        }
         rec.send_property(schema.RUN_PROPERTY, rr.AnyValues(**run))
         if calibration:
             rec.send_property(schema.CALIBRATION_PROPERTY, rr.AnyValues(**calibration))
 
         rec.send_property(
             schema.SUMMARY_PROPERTY,
-            rr.AnyValues(samples=len(order), scenes=scenes, **summary, **{f"n_{c}": n for c, n in counts.items()}),
+            rr.AnyValues(
+                samples=len(order),
+                scenes=scenes,
+                **summary,
+                **{f"n_{c}": n for c, n in counts.items()},
+                target_in_set=sets["target_in_set"],
+                mean_set_size=sets["mean_set_size"],
+            ),
         )
-    return PredictSummary(sink.save, len(order), scenes, metrics.values(), counts)
+    return PredictSummary(sink.save, len(order), scenes, metrics.values(), counts, sets)
 
 
 PLOT_PX: Final = 400  # the precision-recall plot's square, in scene units
@@ -235,7 +251,8 @@ def _encoded_image(path: Path) -> tuple[bytes, str]:
 class _Columns:
     """Everything a run logs, gathered per entity and sent with one ``send_columns`` each."""
 
-    def __init__(self) -> None:
+    def __init__(self, set_label: str = "candidate set") -> None:
+        self.set_label = set_label
         self.img_steps: list[int] = []
         self.img_blobs: list[bytes] = []
         self.img_types: list[str] = []
@@ -275,13 +292,17 @@ class _Columns:
     def add(self, step: int, i: int, s: Sample, t: SampleTriage, scores: Scores, threshold: float) -> None:
         sc = s.scene
         lik = scores.likelihood[i]
+        in_set = set(t.set_candidates)
         self.steps.append(step)
         self._boxes(
             self.cand,
             np.array([b.as_xywh() for b in sc.candidates], dtype=np.float32),
             t.outcomes,
             [LIKELY_RADIUS if is_likely(o) else UNLIKELY_RADIUS for o in t.outcomes],
-            [f"{OUTCOMES[o]} {v:.2f}" for o, v in zip(t.outcomes, lik)],
+            [
+                f"#{k} {OUTCOMES[o]} {v:.2f}{' in set' if k in in_set else ''}"
+                for k, (o, v) in enumerate(zip(t.outcomes, lik))
+            ],
         )
         src_probs = scores.source[i][t.top_candidate] if scores.source[i] is not None else None
         src_ids = [
@@ -327,7 +348,9 @@ class _Columns:
         if scores.named_source is not None:
             p = scores.named_source[i]
             named = f"{src_name(int(np.argmax(p)))} ({float(np.max(p)):.2f})"
-        self.text.append(_markdown(i, s, t, lik, threshold, src_name, attended, attention, named, landmark, vote))
+        self.text.append(
+            _markdown(i, s, t, lik, threshold, src_name, attended, attention, named, landmark, vote, self.set_label)
+        )
         row = SampleRow(
             index=i,
             scene=sc.scene_id,
@@ -347,6 +370,9 @@ class _Columns:
             landmark=landmark,
             landmark_vote=vote,
             facets=facet_names(facets(s.instruction)),
+            set_size=len(in_set),
+            target_in_set=(s.target in in_set) if s.target is not None else not in_set,
+            set_members=",".join(str(k) for k in t.members),
             likelihoods=",".join(f"{v:.6g}" for v in lik),
             candidate_sources=",".join(str(int(c)) for c in sc.candidate_sources),
             target_source_index=-1 if s.target_source is None else int(s.target_source),
@@ -430,6 +456,15 @@ def _centre(box) -> tuple[float, float]:
     return x + w / 2, y + h / 2
 
 
+def _set_text(members: list[int], lik) -> str:
+    """The candidate set in words: its candidates with their likelihoods, "none of these" when it is in it."""
+    cands = sorted((k for k in members if k != NONE), key=lambda k: -lik[k])
+    text = ", ".join(f"{k} ({lik[k]:.2f})" for k in cands)
+    if not cands:
+        return "empty: no candidate fits" + (" (none of these)" if NONE in members else "")
+    return text + (" or none of these" if NONE in members else "")
+
+
 def _markdown(
     i,
     s: Sample,
@@ -442,6 +477,7 @@ def _markdown(
     named="",
     landmark=-1,
     vote=None,
+    set_label="candidate set",
 ) -> str:
     likely = [k for k in np.argsort(-lik) if is_likely(t.outcomes[k])]
     gt = "absent from the scene" if s.target is None else f"candidate {s.target} (source {src_name(s.target_source)})"
@@ -451,6 +487,7 @@ def _markdown(
         ("dataset tags", ", ".join(s.tags) or "-"),
         ("facets (from the words)", ", ".join(facet_names(facets(s.instruction))) or "-"),
         ("ground truth", gt),
+        (set_label, _set_text(t.members, lik)),
         ("likely candidates", pred),
         ("target likelihood", "-" if t.target_likelihood is None else f"{t.target_likelihood:.3f}"),
         ("top false positive", "-" if t.top_fp_likelihood is None else f"{t.top_fp_likelihood:.3f}"),

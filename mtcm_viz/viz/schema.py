@@ -28,9 +28,10 @@ TRIAGE: Final = "triage"  # triage/<category>: a text log entry only at that cat
 PLOTS: Final = "plots"  # plots/categories/<c> bars, plots/reliability, plots/precision_recall (static)
 METRICS: Final = "metrics"  # metrics/<name>: running top-1, region-wise and source accuracy
 
-RUN_PROPERTY: Final = "run"  # checkpoint, model, dataset, split, lang, data_hash, threshold, ...
+RUN_PROPERTY: Final = "run"  # checkpoint, model, dataset, split, lang, data_hash, threshold, coverage, set_rule, ...
 SUMMARY_PROPERTY: Final = "summary"  # samples, scenes, final metrics, n_<category>
-CALIBRATION_PROPERTY: Final = "calibration"  # method, a, b, calibrated_threshold: p' = sigmoid(a logit(p) + b)
+CALIBRATION_PROPERTY: Final = "calibration"  # method, a, b, calibrated_threshold: p' = sigmoid(a logit(p) + b);
+# conformal_scores / conformal_none_scores (comma-joined, sorted): the candidate sets at any coverage
 
 
 _REPORT: Final = {"report": True}  # also a column of the triage report's sample rows
@@ -64,6 +65,10 @@ class SampleRow:
     landmark: int = -1  # mtcm-ctx: the neighbour the relationship module matched best (-1: none, other models)
     landmark_vote: float | None = None  # what that match added to the top candidate's target logit, less what it
     # added to the scene's median candidate's
+    set_size: int = field(default=-1, metadata=_REPORT)  # candidates in the candidate set (-1: written before sets)
+    target_in_set: bool = field(default=False, metadata=_REPORT)  # the annotated answer is in the set: the
+    # target; for an absent target, no candidate (the set says "none fits")
+    set_members: str = field(default="", metadata=_RAW)  # the set's candidates, comma-joined; -1 for "none"
 
     def to_values(self) -> dict[str, Any]:
         """The row as the file stores it: tags joined, None as NaN."""
@@ -94,6 +99,9 @@ class SampleRow:
             ("candidate_sources", ""),
             ("source_reader", ""),
             ("target_source_index", -1),
+            ("set_size", -1),
+            ("target_in_set", False),
+            ("set_members", ""),
         ):
             if d[f] is None:  # recordings written before these fields
                 d[f] = empty
@@ -127,6 +135,9 @@ _TYPES: Final = {  # what each field must be in the file (None allowed: missing)
     "attention": (float, int),
     "landmark": (int,),
     "landmark_vote": (float, int),
+    "set_size": (int,),
+    "target_in_set": (bool,),
+    "set_members": (str,),
 }
 RAW_FIELDS: Final = tuple(f.name for f in dataclasses.fields(SampleRow) if f.metadata.get("raw"))
 

@@ -1,0 +1,173 @@
+"""Candidate sets with a stated coverage: split conformal prediction over an instruction's candidates and
+"none of these" (the target is absent).
+
+An instruction's labels are its candidates and ``NONE``. Nonconformity scores come from the calibrated
+region-wise likelihoods p_j (Platt, ``calibration``): candidate j scores 1 - p_j; "none" scores
+max_j p_j (a candidate that fits makes "none" unlikely). The calibration split carved from training
+(never the validation split) gives two sorted score lists, one per kind of instruction (class-conditional,
+"Mondrian" split conformal; Vovk et al. 2005; the threshold rule of Sadinle et al., JASA 2019, which gives
+the smallest sets on average, and the one KnowNo uses to decide when a robot should ask):
+
+- instructions with a target: s = 1 - p_target;
+- target-absent instructions: s = max_j p_j. The data's own absent instructions when the calibration split
+  has at least ``MIN_NONE`` of them; else copies of its instructions with the target removed from the
+  candidates (PFN-PIC has no absent instructions). A copy of an ambiguous instruction still holds a
+  candidate that fits, so copies make "none" a little more often part of the sets: conservative.
+
+At coverage 1 - alpha, q = the ceil((n + 1)(1 - alpha))-th smallest score (1 when that exceeds n: every
+candidate), and the set is {j : 1 - p_j <= q} plus "none" when max_j p_j <= q_none. Then, for exchangeable
+instructions, the target is in the set with probability >= 1 - alpha, and "none" is in it for an absent
+target with probability >= 1 - alpha. The set can hold no candidate at all: that is triage's
+"target absent" (``none_likely`` / ``correct_reject``).
+
+A maintained library (torchcp, mapie, crepes, puncc) was not used: each expects one fixed label space of
+classes per example and a classifier's softmax, while here the labels are a varying number of candidates
+plus "none" scored by independent region-wise likelihoods; the rule itself is the order statistic below.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Final
+
+import numpy as np
+
+DEFAULT_COVERAGE: Final = 0.9
+NONE: Final = -1  # the "none of these" label in a set
+MIN_NONE: Final = 30  # fewer absent instructions than this in the calibration split: use target-removed copies
+RULE: Final = (
+    "split conformal, class-conditional: candidate j is in the set when 1 - p_j <= q (q from 1 - p_target of "
+    "calibration instructions with a target); 'none' when max_j p_j <= q_none (from max p of absent ones)"
+)
+DIGITS: Final = 6  # significant digits of the stored scores
+
+
+def check_coverage(coverage: float) -> float:
+    """``coverage`` when it is in (0, 1), else a ValueError naming it."""
+    if not isinstance(coverage, (int, float)) or isinstance(coverage, bool) or not 0 < coverage < 1:
+        raise ValueError(f"coverage must be in (0, 1), got {coverage!r}")
+    return float(coverage)
+
+
+def conformal_quantile(scores: np.ndarray, coverage: float) -> float:
+    """The ceil((n + 1) coverage)-th smallest of n sorted scores; 1.0 (take everything) when that is past n
+    or there are none."""
+    n = len(scores)
+    k = math.ceil((n + 1) * check_coverage(coverage) - 1e-9)
+    return 1.0 if k > n or n == 0 else float(scores[k - 1])
+
+
+@dataclass(frozen=True)
+class Conformal:
+    """The calibration split's sorted nonconformity scores; ``cut`` / ``members`` give the set at a coverage."""
+
+    scores: tuple[float, ...]  # 1 - p_target of calibration instructions with a target, sorted
+    none_scores: tuple[float, ...] = ()  # max p of absent (or target-removed) calibration instructions, sorted
+    none_from: str = ""  # "absent instructions" | "target-removed copies" | "" (none)
+    rule: str = RULE
+
+    def quantiles(self, coverage: float) -> tuple[float, float | None]:
+        """(q, q_none) at ``coverage``; q_none None without absent calibration instructions."""
+        q = conformal_quantile(np.asarray(self.scores), coverage)
+        qn = conformal_quantile(np.asarray(self.none_scores), coverage) if self.none_scores else None
+        return q, qn
+
+    def cut(self, coverage: float) -> float:
+        """The likelihood a candidate needs to be in the set: 1 - q."""
+        return 1.0 - self.quantiles(coverage)[0]
+
+    def members(self, likelihood: np.ndarray, coverage: float) -> list[int]:
+        """The set of one instruction: its candidates with 1 - p <= q, then NONE when max p <= q_none."""
+        q, qn = self.quantiles(coverage)
+        return set_members(likelihood, 1.0 - q, None if qn is None else qn)
+
+    def to_dict(self, coverage: float = DEFAULT_COVERAGE) -> dict[str, Any]:
+        q, qn = self.quantiles(coverage)
+        return {
+            "rule": self.rule,
+            "coverage": coverage,
+            "alpha": round(1 - coverage, 10),
+            "quantile": q,
+            "none_quantile": qn,
+            "n": len(self.scores),
+            "n_none": len(self.none_scores),
+            "none_from": self.none_from,
+            "scores": list(self.scores),
+            "none_scores": list(self.none_scores),
+        }
+
+    @classmethod
+    def from_dict(cls, d: Any) -> Conformal:
+        """The conformal calibration a checkpoint (or a recording) stored; a ValueError names what is wrong."""
+        if not isinstance(d, dict):
+            raise ValueError(f"conformal must be an object, got {type(d).__name__}")
+        out = {}
+        for key in ("scores", "none_scores"):
+            v = d.get(key, [])
+            if not isinstance(v, list) or not all(
+                isinstance(x, (int, float)) and not isinstance(x, bool) and 0 <= x <= 1 for x in v
+            ):
+                raise ValueError(f"conformal.{key} must be a list of numbers in [0, 1]")
+            out[key] = tuple(sorted(float(x) for x in v))
+        if not out["scores"]:
+            raise ValueError("conformal.scores is empty")
+        for key in ("none_from", "rule"):
+            if not isinstance(d.get(key, ""), str):
+                raise ValueError(f"conformal.{key} must be a string")
+        return cls(out["scores"], out["none_scores"], d.get("none_from", ""), d.get("rule", RULE))
+
+
+def set_members(likelihood: np.ndarray, cut: float, none_quantile: float | None = None) -> list[int]:
+    """Candidates with a likelihood >= ``cut`` (by index), then NONE when the best one is <= ``none_quantile``."""
+    lik = np.asarray(likelihood, dtype=np.float64)
+    out = [int(k) for k in np.flatnonzero(lik >= cut - 1e-12)]
+    if none_quantile is not None and (len(lik) == 0 or float(lik.max()) <= none_quantile + 1e-12):
+        out.append(NONE)
+    return out
+
+
+def candidates_of(members: list[int]) -> list[int]:
+    """The set's candidates (without NONE)."""
+    return [k for k in members if k != NONE]
+
+
+def _rounded(x: np.ndarray) -> tuple[float, ...]:
+    return tuple(sorted(float(f"{v:.{DIGITS}g}") for v in np.clip(x, 0.0, 1.0)))
+
+
+def fit_conformal(
+    likelihoods: list[np.ndarray], targets: list[int | None], removed: list[np.ndarray] | None = None
+) -> Conformal | None:
+    """The scores of a calibration split: ``likelihoods`` calibrated, per instruction; ``removed``: the
+    likelihoods of copies with the target removed (used when there are fewer than MIN_NONE absent ones).
+    None without an instruction with a target."""
+    present = [1.0 - float(lik[t]) for lik, t in zip(likelihoods, targets) if t is not None]
+    if not present:
+        return None
+    absent = [float(np.max(lik)) if len(lik) else 0.0 for lik, t in zip(likelihoods, targets) if t is None]
+    none_from = "absent instructions" if absent else ""
+    if len(absent) < MIN_NONE and removed:
+        absent = [float(np.max(lik)) if len(lik) else 0.0 for lik in removed]
+        none_from = "target-removed copies"
+    return Conformal(_rounded(np.array(present)), _rounded(np.array(absent)), none_from if absent else "")
+
+
+def coverage_report(
+    likelihoods: list[np.ndarray], targets: list[int | None], conformal: Conformal, coverage: float
+) -> dict[str, Any]:
+    """Empirical coverage and set sizes of a split at ``coverage``; N_acc / T_acc (GREC): the share of absent
+    instructions whose set holds no candidate, of instructions with a target whose set holds one."""
+    sets = [candidates_of(conformal.members(lik, coverage)) for lik in likelihoods]
+    with_t = [(s, t) for s, t in zip(sets, targets) if t is not None]
+    absent = [s for s, t in zip(sets, targets) if t is None]
+    mean = lambda xs: float(np.mean(xs)) if len(xs) else None
+    return {
+        "coverage": coverage,
+        "empirical_coverage": mean([t in s for s, t in with_t]),
+        "mean_set_size": mean([len(s) for s, _ in with_t]),
+        "empty_sets": mean([not s for s in sets]),
+        "n_acc": mean([not s for s in absent]),
+        "t_acc": mean([bool(s) for s, _ in with_t]),
+        "cut": conformal.cut(coverage),
+    }
