@@ -89,7 +89,7 @@ class Calibration:
         region = cal.region_thresholds
         if not isinstance(region, dict) or not all(isinstance(v, (int, float)) and 0 < v < 1 for v in region.values()):
             raise ValueError(f"calibration's region_thresholds must map gamma to a threshold in (0, 1), got {region}")
-        if cal.conformal:
+        if cal.conformal != {}:  # {}: trained before the candidate sets
             Conformal.from_dict(cal.conformal)  # a ValueError names the field
         return cal
 

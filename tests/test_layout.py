@@ -12,6 +12,7 @@ LAYERS = {  # inside mtcm_viz: a module may import only lower layers and its own
     "mtcm_viz.io": 1,
     "mtcm_viz.data": 1,
     "mtcm_viz.metrics": 1,
+    "mtcm_viz.conformal": 1,
     "mtcm_viz.facets": 1,
     "mtcm_viz.features": 2,
     "mtcm_viz.inputs": 3,

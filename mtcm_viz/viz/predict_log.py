@@ -173,7 +173,7 @@ def log_predictions(
                 scenes=scenes,
                 **summary,
                 **{f"n_{c}": n for c, n in counts.items()},
-                target_in_set=sets["target_in_set"],
+                set_coverage=sets["target_in_set"],
                 mean_set_size=sets["mean_set_size"],
             ),
         )

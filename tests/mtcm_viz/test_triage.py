@@ -12,14 +12,15 @@ import pytest
 from typer.testing import CliRunner
 
 from cli.main import app
-from mtcm_viz.triage import agreement, categorize, triage_samples
+from mtcm_viz.conformal import NONE
+from mtcm_viz.triage import agreement, candidate_sets, categorize, triage_samples
 from tests.conftest import cli_predict, cli_train
 
 runner = CliRunner()
 SRC = [0, 0, 1, 2]  # candidate sources
 
 
-def cat(lik, target, target_source=0, source_probs=None, threshold=0.5):
+def cat(lik, target, target_source=0, source_probs=None, threshold=0.5, members=None):
     return categorize(
         np.array(lik),
         target,
@@ -27,24 +28,36 @@ def cat(lik, target, target_source=0, source_probs=None, threshold=0.5):
         candidate_sources=SRC,
         target_source=target_source,
         source_probs=None if source_probs is None else np.array(source_probs),
+        members=members,
     ).category
 
 
 def test_every_branch():
+    # without a conformal calibration the set is the likely candidates (>= the threshold)
     assert cat([0.9, 0.1, 0.2, 0.3], 0) == "correct"
-    assert cat([0.9, 0.85, 0.2, 0.3], 0) == "ambiguous"  # another likely one within the margin
+    assert cat([0.9, 0.85, 0.2, 0.3], 0) == "ambiguous"  # another candidate in the set
     assert cat([0.85, 0.9, 0.2, 0.3], 0) == "ambiguous"  # ... also when it is on top
-    assert cat([0.9, 0.6, 0.2, 0.3], 0) == "correct"  # a clear winner: the other likely one is far below
-    assert cat([0.2, 0.1, 0.2, 0.3], 0) == "none_likely"
-    assert cat([0.2, 0.9, 0.1, 0.3], 0) == "misclassified"  # another candidate clearly preferred
-    assert cat([0.6, 0.1, 0.9, 0.3], 0) == "misclassified"
-    # MLP-S at the top candidate (source 0) confidently reads source 1: the words name another source
+    assert cat([0.2, 0.1, 0.2, 0.3], 0) == "none_likely"  # the set is empty
+    assert cat([0.2, 0.9, 0.1, 0.3], 0) == "misclassified"  # the set holds others, not the target
+    # the set decides, not the likelihoods' order: a target outside a set of others
+    assert cat([0.9, 0.1, 0.2, 0.3], 0, members=[1]) == "misclassified"
+    assert cat([0.9, 0.6, 0.2, 0.3], 0, members=[0]) == "correct"
+    assert cat([0.9, 0.6, 0.2, 0.3], 0, members=[0, 1]) == "ambiguous"
+    assert cat([0.9, 0.6, 0.2, 0.3], 0, members=[NONE]) == "none_likely"  # only "none of these"
+    assert cat([0.9, 0.6, 0.2, 0.3], 0, members=[0, NONE]) == "correct"
+    # MLP-S at the top candidate (source 0) confidently reads source 1, where no set member lies
     assert cat([0.9, 0.1, 0.2, 0.3], 0, source_probs=[[0, 1, 0, 0]] * 4) == "wrong_source"
     assert cat([0.2, 0.1, 0.9, 0.3], 0, source_probs=[[0, 0, 0, 1]] * 4) == "wrong_source"  # top in 1, reads 3
-    # MLP-S agrees with where the top candidate lies, or is unsure: the other categories
+    # an empty set: the top candidate's source is compared
+    assert cat([0.2, 0.1, 0.3, 0.3], 0, source_probs=[[0, 0, 0, 1]] * 4) == "wrong_source"
+    assert cat([0.3, 0.1, 0.2, 0.2], 0, source_probs=[[1, 0, 0, 0]] * 4) == "none_likely"
+    # the words name a source that a set member lies in: the other categories
     assert cat([0.9, 0.1, 0.2, 0.3], 0, source_probs=[[1, 0, 0, 0]] * 4) == "correct"
-    assert cat([0.9, 0.1, 0.2, 0.3], 0, source_probs=[[0.4, 0.45, 0.15, 0]] * 4) == "correct"
+    assert cat([0.9, 0.1, 0.2, 0.3], 0, source_probs=[[0.4, 0.45, 0.15, 0]] * 4) == "correct"  # unsure: not read
     assert cat([0.2, 0.1, 0.9, 0.3], 0, source_probs=[[0, 1, 0, 0]] * 4) == "misclassified"
+    # a look-alike in another source does not make words that name the target's source ambiguous
+    assert cat([0.9, 0.1, 0.8, 0.3], 0, source_probs=[[1, 0, 0, 0]] * 4) == "correct"
+    assert cat([0.9, 0.8, 0.2, 0.3], 0, source_probs=[[1, 0, 0, 0]] * 4) == "ambiguous"  # same source
     # a source head that was not reliable on the calibration split is not read
     unread = categorize(
         np.array([0.9, 0.1, 0.2, 0.3]),
@@ -59,19 +72,21 @@ def test_every_branch():
 
     assert cat([0.2, 0.1, 0.3, 0.3], None, target_source=None) == "correct_reject"
     assert cat([0.2, 0.1, 0.7, 0.3], None, target_source=None) == "false_accept"
+    assert cat([0.2, 0.1, 0.7, 0.3], None, target_source=None, members=[NONE]) == "correct_reject"
 
 
-def test_priority_order():
+def test_priority_order_and_the_threshold_keeps_the_boxes():
     # wrong_source wins over ambiguous: the source phrase is checked first
     assert cat([0.9, 0.85, 0.2, 0.3], 0, source_probs=[[0, 0, 1, 0]] * 4) == "wrong_source"
-    # the threshold decides likely-ness, the margin "about equal": same table, other settings
+    # without sets the threshold decides the set
     assert cat([0.6, 0.1, 0.4, 0.3], 0, threshold=0.5) == "correct"
     assert cat([0.6, 0.1, 0.4, 0.3], 0, threshold=0.7) == "none_likely"
     assert cat([0.6, 0.55, 0.4, 0.3], 0, threshold=0.5) == "ambiguous"
-    tri = categorize(np.array([0.6, 0.55, 0.4]), 0, 0.5, candidate_sources=SRC, target_source=0, margin=0.01)
-    assert tri.category == "correct"
-    t = categorize(np.array([0.6, 0.1, 0.9, 0.3]), 0, 0.5, candidate_sources=SRC, target_source=0)
-    assert t.outcomes == [0, 1, 2, 1] and t.top_fp_likelihood == pytest.approx(0.9)
+    # with a set the threshold only colours the boxes: TP / TN / FP / FN
+    t = categorize(np.array([0.6, 0.1, 0.9, 0.3]), 0, 0.5, candidate_sources=SRC, target_source=0, members=[0, 2])
+    assert t.category == "ambiguous" and t.outcomes == [0, 1, 2, 1] and t.top_fp_likelihood == pytest.approx(0.9)
+    t = categorize(np.array([0.6, 0.1, 0.9, 0.3]), 0, 0.95, candidate_sources=SRC, target_source=0, members=[0, 2])
+    assert t.category == "ambiguous" and t.outcomes == [3, 1, 1, 1]
 
 
 def test_agreement_precision_recall():
@@ -100,7 +115,6 @@ def two_runs(synth_data, tmp_path_factory):
 
 def test_triage_read_back_equals_what_predict_computed(two_runs, synth_data, tmp_path):
     from mtcm_viz.inference import prepare_inference
-    from mtcm_viz.triage import triage_samples
 
     (a, _), root, cache = two_runs
     res = runner.invoke(
@@ -120,8 +134,11 @@ def test_triage_read_back_equals_what_predict_computed(two_runs, synth_data, tmp
     rep = json.loads((tmp_path / "t.json").read_text())
     inf = prepare_inference(root / "run1", synth_data, cache_dir=cache)
     cal = inf.calibration  # what predict used
-    tri = triage_samples(inf.ds.samples, inf.score(), cal.threshold, **cal.triage_options())
+    sc = inf.score()
+    sets = candidate_sets(sc.likelihood, cal.threshold, cal.sets, 0.9)
+    tri = triage_samples(inf.ds.samples, sc, cal.threshold, sets=sets, **cal.triage_options())
     assert [r["category"] for r in rep["rows"]] == [t.category for t in tri]
+    assert [r["set_size"] for r in rep["rows"]] == [len(t.set_candidates) for t in tri]
     assert [r["index"] for r in rep["rows"]] == list(range(len(tri)))
     assert sum(v["count"] for v in rep["categories"].values()) == rep["samples"] == len(tri)
     assert rep["tags"]["absent"]["count"] == sum("absent" in s.tags for s in inf.ds.samples)
@@ -136,7 +153,12 @@ def test_triage_read_back_equals_what_predict_computed(two_runs, synth_data, tmp
         "top_fp_likelihood",
         "predicted_source",
         "facets",
+        "set_size",
+        "target_in_set",
     }
+    with_t = [(r, s) for r, s in zip(rep["rows"], inf.ds.samples) if s.target is not None]
+    assert rep["coverage"]["nominal"] == 0.9 and rep["coverage"]["rule"] == "conformal"
+    assert rep["coverage"]["empirical"] == pytest.approx(np.mean([r["target_in_set"] for r, _ in with_t]))
     from mtcm_viz.facets import facet_names, facets
 
     assert [r["facets"] for r in rep["rows"]] == [",".join(facet_names(facets(s.instruction))) for s in inf.ds.samples]
@@ -151,6 +173,8 @@ def test_triage_read_back_equals_what_predict_computed(two_runs, synth_data, tmp
     }
     assert [r["category"] for r in by_kind["sample"]] == [t.category for t in tri]
     assert [r["facets"] for r in by_kind["sample"]] == [r["facets"] for r in rep["rows"]]
+    assert [int(r["set_size"]) for r in by_kind["sample"]] == [r["set_size"] for r in rep["rows"]]
+    assert [r["target_in_set"] for r in by_kind["sample"]] == [str(r["target_in_set"]) for r in rep["rows"]]
     assert "facet_crosstab" in by_kind
 
 
@@ -234,18 +258,31 @@ def test_rethreshold_and_sweep_from_the_recording_match_the_model(two_runs, synt
     inf = prepare_inference(root / "run1", synth_data, cache_dir=cache)
     cal = inf.calibration
     sc = inf.score()
-    for th in (0.2, 0.7):
-        res = runner.invoke(app, ["triage", str(a), "--threshold", str(th), "--json", str(tmp_path / "t.json")])
+    for th, cover in ((0.2, None), (0.7, None), (None, 0.95), (0.3, 0.6)):
+        args = [*(["--threshold", str(th)] if th else []), *(["--coverage", str(cover)] if cover else [])]
+        res = runner.invoke(app, ["triage", str(a), *args, "--json", str(tmp_path / "t.json")])
         assert res.exit_code == 0, res.output
         rep = json.loads((tmp_path / "t.json").read_text())
-        tri = triage_samples(inf.ds.samples, sc, th, **cal.triage_options())
-        assert [r["category"] for r in rep["rows"]] == [t.category for t in tri]  # as if predict had used th
+        t_used = th or cal.threshold
+        sets = candidate_sets(sc.likelihood, t_used, cal.sets, cover or 0.9)
+        tri = triage_samples(inf.ds.samples, sc, t_used, sets=sets, **cal.triage_options())
+        assert [r["category"] for r in rep["rows"]] == [t.category for t in tri]  # as if predict had used them
+        assert [r["set_size"] for r in rep["rows"]] == [len(t.set_candidates) for t in tri]
+        assert rep["coverage"]["nominal"] == (cover or 0.9)
+    res = runner.invoke(app, ["triage", str(a), "--coverage", "1.5"])
+    assert res.exit_code == 1 and "--coverage" in res.stderr and len(res.stderr.strip().splitlines()) == 1
     res = runner.invoke(app, ["triage", str(a), "--sweep", "--json", str(tmp_path / "s.json")])
     assert res.exit_code == 0 and "threshold sweep" in res.output
     sweep = json.loads((tmp_path / "s.json").read_text())["sweep"]
     assert [r["threshold"] for r in sweep] == [round(0.05 * k, 2) for k in range(1, 20)]
-    likely = [sum(r["categories"][c] for c in ("none_likely", "correct_reject")) for r in sweep]
-    assert likely == sorted(likely)  # a higher threshold never makes more candidates likely
+    assert all(r["categories"] == sweep[0]["categories"] for r in sweep)  # the sets decide, not the threshold
+    from mtcm_viz.calibration import pairs_of
+    from mtcm_viz.metrics import accuracy
+
+    p, y = pairs_of(sc.likelihood, [s.target for s in inf.ds.samples])
+    assert [r["region_accuracy"] for r in sweep] == pytest.approx(
+        [accuracy(p, y, r["threshold"]) for r in sweep], abs=1e-4
+    )
 
 
 def test_contact_sheet_of_the_most_confident_errors(two_runs, tmp_path):
