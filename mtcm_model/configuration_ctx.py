@@ -49,6 +49,7 @@ class MTCMCtxConfig(ConfigMixin):
     lambda1: float = 1.0
     lambda2: float = 0.7
     lambda_list: float = 1.0
+    list_none: bool = False  # J_list also offers "none of these" (logit 0); absent targets choose it
 
     def __post_init__(self) -> None:
         if self.text_mode not in TEXT_MODES:

@@ -53,6 +53,7 @@ class MTCMConfig(ConfigMixin):
     lambda1: float = 1.0  # weight of J_targ, Table I
     lambda2: float = 0.7  # weight of J_src, Table I
     lambda_list: float = 0.0  # recipe: weight of J_list, softmax over each instruction's candidates (0: paper)
+    list_none: bool = False  # recipe: J_list also offers "none of these" (logit 0); absent targets choose it
 
     def __post_init__(self) -> None:
         as_tuples(self, "mlp_i", "mlp_v", "mlp_s")

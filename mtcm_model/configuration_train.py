@@ -22,6 +22,8 @@ class TrainConfig(ConfigMixin):
     train_fraction: float = 1.0  # share of the training samples used (seeded subset)
     seed: int = 0  # model initialisation, subset, shuffling, negative sampling, calibration split
     calibration_fraction: float = 0.1  # share of training scenes held out to calibrate (0: none)
+    absent_copies: float = 0.0  # recipe: share of instructions also trained as a copy without their target
+    # (all its pairs incorrect; "none" in J_list), so that any data teaches "none fits" (0: paper)
 
     # --- Adam: the MTCM part (and Classic) ---
     lr: float = 2e-5  # Table I
@@ -40,6 +42,8 @@ class TrainConfig(ConfigMixin):
             raise ValueError(f"train_fraction must be in (0, 1], got {self.train_fraction}")
         if self.negatives not in NEGATIVES:
             raise ValueError(f"negatives must be one of {', '.join(NEGATIVES)}, got {self.negatives!r}")
+        if not isinstance(self.absent_copies, (int, float)) or not 0 <= self.absent_copies <= 1:
+            raise ValueError(f"absent_copies must be in [0, 1], got {self.absent_copies!r}")
         if not 0 <= self.calibration_fraction < 1:
             raise ValueError(f"calibration_fraction must be in [0, 1), got {self.calibration_fraction}")
 

@@ -227,21 +227,29 @@ def pair_slots(pair_text: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     return counts, slot
 
 
-def listwise_loss(score: torch.Tensor, batch: Batch) -> torch.Tensor | None:
+def listwise_loss(score: torch.Tensor, batch: Batch, *, none: bool = False) -> torch.Tensor | None:
     """J_list: cross-entropy of the target among its instruction's pairs, softmax over ``score`` (P,).
 
     Each instruction with a target in the batch is one k-way choice among its candidates (all of
-    them with ``negatives="all"``); it pushes the target above its look-alikes. None without labels.
+    them with ``negatives="all"``); it pushes the target above its look-alikes. With ``none`` the
+    choice also holds "none of these" at logit 0 (a region-wise likelihood of 0.5): a target must beat
+    it, and an instruction without a target in the batch (absent, or a copy with its target removed)
+    chooses it, so the likelihoods learn "nothing fits" as well as "this one fits best". None without labels.
     """
     if batch.y_targ is None:
         return None
     u = batch.pair_text  # (P,) instruction of each pair
     counts, slot = pair_slots(u)
-    table = torch.full((len(counts), int(counts.max())), -torch.inf, device=score.device, dtype=score.dtype)
+    table = torch.full((len(counts), int(counts.max()) + none), -torch.inf, device=score.device, dtype=score.dtype)
     table = table.index_put((u, slot), score)  # (U, K), -inf padded: no float atomics, so deterministic
+    if none:
+        table[:, -1] = 0.0  # "none of these"
     lse = torch.logsumexp(table, dim=1)  # (U,)
 
     pos = batch.y_targ == 1
+    if none:  # every instruction is one choice: its target's score, or 0 for "none"
+        chosen = torch.zeros(len(counts), device=score.device, dtype=score.dtype).index_put((u[pos],), score[pos])
+        return (lse - chosen).mean()
     if not bool(pos.any()):
         return score.sum() * 0.0
     return (lse[u[pos]] - score[pos]).mean()
@@ -281,7 +289,7 @@ def add_recipe_loss(
     out.losses["J_targ"] = j_targ.detach()
     loss = cfg.lambda1 * j_targ
     if cfg.lambda_list > 0:
-        j_list = listwise_loss(logits[:, 1] - logits[:, 0], batch)
+        j_list = listwise_loss(logits[:, 1] - logits[:, 0], batch, none=cfg.list_none)
         out.losses["J_list"] = j_list.detach()
         loss = loss + cfg.lambda_list * j_list
     loss = add_named_source_loss(out, loss, named, batch, cfg.lambda2)

@@ -149,8 +149,9 @@ class MTCMGAN(TargetSourceModel):
             loss = j_s + self.cfg.gan_lambda * j + self.cfg.mtcm.lambda1 * j_mtcm
             out.losses.update(J_S=j_s.detach(), J_targ=j.detach(), J_mtcm=j_mtcm.detach())
             if self.cfg.mtcm.lambda_list > 0:  # recipe: J_list on D's likelihoods (they are the output) and MTCM's
-                j_list = listwise_loss(targ_logits[:, 1] - targ_logits[:, 0], batch)
-                j_list_mtcm = listwise_loss(mtcm_logits[:, 1] - mtcm_logits[:, 0], batch)
+                none = self.cfg.mtcm.list_none
+                j_list = listwise_loss(targ_logits[:, 1] - targ_logits[:, 0], batch, none=none)
+                j_list_mtcm = listwise_loss(mtcm_logits[:, 1] - mtcm_logits[:, 0], batch, none=none)
                 loss = loss + self.cfg.mtcm.lambda_list * (j_list + j_list_mtcm)
                 out.losses.update(J_list=j_list.detach(), J_list_mtcm=j_list_mtcm.detach())
             loss = add_named_source_loss(out, loss, named, batch, self.cfg.mtcm.lambda2)

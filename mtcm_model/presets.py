@@ -36,9 +36,9 @@ def _known(model_type: str) -> str:
 
 
 CTX = MTCMCtxConfig(
-    named_source=True, neighbours=3, superlatives=True
+    named_source=True, neighbours=3, superlatives=True, list_none=True
 )  # not in the paper: the same small setting in both presets
-CTX_TRAIN = TrainConfig(lr=5e-4, betas=(0.9, 0.999), batch_size=256, epochs=6, negatives="all")
+CTX_TRAIN = TrainConfig(lr=5e-4, betas=(0.9, 0.999), batch_size=256, epochs=6, negatives="all", absent_copies=0.25)
 
 
 def _preset(name: str, mtcm: MTCMConfig, gan: MTCMGANConfig, train: TrainConfig, gan_batch_size: int) -> Preset:
@@ -75,10 +75,13 @@ DEMO: Final = _preset(  # small enough to train on 2 CPU cores in a few minutes,
         dropout=0.1,
         fusion="product",  # recipe (the paper is silent on how o_I and o_V meet)
         lambda_list=1.0,  # recipe: J_list
+        list_none=True,  # recipe: "none of these" in J_list (absent targets, target-removed copies)
         named_source=True,  # recipe: the source the words name, for triage's wrong_source
     ),
     MTCMGANConfig(g_hidden=(128, 128, 128, 128)),
-    TrainConfig(lr=1e-3, betas=(0.9, 0.999), batch_size=64, epochs=25, gamma=2, gan_lr=5e-4, negatives="all"),
+    TrainConfig(
+        lr=1e-3, betas=(0.9, 0.999), batch_size=64, epochs=25, gamma=2, gan_lr=5e-4, negatives="all", absent_copies=0.25
+    ),
     gan_batch_size=64,
 )
 

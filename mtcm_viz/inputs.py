@@ -180,11 +180,14 @@ def make_batch(
     y_targ: np.ndarray | None = None,
     y_src: np.ndarray | None = None,
     triplets: np.ndarray | None = None,
+    pair_copy: np.ndarray | None = None,
     device: str | torch.device = "cpu",
 ) -> Batch:
-    """A batch of pairs (sample, candidate); each distinct instruction is encoded once."""
-    uniq, pair_text = np.unique(pair_sample, return_inverse=True)
-    seqs = [fs.text[s] for s in uniq]
+    """A batch of pairs (sample, candidate); each distinct instruction is encoded once. ``pair_copy``: 1 for
+    the pairs of a second instruction with the same words (a copy whose target was removed)."""
+    key = np.asarray(pair_sample, dtype=np.int64) * 2 + (0 if pair_copy is None else np.asarray(pair_copy))
+    uniq, pair_text = np.unique(key, return_inverse=True)
+    seqs = [fs.text[s] for s in uniq // 2]
     lens = torch.tensor([len(t) for t in seqs])
     padded = torch.nn.utils.rnn.pad_sequence(seqs, batch_first=True)  # (U, T[, D])
     cand = torch.from_numpy(np.asarray(pair_cand, dtype=np.int64))

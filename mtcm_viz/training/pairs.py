@@ -7,6 +7,26 @@ import numpy as np
 from mtcm_viz.inputs import FeatureSet
 
 
+def absent_copy_pairs(fs: FeatureSet, samples: np.ndarray, share: float, rng: np.random.Generator):
+    """Copies of a seeded ``share`` of ``samples`` (those with a target and another candidate) whose target is
+    removed from the candidates: every other candidate an incorrect pair, the target's source kept. Any
+    data set, PFN-PIC included, so teaches "none of these fits". Returns (pair_sample, pair_cand, y_targ, y_src)."""
+    ps, pc, ys = [], [], []
+    for s in samples:
+        t = fs.sample_target[s]
+        if t < 0 or rng.random() >= share:
+            continue
+        others = fs.scene_candidates(s)
+        others = others[others != t]
+        ps.extend([s] * len(others)), pc.extend(others.tolist()), ys.extend([fs.sample_source[s]] * len(others))
+    return (
+        np.asarray(ps, dtype=np.int64),
+        np.asarray(pc, dtype=np.int64),
+        np.zeros(len(ps), dtype=np.int64),
+        np.asarray(ys, dtype=np.int64),
+    )
+
+
 def training_pairs(
     fs: FeatureSet,
     samples: np.ndarray,

@@ -41,7 +41,7 @@ from mtcm_viz.features.encoders import EncoderSpec, build_vocab, load_text_encod
 from mtcm_viz.inference import check_device
 from mtcm_viz.inputs import FeatureSet, build_inputs, make_batch, score_all
 from mtcm_viz.metrics import accuracy, region_pairs, source_accuracy, top1
-from mtcm_viz.training.pairs import training_pairs
+from mtcm_viz.training.pairs import absent_copy_pairs, training_pairs
 from mtcm_viz.viz.curves import TrainingCurves, training_curves
 
 log = logging.getLogger(__name__)
@@ -188,10 +188,15 @@ def train_one_epoch(
     for chunk in chunks:
         t0 = time.perf_counter()
         ps, pc, yt, ys, trip = training_pairs(fs, chunk, cfg.gamma, rng, triplets=triplets, negatives=negatives)
+        copy = None
+        if cfg.absent_copies > 0 and not triplets:  # Classic's triplets need a target
+            extra = absent_copy_pairs(fs, chunk, cfg.absent_copies, rng)
+            copy = np.r_[np.zeros(len(ps), dtype=np.int64), np.ones(len(extra[0]), dtype=np.int64)]
+            ps, pc, yt, ys = (np.r_[a, b] for a, b in zip((ps, pc, yt, ys), extra))
 
         if len(ps) < 2:
             continue
-        batch = make_batch(fs, ps, pc, y_targ=yt, y_src=ys, triplets=trip, device=dist.device)
+        batch = make_batch(fs, ps, pc, y_targ=yt, y_src=ys, triplets=trip, pair_copy=copy, device=dist.device)
         t1 = time.perf_counter()
         losses = model.training_step(forward, batch, optimizers)
         for k, v in losses.items():

@@ -174,6 +174,30 @@ def test_listwise_loss_is_the_targets_cross_entropy_among_its_candidates():
     assert "J_list" not in build_model(paper)(_batch(paper)).losses  # the paper's J_MTCM
 
 
+def test_listwise_none_option_is_chosen_by_instructions_without_a_target():
+    from mtcm_model.modeling_common import listwise_loss
+
+    s = torch.tensor([2.0, 0.0, 1.0, -1.0, -3.0], requires_grad=True)
+    b = Batch(
+        text_len=torch.tensor([1, 1]),
+        pair_text=torch.tensor([0, 0, 0, 1, 1]),
+        img=torch.zeros(5, 1),
+        rel=torch.zeros(5, 1),
+        y_targ=torch.tensor([1, 0, 0, 0, 0]),  # instruction 1 has no target (absent, or a copy without it)
+    )
+    with_target = torch.logsumexp(torch.cat([s[:3], torch.zeros(1)]), 0) - s[0]
+    absent = torch.logsumexp(torch.cat([s[3:], torch.zeros(1)]), 0) - 0.0
+    loss = listwise_loss(s, b, none=True)
+    assert float(loss.detach()) == pytest.approx(float((with_target + absent).detach() / 2))
+    loss.backward()
+    assert (s.grad[3:] > 0).all()  # "none" fits: descending the loss lowers every candidate of the absent one
+    assert float(listwise_loss(s.detach(), b)) == pytest.approx(float(torch.logsumexp(s[:3], 0) - s[0]))  # no none
+    assert DEMO.model_config("mtcm").list_none and not PAPER.model_config("mtcm").list_none
+    assert DEMO.train_config("mtcm").absent_copies > 0 and PAPER.train_config("mtcm").absent_copies == 0
+    with pytest.raises(ValueError, match="absent_copies"):
+        TrainConfig(absent_copies=1.5)
+
+
 @pytest.mark.parametrize("model", ["mtcm", "mtcm-gan", "classic"])
 def test_named_source_reads_the_words_alone(model):
     cfg = SMALL[model]

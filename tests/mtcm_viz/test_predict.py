@@ -70,13 +70,29 @@ def test_recording_content(run, synth_data, tmp_path):
     np.testing.assert_allclose(
         [r["/samples:top_likelihood"][0] for r in samples], [float(np.max(l)) for l in sc.likelihood], rtol=1e-5
     )
+    from mtcm_viz.triage import candidate_sets
+
+    cal = inf.calibration
+    sets = candidate_sets(sc.likelihood, 0.4, cal.sets, 0.9)
+    assert cal.sets is not None  # trained with candidate sets
+    for r, m, lik in zip(rows, sets, sc.likelihood):  # every set member's label says so
+        labels = r["/scene/candidates:Boxes2D:labels"]
+        assert [k for k, lab in enumerate(labels) if lab.endswith("in set")] == [k for k in m if k >= 0]
+        assert all(lab.startswith(f"#{k} ") for k, lab in enumerate(labels))
+    assert [r["/samples:set_size"][0] for r in samples] == [len([k for k in m if k >= 0]) for m in sets]
+    expect_in = [
+        (s.target in m) if s.target is not None else not [k for k in m if k >= 0] for s, m in zip(inf.ds.samples, sets)
+    ]
+    assert [r["/samples:target_in_set"][0] for r in samples] == expect_in
     texts = _table(path, "/instruction")
+    assert all("candidate set (90% coverage)" in t["/instruction:TextDocument:text"][0] for t in texts)
     assert inf.ds.samples[0].instruction.split()[0] in texts[0]["/instruction:TextDocument:text"][0]
     from rerun.chunk import RrdReader
 
     assert RrdReader(path).blueprints(), "the default blueprint must be stored in the file"
     cols = {c.name for c in RrdReader(path).stream().collect().schema()}
     assert {"/metrics/top1:Scalars:scalars", "property:summary:top1", "property:run:checkpoint"} <= cols
+    assert {"property:run:coverage", "property:calibration:conformal_scores", "property:summary:set_coverage"} <= cols
     rerun_exe = shutil.which("rerun") or str(Path(sys.executable).parent / "rerun")
     verify = subprocess.run([rerun_exe, "rrd", "verify", str(path)], capture_output=True, text=True, timeout=120)
     assert verify.returncode == 0, verify.stderr

@@ -66,6 +66,34 @@ def test_train_cli_writes_safetensors_checkpoint(synth_data, cache, tmp_path, mo
     assert any(c.startswith("/train/loss") for c in cols) and any(c.startswith("/validation/top1") for c in cols)
 
 
+def test_target_removed_copies_are_instructions_of_their_own(synth_data, cache):
+    import numpy as np
+
+    from mtcm_viz.data import load_split
+    from mtcm_viz.features.encoders import EncoderSpec
+    from mtcm_viz.inputs import build_inputs, make_batch
+    from mtcm_viz.training.pairs import absent_copy_pairs
+
+    fs, _ = build_inputs(load_split(synth_data, "train"), EncoderSpec(image_encoder="tiny"), cache_dir=cache)
+    samples = np.flatnonzero(fs.sample_target >= 0)[:6]
+    ps, pc, yt, ys = absent_copy_pairs(fs, samples, 1.0, np.random.default_rng(0))
+    assert set(ps) == set(samples) and not yt.any()  # every pair incorrect
+    for s in samples:  # every candidate of the scene but the target
+        assert sorted(pc[ps == s]) == sorted(set(fs.scene_candidates(s)) - {fs.sample_target[s]})
+    assert (ys == fs.sample_source[ps]).all()
+    s = samples[0]
+    c = fs.scene_candidates(s)
+    both = make_batch(
+        fs,
+        np.r_[np.full(len(c), s), ps[ps == s]],
+        np.r_[c, pc[ps == s]],
+        pair_copy=np.r_[np.zeros(len(c)), np.ones((ps == s).sum())].astype(int),
+    )
+    assert len(both.text_len) == 2  # the original and its copy: two instructions with the same words
+    assert torch.equal(both.text[0], both.text[1])
+    assert len(absent_copy_pairs(fs, samples, 0.0, np.random.default_rng(0))[0]) == 0
+
+
 def test_checkpoint_round_trip_gives_identical_outputs(synth_data, cache, tmp_path):
     out = tmp_path / "run"
     _train(synth_data, out, cache)

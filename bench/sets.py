@@ -1,0 +1,187 @@
+"""Candidate sets and the categories built on them, measured against the synthetic benchmark's tags.
+
+Per run (model, recipe, seed) and per validation split measured on: empirical coverage against nominal at
+0.8 / 0.9 / 0.95, mean set size on instructions with a target not tagged ambiguous (one object fits),
+``ambiguous`` / absent / ``wrong_source`` precision and recall against the tags at 0.9, GREC's N_acc
+(absent instructions with an empty set) and T_acc (instructions with a target whose set is not empty), top-1
+and region-wise gamma = 1. Then the diagnosis on the training data itself: how decisive the model is between
+candidates the words cannot tell apart (instructions tagged ambiguous: the gap between the two highest
+likelihoods, and how often the second one reaches the 0.9 set) on the instructions it trained on against the
+calibration split's (memorised scenes show as a larger gap on the training instructions).
+
+Nothing here is used at train or predict time; the tags are the generator's and only measure. Thresholds,
+Platt and the conformal quantiles all come from the calibration split carved from training.
+
+Recipes: ``sets`` = the preset as it is ("none" in J_list, target-removed copies); ``before`` = the same
+without either (the recipe before the candidate sets).
+
+Usage: python bench/sets.py DATA --out RUNS --model mtcm-ctx --recipe sets --seeds 0 1 2 [--epochs N]
+       [--measure-on OTHER ...] [--json FILE]
+Run folders that exist are measured, not retrained.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+RECIPES = {
+    "sets": ({}, {}),
+    "before": ({"absent_copies": 0.0}, {"list_none": False}),
+}
+COVERAGES = (0.8, 0.9, 0.95)
+
+
+def train_run(data: Path, run: Path, *, model: str, recipe: str, seed: int, epochs: int | None, cache: Path | None):
+    from mtcm_viz.training.trainer import TrainOptions, train
+
+    train_over, arch = RECIPES[recipe]
+    if model == "mtcm-gan":
+        arch = {}  # its MTCM part's list_none comes with the preset's MTCM
+    opts = TrainOptions(
+        model=model,
+        preset="demo",
+        cache_dir=cache,
+        model_overrides=arch,
+        train_overrides={**train_over, "seed": seed, **({"epochs": epochs} if epochs is not None else {})},
+    )
+    train(data, run, opts)
+
+
+def measure(run: Path, data: Path, cache: Path | None, split: str = "validation") -> dict:
+    """The sets, categories and accuracies of ``run`` on ``data``'s ``split``."""
+    from mtcm_viz.conformal import coverage_report
+    from mtcm_viz.evaluate import evaluate_scores
+    from mtcm_viz.inference import prepare_inference
+    from mtcm_viz.triage import candidate_sets, triage_samples
+    from mtcm_viz.triage_report import agreement_table
+
+    inf = prepare_inference(run, data, split=split, cache_dir=cache)
+    cal = inf.calibration
+    conf = cal.sets
+    sc = inf.score()
+    ds = inf.ds
+    targets = [s.target for s in ds.samples]
+    tags = [tuple(s.tags) for s in ds.samples]
+    ev = evaluate_scores(
+        sc,
+        targets,
+        [s.target_source for s in ds.samples],
+        gammas=[1],
+        trials=5,
+        threshold=cal.threshold,
+        region_thresholds=cal.region_thresholds,
+    )
+    out = {"data": str(data), "split": split, "samples": len(targets), "top1": ev["top1"]}
+    out["region_g1"] = ev["region"]["1"]["mean"]
+    out["region_g1_own"] = (ev["region_gamma_threshold"].get("1") or {}).get("mean")
+    out["coverage"] = {}
+    for c in COVERAGES:
+        rep = coverage_report(sc.likelihood, targets, conf, c)
+        sets = candidate_sets(sc.likelihood, cal.threshold, conf, c)
+        single = [
+            len([k for k in m if k >= 0])
+            for m, t, tg in zip(sets, targets, tags)
+            if t is not None and "ambiguous" not in tg
+        ]
+        rep["mean_set_size_single"] = float(np.mean(single)) if single else None
+        tri = triage_samples(ds.samples, sc, cal.threshold, sets=sets, **cal.triage_options())
+        rep["agreement"] = agreement_table([t.category for t in tri], list(tags))
+        rep["categories"] = {k: [t.category for t in tri].count(k) for k in sorted({t.category for t in tri})}
+        out["coverage"][str(c)] = rep
+    # before the sets: the likely candidates at the calibrated threshold (what triage did without them)
+    tri = triage_samples(ds.samples, sc, cal.threshold, **cal.triage_options())
+    out["threshold_sets"] = {"agreement": agreement_table([t.category for t in tri], list(tags))}
+    return out
+
+
+def diagnose(run: Path, data: Path, cache: Path | None, coverage: float = 0.9) -> dict:
+    """Decisiveness on instructions tagged ambiguous: trained-on instructions against the calibration split's."""
+    from mtcm_viz.checkpoint import load_checkpoint
+    from mtcm_viz.inference import calibrate_scores, prepare_inference
+    from mtcm_viz.inputs import score_all
+    from mtcm_viz.training.trainer import split_training_samples
+
+    ck = load_checkpoint(run)
+    inf = prepare_inference(ck, data, split="train", cache_dir=cache)
+    pool, calib = split_training_samples(inf.fs, len(inf.ds.scenes), ck.train_config)
+    rng = np.random.default_rng(0)
+    pool = np.sort(rng.choice(pool, size=min(len(pool), len(calib)), replace=False))  # as many as calibration
+    cut = inf.calibration.sets.cut(coverage)
+    out = {}
+    for name, idx in (("trained_on", pool), ("calibration", calib)):
+        sc = calibrate_scores(score_all(inf.model, inf.fs, samples=idx), inf.calibration)
+        samples = [inf.ds.samples[i] for i in idx]
+        top1 = np.mean([int(np.argmax(lik)) == s.target for lik, s in zip(sc.likelihood, samples) if s.target is not None])
+        amb = [np.sort(lik)[::-1] for lik, s in zip(sc.likelihood, samples) if "ambiguous" in s.tags and len(lik) > 1]
+        out[name] = {
+            "instructions": len(idx),
+            "top1": float(top1),
+            "ambiguous": len(amb),
+            "ambiguous_gap": float(np.mean([a[0] - a[1] for a in amb])) if amb else None,
+            "ambiguous_second_in_set": float(np.mean([a[1] >= cut for a in amb])) if amb else None,
+        }
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("data", type=Path)
+    ap.add_argument("--out", type=Path, default=Path("bench/out/sets"))
+    ap.add_argument("--model", default="mtcm-ctx")
+    ap.add_argument("--recipe", choices=RECIPES, default="sets")
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    ap.add_argument("--epochs", type=int)
+    ap.add_argument("--measure-on", type=Path, nargs="*", default=[])
+    ap.add_argument("--train-only", action="store_true")
+    ap.add_argument("--no-diagnosis", action="store_true")
+    ap.add_argument("--cache-dir", type=Path)
+    ap.add_argument("--json", type=Path)
+    args = ap.parse_args()
+    rows = []
+    for seed in args.seeds:
+        run = args.out / f"{args.model}-{args.recipe}-s{seed}"
+        if not (run / "config.json").is_file():
+            train_run(
+                args.data, run, model=args.model, recipe=args.recipe, seed=seed, epochs=args.epochs, cache=args.cache_dir
+            )
+        if args.train_only:
+            continue
+        row = {"model": args.model, "recipe": args.recipe, "seed": seed, "run": str(run), "measured": []}
+        for data in [args.data, *args.measure_on]:
+            row["measured"].append(measure(run, data, args.cache_dir))
+        if not args.no_diagnosis:
+            row["diagnosis"] = diagnose(run, args.data, args.cache_dir)
+        rows.append(row)
+        print(json.dumps(summary(row), indent=1))
+    if args.json and rows:
+        args.json.write_text(json.dumps(rows, indent=1))
+
+
+def summary(row: dict) -> dict:
+    """The headline numbers of one run (per data set measured)."""
+    pct = lambda v: None if v is None else round(100 * v, 1)
+    out = {"run": row["run"], "diagnosis": row.get("diagnosis")}
+    for m in row["measured"]:
+        c9 = m["coverage"]["0.9"]
+        ag = c9["agreement"]
+        out[Path(m["data"]).name] = {
+            "top1": pct(m["top1"]),
+            "region_g1": pct(m["region_g1"]),
+            "coverage 0.8/0.9/0.95": [pct(m["coverage"][str(c)]["empirical_coverage"]) for c in COVERAGES],
+            "size_single@0.9": c9["mean_set_size_single"],
+            "n_acc / t_acc": [pct(c9["n_acc"]), pct(c9["t_acc"])],
+            **{k.split(" vs ")[0]: [pct(v["precision"]), pct(v["recall"])] for k, v in ag.items()},
+            "before (threshold)": {
+                k.split(" vs ")[0]: [pct(v["precision"]), pct(v["recall"])]
+                for k, v in m["threshold_sets"]["agreement"].items()
+            },
+        }
+    return out
+
+
+if __name__ == "__main__":
+    main()
