@@ -115,7 +115,9 @@ def diagnose(run: Path, data: Path, cache: Path | None, coverage: float = 0.9) -
     for name, idx in (("trained_on", pool), ("calibration", calib)):
         sc = calibrate_scores(score_all(inf.model, inf.fs, samples=idx), inf.calibration)
         samples = [inf.ds.samples[i] for i in idx]
-        top1 = np.mean([int(np.argmax(lik)) == s.target for lik, s in zip(sc.likelihood, samples) if s.target is not None])
+        top1 = np.mean(
+            [int(np.argmax(lik)) == s.target for lik, s in zip(sc.likelihood, samples) if s.target is not None]
+        )
         amb = [np.sort(lik)[::-1] for lik, s in zip(sc.likelihood, samples) if "ambiguous" in s.tags and len(lik) > 1]
         out[name] = {
             "instructions": len(idx),
@@ -146,7 +148,13 @@ def main() -> None:
         run = args.out / f"{args.model}-{args.recipe}-s{seed}"
         if not (run / "config.json").is_file():
             train_run(
-                args.data, run, model=args.model, recipe=args.recipe, seed=seed, epochs=args.epochs, cache=args.cache_dir
+                args.data,
+                run,
+                model=args.model,
+                recipe=args.recipe,
+                seed=seed,
+                epochs=args.epochs,
+                cache=args.cache_dir,
             )
         if args.train_only:
             continue

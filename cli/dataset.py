@@ -25,6 +25,13 @@ class Size(str, Enum):
 SIZES = {Size.default: (80, 10), Size.pfn_pic: (1060, 20)}  # training, validation images
 
 
+class Phrasing(str, Enum):
+    """Instruction phrasings of the synthetic benchmark."""
+
+    default = "default"
+    other = "other"
+
+
 class Layout(str, Enum):
     """Scene layouts of the synthetic benchmark."""
 
@@ -48,6 +55,9 @@ def synth(
             min=0.0, max=0.99, help="File this share of instructions under another object (tagged label_noise)."
         ),
     ] = 0.0,
+    phrasing: Annotated[
+        Phrasing, typer.Option(help="other: source phrases, verbs and relation words the default never writes.")
+    ] = Phrasing.default,
 ) -> None:
     """Write a synthetic benchmark in the PFN-PIC layout.
 
@@ -65,6 +75,7 @@ def synth(
         seed=seed,
         layout=layout.value,
         label_noise=label_noise,
+        phrasing=phrasing.value,
     )
 
     typer.echo(f"wrote {counts['train']} train and {counts['validation']} validation images to {out}")

@@ -69,6 +69,28 @@ FURNITURE: Final[dict[str, tuple[tuple[int, int, int], tuple[str, ...]]]] = {
 }
 
 
+# Another phrasing of the same meanings (``dataset synth --phrasing other``): source phrases, verbs and
+# relation words that the default grammar never writes, to check a model or a triage rule on phrasing it was
+# not designed on ("the red can that is in the top-left corner crate", "could you get me ...").
+OTHER_BIN_PHRASES: Final[dict[str, tuple[str, ...]]] = {
+    "tl": ("top-left corner", "left-hand top", "northwest", "back left", "upper lefthand"),
+    "tr": ("top-right corner", "right-hand top", "northeast", "back right", "upper righthand"),
+    "bl": ("bottom-left corner", "left-hand bottom", "southwest", "front left", "lower lefthand"),
+    "br": ("bottom-right corner", "right-hand bottom", "southeast", "front right", "lower righthand"),
+}
+OTHER_CONTAINERS: Final = ("crate", "tray", "tub", "bucket", "compartment")
+OTHER_SOURCE_FRAMES: Final = (
+    "that is in the {}",
+    "sitting in the {}",
+    "out of the {}",
+    "which is in the {}",
+    "located in the {}",
+)
+OTHER_VERBS: Final = ("could you get me", "please pass me", "i need", "go and get", "bring over")
+OTHER_NEAR: Final = ("right next to", "close to", "by")
+PHRASINGS: Final = ("default", "other")
+
+
 @dataclass(frozen=True)
 class Obj:
     """A rendered object: its attributes, its source index and its box."""
@@ -192,14 +214,17 @@ def describe(rng: random.Random, objs: list[Obj], t: int, *, with_source: bool |
 class Realiser:
     """Turns descriptions into sentences; source phrases depend on the layout."""
 
-    def __init__(self, rng: random.Random, source_names: list[str], layout: str) -> None:
+    def __init__(self, rng: random.Random, source_names: list[str], layout: str, phrasing: str = "default") -> None:
         self.rng = rng
         self.source_names = source_names
         self.layout = layout
+        self.other = phrasing == "other"
 
     def source_phrase(self, k: int) -> str:
         r = self.rng
         name = self.source_names[k]
+        if self.layout == "bins" and self.other:
+            return f"{r.choice(OTHER_BIN_PHRASES[name])} {r.choice(OTHER_CONTAINERS)}"
         if self.layout == "bins":
             return f"{r.choice(BIN_PHRASES[name])} {r.choice(CONTAINER_WORDS)}"
         return r.choice(FURNITURE[name][1])
@@ -230,9 +255,12 @@ class Realiser:
         r = self.rng
         np_ = self.noun_phrase(d)
         if d.near is not None:
-            np_ += f" {r.choice(('next to', 'beside', 'near'))} the {self.noun_phrase(d.near)}"
+            near = OTHER_NEAR if self.other else ("next to", "beside", "near")
+            np_ += f" {r.choice(near)} the {self.noun_phrase(d.near)}"
         src = ""
-        if d.source is not None:
+        if d.source is not None and self.other:
+            src = " " + r.choice(OTHER_SOURCE_FRAMES).format(self.source_phrase(d.source))
+        elif d.source is not None:
             prep = r.choice(("from", "in", "on") if self.layout == "bins" else ("from", "on"))
             src = f" {prep} the {self.source_phrase(d.source)}"
         dest = ""
@@ -243,8 +271,8 @@ class Realiser:
                 text = f"{verb} the {np_}{src} to the {dest_phrase}"
                 return _finish(r, text)
             dest = f" and put it in the {dest_phrase}"
-        verb = r.choice(VERBS)
-        if src and r.random() < 0.25:  # "From the upper left box, take the red can"
+        verb = r.choice(OTHER_VERBS if self.other else VERBS)
+        if src and r.random() < 0.25 and not self.other:  # "From the upper left box, take the red can"
             text = f"{src.strip()}, {verb} the {np_}{dest}"
         else:
             text = f"{verb} the {np_}{src}{dest}"

@@ -23,6 +23,7 @@ from mtcm_viz.data.grammar import (
     COLOURS,
     FURNITURE,
     PATTERNS,
+    PHRASINGS,
     SIZES,
     Desc,
     InstructionSpec,
@@ -66,13 +67,18 @@ def generate(
     seed: int = 0,
     layout: str = "bins",
     label_noise: float = 0.0,
+    phrasing: str = "default",
 ) -> dict[str, int]:
     """Write ``en.train.jsonl``, ``en.validation.jsonl`` and ``image_file/`` under ``out``.
 
     ``label_noise`` P: each instruction, with probability P, is filed under another (random) object
     of its image, tagged ``label_noise``: annotation errors for the suspects ranking to find.
     Objects keep at least one instruction of their own. P = 0 writes the same bytes as before.
+    ``phrasing`` "other": the same meanings in source phrases, verbs and relation words the default grammar
+    never writes (a check on phrasing nobody designed on).
     """
+    if phrasing not in PHRASINGS:
+        raise ValueError(f"phrasing must be one of {PHRASINGS}, got {phrasing!r}")
     if not 0 <= label_noise < 1:
         raise ValueError(f"label_noise must be in [0, 1), got {label_noise}")
     if layout not in LAYOUTS:
@@ -84,7 +90,7 @@ def generate(
     lines: dict[str, list[str]] = {"train": [], "validation": []}
     noise = random.Random(f"{seed}-label-noise")
     moved = 0
-    for split, sc in iter_scenes(scenes=scenes, val_scenes=val_scenes, seed=seed, layout=layout):
+    for split, sc in iter_scenes(scenes=scenes, val_scenes=val_scenes, seed=seed, layout=layout, phrasing=phrasing):
         if label_noise > 0:
             moved += _move_labels(sc, noise, label_noise)
         (out / "image_file" / sc.image_file).write_bytes(sc.png)
@@ -99,6 +105,7 @@ def generate(
         "seed": seed,
         "layout": layout,
         **({"label_noise": label_noise, "moved_instructions": moved} if label_noise > 0 else {}),
+        **({"phrasing": phrasing} if phrasing != "default" else {}),
     }
     (out / MANIFEST).write_text(json.dumps(manifest, indent=1) + "\n", encoding="utf-8")
     return counts
@@ -123,21 +130,23 @@ def _move_labels(sc: SynthScene, rng: random.Random, p: float) -> int:
     return len(moves)
 
 
-def iter_scenes(*, scenes: int, val_scenes: int, seed: int, layout: str):
+def iter_scenes(*, scenes: int, val_scenes: int, seed: int, layout: str, phrasing: str = "default"):
     """(split, SynthScene) in file order: what ``generate`` writes, with the generator's own descriptions."""
     rng = random.Random(seed)
     n = 0
     for split, count in (("train", scenes), ("validation", val_scenes)):
         for _ in range(count):
             n += 1
-            yield split, make_scene(random.Random(rng.getrandbits(64)), f"{n}.png", layout)
+            yield split, make_scene(random.Random(rng.getrandbits(64)), f"{n}.png", layout, phrasing)
 
 
 def read_manifest(root: Path) -> dict | None:
     """The generator parameters of a synthetic benchmark folder (None for other data sets)."""
     try:
         m = json.loads((Path(root) / MANIFEST).read_text(encoding="utf-8"))
-        return {k: m[k] for k in ("scenes", "val_scenes", "seed", "layout")}
+        return {k: m[k] for k in ("scenes", "val_scenes", "seed", "layout")} | (
+            {"phrasing": m["phrasing"]} if "phrasing" in m else {}
+        )
     except (OSError, ValueError, KeyError, TypeError):
         return None
 
@@ -171,7 +180,7 @@ def _bbox(b: tuple[float, float, float, float]) -> dict[str, float]:
 # --- scenes -----------------------------------------------------------------------------------
 
 
-def make_scene(rng: random.Random, image_file: str, layout: str) -> SynthScene:
+def make_scene(rng: random.Random, image_file: str, layout: str, phrasing: str = "default") -> SynthScene:
     """A random scene of the given layout (bins or wrs)."""
     if layout == "bins":
         names = list(BIN_NAMES)
@@ -210,7 +219,7 @@ def make_scene(rng: random.Random, image_file: str, layout: str) -> SynthScene:
                 objs.append(Obj(source=k, box=box, **attrs))
     png = render(rng, layout, names, boxes, objs)
     sc = SynthScene(image_file, names, boxes, objs, [], [], png)
-    real = Realiser(rng, names, layout)
+    real = Realiser(rng, names, layout, phrasing)
     for t in range(len(objs)):
         n_ins = 3 if rng.random() < 0.6 else 2
         sc.instructions.append([_instruction(rng, real, objs, t) for _ in range(n_ins)])
