@@ -43,10 +43,11 @@ def study(
     from ceiling import words_ceiling
 
     from mtcm_viz.checkpoint import load_checkpoint
+    from mtcm_viz.conformal import DEFAULT_COVERAGE
     from mtcm_viz.evaluate import evaluate
     from mtcm_viz.inference import prepare_inference
     from mtcm_viz.training.trainer import TrainOptions, train
-    from mtcm_viz.triage import triage_samples
+    from mtcm_viz.triage import candidate_sets, triage_samples
     from mtcm_viz.triage_report import agreement_table
 
     train_over, arch = RECIPES[name]
@@ -73,7 +74,9 @@ def study(
     ceil = words_ceiling(data)
     inf = prepare_inference(run, data, cache_dir=cache)
     cal = inf.calibration  # as predict does
-    tri = triage_samples(inf.ds.samples, inf.score(), cal.threshold, **cal.triage_options())
+    sc = inf.score()
+    sets = candidate_sets(sc.likelihood, cal.threshold, cal.sets, DEFAULT_COVERAGE)
+    tri = triage_samples(inf.ds.samples, sc, cal.threshold, sets=sets, **cal.triage_options())
 
     cats, tags = [x.category for x in tri], [s.tags for s in inf.ds.samples]
     return {
