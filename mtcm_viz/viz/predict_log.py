@@ -101,7 +101,7 @@ def blueprint():
         ),
         rrb.BlueprintPanel(state="collapsed"),
         rrb.SelectionPanel(state="collapsed"),
-        rrb.TimePanel(state="collapsed"),
+        rrb.TimePanel(state="collapsed", timeline=schema.TIMELINE, play_state="paused"),  # opens still, at sample 0
     )
 
 

@@ -20,3 +20,5 @@ def test_training_curves_open_on_the_whole_run_at_the_end(synth_data, tmp_path):
     cli_predict(tmp_path / "run", synth_data, tmp_path / "p.rrd", tmp_path / "cache")
     metrics = blueprint_values(tmp_path / "p.rrd", "VisibleTimeRanges:ranges")
     assert metrics == [[{"timeline": "sample", "range": {"start": None, "end": None}}]]
+    played = blueprint_values(tmp_path / "p.rrd", "TimePanelBlueprint:play_state")
+    assert played == [[1]]  # Paused: a predict recording opens still, at its first sample, instead of flicking
