@@ -142,7 +142,11 @@ def main() -> None:
     ap.add_argument("--no-diagnosis", action="store_true")
     ap.add_argument("--cache-dir", type=Path)
     ap.add_argument("--json", type=Path)
+    ap.add_argument("--table", type=Path, nargs="*", help="print the table of these JSON files and stop")
     args = ap.parse_args()
+    if args.table:
+        print(table([r for f in args.table for r in json.loads(f.read_text())]))
+        return
     rows = []
     for seed in args.seeds:
         run = args.out / f"{args.model}-{args.recipe}-s{seed}"
@@ -167,6 +171,69 @@ def main() -> None:
         print(json.dumps(summary(row), indent=1))
     if args.json and rows:
         args.json.write_text(json.dumps(rows, indent=1))
+    if rows:
+        print(table(rows))
+
+
+def _ms(xs: list) -> str:
+    """mean ± sample std (in %) of the values that exist."""
+    xs = [100 * x for x in xs if x is not None]
+    if not xs:
+        return "–"
+    return f"{np.mean(xs):.1f}" + (f" ± {np.std(xs, ddof=1):.1f}" if len(xs) > 1 else "")
+
+
+def table(rows: list[dict]) -> str:
+    """Markdown, one line per (model, recipe, data set measured): mean ± std over the seeds."""
+    head = [
+        "model",
+        "recipe",
+        "data",
+        "seeds",
+        "top-1",
+        "region γ=1",
+        "coverage at 0.8 / 0.9 / 0.95",
+        "set size, one fits (0.9)",
+        "ambiguous P / R",
+        "absent P / R",
+        "N_acc / T_acc",
+        "wrong_source P / R",
+        "before: ambiguous P / R",
+        "before: absent P / R",
+    ]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    groups: dict = {}
+    for r in rows:
+        for m in r["measured"]:
+            groups.setdefault((r["model"], r["recipe"], Path(m["data"]).name), []).append(m)
+    for (model, recipe, data), ms in groups.items():
+        c9 = [m["coverage"]["0.9"] for m in ms]
+        pr = lambda src, k: f"{_ms([a[k]['precision'] for a in src])} / {_ms([a[k]['recall'] for a in src])}"
+        agr = [c["agreement"] for c in c9]
+        before = [m["threshold_sets"]["agreement"] for m in ms]
+        amb, absent, ws = (
+            "ambiguous vs tag ambiguous",
+            "none_likely+correct_reject vs tag absent",
+            "wrong_source vs tag wrong_source",
+        )
+        cells = [
+            model,
+            recipe,
+            data,
+            str(len(ms)),
+            _ms([m["top1"] for m in ms]),
+            _ms([m["region_g1"] for m in ms]),
+            " / ".join(_ms([m["coverage"][str(c)]["empirical_coverage"] for m in ms]) for c in COVERAGES),
+            f"{np.mean([c['mean_set_size_single'] for c in c9]):.2f}",
+            pr(agr, amb),
+            pr(agr, absent),
+            f"{_ms([c['n_acc'] for c in c9])} / {_ms([c['t_acc'] for c in c9])}",
+            pr(agr, ws),
+            pr(before, amb),
+            pr(before, absent),
+        ]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
 
 
 def summary(row: dict) -> dict:
