@@ -191,7 +191,8 @@ def test_listwise_none_option_is_chosen_by_instructions_without_a_target():
     assert float(loss.detach()) == pytest.approx(float((with_target + absent).detach() / 2))
     loss.backward()
     assert (s.grad[3:] > 0).all()  # "none" fits: descending the loss lowers every candidate of the absent one
-    assert float(listwise_loss(s.detach(), b)) == pytest.approx(float(torch.logsumexp(s[:3], 0) - s[0]))  # no none
+    d = s.detach()
+    assert float(listwise_loss(d, b)) == pytest.approx(float(torch.logsumexp(d[:3], 0) - d[0]))  # without "none"
     assert DEMO.model_config("mtcm").list_none and not PAPER.model_config("mtcm").list_none
     assert DEMO.train_config("mtcm").absent_copies > 0 and PAPER.train_config("mtcm").absent_copies == 0
     with pytest.raises(ValueError, match="absent_copies"):
