@@ -140,6 +140,19 @@ def test_training_calibrates_on_held_out_training_scenes(synth_data, tmp_path):
         ev_at = evaluate(out, synth_data, gammas=[int(g)], trials=5, threshold=r["threshold"], cache_dir=cache)
         assert ev_at["region"][g]["values"] == pytest.approx(r["values"])
     assert sum(v["n"] for t, v in ev["top1_by_tag"].items() if t == "colour") > 0
+    # candidate sets at the default coverage: the share of targets in their sets, as the stored scores give it
+    cs, conf = ev["candidate_sets"], cal.sets
+    fitted = sorted(
+        1 - float(calibrated.likelihood[s][inf.ds.samples[s].target])
+        for s in calib_idx
+        if inf.ds.samples[s].target is not None
+    )
+    assert conf.scores == pytest.approx(fitted, abs=1e-5)  # fitted on the calibration split, nothing else
+    val = prepare_inference(out, synth_data, cache_dir=cache)
+    with_t = [(lik, s.target) for lik, s in zip(val.score().likelihood, val.ds.samples) if s.target is not None]
+    assert cs["coverage"] == 0.9 and "candidate sets at coverage 90.0 %" in res.output
+    assert cs["empirical_coverage"] == pytest.approx(np.mean([t in conf.members(lik, 0.9) for lik, t in with_t]))
+    assert "scores" not in ev["calibration"]["conformal"] and ev["calibration"]["conformal"]["n"] == len(conf.scores)
     # predict records the threshold it used: the calibrated one unless --threshold says otherwise
     from mtcm_viz.viz.readback import read_run
 
