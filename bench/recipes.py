@@ -55,7 +55,11 @@ def study(
     t = time.perf_counter()
     saved = load_checkpoint(run) if (run / "config.json").is_file() else None
     # a run stopped mid-training keeps its last finished epoch's checkpoint: continue it, never measure it
-    unfinished = saved is not None and saved.info.get("epoch", 0) < saved.train_config.epochs
+    unfinished = (
+        saved is not None
+        and saved.info.get("epoch", 0) < saved.train_config.epochs
+        and not saved.info.get("stopped_early")
+    )
     if saved is None or unfinished:
         if measure_on is not None:
             return None

@@ -126,4 +126,9 @@ def train(
             f"val top-1 {last['val_top1']:.3f}  region (gamma=1) {last['val_region_g1']:.3f}  "
             f"source {last['val_source_acc']:.3f}"
         )
+    if res.stopped_early:
+        typer.echo(
+            f"stopped early at epoch {res.stopped_early}: the calibration split's NLL was best at epoch "
+            f"{res.best_epoch}, whose weights the checkpoint keeps"
+        )
     typer.echo(f"checkpoint: {out} ({res.steps} steps, {res.seconds:.0f} s)")

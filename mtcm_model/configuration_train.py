@@ -22,6 +22,8 @@ class TrainConfig(ConfigMixin):
     train_fraction: float = 1.0  # share of the training samples used (seeded subset)
     seed: int = 0  # model initialisation, subset, shuffling, negative sampling, calibration split
     calibration_fraction: float = 0.1  # share of training scenes held out to calibrate (0: none)
+    patience: int = 0  # recipe: stop once the calibration split's NLL has not improved for this many epochs and
+    # keep the best epoch's weights (early stopping against memorised training scenes; 0: every epoch, paper)
     absent_copies: float = 0.0  # recipe: share of instructions also trained as a copy without their target
     # (all its pairs incorrect; "none" in J_list), so that any data teaches "none fits" (0: paper)
 
@@ -42,6 +44,8 @@ class TrainConfig(ConfigMixin):
             raise ValueError(f"train_fraction must be in (0, 1], got {self.train_fraction}")
         if self.negatives not in NEGATIVES:
             raise ValueError(f"negatives must be one of {', '.join(NEGATIVES)}, got {self.negatives!r}")
+        if not isinstance(self.patience, int) or isinstance(self.patience, bool) or self.patience < 0:
+            raise ValueError(f"patience must be an integer >= 0, got {self.patience!r}")
         if not isinstance(self.absent_copies, (int, float)) or not 0 <= self.absent_copies <= 1:
             raise ValueError(f"absent_copies must be in [0, 1], got {self.absent_copies!r}")
         if not 0 <= self.calibration_fraction < 1:

@@ -80,7 +80,15 @@ DEMO: Final = _preset(  # small enough to train on 2 CPU cores in a few minutes,
     ),
     MTCMGANConfig(g_hidden=(128, 128, 128, 128)),
     TrainConfig(
-        lr=1e-3, betas=(0.9, 0.999), batch_size=64, epochs=25, gamma=2, gan_lr=5e-4, negatives="all", absent_copies=0.25
+        lr=1e-3,
+        betas=(0.9, 0.999),
+        batch_size=64,
+        epochs=25,
+        gamma=2,
+        gan_lr=5e-4,
+        negatives="all",
+        absent_copies=0.25,
+        patience=3,  # MTCM memorises the demo-sized training scenes (95.6 vs 78.9 % top-1, trained-on vs calibration)
     ),
     gan_batch_size=64,
 )

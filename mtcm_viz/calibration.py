@@ -102,6 +102,11 @@ def _logit(p: np.ndarray, eps: float = EPS) -> np.ndarray:
     return np.log(p) - np.log1p(-p)
 
 
+def _nll(p: np.ndarray, y: np.ndarray) -> float:
+    p = np.clip(p, EPS, 1 - EPS)
+    return float(-np.mean(np.where(y == 1, np.log(p), np.log1p(-p))))
+
+
 def pairs_of(likelihoods: list[np.ndarray], targets: list[int | None]) -> tuple[np.ndarray, np.ndarray]:
     """Every (instruction, candidate) pair as (likelihood, label 1 for the target)."""
     probs = [np.asarray(lik, dtype=np.float64) for lik in likelihoods]
@@ -248,6 +253,7 @@ def fit_calibration(
         "ece_after": ece(q, y),
         "brier_before": brier(p, y),
         "brier_after": brier(q, y),
+        "nll_after": _nll(q.astype(np.float64), y),  # mean log-loss of the calibrated pairs (early stopping)
     }
     threshold = best_f1_threshold(q.astype(np.float64), y)
     region = {str(g): best_region_threshold(calibrated, targets, g) for g in REGION_GAMMAS}

@@ -74,6 +74,8 @@ class TrainResult:
     seconds: float
     history: list[dict[str, float]]
     data_seconds: float = 0.0  # time spent building batches (for the speed ratio)
+    stopped_early: int | None = None  # the epoch early stopping stopped at (the checkpoint is its best epoch's)
+    best_epoch: int | None = None
     model_seconds: float = 0.0  # time spent in forward / backward / step
 
 
@@ -219,6 +221,32 @@ def _floats(tensors: dict[str, torch.Tensor]) -> dict[str, float]:
     return dict(zip(tensors, torch.stack([t.float() for t in tensors.values()]).tolist()))
 
 
+class EarlyStopping:
+    """Stop once the calibration split's NLL (``calibration.fit["nll_after"]``) has not improved for ``patience``
+    epochs, remembering the best epoch's weights and calibration (``patience`` 0: never stop)."""
+
+    def __init__(self, patience: int) -> None:
+        self.patience = patience
+        self.best = float("inf")
+        self.best_epoch = 0
+        self.state: dict | None = None
+        self.calibration = None
+
+    def stop(self, epoch: int, calibration, model: torch.nn.Module, dist: Dist) -> bool:
+        decision = False
+        if self.patience > 0 and dist.main and calibration is not None:
+            nll = calibration.fit.get("nll_after")
+            if nll is not None and nll < self.best - 1e-5:
+                self.best, self.best_epoch, self.calibration = nll, epoch, calibration
+                self.state = {k: v.detach().clone() for k, v in model.state_dict().items()}
+            decision = self.state is not None and epoch - self.best_epoch >= self.patience
+        if self.patience > 0 and dist.world > 1:  # every rank stops with the main one
+            flag = [decision]
+            torch.distributed.broadcast_object_list(flag, src=0)
+            decision = bool(flag[0])
+        return decision
+
+
 def split_training_samples(fs: FeatureSet, n_scenes: int, cfg: TrainConfig) -> tuple[np.ndarray, np.ndarray]:
     """(samples trained on, calibration samples): the calibration scenes' samples are held out, then the
     ``train_fraction`` subset of the rest is drawn (both seeded)."""
@@ -327,6 +355,7 @@ def train(data: Path, out: Path, opts: TrainOptions, progress: ProgressFactory |
     with curves_ctx as curves:
         n_steps = (train_cfg.epochs - start_epoch) * batches_per_epoch(len(train_idx), train_cfg, dist.world)
         advance = progress("training", n_steps) if progress else None
+        stopper = EarlyStopping(train_cfg.patience)
         for epoch in range(start_epoch, train_cfg.epochs):
             stats = train_one_epoch(
                 model,
@@ -350,11 +379,31 @@ def train(data: Path, out: Path, opts: TrainOptions, progress: ProgressFactory |
                 if curves is not None:
                     curves.log_validation(steps, metrics)
                 save_checkpoint(ck.with_info(epoch=epoch + 1, history=history), model, optimizers)
+            if stopper.stop(epoch + 1, ck.calibration, model, dist):
+                if dist.main:  # the best epoch's weights and calibration, saved as the run's checkpoint
+                    model.load_state_dict(stopper.state)
+                    ck = replace(ck, calibration=stopper.calibration)
+                    info = dict(epoch=stopper.best_epoch, stopped_early=epoch + 1, history=history)
+                    save_checkpoint(ck.with_info(**info), model, optimizers)
+                    log.info("early stop at epoch %d: best calibration NLL at epoch %d", epoch + 1, stopper.best_epoch)
+                break
     if train_cfg.epochs == start_epoch and dist.main:
         ck = replace(ck, calibration=calibrate(model, fs, calib_idx, dist.device, rule=rule))
         save_checkpoint(ck.with_info(epoch=start_epoch, history=history), model, optimizers)
     teardown_distributed(dist)
-    return TrainResult(out, train_cfg.epochs, steps, time.perf_counter() - t_start, history, data_s, model_s)
+    stopped = stopper.best_epoch if train_cfg.epochs > start_epoch and history and stopper.state is not None else None
+    early = history[-1]["epoch"] if stopped is not None and history[-1]["epoch"] < train_cfg.epochs else None
+    return TrainResult(
+        out,
+        train_cfg.epochs,
+        steps,
+        time.perf_counter() - t_start,
+        history,
+        data_s,
+        model_s,
+        stopped_early=early,
+        best_epoch=stopped if early else None,
+    )
 
 
 def check_run_folder(out: Path, *, resume: bool, overwrite: bool) -> None:

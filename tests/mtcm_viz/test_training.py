@@ -66,6 +66,25 @@ def test_train_cli_writes_safetensors_checkpoint(synth_data, cache, tmp_path, mo
     assert any(c.startswith("/train/loss") for c in cols) and any(c.startswith("/validation/top1") for c in cols)
 
 
+def test_early_stopping_keeps_the_best_calibration_epoch():
+    from mtcm_viz.calibration import Calibration
+    from mtcm_viz.training.trainer import Dist, EarlyStopping
+
+    model = torch.nn.Linear(2, 1)
+    stop = EarlyStopping(2)
+    one = Dist(0, 1, "cpu")
+    decisions = []
+    for epoch, nll in enumerate([0.5, 0.4, 0.45, 0.41], start=1):
+        with torch.no_grad():
+            model.weight.fill_(epoch)
+        decisions.append(stop.stop(epoch, Calibration(fit={"nll_after": nll}), model, one))
+    assert decisions == [False, False, False, True]  # two epochs without a better NLL than epoch 2's
+    assert stop.best_epoch == 2 and float(stop.state["weight"][0, 0]) == 2.0
+    assert stop.calibration.fit["nll_after"] == 0.4
+    never = EarlyStopping(0)
+    assert not any(never.stop(e, Calibration(fit={"nll_after": 1.0 * e}), model, one) for e in range(1, 6))
+
+
 def test_target_removed_copies_are_instructions_of_their_own(synth_data, cache):
     import numpy as np
 
