@@ -12,8 +12,9 @@ calibration split's (memorised scenes show as a larger gap on the training instr
 Nothing here is used at train or predict time; the tags are the generator's and only measure. Thresholds,
 Platt and the conformal quantiles all come from the calibration split carved from training.
 
-Recipes: ``sets`` = the preset as it is ("none" in J_list, target-removed copies); ``before`` = the same
-without either (the recipe before the candidate sets).
+Recipes: ``sets`` = the preset as it is ("none" in J_list, target-removed copies, early stopping on the
+calibration split's NLL where the preset has it); ``noes`` = the same without early stopping; ``before`` =
+without any of the three (the recipe before the candidate sets).
 
 Usage: python bench/sets.py DATA --out RUNS --model mtcm-ctx --recipe sets --seeds 0 1 2 [--epochs N]
        [--measure-on OTHER ...] [--json FILE]
@@ -30,7 +31,8 @@ import numpy as np
 
 RECIPES = {
     "sets": ({}, {}),
-    "before": ({"absent_copies": 0.0}, {"list_none": False}),
+    "noes": ({"patience": 0}, {}),  # without early stopping
+    "before": ({"absent_copies": 0.0, "patience": 0}, {"list_none": False}),
 }
 COVERAGES = (0.8, 0.9, 0.95)
 
