@@ -32,6 +32,7 @@ import numpy as np
 RECIPES = {
     "sets": ({}, {}),
     "noes": ({"patience": 0}, {}),  # without early stopping
+    "copies": ({"absent_copies": 0.25}, {}),  # with target-removed copies (the preset has none for mtcm-ctx)
     "before": ({"absent_copies": 0.0, "patience": 0}, {"list_none": False}),
 }
 COVERAGES = (0.8, 0.9, 0.95)
