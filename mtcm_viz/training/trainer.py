@@ -74,9 +74,9 @@ class TrainResult:
     seconds: float
     history: list[dict[str, float]]
     data_seconds: float = 0.0  # time spent building batches (for the speed ratio)
+    model_seconds: float = 0.0  # time spent in forward / backward / step
     stopped_early: int | None = None  # the epoch early stopping stopped at (the checkpoint is its best epoch's)
     best_epoch: int | None = None
-    model_seconds: float = 0.0  # time spent in forward / backward / step
 
 
 def resolve_configs(opts: TrainOptions) -> tuple[ModelConfig, TrainConfig]:
