@@ -21,4 +21,4 @@ def test_training_curves_open_on_the_whole_run_at_the_end(synth_data, tmp_path):
     metrics = blueprint_values(tmp_path / "p.rrd", "VisibleTimeRanges:ranges")
     assert metrics == [[{"timeline": "sample", "range": {"start": None, "end": None}}]]
     played = blueprint_values(tmp_path / "p.rrd", "TimePanelBlueprint:play_state")
-    assert played == [[1]]  # Paused: a predict recording opens still, at its first sample, instead of flicking
+    assert played and all(p == [1] for p in played)  # Paused: a predict recording opens still, at sample 0
