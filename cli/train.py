@@ -69,6 +69,13 @@ def train(
         Optional[Negatives], typer.Option(help="random: gamma random others (paper); all: every other candidate.")
     ] = None,
     train_fraction: Annotated[float, typer.Option(help="Use this share of the training samples.")] = 1.0,
+    absent_copies: Annotated[
+        Optional[float],
+        typer.Option(min=0.0, max=1.0, help="Share of instructions also trained without their target (none fits)."),
+    ] = None,
+    list_none: Annotated[
+        Optional[bool], typer.Option("--list-none/--no-list-none", help='"None of these" in J_list.')
+    ] = None,
     device: DeviceOpt = Device.cpu,
     resume: Annotated[bool, typer.Option("--resume", help="Continue from the checkpoint in --out.")] = False,
     overwrite: Annotated[
@@ -102,12 +109,14 @@ def train(
                 epochs=epochs,
                 gamma=gamma,
                 train_fraction=train_fraction,
+                absent_copies=absent_copies,
                 negatives=negatives.value if negatives else None,
             ),
             model_overrides=given(
                 source_head=False if no_source_head else None,
                 conditioning=False if no_conditioning else None,
                 text_finetune=True if finetune_text else None,
+                list_none=list_none,
             ),
             encoders=encoder_spec(text_encoder, image_encoder, text_layer),
             device=device.value,

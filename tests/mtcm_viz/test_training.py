@@ -66,6 +66,17 @@ def test_train_cli_writes_safetensors_checkpoint(synth_data, cache, tmp_path, mo
     assert any(c.startswith("/train/loss") for c in cols) and any(c.startswith("/validation/top1") for c in cols)
 
 
+def test_train_cli_turns_the_none_recipe_on_and_off(synth_data, cache, tmp_path):
+    cli_train(
+        synth_data, tmp_path / "ctx", cache, "--model", "mtcm-ctx", "--absent-copies", "0.5", "--list-none", epochs=1
+    )
+    ck = load_checkpoint(tmp_path / "ctx")
+    assert ck.train_config.absent_copies == 0.5 and ck.model_config.list_none  # mtcm-ctx's preset has neither
+    cli_train(synth_data, tmp_path / "mtcm", cache, "--absent-copies", "0", "--no-list-none", epochs=1)
+    ck = load_checkpoint(tmp_path / "mtcm")
+    assert ck.train_config.absent_copies == 0 and not ck.model_config.list_none  # MTCM's demo preset has both
+
+
 def test_early_stopping_keeps_the_best_calibration_epoch():
     from mtcm_viz.calibration import Calibration
     from mtcm_viz.training.trainer import Dist, EarlyStopping
