@@ -63,6 +63,7 @@ class SampleTriage:
     predicted_source: int | None  # argmax of y_src at the top candidate (its own source without MLP-S)
     top1_correct: bool | None
     members: list[int]  # the candidate set (candidate indices, then NONE when "none of these" is in it)
+    target_in_set: bool  # the annotated answer is in the set: the target; for an absent target, no candidate
 
     @property
     def set_candidates(self) -> list[int]:
@@ -104,13 +105,14 @@ def categorize(
     oc = outcomes(lik, target, threshold)
     if target is None:
         cat = "correct_reject" if not in_set else "false_accept"
-        return SampleTriage(cat, oc, None, float(lik[top]), top, pred_src, None, members)
+        return SampleTriage(cat, oc, None, float(lik[top]), top, pred_src, None, members, not in_set)
     named = named_source if named_source is not None else source_probs[top] if source_probs is not None else None
     reads = read_sources and named is not None and float(np.max(named)) >= source_confidence
     fitting = in_set
     if reads:  # look-alikes in other sources do not fit words that name a source
-        fitting = [k for k in in_set if candidate_sources[k] == int(np.argmax(named))]
-    if reads and not [k for k in in_set or [top] if candidate_sources[k] == int(np.argmax(named))]:
+        named_k = int(np.argmax(named))
+        fitting = [k for k in in_set if candidate_sources[k] == named_k]
+    if reads and not any(candidate_sources[k] == named_k for k in in_set or [top]):
         cat = "wrong_source"
     elif target in in_set:
         cat = "correct" if not [k for k in fitting if k != target] else "ambiguous"
@@ -127,6 +129,7 @@ def categorize(
         pred_src,
         bool(top == target),
         members,
+        target in in_set,
     )
 
 

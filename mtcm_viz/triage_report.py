@@ -12,12 +12,12 @@ from typing import Any, Final
 
 import numpy as np
 
-from mtcm_viz.conformal import DEFAULT_COVERAGE, Conformal, check_coverage, set_members
+from mtcm_viz.conformal import DEFAULT_COVERAGE, Conformal, coverage_option
 from mtcm_viz.errors import UserError
 from mtcm_viz.facets import FACETS
 from mtcm_viz.io import write_text_atomic
 from mtcm_viz.metrics import accuracy, f1
-from mtcm_viz.triage import CATEGORIES, SOURCE_CONFIDENCE, agreement, categorize
+from mtcm_viz.triage import CATEGORIES, SOURCE_CONFIDENCE, agreement, candidate_sets, categorize
 from mtcm_viz.viz.readback import RunRecord, read_run
 from mtcm_viz.viz.schema import REPORT_FIELDS as ROW_FIELDS
 
@@ -106,10 +106,7 @@ def retriage(rec: RunRecord, *, threshold: float | None = None, coverage: float 
         raise UserError(f"--threshold must be in (0, 1), got {threshold}")
     conformal = recorded_conformal(rec)
     if coverage is not None:
-        try:
-            coverage = check_coverage(coverage)
-        except ValueError as e:
-            raise UserError(f"--coverage: {e}") from None
+        coverage = coverage_option(coverage)
         if conformal is None:
             raise UserError(
                 f"{rec.path}: recorded without candidate sets (its checkpoint has no conformal calibration); "
@@ -117,33 +114,31 @@ def retriage(rec: RunRecord, *, threshold: float | None = None, coverage: float 
             )
     th = threshold if threshold is not None else _recorded_float(rec, "threshold", 0.5)
     cover = coverage if coverage is not None else _recorded_float(rec, "coverage", DEFAULT_COVERAGE)
-    q, qn = conformal.quantiles(cover) if conformal is not None else (None, None)
+    liks = [_floats(s["likelihoods"]) for s in rec.samples]
+    if any(not len(lik) for lik in liks):
+        raise UserError(f"{rec.path}: written before likelihoods were stored per candidate; run predict again")
+    sets = candidate_sets(liks, th, conformal, cover)
     opts = _reader_options(rec)
     out = []
-    for s in rec.samples:
-        lik = _floats(s["likelihoods"])
-        if not len(lik):
-            raise UserError(f"{rec.path}: written before likelihoods were stored per candidate; run predict again")
+    for s, lik, members in zip(rec.samples, liks, sets):
         reader = _floats(s["source_reader"])
-        target = None if s["target"] < 0 else s["target"]
         t = categorize(
             lik,
-            target,
+            None if s["target"] < 0 else s["target"],
             th,
             candidate_sources=[int(x) for x in s["candidate_sources"].split(",")],
             target_source=None if s["target_source_index"] < 0 else s["target_source_index"],
             named_source=reader if len(reader) else None,
-            members=set_members(lik, th) if q is None else set_members(lik, 1.0 - q, qn),
+            members=members,
             **opts,
         )
-        cands = t.set_candidates
         out.append(
             {
                 **s,
                 "category": t.category,
                 "correct": t.category in ("correct", "correct_reject"),
-                "set_size": len(cands),
-                "target_in_set": (target in cands) if target is not None else not cands,
+                "set_size": len(t.set_candidates),
+                "target_in_set": t.target_in_set,
                 "set_members": ",".join(str(k) for k in t.members),
             }
         )

@@ -156,11 +156,11 @@ def log_predictions(
         counts = {c: sum(1 for i in order if triage[i].category == c) for c in CATEGORIES}
         log_plots(rec, counts, [scores.likelihood[i] for i in order], [ds.samples[i].target for i in order], threshold)
         summary = {k: (v if v is not None else float("nan")) for k, v in metrics.values().items()}
-        with_t = [(triage[i], ds.samples[i].target) for i in order if ds.samples[i].target is not None]
+        with_t = [triage[i] for i in order if ds.samples[i].target is not None]
         sets = {
             "rule": run.get("set_rule", "threshold"),
-            "target_in_set": float(np.mean([tg in t.set_candidates for t, tg in with_t])) if with_t else float("nan"),
-            "mean_set_size": float(np.mean([len(t.set_candidates) for t, _ in with_t])) if with_t else float("nan"),
+            "target_in_set": float(np.mean([t.target_in_set for t in with_t])) if with_t else float("nan"),
+            "mean_set_size": float(np.mean([len(t.set_candidates) for t in with_t])) if with_t else float("nan"),
         }
         rec.send_property(schema.RUN_PROPERTY, rr.AnyValues(**run))
         if calibration:
@@ -371,7 +371,7 @@ class _Columns:
             landmark_vote=vote,
             facets=facet_names(facets(s.instruction)),
             set_size=len(in_set),
-            target_in_set=(s.target in in_set) if s.target is not None else not in_set,
+            target_in_set=t.target_in_set,
             set_members=",".join(str(k) for k in t.members),
             likelihoods=",".join(f"{v:.6g}" for v in lik),
             candidate_sources=",".join(str(int(c)) for c in sc.candidate_sources),
