@@ -33,6 +33,8 @@ from typing import Any, Final
 
 import numpy as np
 
+from mtcm_viz.errors import UserError
+
 DEFAULT_COVERAGE: Final = 0.9
 NONE: Final = -1  # the "none of these" label in a set
 MIN_NONE: Final = 30  # fewer absent instructions than this in the calibration split: use target-removed copies
@@ -48,6 +50,14 @@ def check_coverage(coverage: float) -> float:
     if not isinstance(coverage, (int, float)) or isinstance(coverage, bool) or not 0 < coverage < 1:
         raise ValueError(f"coverage must be in (0, 1), got {coverage!r}")
     return float(coverage)
+
+
+def coverage_option(coverage: float) -> float:
+    """``--coverage`` checked: a one-line UserError when it is not in (0, 1)."""
+    try:
+        return check_coverage(coverage)
+    except ValueError as e:
+        raise UserError(f"--coverage: {e}") from None
 
 
 def conformal_quantile(scores: np.ndarray, coverage: float) -> float:

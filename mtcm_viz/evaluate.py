@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from mtcm_viz.calibration import pairs_of
-from mtcm_viz.conformal import DEFAULT_COVERAGE, check_coverage, coverage_report
+from mtcm_viz.conformal import DEFAULT_COVERAGE, coverage_option, coverage_report
 from mtcm_viz.errors import UserError
 from mtcm_viz.inference import Inference, calibrate_scores, prepare_inference, resolve_threshold
 from mtcm_viz.inputs import Scores
@@ -119,10 +119,7 @@ def evaluate(
         run_dir, data, split=split, lang=lang, device=device, cache_dir=cache_dir, progress=progress
     )
     threshold = resolve_threshold(threshold, inf.calibration)
-    try:
-        coverage = check_coverage(coverage)
-    except ValueError as e:
-        raise UserError(f"--coverage: {e}") from None
+    coverage = coverage_option(coverage)
     raw = inf.score(calibrated=False)
     sc = calibrate_scores(raw, inf.calibration)
     ds = inf.ds

@@ -9,7 +9,7 @@ from typing import Final
 
 from mtcm_viz.calibration import IDENTITY
 from mtcm_viz.checkpoint import load_checkpoint
-from mtcm_viz.conformal import DEFAULT_COVERAGE, check_coverage
+from mtcm_viz.conformal import DEFAULT_COVERAGE, coverage_option
 from mtcm_viz.errors import UserError
 from mtcm_viz.inference import Inference, prepare_inference, resolve_threshold
 from mtcm_viz.triage import candidate_sets, triage_samples
@@ -55,10 +55,7 @@ def predict(
     sets at ``coverage`` (the checkpoint's conformal calibration; the likely candidates without one)."""
     if threshold is not None:
         resolve_threshold(threshold, IDENTITY)  # a bad value fails before anything is loaded
-    try:
-        coverage = check_coverage(coverage)
-    except ValueError as e:
-        raise UserError(f"--coverage: {e}") from None
+    coverage = coverage_option(coverage)
 
     ck = load_checkpoint(checkpoint or demo_checkpoint_path())
     props = {"embedded_demo": str(checkpoint is None)}
