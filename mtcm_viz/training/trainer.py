@@ -355,7 +355,7 @@ def train(data: Path, out: Path, opts: TrainOptions, progress: ProgressFactory |
     with curves_ctx as curves:
         n_steps = (train_cfg.epochs - start_epoch) * batches_per_epoch(len(train_idx), train_cfg, dist.world)
         advance = progress("training", n_steps) if progress else None
-        stopper = EarlyStopping(train_cfg.patience)
+        stopper, stopped_at = EarlyStopping(train_cfg.patience), None
         for epoch in range(start_epoch, train_cfg.epochs):
             stats = train_one_epoch(
                 model,
@@ -386,13 +386,12 @@ def train(data: Path, out: Path, opts: TrainOptions, progress: ProgressFactory |
                     info = dict(epoch=stopper.best_epoch, stopped_early=epoch + 1, history=history)
                     save_checkpoint(ck.with_info(**info), model, optimizers)
                     log.info("early stop at epoch %d: best calibration NLL at epoch %d", epoch + 1, stopper.best_epoch)
+                stopped_at = epoch + 1
                 break
     if train_cfg.epochs == start_epoch and dist.main:
         ck = replace(ck, calibration=calibrate(model, fs, calib_idx, dist.device, rule=rule))
         save_checkpoint(ck.with_info(epoch=start_epoch, history=history), model, optimizers)
     teardown_distributed(dist)
-    stopped = stopper.best_epoch if train_cfg.epochs > start_epoch and history and stopper.state is not None else None
-    early = history[-1]["epoch"] if stopped is not None and history[-1]["epoch"] < train_cfg.epochs else None
     return TrainResult(
         out,
         train_cfg.epochs,
@@ -401,8 +400,8 @@ def train(data: Path, out: Path, opts: TrainOptions, progress: ProgressFactory |
         history,
         data_s,
         model_s,
-        stopped_early=early,
-        best_epoch=stopped if early else None,
+        stopped_early=stopped_at,
+        best_epoch=stopper.best_epoch if stopped_at else None,
     )
 
 
