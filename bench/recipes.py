@@ -27,6 +27,32 @@ RECIPES = {  # name -> (train config overrides, architecture overrides); demo si
 }
 
 
+def train_recipe(
+    data: Path,
+    run: Path,
+    model: str,
+    train_over: dict,
+    arch: dict,
+    *,
+    seed: int,
+    epochs: int | None,
+    cache: Path | None,
+    resume: bool = False,
+) -> None:
+    """Train ``model`` with the demo preset and a recipe's overrides (train config, architecture) into ``run``."""
+    from mtcm_viz.training.trainer import TrainOptions, train
+
+    opts = TrainOptions(
+        model=model,
+        preset="demo",
+        cache_dir=cache,
+        model_overrides=arch,
+        train_overrides={**train_over, "seed": seed, **({"epochs": epochs} if epochs is not None else {})},
+        resume=resume,
+    )
+    train(data, run, opts)
+
+
 def study(
     data: Path,
     out: Path,
@@ -46,7 +72,6 @@ def study(
     from mtcm_viz.conformal import DEFAULT_COVERAGE
     from mtcm_viz.evaluate import evaluate
     from mtcm_viz.inference import prepare_inference
-    from mtcm_viz.training.trainer import TrainOptions, train
     from mtcm_viz.triage import candidate_sets, triage_samples
     from mtcm_viz.triage_report import agreement_table
 
@@ -63,15 +88,7 @@ def study(
     if saved is None or unfinished:
         if measure_on is not None:
             return None
-        opts = TrainOptions(
-            model=model,
-            preset="demo",
-            cache_dir=cache,
-            model_overrides=arch,
-            train_overrides={**train_over, "seed": seed, **({"epochs": epochs} if epochs is not None else {})},
-            resume=unfinished,
-        )
-        train(data, run, opts)
+        train_recipe(data, run, model, train_over, arch, seed=seed, epochs=epochs, cache=cache, resume=unfinished)
     seconds = time.perf_counter() - t
     data = measure_on or data
     ev = evaluate(run, data, gammas=[1], trials=5, cache_dir=cache)

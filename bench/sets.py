@@ -39,19 +39,12 @@ COVERAGES = (0.8, 0.9, 0.95)
 
 
 def train_run(data: Path, run: Path, *, model: str, recipe: str, seed: int, epochs: int | None, cache: Path | None):
-    from mtcm_viz.training.trainer import TrainOptions, train
+    from recipes import train_recipe
 
     train_over, arch = RECIPES[recipe]
     if model == "mtcm-gan":
         arch = {}  # its MTCM part's list_none comes with the preset's MTCM
-    opts = TrainOptions(
-        model=model,
-        preset="demo",
-        cache_dir=cache,
-        model_overrides=arch,
-        train_overrides={**train_over, "seed": seed, **({"epochs": epochs} if epochs is not None else {})},
-    )
-    train(data, run, opts)
+    train_recipe(data, run, model, train_over, arch, seed=seed, epochs=epochs, cache=cache)
 
 
 def measure(run: Path, data: Path, cache: Path | None, split: str = "validation") -> dict:
