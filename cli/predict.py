@@ -75,7 +75,7 @@ def predict(
         )
         if save is not None:
             typer.echo(f"wrote {save.resolve()}")
-            typer.echo(f"open it with: mtcm-viz open {save}   (or: rerun {save})")
+            typer.echo(f"open it with: mtcm-viz open {save}")
         if serve_web:
             _serve(target, bind)
 
@@ -143,25 +143,38 @@ def _predict(checkpoint, data, split, lang, sink, threshold, coverage, limit, on
 
 def open_(
     recording: Annotated[Path, typer.Argument(help="A .rrd recording.", exists=True, dir_okay=False)],
+    at: Annotated[
+        Optional[int],
+        typer.Option(
+            "--at",
+            min=0,
+            metavar="STEP",
+            help="Open at this sample step (default: the first sample of the first error category).",
+        ),
+    ] = None,
 ) -> None:
-    """Open a recording in the Rerun viewer that ships with rerun-sdk.
+    """Open a recording in the Rerun viewer that ships with rerun-sdk, paused at a chosen sample.
 
-    Example: mtcm-viz open run.rrd
+    Example:
+
+        mtcm-viz open run.rrd --at 21
     """
     import os
-    import shutil
-    import subprocess
     import sys
 
     import rerun
 
-    exe = shutil.which("rerun") or str(Path(sys.executable).parent / "rerun")
+    from mtcm_viz.viz.readback import start_sample
+    from mtcm_viz.viz.stream import open_in_viewer, viewer_executable
+
     if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
         raise fail(
             f"no display here (DISPLAY is not set): copy {recording} to a machine with a screen and "
-            f"run `rerun {recording.name}` (rerun-sdk {rerun.__version__}), or stream with "
-            f"`mtcm-viz predict --serve-web`"
+            f"run `mtcm-viz open {recording.name}` there, or stream with `mtcm-viz predict --serve-web`"
         )
-    if not Path(exe).exists():
+    if not Path(viewer_executable()).exists():
         raise fail(f"the rerun viewer is not installed beside this Python (pip install rerun-sdk=={rerun.__version__})")
-    raise typer.Exit(subprocess.call([exe, str(recording)]))
+    with user_errors():
+        step = at if at is not None else start_sample(recording)
+        code = open_in_viewer(recording, step or None).wait()
+    raise typer.Exit(code)

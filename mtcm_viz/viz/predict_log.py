@@ -28,9 +28,9 @@ from mtcm_viz.viz.stream import Sink, open_stream
 
 CANDIDATE_CLASSES: Final = [  # the paper's Fig. 5 scheme
     (0, "TP", (0, 255, 0)),  # predicted likely, is the target: bright green
-    (1, "TN", (0, 110, 40)),  # predicted unlikely, not the target: dark green
+    (1, "TN", (20, 150, 60)),  # predicted unlikely, not the target: dark green (legible on the label grey)
     (2, "FP", (255, 40, 40)),  # predicted likely, not the target: bright red
-    (3, "FN", (140, 0, 0)),  # predicted unlikely, is the target: dark red
+    (3, "FN", (185, 0, 0)),  # predicted unlikely, is the target: dark red
 ]
 SOURCE_CLASSES: Final = [
     (0, "source", (160, 160, 160)),
@@ -59,49 +59,61 @@ class PredictSummary:
     sets: dict | None = None  # rule, target_in_set (share of samples with a target), mean_set_size
 
 
+def shown_fields(scores: Scores) -> tuple[str, ...]:
+    """The samples table's fields for these scores: the model-specific ones (mtcm-ctx's attended candidate,
+    its landmark) only when the model produced them."""
+    drop = (schema.CONTEXT_FIELDS if scores.attended is None else ()) + (
+        schema.LANDMARK_FIELDS if scores.landmark is None else ()
+    )
+    return tuple(f for fs in schema.SAMPLE_GROUPS.values() for f in fs if f not in drop)
+
+
 def blueprint():
-    """The default layout: the scene large, instruction, metrics and the samples table."""
+    """The default layout: the scene and the instruction with the plots beside them, and below, across the
+    whole width, the samples table and one table per error category (columns grouped as
+    ``schema.SAMPLE_GROUPS``: what a reviewer reads first on the left)."""
     import rerun.blueprint as rrb
     import rerun.blueprint.archetypes as rrba
     import rerun.blueprint.encodings as rrbe
 
-    def one_category(cat: str):  # its samples only: a click on a row moves the scene to that sample
+    def table(name: str, cat: str | None = None):  # a category's: its samples only; a click on a row moves the scene
         query = rrba.DataframeQuery(
             timeline=schema.TIMELINE,
-            filter_is_not_null=rrbe.ComponentColumnSelector(
-                entity_path=f"/{schema.TRIAGE}/{cat}", component="TextLog:text"
-            ),
+            entity_order=[f"/{e}" for e in schema.SAMPLE_ENTITIES],
+            filter_is_not_null=None
+            if cat is None
+            else rrbe.ComponentColumnSelector(entity_path=f"/{schema.TRIAGE}/{cat}", component="TextLog:text"),
         )
-        return rrb.DataframeView(
-            name=cat, origin="/", contents=[f"/{schema.SAMPLES}", f"/{schema.TRIAGE}/{cat}"], query=query
-        )
+        contents = [f"/{e}" for e in schema.SAMPLE_ENTITIES] + ([f"/{schema.TRIAGE}/{cat}"] if cat else [])
+        return rrb.DataframeView(name=name, origin="/", contents=contents, query=query)
 
     return rrb.Blueprint(
-        rrb.Horizontal(
-            rrb.Spatial2DView(name="scene", origin="scene"),
-            rrb.Vertical(
-                rrb.TextDocumentView(name="instruction", origin=schema.INSTRUCTION),
-                rrb.Tabs(
-                    rrb.TimeSeriesView(
-                        name="metrics", origin=schema.METRICS, time_ranges=whole_timeline(schema.TIMELINE)
+        rrb.Vertical(
+            rrb.Horizontal(
+                rrb.Spatial2DView(name="scene", origin="scene"),
+                rrb.Vertical(
+                    rrb.TextDocumentView(name="instruction", origin=schema.INSTRUCTION),
+                    rrb.Tabs(
+                        rrb.TimeSeriesView(
+                            name="metrics",
+                            origin=schema.METRICS,
+                            time_ranges=whole_timeline(schema.TIMELINE),
+                            plot_legend=rrb.PlotLegend(corner="RightBottom"),  # the curves run near the top
+                        ),
+                        rrb.BarChartView(name="categories", origin=f"{schema.PLOTS}/categories"),
+                        rrb.BarChartView(name="reliability", origin=f"{schema.PLOTS}/reliability"),
+                        rrb.Spatial2DView(name="precision-recall", origin=f"{schema.PLOTS}/precision_recall"),
                     ),
-                    rrb.BarChartView(name="categories", origin=f"{schema.PLOTS}/categories"),
-                    rrb.BarChartView(
-                        name="reliability (observed share per 1/15 of likelihood)", origin=f"{schema.PLOTS}/reliability"
-                    ),
-                    rrb.Spatial2DView(name="precision-recall", origin=f"{schema.PLOTS}/precision_recall"),
+                    row_shares=[3, 2],
                 ),
-                rrb.Tabs(
-                    rrb.DataframeView(name="samples", origin=schema.SAMPLES),
-                    *(one_category(c) for c in ("suspects", *ERROR_CATEGORIES)),
-                ),
-                row_shares=[2, 1, 2],
+                column_shares=[3, 2],
             ),
-            column_shares=[3, 2],
+            rrb.Tabs(table("samples"), *(table(c, c) for c in (*ERROR_CATEGORIES, "suspects"))),
+            row_shares=[5, 3],
         ),
         rrb.BlueprintPanel(state="collapsed"),
         rrb.SelectionPanel(state="collapsed"),
-        rrb.TimePanel(state="collapsed", timeline=schema.TIMELINE, play_state="paused"),  # opens still, at sample 0
+        rrb.TimePanel(state="collapsed", timeline=schema.TIMELINE, play_state="paused"),  # still; `open` moves it
     )
 
 
@@ -123,6 +135,7 @@ def log_predictions(
     chosen = [i for i, t in enumerate(triage) if not only_errors or t.category in ERROR_CATEGORIES]
     scene_rank = {id(sc): k for k, sc in enumerate(ds.scenes)}
     order = sorted(chosen, key=lambda i: (scene_rank[id(ds.samples[i].scene)], i))  # by scene
+    fields = shown_fields(scores)
     bp = blueprint()
     with open_stream(
         sink, application_id=schema.APP_ID, recording_id=f"predict-{run['data_hash']}-{run['model']}", blueprint=bp
@@ -132,7 +145,9 @@ def log_predictions(
         rec.log(schema.SOURCES, rr.AnnotationContext(SOURCE_CLASSES), static=True)
         metrics = RunningMetrics()
         cover = run.get("coverage")
-        cols = _Columns(f"candidate set ({float(cover):.0%} coverage)" if cover else "candidate set (likely ones)")
+        cols = _Columns(
+            f"candidate set ({float(cover):.0%} coverage)" if cover else "candidate set (likely ones)", fields
+        )
         last_scene = None
         scenes = 0
         for step, i in enumerate(order):
@@ -162,7 +177,8 @@ def log_predictions(
             "target_in_set": float(np.mean([t.target_in_set for t in with_t])) if with_t else float("nan"),
             "mean_set_size": float(np.mean([len(t.set_candidates) for t in with_t])) if with_t else float("nan"),
         }
-        rec.send_property(schema.RUN_PROPERTY, rr.AnyValues(**run))
+        start = start_step(cols.triage)
+        rec.send_property(schema.RUN_PROPERTY, rr.AnyValues(**run, start_sample=str(start)))
         if calibration:
             rec.send_property(schema.CALIBRATION_PROPERTY, rr.AnyValues(**calibration))
 
@@ -178,6 +194,16 @@ def log_predictions(
             ),
         )
     return PredictSummary(sink.save, len(order), scenes, metrics.values(), counts, sets)
+
+
+def start_step(triage_steps: dict[str, tuple[list[int], list[str]]]) -> int:
+    """Where `mtcm-viz open` puts the time cursor: the first sample of the first error category (in the
+    tabs' order) that has samples, else sample 0."""
+    for cat in ERROR_CATEGORIES:
+        steps = triage_steps.get(cat, ([], []))[0]
+        if steps:
+            return min(steps)
+    return 0
 
 
 PLOT_PX: Final = 400  # the precision-recall plot's square, in scene units
@@ -251,8 +277,9 @@ def _encoded_image(path: Path) -> tuple[bytes, str]:
 class _Columns:
     """Everything a run logs, gathered per entity and sent with one ``send_columns`` each."""
 
-    def __init__(self, set_label: str = "candidate set") -> None:
+    def __init__(self, set_label: str = "candidate set", fields: tuple[str, ...] = schema.FIELDS) -> None:
         self.set_label = set_label
+        self.fields = fields  # the samples table's columns
         self.img_steps: list[int] = []
         self.img_blobs: list[bytes] = []
         self.img_types: list[str] = []
@@ -326,7 +353,7 @@ class _Columns:
         if scores.attended is not None:
             attended = int(scores.attended[i][t.top_candidate])
             attention = float(scores.attention[i][t.top_candidate])
-            label = f"{t.top_candidate} attends to {attended} ({attention:.2f})"
+            label = f"#{t.top_candidate} attends to #{attended} ({attention:.2f})"
             self._line(schema.CONTEXT, sc, t.top_candidate, attended if attended >= 0 else None, label)
         landmark, vote = -1, None
         if scores.landmark is not None:
@@ -334,7 +361,7 @@ class _Columns:
             votes = scores.landmark_vote[i]  # above the scene's median candidate: what singles the top one out
             vote = float(votes[t.top_candidate] - np.median(votes)) if landmark >= 0 else None
             drawn = landmark >= 0 and vote >= schema.LANDMARK_MIN_VOTE
-            label = f"landmark {landmark} ({vote:+.1f})" if drawn else ""
+            label = f"landmark #{landmark} ({vote:+.1f})" if drawn else ""
             self._line(schema.LANDMARK, sc, t.top_candidate, landmark if drawn else None, label)
 
         reader = (
@@ -379,17 +406,18 @@ class _Columns:
             source_reader=",".join(f"{v:.6g}" for v in reader) if reader is not None else "",
         )
         for k, v in row.to_values().items():
-            self.values.setdefault(k, []).append(v)
+            if k in self.fields or k in schema.RAW_FIELDS:
+                self.values.setdefault(k, []).append(v)
         steps, texts = self.triage.setdefault(t.category, ([], []))
         steps.append(step)
-        texts.append(f"#{i} {s.instruction}")
+        texts.append(f"sample {i}: {s.instruction}")
         if t.target_likelihood is not None and t.top_candidate != s.target:
             margin = float(lik[t.top_candidate]) - t.target_likelihood
             if margin >= SUSPECT_MARGIN:  # the model confidently prefers another candidate: a label to check
                 steps, texts = self.triage.setdefault("suspects", ([], []))
                 steps.append(step)
                 texts.append(
-                    f"#{i} annotated {s.target} ({t.target_likelihood:.2f}) but prefers {t.top_candidate} "
+                    f"sample {i}: annotated #{s.target} ({t.target_likelihood:.2f}) but prefers #{t.top_candidate} "
                     f"({float(lik[t.top_candidate]):.2f}): {s.instruction}"
                 )
 
@@ -441,10 +469,11 @@ class _Columns:
             indexes=seq(self.steps),
             columns=rr.TextDocument.columns(text=self.text, media_type=[rr.MediaType.MARKDOWN] * len(self.text)),
         )
-        shown = {k: v for k, v in self.values.items() if k not in schema.RAW_FIELDS}
-        raw = {k: v for k, v in self.values.items() if k in schema.RAW_FIELDS}
-        rec.send_columns(schema.SAMPLES, indexes=seq(self.steps), columns=rr.AnyValues.columns(**shown))
-        rec.send_columns(schema.SAMPLES_RAW, indexes=seq(self.steps), columns=rr.AnyValues.columns(**raw))
+        by_entity: dict[str, dict[str, list]] = {}
+        for k, v in self.values.items():
+            by_entity.setdefault(schema.entity_of(k), {})[k] = v
+        for entity, values in by_entity.items():
+            rec.send_columns(entity, indexes=seq(self.steps), columns=rr.AnyValues.columns(**values))
         for cat, (steps, texts) in self.triage.items():
             rec.send_columns(f"{schema.TRIAGE}/{cat}", indexes=seq(steps), columns=rr.TextLog.columns(text=texts))
         for k, (steps, vals) in self.metric.items():
@@ -459,7 +488,7 @@ def _centre(box) -> tuple[float, float]:
 def _set_text(members: list[int], lik) -> str:
     """The candidate set in words: its candidates with their likelihoods, "none of these" when it is in it."""
     cands = sorted((k for k in members if k != NONE), key=lambda k: -lik[k])
-    text = ", ".join(f"{k} ({lik[k]:.2f})" for k in cands)
+    text = ", ".join(f"#{k} ({lik[k]:.2f})" for k in cands)
     if not cands:
         return "empty: no candidate fits" + (" (none of these)" if NONE in members else "")
     return text + (" or none of these" if NONE in members else "")
@@ -480,8 +509,8 @@ def _markdown(
     set_label="candidate set",
 ) -> str:
     likely = [k for k in np.argsort(-lik) if is_likely(t.outcomes[k])]
-    gt = "absent from the scene" if s.target is None else f"candidate {s.target} (source {src_name(s.target_source)})"
-    pred = ", ".join(f"{k} ({lik[k]:.2f})" for k in likely) or "none likely"
+    gt = "absent from the scene" if s.target is None else f"#{s.target} (source {src_name(s.target_source)})"
+    pred = ", ".join(f"#{k} ({lik[k]:.2f})" for k in likely) or "none likely"
     rows = [
         ("category", f"**{t.category}**"),
         ("dataset tags", ", ".join(s.tags) or "-"),
@@ -493,10 +522,10 @@ def _markdown(
         ("top false positive", "-" if t.top_fp_likelihood is None else f"{t.top_fp_likelihood:.3f}"),
         ("predicted source", src_name(t.predicted_source)),
         *([("source the words name", named)] if named else []),
-        *([("top candidate attended to", f"candidate {attended} ({attention:.2f})")] if attended >= 0 else []),
-        *([("landmark (relationship module)", f"candidate {landmark} (logit {vote:+.2f})")] if landmark >= 0 else []),
+        *([("top candidate attended to", f"#{attended} ({attention:.2f})")] if attended >= 0 else []),
+        *([("landmark (relationship module)", f"#{landmark} (logit {vote:+.2f})")] if landmark >= 0 else []),
         ("threshold", f"{threshold:g}"),
-        ("sample", f"#{i}, scene `{s.scene.scene_id}`, line {s.line}"),
+        ("sample", f"{i}, scene `{s.scene.scene_id}`, line {s.line}"),
     ]
     table = "\n".join(f"| {k} | {v} |" for k, v in rows)
     return f"### {md_escape(s.instruction)}\n\n| | |\n|---|---|\n{table}\n"

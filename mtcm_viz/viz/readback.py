@@ -36,7 +36,7 @@ def read_run(path: Path | str) -> RunRecord:
             warnings.simplefilter("ignore")
             store = RrdReader(path).stream().collect()
             names = {c.name for c in store.schema()}
-            contents = [f"/{schema.SAMPLES}", f"/{schema.SAMPLES_RAW}"]
+            contents = [f"/{schema.SAMPLES}/**", f"/{schema.SAMPLES_RAW}"]
             rows = _pylist(store.reader(index=schema.TIMELINE, contents=contents).to_arrow_table())
             props = (
                 _pylist(store.reader(index=None, contents="/__properties/**").to_arrow_table())
@@ -48,7 +48,13 @@ def read_run(path: Path | str) -> RunRecord:
     except Exception as e:
         msg = str(e).splitlines()[0] if str(e) else type(e).__name__
         raise UserError(f"{path}: not a readable Rerun recording ({msg})") from None
-    category = schema.column(schema.SAMPLES, "category")
+    grouped = schema.column(schema.entity_of("category"), "category") in names  # else written before the groups
+
+    def col(f: str) -> str:
+        e = schema.entity_of(f)
+        return schema.column(e if grouped or e == schema.SAMPLES_RAW else schema.SAMPLES, f)
+
+    category = col("category")
     if category not in names:
         raise UserError(f"{path}: not an mtcm-viz predict recording (no /samples entity with categories)")
     run, summary, calibration = {}, {}, {}
@@ -67,7 +73,7 @@ def read_run(path: Path | str) -> RunRecord:
             continue
         values = {}
         for f in FIELDS:
-            v = r.get(schema.column(schema.entity_of(f), f))
+            v = r.get(col(f))
             values[f] = v[0] if isinstance(v, list) and v else v
         try:
             row = SampleRow.from_values(values)
@@ -95,3 +101,28 @@ def _pylist(table) -> list[dict[str, Any]]:
 
     keep = [f.name for f in table.schema if not pa.types.is_timestamp(f.type)]
     return table.select(keep).to_pylist()
+
+
+def start_sample(path: Path | str) -> int:
+    """The step a predict recording asks the viewer to open at (run property ``start_sample``; 0 when it
+    has none). Reads the file's properties only; one-line errors as ``read_run``."""
+    path = Path(path)
+    try:
+        from rerun.chunk import RrdReader
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            store = RrdReader(path).stream().collect()
+            key = f"property:{schema.RUN_PROPERTY}:start_sample"
+            if key not in {c.name for c in store.schema()}:
+                return 0
+            rows = _pylist(store.reader(index=None, contents="/__properties/**").to_arrow_table())
+    except Exception as e:
+        msg = str(e).splitlines()[0] if str(e) else type(e).__name__
+        raise UserError(f"{path}: not a readable Rerun recording ({msg})") from None
+    for row in rows:
+        v = row.get(key)
+        v = v[0] if isinstance(v, list) and v else v
+        if isinstance(v, str) and v.isdigit():
+            return int(v)
+    return 0

@@ -143,10 +143,25 @@ RAW_FIELDS: Final = tuple(f.name for f in dataclasses.fields(SampleRow) if f.met
 
 
 def entity_of(field_name: str) -> str:
-    """The entity that stores a SampleRow field."""
-    return SAMPLES_RAW if field_name in RAW_FIELDS else SAMPLES
+    """The entity that stores a SampleRow field (recordings written before the groups kept every shown
+    field on ``samples`` itself; the reader falls back to it)."""
+    if field_name in RAW_FIELDS:
+        return SAMPLES_RAW
+    return next(f"{SAMPLES}/{g}" for g, fs in SAMPLE_GROUPS.items() if field_name in fs)
 
 
+CONTEXT_FIELDS: Final = ("attended", "attention")  # mtcm-ctx's: logged only by models that produce them
+LANDMARK_FIELDS: Final = ("landmark", "landmark_vote")
+SAMPLE_GROUPS: Final = {  # samples/<group>: the samples tables' column groups, in this order (the viewer
+    # groups columns by entity and sorts them by name inside one, so the groups set the order)
+    "sample": ("category", "correct", "instruction", "target", "top_candidate"),
+    "scores": ("set_size", "target_in_set", "target_likelihood", "top_fp_likelihood", "top_likelihood"),
+    "sources": ("predicted_source", "target_source"),
+    "words": ("facets", "tags"),
+    "context": (*CONTEXT_FIELDS, *LANDMARK_FIELDS),
+    "row": ("index", "scene"),
+}
+SAMPLE_ENTITIES: Final = tuple(f"{SAMPLES}/{g}" for g in SAMPLE_GROUPS)
 REPORT_FIELDS: Final = tuple(f.name for f in dataclasses.fields(SampleRow) if f.metadata.get("report"))
 
 

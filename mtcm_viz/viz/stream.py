@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Final
 
 from mtcm_viz.io import atomic_path
+from mtcm_viz.viz import schema
 
 LOCALHOST: Final = "127.0.0.1"
 WEB_PORT: Final = 9090
@@ -59,8 +60,47 @@ def serve_command(path: Path, *, bind: str = LOCALHOST, web_port: int = WEB_PORT
     """The viewer's command that serves a recording file to browsers: the web viewer on ``web_port`` and
     its gRPC server on ``grpc_port``, both listening on ``bind`` only (127.0.0.1 by default: not the
     network)."""
+    return [viewer_executable(), "--serve-web", "--bind", bind, "--web-viewer-port", str(web_port), "--port", str(grpc_port), str(path)]
+
+
+def viewer_executable() -> str:
+    """The ``rerun`` viewer of the installed rerun-sdk: on the PATH, else beside this Python."""
     import shutil
     import sys
 
-    exe = shutil.which("rerun") or str(Path(sys.executable).parent / "rerun")
-    return [exe, "--serve-web", "--bind", bind, "--web-viewer-port", str(web_port), "--port", str(grpc_port), str(path)]
+    return shutil.which("rerun") or str(Path(sys.executable).parent / "rerun")
+
+
+def open_in_viewer(path: Path, at: int | None = None, *, timeout: float = 30.0):
+    """Start the viewer on ``path`` (a ``subprocess.Popen``) and, when ``at`` is given, move its time cursor
+    to that step of the sample timeline, paused (a blueprint cannot place the cursor: rerun's time panel
+    has a play state and a selection, not a position). The cursor is moved through the viewer's own
+    gRPC server on a free local port; if the viewer does not answer within ``timeout`` seconds it stays
+    where the viewer put it (sample 0) and a warning says so."""
+    import socket
+    import subprocess
+    import time
+    import warnings
+
+    with socket.socket() as sock:
+        sock.bind((LOCALHOST, 0))
+        port = sock.getsockname()[1]
+    proc = subprocess.Popen([viewer_executable(), str(path), "--port", str(port)])
+    if at is None:
+        return proc
+    from rerun.experimental import ViewerClient
+
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and proc.poll() is None:
+        try:
+            client = ViewerClient.connect(f"rerun+http://{LOCALHOST}:{port}/proxy")
+            state = client.get_state()
+            if any(t.name == schema.TIMELINE for r in state.recordings for t in r.timelines):
+                client.set_time(schema.TIMELINE, sequence=at, play_state="paused")
+                return proc
+        except Exception:  # not listening or not loaded yet
+            pass
+        time.sleep(0.25)
+    if proc.poll() is None:
+        warnings.warn(f"the viewer did not answer within {timeout:.0f} s: it shows sample 0, not {at}", stacklevel=2)
+    return proc

@@ -36,6 +36,13 @@ def _predict(run, synth_data, path, *extra):
     return cli_predict(out, synth_data, path, cache, *extra)
 
 
+def _col(field: str) -> str:
+    """The reader's column of a samples field (its group's entity)."""
+    from mtcm_viz.viz import schema
+
+    return schema.column(schema.entity_of(field), field)
+
+
 def _table(path, contents):
     from rerun.chunk import RrdReader
 
@@ -57,8 +64,8 @@ def test_recording_content(run, synth_data, tmp_path):
         assert np.array_equal(radii < -2, lik >= 0.4)  # predicted-positive boxes drawn thicker
     images = [r for r in _table(path, "/scene/image") if r.get("/scene/image:EncodedImage:blob") is not None]
     assert len(images) == len(inf.ds.scenes)  # logged once per scene, not per sample
-    samples = _table(path, "/samples")
-    assert {r["/samples:category"][0] for r in samples} <= {
+    samples = _table(path, "/samples/**")
+    assert {r[_col("category")][0] for r in samples} <= {
         "correct",
         "ambiguous",
         "none_likely",
@@ -68,7 +75,7 @@ def test_recording_content(run, synth_data, tmp_path):
         "false_accept",
     }
     np.testing.assert_allclose(
-        [r["/samples:top_likelihood"][0] for r in samples], [float(np.max(l)) for l in sc.likelihood], rtol=1e-5
+        [r[_col("top_likelihood")][0] for r in samples], [float(np.max(l)) for l in sc.likelihood], rtol=1e-5
     )
     from mtcm_viz.triage import candidate_sets
 
@@ -79,11 +86,11 @@ def test_recording_content(run, synth_data, tmp_path):
         labels = r["/scene/candidates:Boxes2D:labels"]
         assert [k for k, lab in enumerate(labels) if lab.endswith("in set")] == [k for k in m if k >= 0]
         assert all(lab.startswith(f"#{k} ") for k, lab in enumerate(labels))
-    assert [r["/samples:set_size"][0] for r in samples] == [len([k for k in m if k >= 0]) for m in sets]
+    assert [r[_col("set_size")][0] for r in samples] == [len([k for k in m if k >= 0]) for m in sets]
     expect_in = [
         (s.target in m) if s.target is not None else not [k for k in m if k >= 0] for s, m in zip(inf.ds.samples, sets)
     ]
-    assert [r["/samples:target_in_set"][0] for r in samples] == expect_in
+    assert [r[_col("target_in_set")][0] for r in samples] == expect_in
     texts = _table(path, "/instruction")
     assert all("candidate set (90% coverage)" in t["/instruction:TextDocument:text"][0] for t in texts)
     assert inf.ds.samples[0].instruction.split()[0] in texts[0]["/instruction:TextDocument:text"][0]
@@ -101,7 +108,7 @@ def test_recording_content(run, synth_data, tmp_path):
 def test_only_errors_and_limit(run, synth_data, tmp_path):
     path = tmp_path / "err.rrd"
     _predict(run, synth_data, path, "--only", "errors", "--limit", "40")
-    cats = [r["/samples:category"][0] for r in _table(path, "/samples")]
+    cats = [r[_col("category")][0] for r in _table(path, "/samples/**")]
     assert len(cats) <= 40 and "correct" not in cats and "correct_reject" not in cats
 
 
@@ -217,7 +224,7 @@ def test_open_without_display_says_how(tmp_path, monkeypatch):
     monkeypatch.delenv("DISPLAY", raising=False)
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
     res = runner.invoke(app, ["open", str(f)])
-    assert res.exit_code == 1 and "no display" in res.stderr and "rerun x.rrd" in res.stderr
+    assert res.exit_code == 1 and "no display" in res.stderr and "mtcm-viz open x.rrd" in res.stderr
 
 
 def _xvfb_ready():
@@ -240,6 +247,47 @@ def test_real_viewer_renders_the_recording(run, synth_data, tmp_path):
     assert {"samples", "categories", "precision-recall", *ERROR_CATEGORIES} <= names
 
 
+@pytest.mark.skipif(not _xvfb_ready() and os.environ.get("CI") != "true", reason="Xvfb not installed")
+def test_open_puts_the_viewer_at_the_first_error(run, synth_data, tmp_path, monkeypatch):
+    """`mtcm-viz open` starts the real viewer paused at the recording's start sample (the first sample of the
+    first error category with samples), or at --at; the viewer reports where its time cursor is."""
+    import subprocess
+    import time
+
+    from rerun.experimental import ViewerClient
+
+    from mtcm_viz.triage import ERROR_CATEGORIES
+    from mtcm_viz.viz.readback import read_run, start_sample
+    from mtcm_viz.viz.stream import open_in_viewer
+
+    path = tmp_path / "view.rrd"
+    _predict(run, synth_data, path, "--limit", "30")
+    rec = read_run(path)
+    first = next(
+        min(s["step"] for s in rec.samples if s["category"] == c)
+        for c in ERROR_CATEGORIES
+        if any(s["category"] == c for s in rec.samples)
+    )
+    assert start_sample(path) == first
+    xvfb = subprocess.Popen(["Xvfb", ":95", "-screen", "0", "1280x720x24"], stderr=subprocess.DEVNULL)
+    try:
+        time.sleep(1.0)
+        for k, v in {"DISPLAY": ":95", "WGPU_BACKEND": "vulkan", "RERUN_TELEMETRY_ENABLED": "false"}.items():
+            monkeypatch.setenv(k, v)
+        for at in (first, 7):
+            proc = open_in_viewer(path, at)
+            try:
+                port = proc.args[proc.args.index("--port") + 1]
+                state = ViewerClient.connect(f"rerun+http://127.0.0.1:{port}/proxy").get_state()
+                assert [(r.current_timeline, r.current_time) for r in state.recordings] == [("sample", at)]
+            finally:
+                proc.terminate()
+                proc.wait(timeout=30)
+    finally:
+        xvfb.terminate()
+        xvfb.wait(timeout=10)
+
+
 def test_embedded_demo_runs_with_no_arguments(tmp_path, monkeypatch):
     """The Quickstart's main job: the shipped checkpoint on the demo split, real offline encoders."""
     monkeypatch.setenv("MTCM_VIZ_CACHE", str(tmp_path / "cache"))
@@ -247,7 +295,7 @@ def test_embedded_demo_runs_with_no_arguments(tmp_path, monkeypatch):
     res = runner.invoke(app, ["predict", "--save", "run.rrd"])
     assert res.exit_code == 0, res.output
     assert (tmp_path / "run.rrd").is_file() and "open it with: mtcm-viz open run.rrd" in res.output
-    rows = _table(tmp_path / "run.rrd", "/samples")
+    rows = _table(tmp_path / "run.rrd", "/samples/**")
     from mtcm_viz.checkpoint import load_checkpoint
     from mtcm_viz.data import load_split
     from mtcm_viz.data.synth import generate

@@ -62,4 +62,4 @@ def test_suspects_are_ranked_by_margin_and_marked_in_the_recording(tmp_path):
     )
     texts = [r["/triage/suspects:TextLog:text"][0] for r in marked if r.get("/triage/suspects:TextLog:text")]
     big = [r for r in sus if r["margin"] >= 0.5]
-    assert all(any(t.startswith(f"#{r['index']} ") for t in texts) for r in big)
+    assert all(any(t.startswith(f"sample {r['index']}: ") for t in texts) for r in big)
