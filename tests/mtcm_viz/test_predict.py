@@ -251,6 +251,7 @@ def test_real_viewer_renders_the_recording(run, synth_data, tmp_path):
 def test_open_puts_the_viewer_at_the_first_error(run, synth_data, tmp_path, monkeypatch):
     """`mtcm-viz open` starts the real viewer paused at the recording's start sample (the first sample of the
     first error category with samples), or at --at; the viewer reports where its time cursor is."""
+    import signal
     import subprocess
     import time
 
@@ -278,10 +279,11 @@ def test_open_puts_the_viewer_at_the_first_error(run, synth_data, tmp_path, monk
             proc = open_in_viewer(path, at)
             try:
                 port = proc.args[proc.args.index("--port") + 1]
-                state = ViewerClient.connect(f"rerun+http://127.0.0.1:{port}/proxy").get_state()
+                client = ViewerClient.connect(f"rerun+http://127.0.0.1:{port}/proxy")
+                state = client.get_state()
                 assert [(r.current_timeline, r.current_time) for r in state.recordings] == [("sample", at)]
             finally:
-                proc.terminate()
+                proc.send_signal(signal.SIGINT)
                 proc.wait(timeout=30)
     finally:
         xvfb.terminate()
