@@ -1,8 +1,10 @@
 """A contact sheet of a predict recording's most confident errors: one PNG grid, no viewer needed.
 
-Each tile: the scene cropped around the annotated and the preferred candidate, every candidate's box
-in the recording's TP / FP / TN / FN colours (likely ones thick), then the instruction, the category
-and the likelihoods. Read from the recording alone (images and boxes latest-at each sample's step).
+Each tile, all of one size: the scene cropped around the annotated and the preferred candidate, every
+candidate's box in the recording's TP / FP / TN / FN colours (likely ones thick), the annotated target
+outlined in white with a "T #k" tag and the candidate the model prefers in magenta with "P #k", then the
+sample, its category, both likelihoods and the instruction. Read from the recording alone (images and
+boxes latest-at each sample's step).
 """
 
 from __future__ import annotations
@@ -18,11 +20,15 @@ from mtcm_viz.errors import UserError
 from mtcm_viz.io import atomic_path
 from mtcm_viz.triage import CATEGORIES, ERROR_CATEGORIES
 from mtcm_viz.viz import schema
+from mtcm_viz.viz.predict_log import CANDIDATE_CLASSES
 from mtcm_viz.viz.readback import read_run
 
-COLOURS: Final = {0: (0, 255, 0), 1: (0, 110, 40), 2: (255, 40, 40), 3: (140, 0, 0)}  # TP TN FP FN (predict_log)
+COLOURS: Final = {cid: colour for cid, _, colour in CANDIDATE_CLASSES}  # TP TN FP FN, as in the viewer
+TARGET_COLOUR: Final = (255, 255, 255)  # "T": the annotated target
+PREFERRED_COLOUR: Final = (255, 0, 255)  # "P": the candidate the model prefers
 TILE: Final = (300, 200)  # scene part of a tile, pixels
 TEXT_H: Final = 92  # caption height
+GAP: Final = 6  # between tiles
 
 
 def pick(samples: list[dict], category: str | None, n: int) -> list[dict]:
@@ -55,7 +61,7 @@ def contact_sheet(recording: Path, out: Path, *, category: str | None = None, n:
     font = ImageFont.load_default()
     w, h = TILE
     rows = (len(chosen) + cols - 1) // cols
-    sheet = Image.new("RGB", (cols * w, rows * (h + TEXT_H)), (24, 24, 24))
+    sheet = Image.new("RGB", (cols * (w + GAP), rows * (h + TEXT_H)), (24, 24, 24))
     for k, s in enumerate(chosen):
         r = by_step.get(s["step"], {})
         blob = r.get(f"/{schema.SCENE_IMAGE}:EncodedImage:blob")
@@ -65,24 +71,44 @@ def contact_sheet(recording: Path, out: Path, *, category: str | None = None, n:
         if not blob:
             raise UserError(f"{recording}: no scene image logged at step {s['step']}")
         img = Image.open(io.BytesIO(bytes(blob[0]))).convert("RGB")
-        draw = ImageDraw.Draw(img)
         boxes = [(c[0] - hs[0], c[1] - hs[1], c[0] + hs[0], c[1] + hs[1]) for c, hs in zip(centers, halves)]
+        target, preferred = s["target"], s["top_candidate"]
+        region = _region([boxes[i] for i in {target, preferred} if 0 <= i < len(boxes)] or boxes, w / h)
+        tile = img.crop(tuple(round(v) for v in region)).resize((w, h))  # outside the image: black
+        scale = w / (region[2] - region[0])
+        at = lambda b: tuple((b[j] - region[j % 2]) * scale for j in range(4))
+        draw = ImageDraw.Draw(tile)
         for b, cid in zip(boxes, classes):
-            draw.rectangle(b, outline=COLOURS.get(int(cid), (200, 200, 200)), width=4 if cid in (0, 2) else 1)
-        focus = [boxes[i] for i in {s["target"], s["top_candidate"]} if 0 <= i < len(boxes)] or boxes
-        x0, y0 = min(b[0] for b in focus), min(b[1] for b in focus)
-        x1, y1 = max(b[2] for b in focus), max(b[3] for b in focus)
-        pad = 0.35 * max(x1 - x0, y1 - y0, 40)
-        crop = img.crop((max(0, x0 - pad), max(0, y0 - pad), min(img.width, x1 + pad), min(img.height, y1 + pad)))
-        scale = min(w / crop.width, h / crop.height)  # fill the tile, up or down
-        crop = crop.resize((max(1, int(crop.width * scale)), max(1, int(crop.height * scale))))
-        ox, oy = (k % cols) * w, (k // cols) * (h + TEXT_H)
-        sheet.paste(crop, (ox + (w - crop.width) // 2, oy + (h - crop.height) // 2))
+            draw.rectangle(at(b), outline=COLOURS.get(int(cid), (200, 200, 200)), width=3 if cid in (0, 2) else 1)
+        for i, tag, colour in ((target, "T", TARGET_COLOUR), (preferred, "P", PREFERRED_COLOUR)):
+            if not 0 <= i < len(boxes) or (tag == "P" and i == target):
+                continue
+            x0, y0, x1, y1 = at(boxes[i])
+            draw.rectangle((x0 - 3, y0 - 3, x1 + 3, y1 + 3), outline=colour, width=3)
+            label = f"{tag} #{i}"
+            tx, ty = max(0, x0 - 3), max(0, y0 - 16)
+            draw.rectangle((tx, ty, tx + 6 * len(label) + 6, ty + 13), fill=(0, 0, 0))
+            draw.text((tx + 3, ty + 1), label, fill=colour, font=font)
+        ox, oy = (k % cols) * (w + GAP), (k // cols) * (h + TEXT_H)
+        sheet.paste(tile, (ox, oy))
         tl = "-" if s["target_likelihood"] is None else f"{s['target_likelihood']:.2f}"
         fp = "-" if s["top_fp_likelihood"] is None else f"{s['top_fp_likelihood']:.2f}"
-        lines = [f"#{s['index']} {s['category']}", f"target {tl}  best other {fp}"]
+        t_txt = "absent" if target < 0 else f"#{target} {tl}"
+        lines = [f"sample {s['index']}: {s['category']}", f"T {t_txt}   P #{preferred}   best other {fp}"]
         lines += textwrap.wrap(s["instruction"], width=46)[:4]
         ImageDraw.Draw(sheet).multiline_text((ox + 6, oy + h + 4), "\n".join(lines), fill=(235, 235, 235), font=font)
     with atomic_path(out) as tmp:
         sheet.save(tmp, format="PNG")
     return len(chosen)
+
+
+def _region(focus: list[tuple[float, float, float, float]], aspect: float) -> tuple[float, float, float, float]:
+    """A crop around the ``focus`` boxes, padded, with the tile's aspect (width / height), so every tile has
+    one size and one scale per tile."""
+    x0, y0 = min(b[0] for b in focus), min(b[1] for b in focus)
+    x1, y1 = max(b[2] for b in focus), max(b[3] for b in focus)
+    pad = 0.35 * max(x1 - x0, y1 - y0, 40)
+    cw, ch = x1 - x0 + 2 * pad, y1 - y0 + 2 * pad
+    cw, ch = max(cw, ch * aspect), max(ch, cw / aspect)
+    cx, cy = (x0 + x1) / 2, (y0 + y1) / 2
+    return cx - cw / 2, cy - ch / 2, cx + cw / 2, cy + ch / 2

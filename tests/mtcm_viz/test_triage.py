@@ -288,7 +288,8 @@ def test_rethreshold_and_sweep_from_the_recording_match_the_model(two_runs, synt
 def test_contact_sheet_of_the_most_confident_errors(two_runs, tmp_path):
     from PIL import Image
 
-    from mtcm_viz.viz.contact_sheet import TEXT_H, TILE
+    from mtcm_viz.viz.contact_sheet import COLOURS, GAP, PREFERRED_COLOUR, TARGET_COLOUR, TEXT_H, TILE, pick
+    from mtcm_viz.viz.readback import read_run
 
     (a, _), _, _ = two_runs
     out = tmp_path / "errors.png"
@@ -297,8 +298,12 @@ def test_contact_sheet_of_the_most_confident_errors(two_runs, tmp_path):
     m = re.search(r"\((\d+) tiles\)", " ".join(res.output.split()))
     assert m and 1 <= int(m.group(1)) <= 4
     img = np.asarray(Image.open(out).convert("RGB"))
-    assert img.shape[0] == TILE[1] + TEXT_H and img.shape[1] == 6 * TILE[0]
-    tile = img[: TILE[1], : TILE[0]].reshape(-1, 3)
-    assert any(tuple(c) in {(255, 40, 40), (0, 255, 0), (140, 0, 0)} for c in tile[::7])  # the boxes' colours
+    assert img.shape[0] == TILE[1] + TEXT_H and img.shape[1] == 6 * (TILE[0] + GAP)
+    for k, s in enumerate(pick(read_run(a).samples, None, 4)):  # every tile: boxes, T and (when another) P marked
+        x = k * (TILE[0] + GAP)
+        colours = {tuple(c) for c in img[: TILE[1], x : x + TILE[0]].reshape(-1, 3)}
+        assert colours & set(COLOURS.values())
+        assert (TARGET_COLOUR in colours) == (s["target"] >= 0)
+        assert (PREFERRED_COLOUR in colours) == (s["top_candidate"] != s["target"])
     res = runner.invoke(app, ["triage", str(a), "--sheet", str(tmp_path / "x.png"), "--category", "nonsense"])
     assert res.exit_code == 1 and not (tmp_path / "x.png").exists()
