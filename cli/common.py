@@ -89,3 +89,39 @@ def progress_bars(prefix: str = "") -> Iterator:
     """Yield ``progress(description, total) -> advance`` that opens a bar per call; all close on exit."""
     with contextlib.ExitStack() as stack:
         yield lambda desc, total: stack.enter_context(progress_bar(f"{prefix}{desc}", total))
+
+
+def grid(
+    title: str,
+    corner: str,
+    columns: list[str],
+    rows: list[tuple[str, list[str]]],
+    width: int | None = None,
+) -> list:
+    """``rows`` (name, cells) under ``columns`` as rich tables that fit ``width`` (the console's): as few
+    tables as fit, each repeating the row names; headers break at ``_`` so that long category names take
+    two short lines. The title is the first table's, on a line of its own."""
+    from rich import box
+    from rich.console import Console
+    from rich.table import Table
+
+    width = width or Console().width
+    ruler = Console(width=10_000)  # measures a table's natural width (a console clamps to its own)
+
+    def table(cols: list[int], head: str | None) -> Table:
+        t = Table(box=box.SIMPLE_HEAD, title=head, title_justify="left", pad_edge=False, collapse_padding=True)
+        t.add_column(corner, no_wrap=True)
+        for c in cols:
+            t.add_column(columns[c].replace("_", "_\n"), justify="right", no_wrap=True)
+        for name, cells in rows:
+            t.add_row(name, *(cells[c] for c in cols))
+        return t
+
+    out, cols = [], []
+    for c in range(len(columns)):
+        if cols and ruler.measure(table([*cols, c], None)).maximum > width:
+            out.append(table(cols, None if out else title))
+            cols = []
+        cols.append(c)
+    out.append(table(cols, None if out else title))
+    return out

@@ -135,6 +135,7 @@ def stats(
         console.print(tags)
         if json_out:
             write_text_atomic(json_out, json.dumps({"data": str(data), "lang": lang.value, "splits": rows}, indent=2))
+            typer.echo(f"wrote the statistics (JSON) to {json_out}")
 
 
 @app.command()

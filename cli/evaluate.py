@@ -58,29 +58,34 @@ def evaluate(
 
 def print_table(res: dict) -> None:
     """The results as the paper's Table II shape, on stdout."""
+    from rich import box
     from rich.console import Console
     from rich.table import Table
 
     g = list(res["region"])
-    t = Table(
-        title=f"{res['model']} ({res['preset']}) on {res['data']} [{res['split']}], "
-        f"{res['samples']} samples, {res['trials']} trials"
+    console = Console()
+    console.print(
+        f"{res['model']} ({res['preset']}) on {Path(res['data']).name} [{res['split']}]: {res['samples']} samples, "
+        f"{res['trials']} negative draws; top-1 {100 * res['top1']:.1f} %",
+        markup=False,
+        highlight=False,
     )
-    t.add_column("metric", no_wrap=True)
-    t.add_column("top-1", justify="right")
+    pct = lambda d: "-" if d["mean"] is None else f"{100 * d['mean']:.1f} ± {100 * d['std']:.1f}"
+    own = res["region_gamma_threshold"]  # the calibration chose a threshold per gamma
+    t = Table(box=box.SIMPLE_HEAD, pad_edge=False, title="region-wise, the paper's Table II (%, mean ± std)")
+    t.add_column("γ", justify="right")
+    t.add_column("region-wise", justify="right")
+    if own:
+        t.add_column("at γ's thr.", justify="right")
+        t.add_column("γ's thr.", justify="right")
+    t.add_column("F1", justify="right")
+    t.add_column("ROC AUC", justify="right")
     for x in g:
-        t.add_column(f"gamma={x}", justify="right")
-    pct = lambda d: "-" if d["mean"] is None else f"{100 * d['mean']:.1f}±{100 * d['std']:.2f}"
-    t.add_row("region-wise [%]", f"{100 * res['top1']:.1f}", *(pct(res["region"][x]) for x in g))
-    own = res["region_gamma_threshold"]
-    if own:  # the calibration chose a threshold per gamma
-        t.add_row("  at gamma's thr. [%]", "", *(pct(own[x]) if x in own else "-" for x in g))
-        t.add_row("  gamma's threshold", "", *(f"{own[x]['threshold']:.3f}" if x in own else "-" for x in g))
-    t.add_row("F1 [%]", "", *(pct(res["f1"][x]) for x in g))
-    t.add_row("ROC AUC [%]", "", *(pct(res["auc"][x]) for x in g))
-    Console().print(t)
+        at = [pct(own[x]) if x in own else "-", f"{own[x]['threshold']:.3f}" if x in own else "-"] if own else []
+        t.add_row(str(x), pct(res["region"][x]), *at, pct(res["f1"][x]), pct(res["auc"][x]))
+    console.print(t)
     extra = (
-        f"source accuracy {100 * res['source_accuracy']:.1f} %"
+        f"source accuracy at the target (MLP-S, the paper's) {100 * res['source_accuracy']:.1f} %"
         if res["source_accuracy"] is not None
         else "no source head"
     )

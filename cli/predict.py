@@ -125,13 +125,12 @@ def _predict(checkpoint, data, split, lang, sink, threshold, coverage, limit, on
                 device=device.value,
                 cache_dir=cache_dir,
                 progress=progress,
-                log_progress=progress("logging", None),
             )
     m = res.metrics
     pct = lambda v: "-" if v is None else f"{100 * v:.1f} %"
     typer.echo(
         f"{res.logged} samples over {res.scenes} scenes: top-1 {pct(m['top1'])}, region-wise "
-        f"(all pairs) {pct(m['region_accuracy'])}, source {pct(m['source_accuracy'])}"
+        f"(all pairs) {pct(m['region_accuracy'])}, source at the top candidate {pct(m['source_accuracy'])}"
     )
     if res.sets:
         typer.echo(

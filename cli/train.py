@@ -57,6 +57,15 @@ def on_disk(out: Path) -> str:
     return f"{out} holds the complete checkpoint of epoch {epoch} (continue with --resume)"
 
 
+def epoch_line(row: dict) -> str:
+    """One epoch of the training history, as train prints it."""
+    pct = lambda k: "-" if row.get(k) is None or row[k] != row[k] else f"{100 * row[k]:.1f} %"
+    return (
+        f"epoch {row['epoch']}: loss {row.get('loss', float('nan')):.4f}, validation top-1 {pct('val_top1')}, "
+        f"region-wise (γ=1) {pct('val_region_g1')}, source at the target {pct('val_source_acc')}"
+    )
+
+
 def train(
     data: DataArg,
     out: Annotated[Path, typer.Option(help="Run folder for the checkpoint.")],
@@ -127,14 +136,7 @@ def train(
             cache_dir=cache_dir,
         )
         with progress_bars() as progress:
-            res = run_train(data, out, opts, progress=progress)
-    if res.history:
-        last = res.history[-1]
-        typer.echo(
-            f"epoch {last['epoch']}: loss {last.get('loss', float('nan')):.4f}  "
-            f"val top-1 {last['val_top1']:.3f}  region (gamma=1) {last['val_region_g1']:.3f}  "
-            f"source {last['val_source_acc']:.3f}"
-        )
+            res = run_train(data, out, opts, progress=progress, on_epoch=lambda row: typer.echo(epoch_line(row)))
     if res.stopped_early:
         typer.echo(
             f"stopped early at epoch {res.stopped_early}: the calibration split's NLL was best at epoch "

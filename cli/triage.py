@@ -7,7 +7,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from cli.common import user_errors
+from cli.common import grid, user_errors
 
 RecordingArg = Annotated[Path, typer.Argument(help="A recording written by predict.")]
 JsonOpt = Annotated[Optional[Path], typer.Option("--json", help="Write the report as JSON.")]
@@ -39,6 +39,7 @@ def triage(
 
     Example: mtcm-viz triage run.rrd --category ambiguous
     """
+    from rich import box
     from rich.console import Console
     from rich.table import Table
 
@@ -56,16 +57,21 @@ def triage(
             with_sweep=with_sweep,
         )
     console = Console()
+    for what, path in (("the report (JSON)", json_out), ("one row per sample (CSV)", csv_out)):
+        if path is not None:
+            console.print(f"wrote {what} to {path}", markup=False, highlight=False)
     if sheet is not None:
         from mtcm_viz.viz.contact_sheet import contact_sheet
 
         with user_errors():
             tiles = contact_sheet(recording, sheet, category=category, n=n)
         console.print(f"wrote {sheet} ({tiles} tiles)", markup=False, highlight=False)
-    t = Table(
-        title=f"{recording.name}: {rep['samples']} samples ({rep['run'].get('model', '?')} on "
-        f"{rep['run'].get('split', '?')})"
+    console.print(
+        f"{recording.name}: {rep['samples']} samples, {rep['run'].get('model', '?')} on {rep['run'].get('split', '?')}",
+        markup=False,
+        highlight=False,
     )
+    t = Table(box=box.SIMPLE_HEAD, pad_edge=False)
     t.add_column("category")
     t.add_column("count", justify="right")
     t.add_column("share", justify="right")
@@ -84,27 +90,22 @@ def triage(
         )
     elif cov is not None:
         console.print("candidate sets: the likely candidates (the checkpoint has no conformal calibration)")
+    cats = list(rep["crosstab"])
     if rep["tags"]:
-        tags = list(rep["tags"]) + ["(no tag)"]
-        x = Table(title="category x dataset tag")
-        x.add_column("category")
-        for tag in tags:
-            x.add_column(tag, justify="right")
-        for c, row in rep["crosstab"].items():
-            x.add_row(c, *(str(row.get(tag, 0)) for tag in tags))
-        x.add_row(
-            "[bold]all (tag count)[/bold]",
-            *(str(rep["tags"][tag]["count"]) if tag in rep["tags"] else "" for tag in tags),
-        )
-        console.print(x)
-    fx = Table(title="category x facet (from the words: MTCM-AB's error taxonomy, automatic)")
-    fx.add_column("category")
+        tags = [*rep["tags"], "(no tag)"]
+        rows = [
+            (
+                tag,
+                [str(rep["crosstab"][c].get(tag, 0)) for c in cats] + [str(rep["tags"].get(tag, {}).get("count", ""))],
+            )
+            for tag in tags
+        ]
+        for x in grid("\ndataset tag x category (samples; all = samples with the tag)", "tag", [*cats, "all"], rows):
+            console.print(x)
     facet_cols = [*rep["facets"], "(none)"]
-    for f in facet_cols:
-        fx.add_column(f, justify="right")
-    for c, row in rep["facet_crosstab"].items():
-        fx.add_row(c, *(str(row.get(f, 0)) for f in facet_cols))
-    console.print(fx)
+    rows = [(f, [str(rep["facet_crosstab"][c].get(f, 0)) for c in cats]) for f in facet_cols]
+    for x in grid("\nfacet (from the words) x category", "facet", cats, rows):
+        console.print(x)
     if not rep["tags"]:  # PFN-PIC and most user data: agreement with tags would read "0.0 %"
         console.print("tag agreement: no tags in this data (nothing to compare the categories with)", markup=False)
     for name, a in rep["agreement"].items() if rep["tags"] else ():
@@ -174,6 +175,8 @@ def compare(
     with user_errors():
         cmp = compare_recordings(a, b, json_out=json_out)
     console = Console()
+    if json_out is not None:
+        console.print(f"wrote the comparison (JSON) to {json_out}", markup=False, highlight=False)
     t = Table(title=f"{cmp['samples']} samples: A = {cmp['a']['model']} ({a.name}), B = {cmp['b']['model']} ({b.name})")
     for col in ("category", "A", "B", "B - A"):
         t.add_column(col, justify="left" if col == "category" else "right")

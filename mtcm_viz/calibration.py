@@ -15,7 +15,7 @@ of best expected region-wise accuracy on the calibration split (``region_thresho
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from typing import Any, Final
 
 import numpy as np
@@ -83,6 +83,24 @@ class Calibration:
         """The calibration a checkpoint stored (a ValueError names what is wrong)."""
         if not isinstance(d, dict):
             raise ValueError(f"calibration must be an object, got {type(d).__name__}")
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise ValueError(f"calibration: unknown field {unknown[0]!r}")
+        number = lambda v: isinstance(v, (int, float)) and not isinstance(v, bool)
+        for k in ("a", "b", "threshold"):
+            if k in d and not number(d[k]):
+                raise ValueError(f"calibration.{k}: expected a number, got {d[k]!r}")
+        for k in ("source_accuracy", "named_source_confidence", "named_source_precision", "named_source_share"):
+            v = d.get(k)
+            if v is not None and not (number(v) and 0 <= v <= 1):
+                raise ValueError(f"calibration.{k}: expected a number in [0, 1] or null, got {v!r}")
+        for k in ("method", "rule"):
+            if k in d and not isinstance(d[k], str):
+                raise ValueError(f"calibration.{k}: expected a string, got {d[k]!r}")
+        for k in ("fit", "region_thresholds", "conformal"):
+            if k in d and not isinstance(d[k], dict):
+                raise ValueError(f"calibration.{k}: expected an object, got {type(d[k]).__name__}")
         cal = cls(**d)
         if not (np.isfinite(cal.a) and np.isfinite(cal.b) and 0 < cal.threshold < 1):
             raise ValueError(f"calibration needs finite a, b and a threshold in (0, 1), got {d}")

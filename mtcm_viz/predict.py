@@ -49,7 +49,6 @@ def predict(
     device: str = "cpu",
     cache_dir: Path | None = None,
     progress=None,
-    log_progress=None,
 ) -> PredictSummary:
     """Score a split (default: the embedded demo on its regenerated split) and log it to ``sink``; candidate
     sets at ``coverage`` (the checkpoint's conformal calibration; the likely candidates without one)."""
@@ -86,31 +85,9 @@ def predict(
             run=run_properties(inf, threshold=threshold, only_errors=only_errors, **props),
             threshold=threshold,
             only_errors=only_errors,
-            calibration={
-                "method": inf.calibration.method,
-                "a": inf.calibration.a,
-                "b": inf.calibration.b,
-                "calibrated_threshold": inf.calibration.threshold,
-                "source_accuracy": inf.calibration.source_accuracy or float("nan"),
-                "named_source_confidence": inf.calibration.named_source_confidence or float("nan"),
-                "named_source_precision": inf.calibration.named_source_precision or float("nan"),
-                "reads_sources": str(inf.calibration.reads_sources),
-                **conformal_properties(conformal),
-            },
-            progress=log_progress,
+            calibration=inf.calibration,
+            progress=progress,
         )
-
-
-def conformal_properties(conformal) -> dict[str, str]:
-    """The candidate sets' calibration as recording properties (re-derived at any coverage by ``triage``)."""
-    if conformal is None:
-        return {}
-    return {
-        "conformal_rule": conformal.rule,
-        "conformal_scores": ",".join(f"{v:g}" for v in conformal.scores),
-        "conformal_none_scores": ",".join(f"{v:g}" for v in conformal.none_scores),
-        "conformal_none_from": conformal.none_from,
-    }
 
 
 def run_properties(inf: Inference, *, threshold: float, only_errors: bool, **extra: str) -> dict[str, str]:

@@ -91,7 +91,7 @@ def categorize(
     named_source: np.ndarray | None = None,
     members: list[int] | None = None,
     read_sources: bool = True,
-    source_confidence: float = SOURCE_CONFIDENCE,
+    source_confidence: float | None = None,
 ) -> SampleTriage:
     """The category of one sample from its candidate set ``members`` (default: the likely candidates; see
     the module docstring for the priority order)."""
@@ -107,7 +107,8 @@ def categorize(
         cat = "correct_reject" if not in_set else "false_accept"
         return SampleTriage(cat, oc, None, float(lik[top]), top, pred_src, None, members, not in_set)
     named = named_source if named_source is not None else source_probs[top] if source_probs is not None else None
-    reads = read_sources and named is not None and float(np.max(named)) >= source_confidence
+    sure = SOURCE_CONFIDENCE if source_confidence is None else source_confidence  # None: not calibrated
+    reads = read_sources and named is not None and float(np.max(named)) >= sure
     fitting = in_set
     if reads:  # look-alikes in other sources do not fit words that name a source
         named_k = int(np.argmax(named))
@@ -166,7 +167,7 @@ def triage_samples(
             named_source=scores.named_source[i] if scores.named_source is not None else None,
             members=None if sets is None else sets[i],
             read_sources=read_sources,
-            source_confidence=SOURCE_CONFIDENCE if source_confidence is None else source_confidence,
+            source_confidence=source_confidence,
         )
         for i, s in enumerate(samples)
     ]

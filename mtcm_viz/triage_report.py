@@ -17,7 +17,7 @@ from mtcm_viz.errors import UserError
 from mtcm_viz.facets import FACETS
 from mtcm_viz.io import write_text_atomic
 from mtcm_viz.metrics import accuracy, f1
-from mtcm_viz.triage import CATEGORIES, SOURCE_CONFIDENCE, agreement, candidate_sets, categorize
+from mtcm_viz.triage import CATEGORIES, agreement, candidate_sets, categorize
 from mtcm_viz.viz.readback import RunRecord, read_run
 from mtcm_viz.viz.schema import REPORT_FIELDS as ROW_FIELDS
 
@@ -73,29 +73,13 @@ def _floats(s: str) -> np.ndarray:
 
 
 def _reader_options(rec: RunRecord) -> dict[str, Any]:
-    """How predict read the sources (from the recording's calibration property)."""
-    reads = str(rec.calibration.get("reads_sources", "False")) == "True"
-    conf = rec.calibration.get("named_source_confidence")
-    conf = None if conf is None or conf != conf else float(conf)  # NaN: none calibrated
-    return {"read_sources": reads, "source_confidence": SOURCE_CONFIDENCE if conf is None else conf}
+    """How predict read the sources: the recorded calibration's choice (none recorded: not read)."""
+    return rec.calibration.triage_options() if rec.calibration else {"read_sources": False, "source_confidence": None}
 
 
 def recorded_conformal(rec: RunRecord) -> Conformal | None:
     """The candidate sets' calibration a recording carries (None: written by a checkpoint without one)."""
-    cal = rec.calibration
-    if not cal.get("conformal_scores"):
-        return None
-    try:
-        return Conformal.from_dict(
-            {
-                "scores": list(_floats(str(cal["conformal_scores"]))),
-                "none_scores": list(_floats(str(cal.get("conformal_none_scores") or ""))),
-                "none_from": str(cal.get("conformal_none_from") or ""),
-                "rule": str(cal.get("conformal_rule") or ""),
-            }
-        )
-    except ValueError as e:
-        raise UserError(f"{rec.path}: calibration property conformal_scores: {e}") from None
+    return rec.calibration.sets if rec.calibration else None
 
 
 def retriage(rec: RunRecord, *, threshold: float | None = None, coverage: float | None = None) -> RunRecord:

@@ -15,7 +15,7 @@ from pathlib import Path
 from mtcm_viz.checkpoint import load_checkpoint
 from mtcm_viz.conformal import DEFAULT_COVERAGE
 from mtcm_viz.inference import prepare_inference
-from mtcm_viz.predict import conformal_properties, demo_checkpoint_path, demo_data, run_properties
+from mtcm_viz.predict import demo_checkpoint_path, demo_data, run_properties
 from mtcm_viz.triage import candidate_sets, triage_samples
 from mtcm_viz.viz.predict_log import log_predictions
 from mtcm_viz.viz.stream import Sink
@@ -48,7 +48,6 @@ def main(out: Path) -> None:
         )
         props = run_properties(inf, threshold=cal.threshold, only_errors=False, embedded_demo="True")
         props.update(set_rule="conformal", coverage=str(DEFAULT_COVERAGE))
-        calib = {"method": cal.method, "a": cal.a, "b": cal.b, "calibrated_threshold": cal.threshold}
         log_predictions(
             sub,
             scores,
@@ -56,7 +55,7 @@ def main(out: Path) -> None:
             Sink(save=out),
             run=props,
             threshold=cal.threshold,
-            calibration={**calib, **conformal_properties(cal.sets)},
+            calibration=cal,
         )
         print(f"wrote {out}: sample {first} of the demo split first ({ds.samples[first].instruction!r})")
 

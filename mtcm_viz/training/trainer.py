@@ -293,8 +293,15 @@ def validate(model: torch.nn.Module, fs: FeatureSet, ds: Dataset, device: str) -
 # --- the run -----------------------------------------------------------------------------------
 
 
-def train(data: Path, out: Path, opts: TrainOptions, progress: ProgressFactory | None = None) -> TrainResult:
-    """Train a model on DATA's train split, validate on its validation split, write a checkpoint."""
+def train(
+    data: Path,
+    out: Path,
+    opts: TrainOptions,
+    progress: ProgressFactory | None = None,
+    on_epoch: Callable[[dict[str, Any]], None] | None = None,
+) -> TrainResult:
+    """Train a model on DATA's train split, validate on its validation split, write a checkpoint;
+    ``on_epoch(row)`` gets each epoch's history row (losses, validation numbers) as it ends."""
     t_start = time.perf_counter()
     check_device(opts.device)
     model_cfg, train_cfg = resolve_configs(opts)
@@ -376,6 +383,8 @@ def train(data: Path, out: Path, opts: TrainOptions, progress: ProgressFactory |
                 ck = replace(ck, calibration=calibrate(model, fs, calib_idx, dist.device, rule=rule))
                 history.append({"epoch": epoch + 1, **stats.losses, **{f"val_{k}": v for k, v in metrics.items()}})
                 log.info("epoch %d: %s", epoch + 1, history[-1])
+                if on_epoch:
+                    on_epoch(history[-1])
                 if curves is not None:
                     curves.log_validation(steps, metrics)
                 save_checkpoint(ck.with_info(epoch=epoch + 1, history=history), model, optimizers)

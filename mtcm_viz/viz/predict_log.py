@@ -14,6 +14,7 @@ from typing import Callable, Final
 
 import numpy as np
 
+from mtcm_viz.calibration import Calibration
 from mtcm_viz.conformal import NONE
 from mtcm_viz.data.schema import Dataset, Sample
 from mtcm_viz.facets import facet_names, facets
@@ -126,10 +127,11 @@ def log_predictions(
     run: dict[str, str],
     threshold: float = 0.5,
     only_errors: bool = False,
-    calibration: dict[str, float | str] | None = None,
-    progress: Callable[[int], None] | None = None,
+    calibration: Calibration | None = None,
+    progress: Callable[[str, int | None], Callable[[int], None]] | None = None,
 ) -> PredictSummary:
-    """Write one recording of a split's predictions; ``run`` and ``calibration`` become its properties."""
+    """Write one recording of a split's predictions; ``run`` and ``calibration`` become its properties.
+    ``progress(description, total)`` opens a progress bar (``advance(n)``), once the number of samples is known."""
     import rerun as rr
 
     chosen = [i for i, t in enumerate(triage) if not only_errors or t.category in ERROR_CATEGORIES]
@@ -150,6 +152,7 @@ def log_predictions(
         )
         last_scene = None
         scenes = 0
+        advance = progress("logging", len(order)) if progress else None
         for step, i in enumerate(order):
             s, t = ds.samples[i], triage[i]
             if s.scene.scene_id != last_scene:
@@ -165,8 +168,8 @@ def log_predictions(
                 target_source=s.target_source,
             )
             cols.metrics(step, metrics.values())
-            if progress:
-                progress(1)
+            if advance:
+                advance(1)
         cols.send(rr, rec)
         counts = {c: sum(1 for i in order if triage[i].category == c) for c in CATEGORIES}
         log_plots(rec, counts, [scores.likelihood[i] for i in order], [ds.samples[i].target for i in order], threshold)
@@ -179,8 +182,8 @@ def log_predictions(
         }
         start = start_step(cols.triage)
         rec.send_property(schema.RUN_PROPERTY, rr.AnyValues(**run, start_sample=str(start)))
-        if calibration:
-            rec.send_property(schema.CALIBRATION_PROPERTY, rr.AnyValues(**calibration))
+        if calibration is not None:
+            rec.send_property(schema.CALIBRATION_PROPERTY, rr.AnyValues(**calibration_properties(calibration)))
 
         rec.send_property(
             schema.SUMMARY_PROPERTY,
@@ -194,6 +197,20 @@ def log_predictions(
             ),
         )
     return PredictSummary(sink.save, len(order), scenes, metrics.values(), counts, sets)
+
+
+def calibration_properties(cal: Calibration) -> dict[str, str | float]:
+    """The calibration as recording properties: all of it as JSON (``Calibration.from_dict`` reads it back),
+    and the Platt parameters and the threshold as numbers for the viewer's property panel."""
+    import json
+
+    return {
+        "json": json.dumps(cal.to_dict()),
+        "method": cal.method,
+        "a": cal.a,
+        "b": cal.b,
+        "calibrated_threshold": cal.threshold,
+    }
 
 
 def start_step(triage_steps: dict[str, tuple[list[int], list[str]]]) -> int:

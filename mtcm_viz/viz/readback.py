@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import json
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from mtcm_viz.calibration import Calibration
 from mtcm_viz.errors import UserError
 from mtcm_viz.triage import CATEGORIES
 from mtcm_viz.viz import schema
@@ -21,7 +23,7 @@ class RunRecord:
     run: dict[str, Any]  # properties of the run: checkpoint, model, dataset, split, data_hash, ...
     summary: dict[str, Any]
     samples: list[dict[str, Any]]  # one per logged sample, with "step" (the sample timeline)
-    calibration: dict[str, Any] = field(default_factory=dict)  # method, a, b, calibrated_threshold (or empty)
+    calibration: Calibration | None = None  # the checkpoint's (None: the recording carries none)
 
 
 def read_run(path: Path | str) -> RunRecord:
@@ -92,7 +94,22 @@ def read_run(path: Path | str) -> RunRecord:
                 "facets": list(row.facets),
             }
         )
-    return RunRecord(path, run, summary, samples, calibration)
+    return RunRecord(path, run, summary, samples, _calibration(path, calibration))
+
+
+def _calibration(path: Path, props: dict[str, Any]) -> Calibration | None:
+    """The calibration a recording carries (property ``calibration``, field ``json``), checked as a checkpoint's."""
+    if not props:
+        return None
+    raw = props.get("json")
+    if not isinstance(raw, str):
+        raise UserError(
+            f"{path}: calibration property: no json field (written by an older mtcm-viz? run predict again)"
+        )
+    try:
+        return Calibration.from_dict(json.loads(raw))
+    except (ValueError, TypeError) as e:  # json.JSONDecodeError is a ValueError
+        raise UserError(f"{path}: calibration property json: {' '.join(str(e).split())[:300]}") from None
 
 
 def _pylist(table) -> list[dict[str, Any]]:

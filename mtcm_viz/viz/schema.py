@@ -30,8 +30,9 @@ METRICS: Final = "metrics"  # metrics/<name>: running top-1, region-wise and sou
 
 RUN_PROPERTY: Final = "run"  # checkpoint, model, dataset, split, lang, data_hash, threshold, coverage, set_rule, ...
 SUMMARY_PROPERTY: Final = "summary"  # samples, scenes, final metrics, n_<category>
-CALIBRATION_PROPERTY: Final = "calibration"  # method, a, b, calibrated_threshold: p' = sigmoid(a logit(p) + b);
-# conformal_scores / conformal_none_scores (comma-joined, sorted): the candidate sets at any coverage
+CALIBRATION_PROPERTY: Final = "calibration"  # json: the checkpoint's Calibration.to_dict() (Platt a, b, the
+# thresholds, the source reader, the conformal scores: the candidate sets at any coverage); method, a, b and
+# calibrated_threshold again as numbers, for a reader of the viewer's properties
 
 
 _REPORT: Final = {"report": True}  # also a column of the triage report's sample rows

@@ -60,7 +60,17 @@ def serve_command(path: Path, *, bind: str = LOCALHOST, web_port: int = WEB_PORT
     """The viewer's command that serves a recording file to browsers: the web viewer on ``web_port`` and
     its gRPC server on ``grpc_port``, both listening on ``bind`` only (127.0.0.1 by default: not the
     network)."""
-    return [viewer_executable(), "--serve-web", "--bind", bind, "--web-viewer-port", str(web_port), "--port", str(grpc_port), str(path)]
+    return [
+        viewer_executable(),
+        "--serve-web",
+        "--bind",
+        bind,
+        "--web-viewer-port",
+        str(web_port),
+        "--port",
+        str(grpc_port),
+        str(path),
+    ]
 
 
 def viewer_executable() -> str:

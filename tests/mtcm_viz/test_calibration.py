@@ -160,9 +160,8 @@ def test_training_calibrates_on_held_out_training_scenes(synth_data, tmp_path):
         rrd = tmp_path / "p.rrd"
         res = cli_predict(out, synth_data, rrd, cache, *extra)
         rec = read_run(rrd)
-        assert float(rec.run["threshold"]) == pytest.approx(expect) and rec.calibration["method"] == "platt"
-        assert rec.calibration["a"] == pytest.approx(cal.a)
-        assert rec.calibration["calibrated_threshold"] == pytest.approx(cal.threshold)
+        assert float(rec.run["threshold"]) == pytest.approx(expect)
+        assert rec.calibration == cal  # the checkpoint's calibration, whole, read back by Calibration itself
 
 
 def test_platt_stays_finite_and_helps_on_nearly_separable_pairs():

@@ -99,7 +99,7 @@ def test_recording_content(run, synth_data, tmp_path):
     assert RrdReader(path).blueprints(), "the default blueprint must be stored in the file"
     cols = {c.name for c in RrdReader(path).stream().collect().schema()}
     assert {"/metrics/top1:Scalars:scalars", "property:summary:top1", "property:run:checkpoint"} <= cols
-    assert {"property:run:coverage", "property:calibration:conformal_scores", "property:summary:set_coverage"} <= cols
+    assert {"property:run:coverage", "property:calibration:json", "property:summary:set_coverage"} <= cols
     rerun_exe = shutil.which("rerun") or str(Path(sys.executable).parent / "rerun")
     verify = subprocess.run([rerun_exe, "rrd", "verify", str(path)], capture_output=True, text=True, timeout=120)
     assert verify.returncode == 0, verify.stderr
