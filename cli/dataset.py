@@ -41,7 +41,7 @@ class Layout(str, Enum):
 
 @app.command()
 def synth(
-    out: Annotated[Path, typer.Argument(help="Folder to write the benchmark into.")],
+    out: Annotated[Path, typer.Argument(metavar="OUT", help="Folder to write the benchmark into.")],
     size: Annotated[Size, typer.Option(help="default: 80 + 10 images; pfn-pic: 1,060 + 20 (PFN-PIC's).")] = (
         Size.default
     ),
@@ -61,7 +61,14 @@ def synth(
 ) -> None:
     """Write a synthetic benchmark in the PFN-PIC layout.
 
-    Example: mtcm-viz dataset synth data/pfn --size pfn-pic
+    Same seed, same bytes.
+
+    Examples:
+
+    \b
+      mtcm-viz dataset synth data/synth
+      mtcm-viz dataset synth data/pfn --size pfn-pic --seed 11
+      mtcm-viz dataset synth data/wrs --layout wrs --phrasing other
     """
     from mtcm_viz.data.synth import generate
 
@@ -98,9 +105,16 @@ def stats(
     json_out: Annotated[Optional[Path], typer.Option("--json", help="Also write the numbers as JSON.")] = None,
     skip_invalid: SkipOpt = False,
 ) -> None:
-    """Print per-split statistics: images, candidates, instructions, words, tags.
+    """Check a data set and print its statistics.
 
-    Example: mtcm-viz dataset stats data/synth --json stats.json
+    Images, candidates, instructions, words per instruction, candidates per image and tags, per
+    split; a malformed line gets one line naming the file, the line and the field.
+
+    Examples:
+
+    \b
+      mtcm-viz dataset stats DATA
+      mtcm-viz dataset stats DATA --skip-invalid --json stats.json
     """
     from rich.console import Console
     from rich.table import Table
@@ -132,7 +146,10 @@ def stats(
             tags.add_row(tag, *(str(r["tags"].get(tag, 0)) for r in rows))
         console = Console()
         console.print(table)
-        console.print(tags)
+        if tags.row_count:
+            console.print(tags)
+        else:
+            console.print("tags: no tags in this data (instruction_tags and unmatched_instructions carry them)")
         if json_out:
             write_text_atomic(json_out, json.dumps({"data": str(data), "lang": lang.value, "splits": rows}, indent=2))
             typer.echo(f"wrote the statistics (JSON) to {json_out}")
@@ -146,9 +163,14 @@ def view(
     lang: LangOpt = Lang.en,
     skip_invalid: SkipOpt = False,
 ) -> None:
-    """Log a split's ground truth to a Rerun recording on a `sample` timeline.
+    """Write a split's ground truth as a Rerun recording.
 
-    Example: mtcm-viz dataset view data/synth --save data.rrd
+    One step per instruction on the `sample` timeline.
+
+    Examples:
+
+    \b
+      mtcm-viz dataset view DATA --save data.rrd
     """
     from mtcm_viz.viz.dataset_view import view_split
 

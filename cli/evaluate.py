@@ -8,12 +8,12 @@ from typing import Annotated, Optional
 import typer
 
 from cli.common import fail, user_errors
-from cli.options import CacheOpt, Device, DeviceOpt, Lang, LangOpt
+from cli.options import CacheOpt, DataArg, Device, DeviceOpt, Lang, LangOpt
 
 
 def evaluate(
-    run_dir: Annotated[Path, typer.Argument(help="Checkpoint folder written by train.")],
-    data: Annotated[Path, typer.Argument(help="Data set folder (PFN-PIC layout).")],
+    run_dir: Annotated[Path, typer.Argument(metavar="RUN", help="Checkpoint folder written by train.")],
+    data: DataArg,
     split: Annotated[str, typer.Option(help="Split to evaluate.")] = "validation",
     gammas: Annotated[str, typer.Option(help="Comma-separated gamma values.")] = "1,2,4,5,10",
     trials: Annotated[int, typer.Option(help="Trials (seeds of negative sampling).")] = 5,
@@ -29,9 +29,16 @@ def evaluate(
     device: DeviceOpt = Device.cpu,
     cache_dir: CacheOpt = None,
 ) -> None:
-    """Top-1, region-wise accuracy per gamma, F1, ROC AUC and source accuracy (mean +- std).
+    """The paper's protocol: top-1, region-wise, F1, AUC.
 
-    Example: mtcm-viz evaluate runs/mtcm data/synth --json results.json
+    Region-wise accuracy, F1 and ROC AUC per gamma (mean ± std over negative draws), source
+    accuracy, calibration and the candidate sets, on one split.
+
+    Examples:
+
+    \b
+      mtcm-viz evaluate runs/mtcm DATA
+      mtcm-viz evaluate runs/mtcm DATA --gammas 1,2 --json results.json
     """
     from mtcm_viz.evaluate import evaluate as run_eval
 
@@ -64,6 +71,7 @@ def print_table(res: dict) -> None:
 
     g = list(res["region"])
     console = Console()
+    say = lambda text: console.print(text, markup=False, highlight=False)  # wrapped to the terminal
     console.print(
         f"{res['model']} ({res['preset']}) on {Path(res['data']).name} [{res['split']}]: {res['samples']} samples, "
         f"{res['trials']} negative draws; top-1 {100 * res['top1']:.1f} %",
@@ -92,23 +100,23 @@ def print_table(res: dict) -> None:
     absent = res["absent_rejection"]
     if absent is not None:
         extra += f"; target-absent instructions rejected {100 * absent:.1f} %"
-    typer.echo(extra)
+    say(extra)
     cal = res["calibration"]
     fmt = lambda v: "-" if v is None else f"{v:.3f}"
-    typer.echo(
+    say(
         f"calibration {cal['method']} (threshold {res['threshold']:.3f}): ECE {fmt(res['ece_uncalibrated'])} -> "
         f"{fmt(res['ece'])}, Brier {fmt(res['brier_uncalibrated'])} -> {fmt(res['brier'])} (all pairs, 15 bins)"
     )
     if res.get("top1_similarity") is not None:
-        typer.echo(f"top-1 by similarity matching cos(o_I, o_V): {100 * res['top1_similarity']:.1f} %")
+        say(f"top-1 by similarity matching cos(o_I, o_V): {100 * res['top1_similarity']:.1f} %")
     cs = res.get("candidate_sets")
     if cs is not None:
         p = lambda v: "-" if v is None else f"{100 * v:.1f} %"
-        typer.echo(
+        say(
             f"candidate sets at coverage {p(cs['coverage'])}: target in set {p(cs['empirical_coverage'])}, mean size "
             f"{cs['mean_set_size'] or 0:.2f}, empty {p(cs['empty_sets'])}; N_acc {p(cs['n_acc'])}, T_acc {p(cs['t_acc'])}"
         )
     by_tag = res["top1_by_tag"]
 
     if len(by_tag) > 1:
-        typer.echo("top-1 by tag: " + ", ".join(f"{t} {100 * v['top1']:.1f} % ({v['n']})" for t, v in by_tag.items()))
+        say("top-1 by tag: " + ", ".join(f"{t} {100 * v['top1']:.1f} % ({v['n']})" for t, v in by_tag.items()))

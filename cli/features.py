@@ -24,9 +24,15 @@ def extract(
     batch_size: Annotated[int, typer.Option(min=1, help="Encoder batch size.")] = 64,
     cache_dir: opt.CacheOpt = None,
 ) -> None:
-    """Extract features once (keyed by data content + encoder config); later runs reuse them.
+    """Compute and cache the encoder features of a data set.
 
-    Example: mtcm-viz features extract data/synth
+    Keyed by the data's content and the encoder config; train, evaluate and predict reuse them.
+
+    Examples:
+
+    \b
+      mtcm-viz features extract DATA
+      mtcm-viz features extract DATA --text-encoder bert-large-uncased --image-encoder vgg16
     """
     from mtcm_viz.features.cache import extract_splits
     from mtcm_viz.inference import check_device

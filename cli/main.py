@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Annotated
+
 import typer
 
 from cli import dataset, evaluate, features, predict, train, triage
@@ -12,6 +14,25 @@ app = typer.Typer(
     rich_markup_mode=None,  # plain click help: `mtcm-viz --help` stays as fast as importing typer
     help="MTCM / MTCM-GAN target-source classification with Rerun recordings for error triage.",
 )
+
+
+def _version(value: bool) -> None:
+    if value:
+        from mtcm_viz import __version__
+
+        typer.echo(f"mtcm-viz {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _options(
+    version: Annotated[
+        bool, typer.Option("--version", callback=_version, is_eager=True, help="Print the version and exit.")
+    ] = False,
+) -> None:
+    pass
+
+
 app.add_typer(dataset.app, name="dataset")
 app.add_typer(features.app, name="features")
 app.command()(train.train)

@@ -23,7 +23,7 @@ class Device(str, Enum):
     cuda = "cuda"
 
 
-DataArg = Annotated[Path, typer.Argument(help="Data set folder (PFN-PIC layout).")]
+DataArg = Annotated[Path, typer.Argument(metavar="DATA", help="Data set folder (PFN-PIC layout).")]
 LangOpt = Annotated[Lang, typer.Option(help="Instruction language.")]
 DeviceOpt = Annotated[Device, typer.Option(help="cpu or cuda.")]
 TextEncOpt = Annotated[

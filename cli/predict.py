@@ -46,9 +46,17 @@ def predict(
     device: DeviceOpt = Device.cpu,
     cache_dir: CacheOpt = None,
 ) -> None:
-    """Predict a split and log it to a Rerun recording (TP/FP/TN/FN boxes, sources, triage).
+    """Predict a split and write a Rerun recording to review.
 
-    Example: mtcm-viz predict --save run.rrd
+    TP / FP / TN / FN boxes, sources, candidate sets and triage categories per instruction. Without
+    --checkpoint and --data: the embedded demo.
+
+    Examples:
+
+    \b
+      mtcm-viz predict --save run.rrd
+      mtcm-viz predict --checkpoint runs/ctx --data DATA --save run.rrd
+      mtcm-viz predict --checkpoint runs/ctx --data DATA --serve-web
     """
     import tempfile
 
@@ -141,7 +149,9 @@ def _predict(checkpoint, data, split, lang, sink, threshold, coverage, limit, on
 
 
 def open_(
-    recording: Annotated[Path, typer.Argument(help="A .rrd recording.", exists=True, dir_okay=False)],
+    recording: Annotated[
+        Path, typer.Argument(metavar="RECORDING", help="A .rrd recording.", exists=True, dir_okay=False)
+    ],
     at: Annotated[
         Optional[int],
         typer.Option(
@@ -152,11 +162,16 @@ def open_(
         ),
     ] = None,
 ) -> None:
-    """Open a recording in the Rerun viewer that ships with rerun-sdk, paused at a chosen sample.
+    """Open a recording in the viewer, at a chosen sample.
 
-    Example:
+    The Rerun viewer of the installed rerun-sdk, paused at the first sample of the first error
+    category (or --at).
 
-        mtcm-viz open run.rrd --at 21
+    Examples:
+
+    \b
+      mtcm-viz open run.rrd
+      mtcm-viz open run.rrd --at 21
     """
     import os
     import sys

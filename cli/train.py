@@ -100,10 +100,17 @@ def train(
     lang: LangOpt = Lang.en,
     cache_dir: CacheOpt = None,
 ) -> None:
-    """Train a model; writes model.safetensors + config.json + optimizer state to --out.
+    """Train a model on a data set's train split.
 
-    Example: mtcm-viz train data/synth --model mtcm-gan --out runs/gan
-    Two processes: torchrun --nproc-per-node 2 --no-python mtcm-viz train data/synth --out runs/ddp
+    Writes model.safetensors, optimizer.safetensors and config.json to --out; validates on the
+    validation split every epoch.
+
+    Examples:
+
+    \b
+      mtcm-viz train DATA --out runs/ctx --model mtcm-ctx
+      mtcm-viz train DATA --out runs/gan --model mtcm-gan --epochs 10
+      torchrun --nproc-per-node 2 --no-python mtcm-viz train DATA --out runs/ddp
     """
     from mtcm_viz.training.trainer import TrainOptions
     from mtcm_viz.training.trainer import train as run_train

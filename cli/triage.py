@@ -8,14 +8,18 @@ from typing import Annotated, Optional
 import typer
 
 from cli.common import grid, user_errors
+from mtcm_viz.categories import CATEGORIES
 
-RecordingArg = Annotated[Path, typer.Argument(help="A recording written by predict.")]
+RecordingArg = Annotated[Path, typer.Argument(metavar="RECORDING", help="A recording written by predict.")]
 JsonOpt = Annotated[Optional[Path], typer.Option("--json", help="Write the report as JSON.")]
 
 
 def triage(
     recording: RecordingArg,
-    category: Annotated[Optional[str], typer.Option(help="List the samples of this category.")] = None,
+    category: Annotated[
+        Optional[str],
+        typer.Option(metavar="CATEGORY", help=f"List the samples of this category: {', '.join(CATEGORIES)}."),
+    ] = None,
     json_out: JsonOpt = None,
     csv_out: Annotated[Optional[Path], typer.Option("--csv", help="Write the report as CSV.")] = None,
     threshold: Annotated[
@@ -35,9 +39,18 @@ def triage(
         typer.Option("--suspects", min=1, help="List the N samples whose label the model most disputes."),
     ] = None,
 ) -> None:
-    """Count and share per category and tag, the category x tag table, tag agreement.
+    """Error categories of a recording, without the model.
 
-    Example: mtcm-viz triage run.rrd --category ambiguous
+    Counts per category, crossed with the data's tags and the facets of the words; re-triage at
+    another --threshold or --coverage, a threshold --sweep, suspect labels, a contact sheet.
+
+    Examples:
+
+    \b
+      mtcm-viz triage run.rrd
+      mtcm-viz triage run.rrd --category ambiguous
+      mtcm-viz triage run.rrd --coverage 0.95 --json report.json
+      mtcm-viz triage run.rrd --sheet errors.png --n 24
     """
     from rich import box
     from rich.console import Console
@@ -159,13 +172,19 @@ def triage(
 
 
 def compare(
-    a: Annotated[Path, typer.Argument(help="Recording A (written by predict).")],
-    b: Annotated[Path, typer.Argument(help="Recording B, on the same split.")],
+    a: Annotated[Path, typer.Argument(metavar="A", help="Recording A (written by predict).")],
+    b: Annotated[Path, typer.Argument(metavar="B", help="Recording B, on the same split.")],
     json_out: JsonOpt = None,
 ) -> None:
-    """Categories of two runs side by side and the samples B fixed or broke.
+    """Two recordings of one split side by side.
 
-    Example: mtcm-viz compare mtcm.rrd gan.rrd --json cmp.json
+    Categories of A and B, and the samples B fixed or broke.
+
+    Examples:
+
+    \b
+      mtcm-viz compare mtcm.rrd gan.rrd
+      mtcm-viz compare mtcm.rrd gan.rrd --json cmp.json
     """
     from rich.console import Console
     from rich.table import Table

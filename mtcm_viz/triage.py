@@ -35,18 +35,11 @@ from typing import Final
 
 import numpy as np
 
+from mtcm_viz.categories import CATEGORIES, ERROR_CATEGORIES
 from mtcm_viz.conformal import Conformal, candidates_of, set_members
 
-CATEGORIES: Final = (
-    "correct",
-    "ambiguous",
-    "none_likely",
-    "wrong_source",
-    "misclassified",
-    "correct_reject",
-    "false_accept",
-)
-ERROR_CATEGORIES: Final = ("ambiguous", "none_likely", "wrong_source", "misclassified", "false_accept")
+__all__ = ["CATEGORIES", "ERROR_CATEGORIES"]  # re-exported: the names live in mtcm_viz.categories
+
 OUTCOMES: Final = ("TP", "TN", "FP", "FN")  # class ids 0..3 of the candidate boxes
 SOURCE_CONFIDENCE: Final = 0.5  # MLP-S must be at least this sure of the source it reads
 

@@ -150,6 +150,8 @@ def log_predictions(
         cols = _Columns(
             f"candidate set ({float(cover):.0%} coverage)" if cover else "candidate set (likely ones)", fields
         )
+        if calibration is not None and calibration.reads_sources:
+            cols.named_confidence = calibration.named_source_confidence
         last_scene = None
         scenes = 0
         advance = progress("logging", len(order)) if progress else None
@@ -297,6 +299,7 @@ class _Columns:
     def __init__(self, set_label: str = "candidate set", fields: tuple[str, ...] = schema.FIELDS) -> None:
         self.set_label = set_label
         self.fields = fields  # the samples table's columns
+        self.named_confidence: float | None = None  # the named-source head's calibrated confidence (None: not read)
         self.img_steps: list[int] = []
         self.img_blobs: list[bytes] = []
         self.img_types: list[str] = []
@@ -389,9 +392,10 @@ class _Columns:
             else None
         )
         named = ""
-        if scores.named_source is not None:
+        if scores.named_source is not None:  # what triage reads: only a confident reading of a reliable head
             p = scores.named_source[i]
-            named = f"{src_name(int(np.argmax(p)))} ({float(np.max(p)):.2f})"
+            sure = self.named_confidence is not None and float(np.max(p)) >= self.named_confidence
+            named = f"{src_name(int(np.argmax(p)))} ({float(np.max(p)):.2f})" if sure else "none confidently"
         self.text.append(
             _markdown(i, s, t, lik, threshold, src_name, attended, attention, named, landmark, vote, self.set_label)
         )

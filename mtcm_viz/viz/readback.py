@@ -38,6 +38,8 @@ def read_run(path: Path | str) -> RunRecord:
             warnings.simplefilter("ignore")
             store = RrdReader(path).stream().collect()
             names = {c.name for c in store.schema()}
+            if not any(n.startswith(f"/{schema.SAMPLES}") for n in names):
+                raise UserError(_not_predict(path, names))
             contents = [f"/{schema.SAMPLES}/**", f"/{schema.SAMPLES_RAW}"]
             rows = _pylist(store.reader(index=schema.TIMELINE, contents=contents).to_arrow_table())
             props = (
@@ -58,7 +60,7 @@ def read_run(path: Path | str) -> RunRecord:
 
     category = col("category")
     if category not in names:
-        raise UserError(f"{path}: not an mtcm-viz predict recording (no /samples entity with categories)")
+        raise UserError(_not_predict(path, names))
     run, summary, calibration = {}, {}, {}
     groups = {schema.RUN_PROPERTY: run, schema.SUMMARY_PROPERTY: summary, schema.CALIBRATION_PROPERTY: calibration}
     for row in props:
@@ -95,6 +97,18 @@ def read_run(path: Path | str) -> RunRecord:
             }
         )
     return RunRecord(path, run, summary, samples, _calibration(path, calibration))
+
+
+def _not_predict(path: Path, names: set[str]) -> str:
+    """Why a readable recording is not one triage reads: which kind it looks like."""
+    kind = (
+        "training curves, from `train --rrd`"
+        if any(n.startswith("/train/") or n.startswith("/validation/") for n in names)
+        else "a data set view, from `dataset view`"
+        if any(n.startswith("/scene") for n in names)
+        else "not written by mtcm-viz predict"
+    )
+    return f"{path}: not a predict recording ({kind}): this command reads what `mtcm-viz predict --save` writes"
 
 
 def _calibration(path: Path, props: dict[str, Any]) -> Calibration | None:

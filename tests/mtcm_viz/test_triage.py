@@ -228,10 +228,17 @@ def test_bad_recordings_one_line_error(two_runs, tmp_path, pfn):
     trunc.write_bytes(a.read_bytes()[: len(a.read_bytes()) // 2])
     gt = tmp_path / "gt.rrd"
     assert runner.invoke(app, ["dataset", "view", str(pfn), "--save", str(gt)]).exit_code == 0
+    from mtcm_viz.viz.curves import training_curves
+
+    curves = tmp_path / "curves.rrd"
+    with training_curves(curves, model_type="mtcm", preset="demo") as c:
+        c.log_losses(1, {"loss": 1.0})
+        c.log_validation(1, {"top1": 0.5})
     for path, msg in (
         (not_rrd, "not a readable Rerun recording"),
         (trunc, "not a readable Rerun recording|incomplete recording"),  # where the cut falls decides which
-        (gt, "not an mtcm-viz predict recording"),
+        (gt, "not a predict recording (a data set view"),
+        (curves, "not a predict recording (training curves"),
         (tmp_path / "nope.rrd", "no such file"),
     ):
         res = runner.invoke(app, ["triage", str(path)])

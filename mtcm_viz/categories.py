@@ -1,0 +1,17 @@
+"""The triage categories' names, in priority order (what each means: ``mtcm_viz.triage``). No imports, so that
+the command line can list them in its help without loading numpy."""
+
+from __future__ import annotations
+
+from typing import Final
+
+CATEGORIES: Final = (
+    "correct",
+    "ambiguous",
+    "none_likely",
+    "wrong_source",
+    "misclassified",
+    "correct_reject",
+    "false_accept",
+)
+ERROR_CATEGORIES: Final = ("ambiguous", "none_likely", "wrong_source", "misclassified", "false_accept")
