@@ -17,6 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
+from mtcm_viz.calibration import REGION_GAMMAS
+
 ABLATION = [  # name, model, text encoder, source head  (paper Table "Ablation study of the MTCM")
     ("Classic", "classic", "word", False),
     ("Classic + sub-word", "classic", "minilm", False),
@@ -28,7 +30,7 @@ REGION = [  # name, model, conditioning
     ("MTCM-GAN w/o conditioning", "mtcm-gan", False),
     ("MTCM-GAN w/ conditioning", "mtcm-gan", True),
 ]
-GAMMAS = [1, 2, 4, 5, 10]
+GAMMAS = list(REGION_GAMMAS)
 
 
 def run_one(data, out, cache, *, model, text, source_head, conditioning, seed, epochs, fraction):

@@ -15,7 +15,10 @@ def evaluate(
     run_dir: Annotated[Path, typer.Argument(metavar="RUN", help="Checkpoint folder written by train.")],
     data: DataArg,
     split: Annotated[str, typer.Option(help="Split to evaluate.")] = "validation",
-    gammas: Annotated[str, typer.Option(help="Comma-separated gamma values.")] = "1,2,4,5,10",
+    gammas: Annotated[
+        Optional[str],
+        typer.Option(metavar="G,G,...", help="Comma-separated gamma values (default: the paper's Table I)."),
+    ] = None,
     trials: Annotated[int, typer.Option(help="Trials (seeds of negative sampling).")] = 5,
     threshold: Annotated[
         Optional[float],
@@ -43,7 +46,7 @@ def evaluate(
     from mtcm_viz.evaluate import evaluate as run_eval
 
     try:
-        gamma_list = [int(g) for g in gammas.split(",") if g.strip()]
+        gamma_list = None if gammas is None else [int(g) for g in gammas.split(",") if g.strip()]
     except ValueError:
         raise fail(f"--gammas: expected comma-separated integers, got {gammas!r}") from None
     with user_errors():

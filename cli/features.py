@@ -18,7 +18,7 @@ def extract(
     split: Annotated[Optional[list[str]], typer.Option(help="Split(s); default: all present.")] = None,
     text_encoder: opt.TextEncOpt = "minilm",
     image_encoder: opt.ImageEncOpt = "efficientnet-lite0",
-    text_layer: opt.TextLayerOpt = "contextual",
+    text_layer: opt.TextLayerOpt = None,
     lang: opt.LangOpt = opt.Lang.en,
     device: opt.DeviceOpt = opt.Device.cpu,
     batch_size: Annotated[int, typer.Option(min=1, help="Encoder batch size.")] = 64,

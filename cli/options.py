@@ -33,18 +33,23 @@ TextEncOpt = Annotated[
         "is the paper's), or word (word-level tokens, the paper's Classic)."
     ),
 ]
-ImageEncOpt = Annotated[str, typer.Option(help="efficientnet-lite0 (offline default), vgg16 (paper), tiny (tests).")]
-TextLayerOpt = Annotated[str, typer.Option(help="contextual (last hidden states) or embeddings (input table).")]
+ImageEncOpt = Annotated[
+    str, typer.Option(help="efficientnet-lite0 (offline default) or vgg16 (the paper's; torch hub cache).")
+]
+TextLayerOpt = Annotated[
+    Optional[str], typer.Option(help="contextual (last hidden states, the default) or embeddings (input table).")
+]
 CacheOpt = Annotated[Optional[Path], typer.Option(help="Feature cache folder (default ~/.cache/mtcm-viz).")]
 SkipOpt = Annotated[bool, typer.Option("--skip-invalid", help="Skip malformed lines, report them.")]
 
 
-def encoder_spec(text_encoder: str, image_encoder: str, text_layer: str):
+def encoder_spec(text_encoder: str, image_encoder: str, text_layer: str | None):
     """The EncoderSpec of the encoder options (a bad value is a UserError)."""
     from mtcm_viz.errors import UserError
     from mtcm_viz.features.encoders import EncoderSpec
 
     try:
-        return EncoderSpec(text_encoder=text_encoder, image_encoder=image_encoder, text_layer=text_layer)
+        layer = {} if text_layer is None else {"text_layer": text_layer}  # None: EncoderSpec's default
+        return EncoderSpec(text_encoder=text_encoder, image_encoder=image_encoder, **layer)
     except ValueError as e:
         raise UserError(str(e)) from None

@@ -93,7 +93,7 @@ def train(
     rrd: Annotated[Optional[Path], typer.Option(help="Log losses and validation metrics to this .rrd.")] = None,
     text_encoder: TextEncOpt = "minilm",
     image_encoder: ImageEncOpt = "efficientnet-lite0",
-    text_layer: TextLayerOpt = "contextual",
+    text_layer: TextLayerOpt = None,
     no_source_head: Annotated[bool, typer.Option("--no-source-head", help="Ablation: no MLP-S / J_src.")] = False,
     no_conditioning: Annotated[bool, typer.Option("--no-conditioning", help="MTCM-GAN: G sees z only.")] = False,
     finetune_text: Annotated[bool, typer.Option("--finetune-text", help="Fine-tune the sub-word encoder too.")] = False,

@@ -151,7 +151,7 @@ def triage(
         )
         for r in rep["suspects"]:
             console.print(
-                f"  {r['step']:>5}  {r['scene']}  {r['annotated']} -> {r['preferred']}  "
+                f"  {r['step']:>5}  {r['scene']}  #{r['annotated']} -> #{r['preferred']}  "
                 f"{r['annotated_likelihood']:.2f} vs {r['preferred_likelihood']:.2f}  {r['instruction']}",
                 markup=False,
                 highlight=False,

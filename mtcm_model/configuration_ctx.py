@@ -30,7 +30,7 @@ class MTCMCtxConfig(ConfigMixin):
     vocab_size: int = 0
     word_dim: int = 128
     text_finetune: bool = False
-    text_layer: str = "contextual"
+    text_layer: str = TEXT_LAYERS[0]
 
     # --- the context encoder ---
     d_model: int = 192  # token and region width

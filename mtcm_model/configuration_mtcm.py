@@ -33,7 +33,7 @@ class MTCMConfig(ConfigMixin):
     vocab_size: int = 0  # word-level vocabulary size (text_mode == "word")
     word_dim: int = 300  # word-level embedding size
     text_finetune: bool = False  # fine-tune the sub-word encoder with the model (paper §IV-C)
-    text_layer: str = "contextual"  # with text_finetune: contextual outputs or the input-embedding table
+    text_layer: str = TEXT_LAYERS[0]  # with text_finetune: contextual outputs or the input-embedding table
 
     # --- text encoder ---
     lstm_layers: int = 3  # Bi-LSTM layers, Table I

@@ -21,6 +21,7 @@ from typing import Any, Final
 import numpy as np
 
 from mtcm_viz.conformal import DEFAULT_COVERAGE, Conformal, fit_conformal
+from mtcm_viz.errors import UserError
 from mtcm_viz.metrics import brier, ece
 
 EPS: Final = 1e-6  # the fit's clip of raw likelihoods
@@ -34,6 +35,13 @@ RELIABLE_NAMED: Final = 0.8
 MIN_NAMED_READINGS: Final = 5  # and at least this many of them
 NAMED_FLOOR: Final = 0.5  # a reading puts more than half its mass on one source, whatever the split says
 REGION_GAMMAS: Final = (1, 2, 4, 5, 10)  # the paper's Table I
+
+
+def threshold_option(threshold: float) -> float:
+    """A threshold the user gave (``--threshold``), checked: in (0, 1)."""
+    if not 0 < threshold < 1:
+        raise UserError(f"--threshold must be in (0, 1), got {threshold}")
+    return float(threshold)
 
 
 @dataclass(frozen=True)

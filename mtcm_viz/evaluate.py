@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mtcm_viz.calibration import pairs_of
+from mtcm_viz.calibration import REGION_GAMMAS, pairs_of
 from mtcm_viz.conformal import DEFAULT_COVERAGE, coverage_option, coverage_report
 from mtcm_viz.errors import UserError
 from mtcm_viz.inference import Inference, calibrate_scores, prepare_inference, resolve_threshold
@@ -99,7 +99,7 @@ def evaluate(
     *,
     split: str = "validation",
     lang: str = "en",
-    gammas: list[int] = (1, 2, 4, 5, 10),
+    gammas: list[int] | None = None,
     trials: int = 5,
     threshold: float | None = None,
     coverage: float = DEFAULT_COVERAGE,
@@ -128,7 +128,7 @@ def evaluate(
         sc,
         targets,
         [s.target_source for s in ds.samples],
-        gammas=list(gammas),
+        gammas=list(REGION_GAMMAS if gammas is None else gammas),
         trials=trials,
         threshold=threshold,
         region_thresholds=inf.calibration.region_thresholds,

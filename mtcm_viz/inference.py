@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from mtcm_viz.calibration import IDENTITY, Calibration
+from mtcm_viz.calibration import IDENTITY, Calibration, threshold_option
 from mtcm_viz.checkpoint import Checkpoint, load_checkpoint
 from mtcm_viz.data import load_split
 from mtcm_viz.data.schema import Dataset
@@ -50,11 +50,7 @@ def calibrate_scores(sc: Scores, cal: Calibration) -> Scores:
 
 def resolve_threshold(threshold: float | None, cal: Calibration) -> float:
     """``--threshold`` when given (checked), else the calibrated one."""
-    if threshold is None:
-        return cal.threshold
-    if not 0 < threshold < 1:
-        raise UserError(f"--threshold must be in (0, 1), got {threshold}")
-    return threshold
+    return cal.threshold if threshold is None else threshold_option(threshold)
 
 
 def check_device(device: str) -> str:

@@ -42,6 +42,17 @@ __all__ = ["CATEGORIES", "ERROR_CATEGORIES"]  # re-exported: the names live in m
 
 OUTCOMES: Final = ("TP", "TN", "FP", "FN")  # class ids 0..3 of the candidate boxes
 SOURCE_CONFIDENCE: Final = 0.5  # MLP-S must be at least this sure of the source it reads
+SUSPECT_MARGIN: Final = 0.5  # the viewer's suspects tab: the model prefers another candidate by this much
+
+
+def suspect_margin(
+    target: int | None, target_likelihood: float | None, top: int, top_likelihood: float
+) -> float | None:
+    """How much more likely the model finds another candidate than the annotated target (a label to check, as
+    cleanlab ranks label issues by self-confidence); None when it prefers the target or there is none."""
+    if target is None or target < 0 or target_likelihood is None or top == target:
+        return None
+    return float(top_likelihood) - float(target_likelihood)
 
 
 @dataclass
@@ -79,7 +90,6 @@ def categorize(
     threshold: float,
     *,
     candidate_sources: list[int],
-    target_source: int | None,
     source_probs: np.ndarray | None = None,
     named_source: np.ndarray | None = None,
     members: list[int] | None = None,
@@ -155,7 +165,6 @@ def triage_samples(
             s.target,
             threshold,
             candidate_sources=s.scene.candidate_sources,
-            target_source=s.target_source,
             source_probs=scores.source[i],
             named_source=scores.named_source[i] if scores.named_source is not None else None,
             members=None if sets is None else sets[i],

@@ -12,12 +12,13 @@ from typing import Any, Final
 
 import numpy as np
 
+from mtcm_viz.calibration import DEFAULT_THRESHOLD, threshold_option
 from mtcm_viz.conformal import DEFAULT_COVERAGE, Conformal, coverage_option
 from mtcm_viz.errors import UserError
 from mtcm_viz.facets import FACETS
 from mtcm_viz.io import write_text_atomic
 from mtcm_viz.metrics import accuracy, f1
-from mtcm_viz.triage import CATEGORIES, agreement, candidate_sets, categorize
+from mtcm_viz.triage import CATEGORIES, SUSPECT_MARGIN, agreement, candidate_sets, categorize, suspect_margin
 from mtcm_viz.viz.readback import RunRecord, read_run
 from mtcm_viz.viz.schema import REPORT_FIELDS as ROW_FIELDS
 
@@ -86,8 +87,8 @@ def retriage(rec: RunRecord, *, threshold: float | None = None, coverage: float 
     """The recording's samples re-triaged from their stored likelihoods (no model): at ``threshold`` (likely /
     unlikely boxes; the candidate sets too for a recording without a conformal calibration) and with the
     candidate sets at ``coverage``; each defaults to the recorded one."""
-    if threshold is not None and not 0 < threshold < 1:
-        raise UserError(f"--threshold must be in (0, 1), got {threshold}")
+    if threshold is not None:
+        threshold_option(threshold)
     conformal = recorded_conformal(rec)
     if coverage is not None:
         coverage = coverage_option(coverage)
@@ -96,7 +97,7 @@ def retriage(rec: RunRecord, *, threshold: float | None = None, coverage: float 
                 f"{rec.path}: recorded without candidate sets (its checkpoint has no conformal calibration); "
                 "--coverage needs a checkpoint trained with them"
             )
-    th = threshold if threshold is not None else _recorded_float(rec, "threshold", 0.5)
+    th = threshold if threshold is not None else _recorded_float(rec, "threshold", DEFAULT_THRESHOLD)
     cover = coverage if coverage is not None else _recorded_float(rec, "coverage", DEFAULT_COVERAGE)
     liks = [_floats(s["likelihoods"]) for s in rec.samples]
     if any(not len(lik) for lik in liks):
@@ -111,7 +112,6 @@ def retriage(rec: RunRecord, *, threshold: float | None = None, coverage: float 
             None if s["target"] < 0 else s["target"],
             th,
             candidate_sources=[int(x) for x in s["candidate_sources"].split(",")],
-            target_source=None if s["target_source_index"] < 0 else s["target_source_index"],
             named_source=reader if len(reader) else None,
             members=members,
             **opts,
@@ -197,7 +197,8 @@ def suspects(samples: list[dict[str, Any]], n: int | None = None) -> list[dict[s
     ranks label issues by self-confidence. The first ``n`` (all when None)."""
     rows = []
     for s in samples:
-        if s["target"] < 0 or s["target_likelihood"] is None or s["top_candidate"] == s["target"]:
+        margin = suspect_margin(s["target"], s["target_likelihood"], s["top_candidate"], s["top_likelihood"])
+        if margin is None:
             continue
         rows.append(
             {
@@ -209,7 +210,8 @@ def suspects(samples: list[dict[str, Any]], n: int | None = None) -> list[dict[s
                 "preferred": s["top_candidate"],
                 "annotated_likelihood": s["target_likelihood"],
                 "preferred_likelihood": s["top_likelihood"],
-                "margin": s["top_likelihood"] - s["target_likelihood"],
+                "margin": margin,
+                "in_viewer_tab": margin >= SUSPECT_MARGIN,  # the recording's suspects tab holds these
                 "tags": s["tags"],
             }
         )

@@ -229,7 +229,7 @@ class Realiser:
             return f"{r.choice(BIN_PHRASES[name])} {r.choice(CONTAINER_WORDS)}"
         return r.choice(FURNITURE[name][1])
 
-    def noun_phrase(self, d: Desc, *, generic_ok: bool = True) -> str:
+    def noun_phrase(self, d: Desc) -> str:
         r = self.rng
         words = []
         if d.size:

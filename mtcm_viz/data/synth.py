@@ -217,7 +217,7 @@ def make_scene(rng: random.Random, image_file: str, layout: str, phrasing: str =
             box = _place(rng, sb, OBJ_PX[attrs["size"]], attrs["category"], [o.box for o in objs])
             if box is not None:
                 objs.append(Obj(source=k, box=box, **attrs))
-    png = render(rng, layout, names, boxes, objs)
+    png = render(layout, names, boxes, objs)
     sc = SynthScene(image_file, names, boxes, objs, [], [], png)
     real = Realiser(rng, names, layout, phrasing)
     for t in range(len(objs)):
@@ -290,7 +290,7 @@ def _absent(rng: random.Random, real: Realiser, objs: list[Obj]) -> InstructionS
 # --- rendering --------------------------------------------------------------------------------
 
 
-def render(rng: random.Random, layout: str, names: list[str], boxes, objs: list[Obj]) -> bytes:
+def render(layout: str, names: list[str], boxes, objs: list[Obj]) -> bytes:
     """A top view: floor, sources, objects; PNG bytes (deterministic)."""
     img = Image.new("RGB", (WIDTH, HEIGHT), (196, 188, 172))
     d = ImageDraw.Draw(img)

@@ -17,6 +17,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, Callable, Final
 
+from mtcm_model.configuration_mtcm import TEXT_LAYERS
 from mtcm_viz.errors import UserError
 
 DEFAULT_TEXT: Final = "minilm"
@@ -30,13 +31,13 @@ class EncoderSpec:
     """What identifies extracted features (part of the cache key and of config.json)."""
 
     text_encoder: str = DEFAULT_TEXT  # "minilm", an HF name or folder, or "word"
-    text_layer: str = "contextual"  # contextual: last hidden states; embeddings: input-embedding table
+    text_layer: str = TEXT_LAYERS[0]  # contextual: last hidden states; embeddings: input-embedding table
     image_encoder: str = DEFAULT_IMAGE
     max_tokens: int = 64
 
     def __post_init__(self) -> None:
-        if self.text_layer not in ("contextual", "embeddings"):
-            raise ValueError(f"text_layer must be contextual or embeddings, got {self.text_layer!r}")
+        if self.text_layer not in TEXT_LAYERS:
+            raise ValueError(f"text_layer must be one of {', '.join(TEXT_LAYERS)}, got {self.text_layer!r}")
         if self.image_encoder not in IMAGE_ENCODERS:
             raise UserError(f"unknown image encoder {self.image_encoder!r} (choose from {', '.join(IMAGE_ENCODERS)})")
         if self.max_tokens < 4:

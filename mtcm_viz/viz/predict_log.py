@@ -20,7 +20,15 @@ from mtcm_viz.data.schema import Dataset, Sample
 from mtcm_viz.facets import facet_names, facets
 from mtcm_viz.inputs import Scores
 from mtcm_viz.metrics import RunningMetrics
-from mtcm_viz.triage import CATEGORIES, ERROR_CATEGORIES, OUTCOMES, SampleTriage, is_likely
+from mtcm_viz.triage import (
+    CATEGORIES,
+    ERROR_CATEGORIES,
+    OUTCOMES,
+    SUSPECT_MARGIN,
+    SampleTriage,
+    is_likely,
+    suspect_margin,
+)
 from mtcm_viz.viz import schema
 from mtcm_viz.viz.curves import whole_timeline
 from mtcm_viz.viz.dataset_view import md_escape
@@ -39,7 +47,6 @@ SOURCE_CLASSES: Final = [
     (2, "ground-truth source", (255, 200, 0)),
     (3, "predicted = ground truth", (0, 220, 255)),
 ]
-SUSPECT_MARGIN: Final = 0.5  # triage/suspects: the preferred candidate beats the annotated one by this much
 LIKELY_RADIUS: Final = -3.0  # UI points: predicted-positive boxes thick
 UNLIKELY_RADIUS: Final = -1.0  # predicted-negative boxes thin (the viewer has no dotted lines)
 LINE_STYLES: Final = {  # entity -> (colour, radius in UI points)
@@ -432,8 +439,8 @@ class _Columns:
         steps, texts = self.triage.setdefault(t.category, ([], []))
         steps.append(step)
         texts.append(f"sample {i}: {s.instruction}")
-        if t.target_likelihood is not None and t.top_candidate != s.target:
-            margin = float(lik[t.top_candidate]) - t.target_likelihood
+        margin = suspect_margin(s.target, t.target_likelihood, t.top_candidate, float(lik[t.top_candidate]))
+        if margin is not None:
             if margin >= SUSPECT_MARGIN:  # the model confidently prefers another candidate: a label to check
                 steps, texts = self.triage.setdefault("suspects", ([], []))
                 steps.append(step)

@@ -20,13 +20,12 @@ runner = CliRunner()
 SRC = [0, 0, 1, 2]  # candidate sources
 
 
-def cat(lik, target, target_source=0, source_probs=None, threshold=0.5, members=None):
+def cat(lik, target, source_probs=None, threshold=0.5, members=None):
     return categorize(
         np.array(lik),
         target,
         threshold,
         candidate_sources=SRC,
-        target_source=target_source,
         source_probs=None if source_probs is None else np.array(source_probs),
         members=members,
     ).category
@@ -64,15 +63,14 @@ def test_every_branch():
         0,
         0.5,
         candidate_sources=SRC,
-        target_source=0,
         source_probs=np.array([[0, 1, 0, 0]] * 4),
         read_sources=False,
     )
     assert unread.category == "correct" and unread.predicted_source == 1
 
-    assert cat([0.2, 0.1, 0.3, 0.3], None, target_source=None) == "correct_reject"
-    assert cat([0.2, 0.1, 0.7, 0.3], None, target_source=None) == "false_accept"
-    assert cat([0.2, 0.1, 0.7, 0.3], None, target_source=None, members=[NONE]) == "correct_reject"
+    assert cat([0.2, 0.1, 0.3, 0.3], None) == "correct_reject"
+    assert cat([0.2, 0.1, 0.7, 0.3], None) == "false_accept"
+    assert cat([0.2, 0.1, 0.7, 0.3], None, members=[NONE]) == "correct_reject"
 
 
 def test_priority_order_and_the_threshold_keeps_the_boxes():
@@ -83,9 +81,9 @@ def test_priority_order_and_the_threshold_keeps_the_boxes():
     assert cat([0.6, 0.1, 0.4, 0.3], 0, threshold=0.7) == "none_likely"
     assert cat([0.6, 0.55, 0.4, 0.3], 0, threshold=0.5) == "ambiguous"
     # with a set the threshold only colours the boxes: TP / TN / FP / FN
-    t = categorize(np.array([0.6, 0.1, 0.9, 0.3]), 0, 0.5, candidate_sources=SRC, target_source=0, members=[0, 2])
+    t = categorize(np.array([0.6, 0.1, 0.9, 0.3]), 0, 0.5, candidate_sources=SRC, members=[0, 2])
     assert t.category == "ambiguous" and t.outcomes == [0, 1, 2, 1] and t.top_fp_likelihood == pytest.approx(0.9)
-    t = categorize(np.array([0.6, 0.1, 0.9, 0.3]), 0, 0.95, candidate_sources=SRC, target_source=0, members=[0, 2])
+    t = categorize(np.array([0.6, 0.1, 0.9, 0.3]), 0, 0.95, candidate_sources=SRC, members=[0, 2])
     assert t.category == "ambiguous" and t.outcomes == [3, 1, 1, 1]
 
 
