@@ -7,6 +7,7 @@ import signal
 import sys
 import time
 from collections.abc import Callable, Iterator
+from pathlib import Path
 
 import typer
 
@@ -125,3 +126,23 @@ def grid(
         cols.append(c)
     out.append(table(cols, None if out else title))
     return out
+
+
+def check_outputs(inputs: list, **outputs) -> None:
+    """The output-path policy (``mtcm_viz.io.check_outputs``) for a command that reads ``inputs`` (data set or
+    run folders, or files: a folder stands for its JSONL splits, its images and a checkpoint's files) and
+    writes ``outputs`` (option name with dashes -> path)."""
+    from mtcm_viz.checkpoint import CONFIG_FILE, MODEL_FILE, OPTIM_FILE
+    from mtcm_viz.io import check_outputs as check
+
+    files: list[Path] = []
+    for r in inputs:
+        if r is None:
+            continue
+        r = Path(r)
+        if r.is_dir():
+            files += [*sorted(r.glob("*.jsonl")), r / "image_file", r / MODEL_FILE, r / OPTIM_FILE, r / CONFIG_FILE]
+        else:
+            files.append(r)
+    with user_errors():
+        check(files, {"--" + k.replace("_", "-"): v for k, v in outputs.items()})

@@ -9,7 +9,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from cli.common import fail, progress_bars, user_errors
+from cli.common import check_outputs, fail, progress_bars, user_errors
 from cli.options import DataArg, Lang, LangOpt, SkipOpt
 
 app = typer.Typer(no_args_is_help=True, rich_markup_mode=None, help="Synthesise, summarise and view data sets.")
@@ -122,6 +122,7 @@ def stats(
     from mtcm_viz.data.stats import dataset_stats
     from mtcm_viz.io import write_text_atomic
 
+    check_outputs([data], json=json_out)
     with user_errors():
         rows, loaded = dataset_stats(data, splits=split, lang=lang.value, skip_invalid=skip_invalid)
         for ds in loaded:
@@ -174,6 +175,7 @@ def view(
     """
     from mtcm_viz.viz.dataset_view import view_split
 
+    check_outputs([data], save=save)
     with user_errors():
         with progress_bars() as progress:
             ds = view_split(data, save, split=split, lang=lang.value, skip_invalid=skip_invalid, progress=progress)

@@ -7,7 +7,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from cli.common import fail, user_errors
+from cli.common import check_outputs, fail, user_errors
 from cli.options import CacheOpt, DataArg, Device, DeviceOpt, Lang, LangOpt
 
 
@@ -49,6 +49,7 @@ def evaluate(
         gamma_list = None if gammas is None else [int(g) for g in gammas.split(",") if g.strip()]
     except ValueError:
         raise fail(f"--gammas: expected comma-separated integers, got {gammas!r}") from None
+    check_outputs([run_dir, data], json=json_out)
     with user_errors():
         res = run_eval(
             run_dir,

@@ -9,7 +9,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from cli.common import fail, progress_bars, user_errors
+from cli.common import check_outputs, fail, progress_bars, user_errors
 from cli.options import CacheOpt, Device, DeviceOpt, Lang, LangOpt
 
 
@@ -64,6 +64,7 @@ def predict(
 
     if sum([save is not None, spawn, connect is not None, serve_web]) != 1:
         raise fail("choose exactly one of --save FILE, --spawn, --connect URL, --serve-web")
+    check_outputs([checkpoint, data], save=save)
     with contextlib.ExitStack() as stack:
         target = save
         if serve_web:  # a recording file in a private folder, served by the viewer, removed afterwards

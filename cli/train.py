@@ -8,7 +8,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from cli.common import progress_bars, user_errors
+from cli.common import check_outputs, progress_bars, user_errors
 from cli.options import (
     CacheOpt,
     DataArg,
@@ -116,6 +116,7 @@ def train(
     from mtcm_viz.training.trainer import train as run_train
 
     given = lambda **kw: {k: v for k, v in kw.items() if v is not None}
+    check_outputs([data, out], rrd=rrd)
     with user_errors(on_interrupt=lambda: on_disk(out)):
         opts = TrainOptions(
             model=model.value,

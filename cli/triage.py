@@ -7,7 +7,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from cli.common import grid, user_errors
+from cli.common import check_outputs, grid, user_errors
 from mtcm_viz.categories import CATEGORIES
 
 RecordingArg = Annotated[Path, typer.Argument(metavar="RECORDING", help="A recording written by predict.")]
@@ -58,6 +58,7 @@ def triage(
 
     from mtcm_viz.triage_report import triage_recording
 
+    check_outputs([recording], json=json_out, csv=csv_out, sheet=sheet)
     with user_errors():
         rep = triage_recording(
             recording,
@@ -191,6 +192,7 @@ def compare(
 
     from mtcm_viz.triage_report import compare_recordings
 
+    check_outputs([a, b], json=json_out)
     with user_errors():
         cmp = compare_recordings(a, b, json_out=json_out)
     console = Console()

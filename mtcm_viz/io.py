@@ -1,4 +1,12 @@
-"""Safe writing: output goes to a temporary file beside the target and is renamed when complete."""
+"""Safe writing, one policy for every output path.
+
+- A regular file (or a new path) is written to a temporary file beside it and renamed when complete, so an
+  interrupted writer leaves the old file (or nothing); through a symlink, the file it points to is replaced.
+- Anything else that exists there (a device such as /dev/null, a FIFO, a terminal, /proc/self/fd/1) is
+  written in place: never replaced by a regular file.
+- An output that is one of the command's inputs, or another of its outputs, is refused before anything is
+  read (``check_outputs``).
+"""
 
 from __future__ import annotations
 
@@ -6,7 +14,8 @@ import contextlib
 import hashlib
 import logging
 import os
-from collections.abc import Iterator
+import stat
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Final
 
@@ -27,14 +36,55 @@ def check_writable(path: Path) -> None:
         raise UserError(f"{path}: cannot write, folder {parent} is not writable")
 
 
+def _special(path: Path) -> bool:
+    """Something that exists at ``path`` (after symlinks) and is not a regular file or a folder."""
+    try:
+        mode = os.stat(path).st_mode
+    except OSError:
+        return False
+    return not (stat.S_ISREG(mode) or stat.S_ISDIR(mode))
+
+
+def _same(a: Path, b: Path) -> bool:
+    try:
+        return os.path.samefile(a, b)
+    except OSError:  # one of them does not exist (yet)
+        return os.path.realpath(a) == os.path.realpath(b)
+
+
+def check_outputs(inputs: Iterable[Path | None], outputs: dict[str, Path | None]) -> None:
+    """Refuse, with one line, an output path that is one of the ``inputs`` (files the command reads, or folders
+    it reads everything in, such as a data set's ``image_file``) or that
+    another output names too (``outputs``: option name -> path); devices and FIFOs are exempt (written in
+    place, several outputs may share /dev/null)."""
+    named = [(k, Path(v)) for k, v in outputs.items() if v is not None]
+    ins = [Path(p) for p in inputs if p is not None]
+    for k, (opt, out) in enumerate(named):
+        if _special(out):
+            continue
+        for src in ins:
+            inside = src.is_dir() and Path(os.path.realpath(out)).is_relative_to(os.path.realpath(src))
+            if inside or _same(out, src):
+                raise UserError(f"{opt} {out}: is an input of this command ({src}); choose another output path")
+        for opt2, out2 in named[k + 1 :]:
+            if _same(out, out2):
+                raise UserError(f"{opt} and {opt2} name the same file ({out}); give each its own path")
+
+
 @contextlib.contextmanager
 def atomic_path(path: Path | str) -> Iterator[Path]:
     """Yield a temporary path in the target folder; rename it to ``path`` only on success.
 
     On any exception (Ctrl-C included) the temporary file is removed and nothing appears at
-    ``path`` (an older file there stays untouched).
+    ``path`` (an older file there stays untouched). A symlink to a regular file: the file it points to is
+    replaced. A device, FIFO or terminal at ``path``: yielded itself and written in place, never replaced.
     """
     path = Path(path)
+    if _special(path):
+        yield path
+        return
+    if path.is_symlink():
+        path = Path(os.path.realpath(path))
     check_writable(path)
     remove_stale_partials(path)
     tmp = path.with_name(f".{_stem(path)}.{os.getpid()}.partial")
@@ -87,3 +137,4 @@ def write_text_atomic(path: Path | str, text: str) -> Path:
     with atomic_path(path) as tmp:
         tmp.write_text(text, encoding="utf-8")
     return Path(path)
+

@@ -134,7 +134,7 @@ def test_training_calibrates_on_held_out_training_scenes(synth_data, tmp_path):
     assert {"ece", "ece_uncalibrated", "brier", "brier_uncalibrated"} <= set(ev) and 0 <= ev["ece"] <= 1
     # region-wise also at the calibration split's threshold for each gamma, with the same draws
     own = ev["region_gamma_threshold"]
-    assert set(own) == set(ev["region"]) and "at gamma's thr. [%]" in res.output
+    assert set(own) == set(ev["region"]) and "at γ's thr." in res.output
     for g, r in own.items():
         assert r["threshold"] == pytest.approx(cal.region_thresholds[g])
         ev_at = evaluate(out, synth_data, gammas=[int(g)], trials=5, threshold=r["threshold"], cache_dir=cache)
