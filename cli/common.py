@@ -113,9 +113,9 @@ def grid(
         t = Table(box=box.SIMPLE_HEAD, title=head, title_justify="left", pad_edge=False, collapse_padding=True)
         t.add_column(corner, no_wrap=True)
         for c in cols:
-            t.add_column(columns[c].replace("_", "_\n"), justify="right", no_wrap=True)
+            t.add_column(cell(columns[c]).replace("_", "_\n"), justify="right", no_wrap=True)
         for name, cells in rows:
-            t.add_row(name, *(cells[c] for c in cols))
+            t.add_row(cell(name), *(cell(cells[c]) for c in cols))
         return t
 
     out, cols = [], []
@@ -146,3 +146,19 @@ def check_outputs(inputs: list, **outputs) -> None:
             files.append(r)
     with user_errors():
         check(files, {"--" + k.replace("_", "-"): v for k, v in outputs.items()})
+
+
+_CONTROL = {c: None for c in [*range(0x00, 0x09), 0x0B, 0x0C, *range(0x0E, 0x20), 0x7F, *range(0x80, 0xA0)]}
+
+
+def plain(text: object) -> str:
+    """Text from a file (an instruction, a tag, a run property) safe for the terminal: control characters
+    (escape sequences that clear the screen or move the cursor) removed; print it with ``markup=False``."""
+    return str(text).translate(_CONTROL)
+
+
+def cell(text: object) -> str:
+    """``plain`` text for a rich table cell, whose text is markup: brackets escaped."""
+    from rich.markup import escape
+
+    return escape(plain(text))

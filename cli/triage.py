@@ -7,7 +7,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from cli.common import check_outputs, grid, user_errors
+from cli.common import check_outputs, grid, plain, user_errors
 from mtcm_viz.categories import CATEGORIES
 
 RecordingArg = Annotated[Path, typer.Argument(metavar="RECORDING", help="A recording written by predict.")]
@@ -71,20 +71,17 @@ def triage(
             with_sweep=with_sweep,
         )
     console = Console()
+    say = lambda text: console.print(plain(text), markup=False, highlight=False)  # text from the recording
     for what, path in (("the report (JSON)", json_out), ("one row per sample (CSV)", csv_out)):
         if path is not None:
-            console.print(f"wrote {what} to {path}", markup=False, highlight=False)
+            say(f"wrote {what} to {path}")
     if sheet is not None:
         from mtcm_viz.viz.contact_sheet import contact_sheet
 
         with user_errors():
             tiles = contact_sheet(recording, sheet, category=category, n=n)
-        console.print(f"wrote {sheet} ({tiles} tiles)", markup=False, highlight=False)
-    console.print(
-        f"{recording.name}: {rep['samples']} samples, {rep['run'].get('model', '?')} on {rep['run'].get('split', '?')}",
-        markup=False,
-        highlight=False,
-    )
+        say(f"wrote {sheet} ({tiles} tiles)")
+    say(f"{recording.name}: {rep['samples']} samples, {rep['run'].get('model', '?')} on {rep['run'].get('split', '?')}")
     t = Table(box=box.SIMPLE_HEAD, pad_edge=False)
     t.add_column("category")
     t.add_column("count", justify="right")
@@ -95,12 +92,10 @@ def triage(
     cov = rep["coverage"]
     if cov is not None and cov["nominal"] is not None:
         pct = lambda v: "-" if v is None else f"{100 * v:.1f} %"
-        console.print(
+        say(
             f"candidate sets at coverage {pct(cov['nominal'])}: the target is in its set for {pct(cov['empirical'])} "
             f"of samples with a target; mean set size {cov['mean_set_size'] or 0:.2f}; empty sets {pct(cov['empty_sets'])}"
-            f" (absent targets with an empty set: {pct(cov['n_acc'])})",
-            markup=False,
-            highlight=False,
+            f" (absent targets with an empty set: {pct(cov['n_acc'])})"
         )
     elif cov is not None:
         console.print("candidate sets: the likely candidates (the checkpoint has no conformal calibration)")
@@ -124,15 +119,11 @@ def triage(
         console.print("tag agreement: no tags in this data (nothing to compare the categories with)", markup=False)
     for name, a in rep["agreement"].items() if rep["tags"] else ():
         if not a["tagged"]:
-            console.print(f"{name}: no sample carries this tag in this data", markup=False, highlight=False)
+            say(f"{name}: no sample carries this tag in this data")
             continue
         p = "-" if a["precision"] is None else f"{100 * a['precision']:.1f} %"
         r = "-" if a["recall"] is None else f"{100 * a['recall']:.1f} %"
-        console.print(
-            f"{name}: precision {p}, recall {r} ({a['tp']} of {a['predicted']} predicted, {a['tagged']} tagged)",
-            markup=False,
-            highlight=False,
-        )
+        say(f"{name}: precision {p}, recall {r} ({a['tp']} of {a['predicted']} predicted, {a['tagged']} tagged)")
     if with_sweep:
         sw = Table(title="threshold sweep (from the stored likelihoods)")
         for col in ("threshold", "region acc.", "F1", *rep["categories"]):
@@ -151,25 +142,21 @@ def triage(
             "step, scene, annotated -> preferred, likelihoods, instruction)"
         )
         for r in rep["suspects"]:
-            console.print(
+            say(
                 f"  {r['step']:>5}  {r['scene']}  #{r['annotated']} -> #{r['preferred']}  "
-                f"{r['annotated_likelihood']:.2f} vs {r['preferred_likelihood']:.2f}  {r['instruction']}",
-                markup=False,
-                highlight=False,
+                f"{r['annotated_likelihood']:.2f} vs {r['preferred_likelihood']:.2f}  {r['instruction']}"
             )
         sp = rep["suspects_precision"]
         if sp is not None:
-            console.print(
+            say(
                 f"suspects vs tag {sp['tag']}: precision@{sp['k']} {100 * sp['precision_at_k']:.1f} % "
-                f"({sp['hits']} of the top {sp['k']})",
-                markup=False,
-                highlight=False,
+                f"({sp['hits']} of the top {sp['k']})"
             )
     if category is not None:
         sel = rep["selected"]["samples"]
         console.print(f"[bold]{category}[/bold]: {len(sel)} samples (step on the `sample` timeline, instruction)")
         for s in sel:
-            console.print(f"  {s['step']:>5}  {s['instruction']}", markup=False, highlight=False)
+            say(f"  {s['step']:>5}  {s['instruction']}")
 
 
 def compare(
@@ -187,6 +174,7 @@ def compare(
       mtcm-viz compare mtcm.rrd gan.rrd
       mtcm-viz compare mtcm.rrd gan.rrd --json cmp.json
     """
+    from rich import box
     from rich.console import Console
     from rich.table import Table
 
@@ -196,9 +184,11 @@ def compare(
     with user_errors():
         cmp = compare_recordings(a, b, json_out=json_out)
     console = Console()
+    say = lambda text: console.print(plain(text), markup=False, highlight=False)  # text from the recording
     if json_out is not None:
-        console.print(f"wrote the comparison (JSON) to {json_out}", markup=False, highlight=False)
-    t = Table(title=f"{cmp['samples']} samples: A = {cmp['a']['model']} ({a.name}), B = {cmp['b']['model']} ({b.name})")
+        say(f"wrote the comparison (JSON) to {json_out}")
+    say(f"{cmp['samples']} samples: A = {cmp['a']['model']} ({a.name}), B = {cmp['b']['model']} ({b.name})")
+    t = Table(box=box.SIMPLE_HEAD, pad_edge=False)
     for col in ("category", "A", "B", "B - A"):
         t.add_column(col, justify="left" if col == "category" else "right")
     for c, v in cmp["categories"].items():
@@ -208,10 +198,6 @@ def compare(
         rows = cmp[name]
         console.print(f"[bold]{name}[/bold] ({len(rows)}): " + ("" if rows else "none"))
         for r in rows[:30]:
-            console.print(
-                f"  step {r['step_b']:>4}  {r['category_a']} -> {r['category_b']}  {r['instruction']}",
-                markup=False,
-                highlight=False,
-            )
+            say(f"  step {r['step_b']:>4}  {r['category_a']} -> {r['category_b']}  {r['instruction']}")
         if len(rows) > 30:
             console.print(f"  ... {len(rows) - 30} more (see --json)")

@@ -10,6 +10,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import json
+import logging
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -23,6 +24,7 @@ from mtcm_viz.errors import UserError
 from mtcm_viz.features.encoders import EncoderSpec
 from mtcm_viz.io import atomic_path, write_text_atomic
 
+log = logging.getLogger(__name__)
 FORMAT: Final = "mtcm-viz-checkpoint/2"
 FORMAT_V1: Final = "mtcm-viz-checkpoint/1"
 PICKLE_SUFFIXES: Final = (".pt", ".pth", ".pkl", ".pickle", ".bin", ".ckpt", ".tar")
@@ -205,6 +207,12 @@ def checkpoint_from_json(meta: Any, path: Path, *, where: Path | str) -> Checkpo
         cal = Calibration.from_dict(meta["calibration"]) if meta.get("calibration") is not None else None
     except (KeyError, TypeError, ValueError) as e:
         raise UserError(f"{where}: model_config / train_config / encoders / calibration: {e}") from None
+    if meta.get("calibration") == {}:
+        log.warning("%s: calibration is empty: identity (no Platt scaling), threshold %.1f", where, cal.threshold)
+    info = meta.get("info", {})
+    problem = _info_problem(info, train)
+    if problem:
+        raise UserError(f"{where}: info.{problem}")
     return Checkpoint(
         path,
         cfg,
@@ -213,10 +221,29 @@ def checkpoint_from_json(meta: Any, path: Path, *, where: Path | str) -> Checkpo
         spec,
         bool(meta.get("source_context", False)),
         meta.get("vocab"),
-        meta.get("info", {}),
+        info,
         cal,
         files=meta.get("files") if isinstance(meta.get("files"), dict) else {},
     )
+
+
+def _info_problem(info: Any, train: TrainConfig) -> str | None:
+    """What is wrong with a checkpoint's ``info`` (training provenance), or None."""
+    if not isinstance(info, dict):
+        return f"expected an object, got {type(info).__name__}"
+    integer = lambda v: isinstance(v, int) and not isinstance(v, bool)
+    for k in ("epoch", "seed", "stopped_early"):
+        if k in info and info[k] is not None and not (integer(info[k]) and info[k] >= 0):
+            return f"{k}: expected a non-negative integer, got {info[k]!r}"
+    if integer(info.get("epoch")) and info["epoch"] > max(train.epochs, 0) + 10**6:
+        return f"epoch: {info['epoch']} is not an epoch this run trained"
+    history = info.get("history", [])
+    if not isinstance(history, list) or not all(isinstance(h, dict) for h in history):
+        return "history: expected a list of objects (one per epoch)"
+    for k in ("data", "data_hash", "synth"):
+        if k in info and info[k] is not None and not isinstance(info[k], (str, dict)):
+            return f"{k}: expected a string or an object, got {type(info[k]).__name__}"
+    return None
 
 
 _TRAIN_V1: Final = ("epochs", "gamma", "lr", "betas", "gan_lr", "gan_betas")

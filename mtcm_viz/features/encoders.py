@@ -26,6 +26,9 @@ PAPER_TEXT: Final = "bert-large-uncased"
 PAPER_IMAGE: Final = "vgg16"
 
 
+MAX_TOKENS: Final = 512  # BERT-family position embeddings: a longer instruction cannot be encoded
+
+
 @dataclass(frozen=True)
 class EncoderSpec:
     """What identifies extracted features (part of the cache key and of config.json)."""
@@ -40,8 +43,14 @@ class EncoderSpec:
             raise ValueError(f"text_layer must be one of {', '.join(TEXT_LAYERS)}, got {self.text_layer!r}")
         if self.image_encoder not in IMAGE_ENCODERS:
             raise UserError(f"unknown image encoder {self.image_encoder!r} (choose from {', '.join(IMAGE_ENCODERS)})")
-        if self.max_tokens < 4:
-            raise ValueError(f"max_tokens must be >= 4, got {self.max_tokens}")
+        if not isinstance(self.text_encoder, str) or not self.text_encoder:
+            raise ValueError(f"text_encoder must be a name or folder, got {self.text_encoder!r}")
+        if (
+            not isinstance(self.max_tokens, int)
+            or isinstance(self.max_tokens, bool)
+            or not 4 <= self.max_tokens <= MAX_TOKENS
+        ):
+            raise ValueError(f"max_tokens must be an integer in [4, {MAX_TOKENS}], got {self.max_tokens!r}")
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)

@@ -331,7 +331,11 @@ def train(
     model = model.to(dist.device)
     optimizers = model.configure_optimizers(train_cfg)
     ck = Checkpoint(out, model_cfg, train_cfg, opts.preset, opts.encoders, fs.source_context, vocab)
-    start_epoch, history = _resume(ck, model, optimizers) if opts.resume else (0, [])
+    start_epoch, history = _resume(ck, model, optimizers, train_ds.content_hash) if opts.resume else (0, [])
+    if start_epoch > train_cfg.epochs:
+        raise UserError(
+            f"{out}: holds epoch {start_epoch}, beyond --epochs {train_cfg.epochs}: nothing to train (raise --epochs)"
+        )
     forward = model
     if dist.world > 1:
         forward = torch.nn.parallel.DistributedDataParallel(
@@ -430,9 +434,15 @@ def check_run_folder(out: Path, *, resume: bool, overwrite: bool) -> None:
         )
 
 
-def _resume(ck: Checkpoint, model: torch.nn.Module, optimizers: dict) -> tuple[int, list]:
-    """Weights, optimiser state, epoch and history of the checkpoint in ``ck.path`` (same configs)."""
+def _resume(ck: Checkpoint, model: torch.nn.Module, optimizers: dict, train_hash: str) -> tuple[int, list]:
+    """Weights, optimiser state, epoch and history of the checkpoint in ``ck.path`` (same configs, same
+    training data)."""
     saved = load_checkpoint(ck.path)
+    if saved.info.get("train_hash") not in (None, train_hash):
+        raise UserError(
+            f"{ck.path}: --resume on other training data than the checkpoint's ({saved.info.get('data')}); "
+            "its history would mix both: train into another --out"
+        )
     same = lambda a, b: {**a.to_dict(), "epochs": 0} == {**b.to_dict(), "epochs": 0}
     if (
         saved.model_type != ck.model_type

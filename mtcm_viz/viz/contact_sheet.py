@@ -21,7 +21,7 @@ from mtcm_viz.io import atomic_path
 from mtcm_viz.triage import CATEGORIES, ERROR_CATEGORIES
 from mtcm_viz.viz import schema
 from mtcm_viz.viz.predict_log import CANDIDATE_CLASSES
-from mtcm_viz.viz.readback import read_run
+from mtcm_viz.viz.readback import pylist, read_run
 
 COLOURS: Final = {cid: colour for cid, _, colour in CANDIDATE_CLASSES}  # TP TN FP FN, as in the viewer
 TARGET_COLOUR: Final = (255, 255, 255)  # "T": the annotated target
@@ -29,6 +29,8 @@ PREFERRED_COLOUR: Final = (255, 0, 255)  # "P": the candidate the model prefers
 TILE: Final = (300, 200)  # scene part of a tile, pixels
 TEXT_H: Final = 92  # caption height
 GAP: Final = 6  # between tiles
+MAX_TILES: Final = 400  # a sheet of 6 x 67 tiles is 1836 x 19,500 pixels: more is not a contact sheet
+MAX_PIXELS: Final = 40_000_000  # a scene image larger than this is refused (40 MP: 120 MB decoded)
 
 
 def pick(samples: list[dict], category: str | None, n: int) -> list[dict]:
@@ -42,8 +44,10 @@ def pick(samples: list[dict], category: str | None, n: int) -> list[dict]:
 
 def contact_sheet(recording: Path, out: Path, *, category: str | None = None, n: int = 24, cols: int = 6) -> int:
     """Write the sheet to ``out`` (PNG, atomically); returns the number of tiles."""
-    from PIL import Image, ImageDraw, ImageFont
+    from PIL import Image, ImageDraw, ImageFont, UnidentifiedImageError
 
+    if not 1 <= n <= MAX_TILES:
+        raise UserError(f"--n must be between 1 and {MAX_TILES}, got {n}")
     rec = read_run(recording)
     chosen = pick(rec.samples, category, n)
     if not chosen:
@@ -57,7 +61,7 @@ def contact_sheet(recording: Path, out: Path, *, category: str | None = None, n:
         fill_latest_at=True,
         using_index_values=np.array(sorted(s["step"] for s in chosen), dtype=np.int64),
     ).to_arrow_table()
-    by_step = {r[schema.TIMELINE]: r for r in table.to_pylist()}
+    by_step = {r[schema.TIMELINE]: r for r in pylist(table)}
     font = ImageFont.load_default()
     w, h = TILE
     rows = (len(chosen) + cols - 1) // cols
@@ -70,8 +74,26 @@ def contact_sheet(recording: Path, out: Path, *, category: str | None = None, n:
         classes = r.get(f"/{schema.CANDIDATES}:Boxes2D:class_ids") or []
         if not blob:
             raise UserError(f"{recording}: no scene image logged at step {s['step']}")
-        img = Image.open(io.BytesIO(bytes(blob[0]))).convert("RGB")
-        boxes = [(c[0] - hs[0], c[1] - hs[1], c[0] + hs[0], c[1] + hs[1]) for c, hs in zip(centers, halves)]
+        try:
+            with Image.open(io.BytesIO(bytes(blob[0]))) as im:
+                if im.width * im.height > MAX_PIXELS:
+                    raise UserError(
+                        f"{recording}: the scene image at step {s['step']} is {im.width} x {im.height} pixels "
+                        f"(more than {MAX_PIXELS // 1_000_000} MP): not drawn on a sheet"
+                    )
+                img = im.convert("RGB")
+        except (UnidentifiedImageError, OSError, Image.DecompressionBombError) as e:
+            raise UserError(f"{recording}: the scene image at step {s['step']} is not a readable image ({e})") from None
+        clip = lambda v, hi: min(max(float(v), -hi), 2.0 * hi) if v == v else 0.0  # 1e30 or NaN: near the image
+        boxes = [
+            (
+                clip(c[0] - hs[0], img.width),
+                clip(c[1] - hs[1], img.height),
+                clip(c[0] + hs[0], img.width),
+                clip(c[1] + hs[1], img.height),
+            )
+            for c, hs in zip(centers, halves)
+        ]
         target, preferred = s["target"], s["top_candidate"]
         region = _region([boxes[i] for i in {target, preferred} if 0 <= i < len(boxes)] or boxes, w / h)
         tile = img.crop(tuple(round(v) for v in region)).resize((w, h))  # outside the image: black

@@ -41,9 +41,9 @@ def read_run(path: Path | str) -> RunRecord:
             if not any(n.startswith(f"/{schema.SAMPLES}") for n in names):
                 raise UserError(_not_predict(path, names))
             contents = [f"/{schema.SAMPLES}/**", f"/{schema.SAMPLES_RAW}"]
-            rows = _pylist(store.reader(index=schema.TIMELINE, contents=contents).to_arrow_table())
+            rows = pylist(store.reader(index=schema.TIMELINE, contents=contents).to_arrow_table())
             props = (
-                _pylist(store.reader(index=None, contents="/__properties/**").to_arrow_table())
+                pylist(store.reader(index=None, contents="/__properties/**").to_arrow_table())
                 if any(n.startswith(f"property:{schema.RUN_PROPERTY}:") for n in names)
                 else []
             )
@@ -72,6 +72,7 @@ def read_run(path: Path | str) -> RunRecord:
     if not summary:
         raise UserError(f"{path}: incomplete recording (the run summary, written last, is missing: truncated?)")
     samples = []
+    seen: dict[int, int] = {}  # sample index -> step
     for r in rows:
         if r.get(category) is None:
             continue
@@ -88,6 +89,11 @@ def read_run(path: Path | str) -> RunRecord:
                 f"{path}: sample at step {r.get(schema.TIMELINE)} has unknown category {row.category!r} "
                 f"(known: {', '.join(CATEGORIES)})"
             )
+        if row.index in seen:
+            raise UserError(
+                f"{path}: sample {row.index} is logged twice (steps {seen[row.index]} and {r[schema.TIMELINE]})"
+            )
+        seen[row.index] = r[schema.TIMELINE]
         samples.append(
             {
                 "step": r[schema.TIMELINE],
@@ -126,7 +132,7 @@ def _calibration(path: Path, props: dict[str, Any]) -> Calibration | None:
         raise UserError(f"{path}: calibration property json: {' '.join(str(e).split())[:300]}") from None
 
 
-def _pylist(table) -> list[dict[str, Any]]:
+def pylist(table) -> list[dict[str, Any]]:
     """Rows as dicts, without timestamp columns (``log_time``): pyarrow needs pandas to convert those."""
     import pyarrow as pa
 
@@ -147,7 +153,7 @@ def start_sample(path: Path | str) -> int:
             key = f"property:{schema.RUN_PROPERTY}:start_sample"
             if key not in {c.name for c in store.schema()}:
                 return 0
-            rows = _pylist(store.reader(index=None, contents="/__properties/**").to_arrow_table())
+            rows = pylist(store.reader(index=None, contents="/__properties/**").to_arrow_table())
     except Exception as e:
         msg = str(e).splitlines()[0] if str(e) else type(e).__name__
         raise UserError(f"{path}: not a readable Rerun recording ({msg})") from None

@@ -109,7 +109,46 @@ class SampleRow:
         for f in ("target_likelihood", "top_fp_likelihood", "attention", "landmark_vote"):
             if isinstance(d[f], float) and d[f] != d[f]:
                 d[f] = None
-        return cls(**d)
+        row = cls(**d)
+        row.check()
+        return row
+
+    def check(self) -> None:
+        """The fields agree with each other: likelihoods in [0, 1], one per candidate, every candidate index in
+        range (a ValueError names the field)."""
+
+        def parse(f: str, kind):
+            try:
+                return [kind(x) for x in getattr(self, f).split(",")] if getattr(self, f) else []
+            except ValueError:
+                raise ValueError(
+                    f"field {f} is not comma-separated {kind.__name__}s: {getattr(self, f)[:60]!r}"
+                ) from None
+
+        lik = parse("likelihoods", float)
+        if not all(0.0 <= v <= 1.0 for v in lik):  # NaN fails too
+            raise ValueError("field likelihoods: every value must be a number in [0, 1]")
+        for f in ("target_likelihood", "top_likelihood", "top_fp_likelihood"):
+            v = getattr(self, f)
+            if v is not None and not 0.0 <= v <= 1.0:
+                raise ValueError(f"field {f} is {v}, not in [0, 1]")
+        reader = parse("source_reader", float)
+        if not all(0.0 <= v <= 1.0 for v in reader):
+            raise ValueError("field source_reader: every value must be a probability in [0, 1]")
+        if not lik:  # written before likelihoods were stored per candidate: nothing to check them against
+            return
+        n = len(lik)
+        sources = parse("candidate_sources", int)
+        if len(sources) != n or any(v < 0 for v in sources):
+            raise ValueError(f"field candidate_sources: expected {n} source indices (one per candidate)")
+        if not -1 <= self.target < n or not 0 <= self.top_candidate < n:
+            raise ValueError(f"field target / top_candidate out of range for {n} candidates")
+        if reader and any(v >= len(reader) for v in sources):
+            raise ValueError("field candidate_sources: a source index beyond the source reader's sources")
+        if not -1 <= self.target_source_index < max(len(reader), max(sources) + 1):
+            raise ValueError(f"field target_source_index is {self.target_source_index}, not a source of this scene")
+        if any(not -1 <= k < n for k in parse("set_members", int)):
+            raise ValueError(f"field set_members: a candidate index out of range for {n} candidates")
 
 
 FIELDS: Final = tuple(f.name for f in dataclasses.fields(SampleRow))

@@ -131,7 +131,7 @@ def test_interrupted_write_leaves_nothing_at_the_path(run, synth_data, tmp_path)
             raise KeyboardInterrupt
 
     with pytest.raises(KeyboardInterrupt):
-        log_predictions(inf.ds, sc, tri, Sink(save=path), run=props, progress=boom)
+        log_predictions(inf.ds, sc, tri, Sink(save=path), run=props, progress=lambda desc, total: boom)
     assert not path.exists() and list(tmp_path.iterdir()) == []
 
 
