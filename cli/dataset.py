@@ -9,7 +9,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from cli.common import check_outputs, fail, progress_bars, user_errors
+from cli.common import check_outputs, progress_bars, user_errors
 from cli.options import DataArg, Lang, LangOpt, SkipOpt
 
 app = typer.Typer(no_args_is_help=True, rich_markup_mode=None, help="Synthesise, summarise and view data sets.")
@@ -72,18 +72,17 @@ def synth(
     """
     from mtcm_viz.data.synth import generate
 
-    if out.exists() and not out.is_dir():
-        raise fail(f"{out}: exists and is not a folder")
     n_train, n_val = SIZES[size]
-    counts = generate(
-        out,
-        scenes=scenes or n_train,
-        val_scenes=val_scenes or n_val,
-        seed=seed,
-        layout=layout.value,
-        label_noise=label_noise,
-        phrasing=phrasing.value,
-    )
+    with user_errors():
+        counts = generate(
+            out,
+            scenes=scenes or n_train,
+            val_scenes=val_scenes or n_val,
+            seed=seed,
+            layout=layout.value,
+            label_noise=label_noise,
+            phrasing=phrasing.value,
+        )
 
     typer.echo(f"wrote {counts['train']} train and {counts['validation']} validation images to {out}")
 

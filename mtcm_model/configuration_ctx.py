@@ -6,7 +6,7 @@ from dataclasses import dataclass
 from typing import ClassVar, Final
 
 from mtcm_model.configuration_mtcm import TEXT_LAYERS, TEXT_MODES
-from mtcm_model.configuration_utils import ConfigMixin, check_non_negative, check_positive_ints
+from mtcm_model.configuration_utils import MAX_DEPTH, ConfigMixin, check_non_negative, check_positive_ints
 
 NEAREST: Final = 3  # nearest-neighbour ranks the geometry knows (1st / 2nd / 3rd)
 
@@ -20,6 +20,9 @@ class MTCMCtxConfig(ConfigMixin):
     """
 
     model_type: ClassVar[str] = "mtcm-ctx"
+    # attention over every candidate of a scene is quadratic in them: 10,000 boxes took 6.5 GB; 1,000 take
+    # about 0.1 GB a layer
+    max_scene_candidates: ClassVar[int] = 1000
 
     # --- inputs (set from the feature extractor by ``build_inputs``), as MTCM's ---
     text_dim: int = 384
@@ -56,9 +59,8 @@ class MTCMCtxConfig(ConfigMixin):
             raise ValueError(f"text_mode must be one of {', '.join(TEXT_MODES)}, got {self.text_mode!r}")
         if self.text_layer not in TEXT_LAYERS:
             raise ValueError(f"text_layer must be contextual or embeddings, got {self.text_layer!r}")
-        check_positive_ints(
-            self, "text_dim", "img_dim", "n_sources", "word_dim", "d_model", "n_layers", "n_heads", "ff_dim"
-        )
+        check_positive_ints(self, "text_dim", "img_dim", "n_sources", "word_dim", "d_model", "ff_dim")
+        check_positive_ints(self, "n_layers", "n_heads", most=MAX_DEPTH)
         check_non_negative(
             self, "rel_dim", "neighbours", "lambda1", "lambda2", "lambda_list", "warmup_steps", "clip_norm"
         )

@@ -6,6 +6,7 @@ from dataclasses import dataclass
 from typing import ClassVar, Final
 
 from mtcm_model.configuration_utils import (
+    MAX_DEPTH,
     ConfigMixin,
     as_tuples,
     check_non_negative,
@@ -61,9 +62,8 @@ class MTCMConfig(ConfigMixin):
             raise ValueError(f"text_mode must be one of {', '.join(TEXT_MODES)}, got {self.text_mode!r}")
         if self.text_layer not in TEXT_LAYERS:
             raise ValueError(f"text_layer must be contextual or embeddings, got {self.text_layer!r}")
-        check_positive_ints(
-            self, "text_dim", "img_dim", "lstm_layers", "lstm_hidden", "n_sources", "targ_hidden", "word_dim"
-        )
+        check_positive_ints(self, "text_dim", "img_dim", "lstm_hidden", "n_sources", "targ_hidden", "word_dim")
+        check_positive_ints(self, "lstm_layers", most=MAX_DEPTH)
         check_widths(self, "mlp_i", "mlp_v", "mlp_s")
         check_non_negative(self, "rel_dim", "lambda1", "lambda2", "lambda_list")
 

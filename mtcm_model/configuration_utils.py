@@ -50,19 +50,25 @@ def as_tuples(cfg: Any, *names: str) -> None:
         setattr(cfg, name, tuple(getattr(cfg, name)))
 
 
-def check_positive_ints(cfg: Any, *names: str) -> None:
-    """ValueError unless each field is an integer >= 1."""
+MAX_WIDTH = 1 << 16  # any size field: a config above it describes no model a laptop (or this code) can hold
+MAX_DEPTH = 64  # layers of a stack: building 10^4 layers, even on the meta device, takes minutes and gigabytes
+
+
+def check_positive_ints(cfg: Any, *names: str, most: int = MAX_WIDTH) -> None:
+    """ValueError unless each field is an integer in [1, most] (checked before anything is built)."""
     for name in names:
         v = getattr(cfg, name)
-        if not isinstance(v, int) or isinstance(v, bool) or v < 1:
-            raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
+        if not isinstance(v, int) or isinstance(v, bool) or not 1 <= v <= most:
+            raise ValueError(f"{name} must be an integer in [1, {most}], got {v!r}")
 
 
 def check_widths(cfg: Any, *names: str) -> None:
     """ValueError unless each field is a non-empty list of widths >= 1."""
     for name in names:
         dims = getattr(cfg, name)
-        if not dims or any(not isinstance(d, int) or isinstance(d, bool) or d < 1 for d in dims):
+        if not isinstance(dims, (list, tuple)) or not 1 <= len(dims) <= MAX_DEPTH:
+            raise ValueError(f"{name} must be a list of 1 to {MAX_DEPTH} widths, got {dims!r}"[:200])
+        if any(not isinstance(d, int) or isinstance(d, bool) or not 1 <= d <= MAX_WIDTH for d in dims):
             raise ValueError(f"{name} must be a non-empty list of widths >= 1, got {dims!r}")
 
 

@@ -12,6 +12,7 @@ import dataclasses
 import json
 import logging
 import math
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Final
@@ -31,7 +32,18 @@ PICKLE_SUFFIXES: Final = (".pt", ".pth", ".pkl", ".pickle", ".bin", ".ckpt", ".t
 MODEL_FILE: Final = "model.safetensors"
 CONFIG_FILE: Final = "config.json"
 OPTIM_FILE: Final = "optimizer.safetensors"
-MAX_PARAMETERS: Final = 2_000_000_000  # values in model.safetensors (8 GB of float32): larger is refused
+MAX_PARAMETERS: Final = 500_000_000  # values in model.safetensors (2 GB of float32; bert-large fine-tuned with
+# the paper's MTCM-GAN is 0.42e9): larger is refused, and so is more than a quarter of this machine's memory
+
+
+def max_parameters() -> int:
+    """The most values a checkpoint may hold here: MAX_PARAMETERS, or what a quarter of the machine's
+    memory holds as float32 when that is less (loading briefly needs about twice the weights)."""
+    try:
+        ram = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        return MAX_PARAMETERS
+    return min(MAX_PARAMETERS, ram // 16)
 
 
 @dataclass
@@ -81,8 +93,18 @@ class Checkpoint:
         with safe_open(str(file), framework="pt") as f:
             header = {k: tuple(f.get_slice(k).get_shape()) for k in f.keys()}
         n = sum(math.prod(s) for s in header.values())
-        if n > MAX_PARAMETERS:
-            raise UserError(f"{file}: holds {n:,} values, more than the {MAX_PARAMETERS:,} a checkpoint may have")
+        cap = max_parameters()
+        if n > cap:
+            raise UserError(
+                f"{file}: holds {n:,} values, more than the {cap:,} a checkpoint may have on this machine "
+                f"(at most {MAX_PARAMETERS:,}, and a quarter of its memory)"
+            )
+        st = file.stat()
+        if st.st_size > 64 << 20 and st.st_blocks * 512 < st.st_size // 8:  # holes: a written checkpoint has none
+            raise UserError(
+                f"{file}: {st.st_size:,} bytes long but only {st.st_blocks * 512:,} stored on disk (a sparse "
+                "file, not written by train); refused"
+            )
         if self.model_config.backbone_config.text_finetune:
             return  # the fine-tuned encoder's architecture comes from its own config: checked on load
         try:

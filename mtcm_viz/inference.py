@@ -91,7 +91,21 @@ def prepare_inference(
         progress=progress,
     )
     dims.check_fits(ck.model_config, f"checkpoint {ck.path} does not fit {data} ({split})")
+    check_scene_sizes(ds, ck.model_config)
     return Inference(ck, ds, fs, ck.build(device), device)
+
+
+def check_scene_sizes(ds: Dataset, cfg) -> None:
+    """A model that attends over every candidate of a scene (mtcm-ctx) refuses scenes with more candidates
+    than it can afford (``max_scene_candidates``), naming the scene, before anything is scored."""
+    most = getattr(cfg.backbone_config, "max_scene_candidates", None)
+    big = next((sc for sc in ds.scenes if most is not None and len(sc.candidates) > most), None)
+    if big is not None:
+        raise UserError(
+            f"{ds.root} ({ds.split}): scene {big.scene_id} has {len(big.candidates):,} candidates; "
+            f"{cfg.model_type} attends over every candidate of a scene and takes at most {most:,} "
+            "(MTCM scores each pair on its own and has no such limit)"
+        )
 
 
 def _limit(ds: Dataset, limit: int) -> Dataset:

@@ -11,7 +11,9 @@ from __future__ import annotations
 import io
 import json
 import math
+import os
 import random
+import shutil
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Final
@@ -35,12 +37,14 @@ from mtcm_viz.data.grammar import (
     phrase_tags,
 )
 from mtcm_viz.data.schema import BIN_NAMES
+from mtcm_viz.errors import UserError
 
 WIDTH: Final = 400
 HEIGHT: Final = 300
 OBJ_PX: Final = {"small": 26, "large": 40}
 LAYOUTS: Final = ("bins", "wrs")
 MANIFEST: Final = "synth.json"  # generator parameters (the loader ignores this file)
+MAX_SCENES: Final = 20_000  # images per data set: PFN-PIC has 1,180; a bound on time and disk
 
 
 @dataclass
@@ -85,29 +89,55 @@ def generate(
         raise ValueError(f"layout must be one of {LAYOUTS}, got {layout!r}")
     if scenes < 1 or val_scenes < 1:
         raise ValueError(f"scenes and val_scenes must be >= 1, got {scenes} and {val_scenes}")
-    out = Path(out)
-    (out / "image_file").mkdir(parents=True, exist_ok=True)
-    lines: dict[str, list[str]] = {"train": [], "validation": []}
-    noise = random.Random(f"{seed}-label-noise")
-    moved = 0
-    for split, sc in iter_scenes(scenes=scenes, val_scenes=val_scenes, seed=seed, layout=layout, phrasing=phrasing):
-        if label_noise > 0:
-            moved += _move_labels(sc, noise, label_noise)
-        (out / "image_file" / sc.image_file).write_bytes(sc.png)
-        lines[split].append(json.dumps(to_record(sc, layout), ensure_ascii=False))
-    for split, rows in lines.items():
-        (out / f"en.{split}.jsonl").write_text("\n".join(rows) + "\n", encoding="utf-8")
-    counts = {split: len(rows) for split, rows in lines.items()}
-    manifest = {
-        "generator": "mtcm-viz dataset synth",
-        "scenes": scenes,
-        "val_scenes": val_scenes,
-        "seed": seed,
-        "layout": layout,
-        **({"label_noise": label_noise, "moved_instructions": moved} if label_noise > 0 else {}),
-        **({"phrasing": phrasing} if phrasing != "default" else {}),
-    }
-    (out / MANIFEST).write_text(json.dumps(manifest, indent=1) + "\n", encoding="utf-8")
+    if scenes + val_scenes > MAX_SCENES:
+        raise UserError(
+            f"--scenes + --val-scenes is {scenes + val_scenes:,}: at most {MAX_SCENES:,} images "
+            f"(about {MAX_SCENES // 150:,} s and {MAX_SCENES * 6 // 1000:,} MB; PFN-PIC has 1,180)"
+        )
+    final = Path(out)
+    if final.exists() and not final.is_dir():
+        raise UserError(f"{final}: exists and is not a folder")
+    ours = {"en.train.jsonl", "en.validation.jsonl", "image_file", MANIFEST}  # what a rerun may replace
+    held = sorted(p.name for p in final.iterdir()) if final.is_dir() else []
+    if held and (read_manifest(final) is None or set(held) - ours):
+        raise UserError(
+            f"{final}: holds files not written by dataset synth ({', '.join(held[:3])}{', ...' if len(held) > 3 else ''}); "
+            "choose an empty or new folder"
+        )
+    # written into a fresh folder beside the target and swapped in when complete: a kill leaves no partial data set
+    out = final.with_name(f".{final.name}.{os.getpid()}.partial")
+    shutil.rmtree(out, ignore_errors=True)
+    (out / "image_file").mkdir(parents=True)
+    try:
+        lines: dict[str, list[str]] = {"train": [], "validation": []}
+        noise = random.Random(f"{seed}-label-noise")
+        moved = 0
+        for split, sc in iter_scenes(scenes=scenes, val_scenes=val_scenes, seed=seed, layout=layout, phrasing=phrasing):
+            if label_noise > 0:
+                moved += _move_labels(sc, noise, label_noise)
+            (out / "image_file" / sc.image_file).write_bytes(sc.png)
+            lines[split].append(json.dumps(to_record(sc, layout), ensure_ascii=False))
+        for split, rows in lines.items():
+            (out / f"en.{split}.jsonl").write_text("\n".join(rows) + "\n", encoding="utf-8")
+        counts = {split: len(rows) for split, rows in lines.items()}
+        manifest = {
+            "generator": "mtcm-viz dataset synth",
+            "scenes": scenes,
+            "val_scenes": val_scenes,
+            "seed": seed,
+            "layout": layout,
+            **({"label_noise": label_noise, "moved_instructions": moved} if label_noise > 0 else {}),
+            **({"phrasing": phrasing} if phrasing != "default" else {}),
+        }
+        (out / MANIFEST).write_text(json.dumps(manifest, indent=1) + "\n", encoding="utf-8")
+    except BaseException:  # Ctrl-C, a kill (SIGTERM in the CLI), a full disk: no partial folder left
+        shutil.rmtree(out, ignore_errors=True)
+        raise
+    old = final.with_name(f".{final.name}.{os.getpid()}.old")
+    if final.exists():
+        final.rename(old)
+    out.rename(final)
+    shutil.rmtree(old, ignore_errors=True)
     return counts
 
 

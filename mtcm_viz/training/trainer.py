@@ -38,7 +38,7 @@ from mtcm_viz.data.synth import read_manifest
 from mtcm_viz.errors import UserError
 from mtcm_viz.features.cache import ProgressFactory
 from mtcm_viz.features.encoders import EncoderSpec, build_vocab, load_text_encoder
-from mtcm_viz.inference import check_device
+from mtcm_viz.inference import check_device, check_scene_sizes
 from mtcm_viz.inputs import FeatureSet, build_inputs, make_batch, score_all
 from mtcm_viz.metrics import accuracy, region_pairs, source_accuracy, top1
 from mtcm_viz.training.pairs import absent_copy_pairs, training_pairs
@@ -316,6 +316,8 @@ def train(
         dist.barrier()
     train_ds = load_split(data, "train", lang=opts.lang)
     val_ds = load_split(data, "validation", lang=opts.lang)
+    for ds in (train_ds, val_ds):  # before any feature is extracted
+        check_scene_sizes(ds, model_cfg)
     vocab = build_vocab([s.instruction for s in train_ds.samples]) if word else None
     inputs = dict(vocab=vocab, finetune=finetune, cache_dir=opts.cache_dir, device=dist.device, progress=progress)
     fs, dims = build_inputs(train_ds, opts.encoders, **inputs)
