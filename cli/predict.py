@@ -60,11 +60,16 @@ def predict(
     """
     import tempfile
 
-    from mtcm_viz.viz.stream import Sink
+    from mtcm_viz.viz.stream import Sink, check_connect, check_serve
 
     if sum([save is not None, spawn, connect is not None, serve_web]) != 1:
         raise fail("choose exactly one of --save FILE, --spawn, --connect URL, --serve-web")
     check_outputs([checkpoint, data], save=save)
+    with user_errors():  # before the prediction runs: a viewer that is not there, a port that is taken
+        if connect is not None:
+            check_connect(connect)
+        if serve_web:
+            check_serve(bind)
     with contextlib.ExitStack() as stack:
         target = save
         if serve_web:  # a recording file in a private folder, served by the viewer, removed afterwards

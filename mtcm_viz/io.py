@@ -137,3 +137,27 @@ def write_text_atomic(path: Path | str, text: str) -> Path:
     with atomic_path(path) as tmp:
         tmp.write_text(text, encoding="utf-8")
     return Path(path)
+
+
+LOCK_FILE: Final = ".lock"
+
+
+def lock_folder(folder: Path, what: str = "train"):
+    """An exclusive lock on ``folder`` (a ``.lock`` file in it, flock'ed): held while the returned file stays
+    open, released when it closes or the process dies. A second writer gets one line naming the first."""
+    import fcntl
+
+    folder.mkdir(parents=True, exist_ok=True)
+    f = open(folder / LOCK_FILE, "a+", encoding="utf-8")  # noqa: SIM115 - held open as the lock
+    try:
+        fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        f.seek(0)
+        holder = f.read().strip() or "another process"
+        f.close()
+        raise UserError(f"{folder}: {holder} is writing to this folder; wait for it or choose another one") from None
+    f.seek(0)
+    f.truncate()
+    f.write(f"{what} (pid {os.getpid()})")
+    f.flush()
+    return f

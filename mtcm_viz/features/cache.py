@@ -98,9 +98,16 @@ def get_features(
     path = cache_path(ds, spec, cache_dir=cache_dir, with_text=with_text)
     if use_cache and path.is_file():
         try:
-            return _unpack(key, spec, load_file(path))
-        except Exception as e:  # a torn or foreign file: recompute
-            log.warning("ignoring unreadable feature cache %s (%s)", path, e)
+            from safetensors import safe_open
+
+            with safe_open(str(path), framework="pt") as f:
+                stored = (f.metadata() or {}).get("sha256")
+            tensors = load_file(path)
+            if stored != _digest(tensors):  # changed in place (same size, other values), or written before sums
+                raise ValueError("its checksum does not match its contents")
+            return _unpack(key, spec, tensors)
+        except Exception as e:  # a torn, damaged or foreign file: recompute
+            log.warning("ignoring feature cache %s (%s): recomputing", path, e)
     text = (
         None
         if spec.text_encoder == "word" or not with_text
@@ -125,8 +132,19 @@ def get_features(
     if use_cache:
         path.parent.mkdir(parents=True, exist_ok=True)
         with atomic_path(path) as tmp:
-            save_file(packed, str(tmp), metadata={"spec": json.dumps(spec.to_dict()), "key": key})
+            meta = {"spec": json.dumps(spec.to_dict()), "key": key, "sha256": _digest(packed)}
+            save_file(packed, str(tmp), metadata=meta)
     return _unpack(key, spec, packed)  # the cache's float16 values: a cold run sees what a warm one reads
+
+
+def _digest(tensors: dict[str, torch.Tensor]) -> str:
+    """sha256 over every tensor's name, dtype, shape and bytes, in name order: what the cache file must hold."""
+    h = hashlib.sha256()
+    for k in sorted(tensors):
+        t = tensors[k].contiguous()
+        h.update(f"{k}:{t.dtype}:{tuple(t.shape)};".encode())
+        h.update(t.view(torch.uint8).numpy().tobytes() if t.numel() else b"")
+    return h.hexdigest()
 
 
 def _pack(f: Features) -> dict[str, torch.Tensor]:

@@ -114,3 +114,47 @@ def open_in_viewer(path: Path, at: int | None = None, *, timeout: float = 30.0):
     if proc.poll() is None:
         warnings.warn(f"the viewer did not answer within {timeout:.0f} s: it shows sample 0, not {at}", stacklevel=2)
     return proc
+
+
+def check_connect(url: str, timeout: float = 3.0) -> str:
+    """``--connect URL`` checked before anything is computed: a ``rerun+http(s)://host:port/proxy`` URL of a
+    viewer that accepts connections (one line otherwise)."""
+    import socket
+    from urllib.parse import urlparse
+
+    from mtcm_viz.errors import UserError
+
+    u = urlparse(url)
+    if u.scheme not in ("rerun+http", "rerun+https", "rerun") or not u.hostname:
+        raise UserError(f"--connect {url!r}: expected a viewer URL such as rerun+http://127.0.0.1:{GRPC_PORT}/proxy")
+    try:
+        port = u.port or GRPC_PORT
+    except ValueError:
+        raise UserError(f"--connect {url!r}: the port is not a number") from None
+    try:
+        with socket.create_connection((u.hostname, port), timeout=timeout):
+            pass
+    except OSError as e:
+        raise UserError(f"--connect {url}: no viewer answers at {u.hostname}:{port} ({e.strerror or e})") from None
+    return url
+
+
+def check_serve(bind: str, web_port: int = WEB_PORT, grpc_port: int = GRPC_PORT) -> None:
+    """``--serve-web --bind ADDR`` checked before anything is computed: the address is this machine's and
+    both ports are free on it (one line otherwise)."""
+    import errno
+    import socket
+
+    from mtcm_viz.errors import UserError
+
+    for port in (web_port, grpc_port):
+        try:
+            with socket.socket(socket.AF_INET6 if ":" in bind else socket.AF_INET) as s:
+                s.bind((bind, port))
+        except socket.gaierror:
+            raise UserError(f"--bind {bind}: not an address of this machine") from None
+        except OSError as e:
+            if e.errno == errno.EADDRNOTAVAIL:
+                raise UserError(f"--bind {bind}: not an address of this machine") from None
+            what = "in use" if e.errno == errno.EADDRINUSE else f"not available ({e.strerror or e})"
+            raise UserError(f"--serve-web on {bind}: port {port} is {what}") from None
