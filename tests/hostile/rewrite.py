@@ -9,7 +9,15 @@ CHANGES = {
     "unknown-category": lambda v: {**v, "category": "bogus" if v["index"] == 0 else v["category"]},
     "int-instruction": lambda v: {**v, "instruction": 7},
     "other-instructions": lambda v: {**v, "instruction": v["instruction"] + " please"},
+    "target-999": lambda v: {**v, "target": 999 if v["index"] == 0 else v["target"]},
+    "bad-likelihoods": lambda v: {**v, "likelihoods": "abc,def" if v["index"] == 0 else v["likelihoods"]},
+    "nan-likelihoods": lambda v: {**v, "likelihoods": ",".join("nan" for _ in v["likelihoods"].split(","))},
+    "short-sources": lambda v: {**v, "candidate_sources": "0"},
+    "garbage-reader": lambda v: {**v, "source_reader": "x,y"},
+    "twice": lambda v: v,
+    "terminal": lambda v: {**v, "tags": "[/bold]", "instruction": "\x1b[2J\x1b[H" + v["instruction"]},
 }
+RUN_CHANGES = {"terminal": {"model": "[/bold]"}}
 
 
 def main(src: str, dst: str, mode: str) -> None:
@@ -21,19 +29,20 @@ def main(src: str, dst: str, mode: str) -> None:
     rec = read_run(src)
     stream = rr.RecordingStream(schema.APP_ID, recording_id="hostile")
     stream.save(dst)
-    cols: dict[str, list] = {}
-    for s in rec.samples:
+    rows = rec.samples + (rec.samples if mode == "twice" else [])
+    steps = [s["step"] + (k // len(rec.samples)) * 100_000 for k, s in enumerate(rows)]
+    cols: dict[str, dict[str, list]] = {}
+    for s in rows:
         row = {**{k: s[k] for k in schema.FIELDS}, "tags": ",".join(s["tags"]), "facets": ",".join(s["facets"])}
-        values = CHANGES[mode](row)
-        for k, v in values.items():
-            cols.setdefault(k, []).append(float("nan") if v is None else v)
-    stream.send_columns(
-        schema.SAMPLES,
-        indexes=[rr.TimeColumn(schema.TIMELINE, sequence=[s["step"] for s in rec.samples])],
-        columns=rr.AnyValues.columns(**cols),
-    )
-    stream.send_property(schema.RUN_PROPERTY, rr.AnyValues(**{k: str(v) for k, v in rec.run.items()}))
-    stream.send_property(schema.SUMMARY_PROPERTY, rr.AnyValues(samples=len(rec.samples)))
+        for k, v in CHANGES[mode](row).items():
+            cols.setdefault(schema.entity_of(k), {}).setdefault(k, []).append(float("nan") if v is None else v)
+    for entity, values in cols.items():
+        stream.send_columns(
+            entity, indexes=[rr.TimeColumn(schema.TIMELINE, sequence=steps)], columns=rr.AnyValues.columns(**values)
+        )
+    run = {**{k: str(v) for k, v in rec.run.items()}, **RUN_CHANGES.get(mode, {})}
+    stream.send_property(schema.RUN_PROPERTY, rr.AnyValues(**run))
+    stream.send_property(schema.SUMMARY_PROPERTY, rr.AnyValues(samples=len(rows)))
     stream.flush()
     stream.disconnect()
 

@@ -98,7 +98,9 @@ def test_a_config_claiming_a_huge_model_is_refused_before_allocating(run, synth_
         (bad / "config.json").write_text(json.dumps(meta))
         res = _predict(bad, synth_data, cache, tmp_path / "x.rrd")
         _one_line_error(res, str(bad))  # the header check, or the config's own overflow, before any allocation
-        assert "do not fit the config" in res.stderr or "does not describe a model" in res.stderr
+        assert any(
+            m in res.stderr for m in ("do not fit the config", "does not describe a model", "must be an integer in")
+        )
 
 
 def test_a_sparse_4gb_model_file_is_not_read_whole(run, synth_data, tmp_path):
@@ -318,3 +320,202 @@ def test_an_interrupted_train_says_what_is_on_disk(run, synth_data, tmp_path):
     assert proc.returncode == 130, err
     epoch = json.loads((target / "config.json").read_text())["info"]["epoch"]
     assert f"interrupted: {target} holds the complete checkpoint of epoch {epoch}" in " ".join(err.split())
+
+
+# --- 7. outputs never replace what is not theirs ------------------------------------------------------
+
+
+def test_an_output_that_is_an_input_or_another_output_is_refused(run, synth_data, tmp_path):
+    out, cache = run
+    rec = tmp_path / "a.rrd"
+    cli_predict(out, synth_data, rec, cache)
+    before = file_sha256(rec)
+    for args, needle in (
+        (["triage", str(rec), "--json", str(rec)], "is an input"),
+        (["triage", str(rec), "--sheet", str(rec)], "is an input"),
+        (["compare", str(rec), str(rec), "--json", str(rec)], "is an input"),
+        (["triage", str(rec), "--json", str(tmp_path / "o"), "--csv", str(tmp_path / "o")], "name the same file"),
+    ):
+        _one_line_error(runner.invoke(app, args), needle)
+    assert file_sha256(rec) == before and not (tmp_path / "o").exists()
+    ck = _snapshot(out)
+    res = _predict(out, synth_data, cache, out / "model.safetensors")
+    _one_line_error(res, "is an input")
+    assert _snapshot(out) == ck
+
+
+def test_a_fifo_or_a_symlink_output_is_written_through_not_replaced(run, synth_data, tmp_path):
+    import stat
+    import threading
+
+    out, cache = run
+    rec = tmp_path / "a.rrd"
+    cli_predict(out, synth_data, rec, cache)
+    fifo = tmp_path / "report.fifo"
+    os.mkfifo(fifo)
+    got = []
+    reader = threading.Thread(target=lambda: got.append(fifo.read_text()))
+    reader.start()
+    res = runner.invoke(app, ["triage", str(rec), "--json", str(fifo)])
+    reader.join(timeout=60)
+    assert res.exit_code == 0, res.output
+    assert stat.S_ISFIFO(os.stat(fifo).st_mode) and json.loads(got[0])["samples"] > 0  # still a FIFO, data went through
+    target, link = tmp_path / "real.json", tmp_path / "link.json"
+    target.write_text("old")
+    link.symlink_to(target)
+    assert runner.invoke(app, ["triage", str(rec), "--json", str(link)]).exit_code == 0
+    assert link.is_symlink() and json.loads(target.read_text())["samples"] > 0
+
+
+# --- 8. fields forged in recordings and checkpoints -------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("mode", "needle", "args"),
+    [
+        ("target-999", "out of range", []),
+        ("bad-likelihoods", "likelihoods is not comma-separated", []),
+        ("nan-likelihoods", "likelihoods: every value", ["--threshold", "0.3"]),
+        ("short-sources", "candidate_sources", ["--suspects", "3"]),
+        ("garbage-reader", "source_reader", []),
+        ("twice", "logged twice", []),
+    ],
+)
+def test_forged_recording_fields_give_one_line(run, synth_data, tmp_path, mode, needle, args):
+    out, cache = run
+    good, bad = tmp_path / "good.rrd", tmp_path / f"{mode}.rrd"
+    cli_predict(out, synth_data, good, cache)
+    _rewrite_samples(good, bad, mode)
+    _one_line_error(runner.invoke(app, ["triage", str(bad), *args]), str(bad), needle)
+    if mode == "twice":
+        _one_line_error(runner.invoke(app, ["compare", str(good), str(bad)]), "logged twice")
+
+
+def test_markup_and_escape_sequences_from_a_recording_reach_the_terminal_inert(run, synth_data, tmp_path):
+    out, cache = run
+    good, bad = tmp_path / "good.rrd", tmp_path / "terminal.rrd"
+    cli_predict(out, synth_data, good, cache)
+    _rewrite_samples(good, bad, "terminal")
+    res = runner.invoke(app, ["triage", str(bad), "--category", "correct"])
+    assert res.exit_code == 0, res.output
+    assert "\x1b" not in res.stdout and "[/bold]" in res.stdout  # the tag printed as text, no escape sequence
+
+
+@pytest.mark.parametrize(
+    ("edit", "needle"),
+    [
+        (lambda m: m.update(info=[]), "info.expected an object"),
+        (lambda m: m["info"].update(epoch="abc"), "info.epoch"),
+        (lambda m: m["info"].update(history="abc"), "info.history"),
+        (lambda m: m["encoders"].update(max_tokens=100_000), "max_tokens"),
+        (lambda m: m["calibration"].update(named_source_confidence="abc"), "named_source_confidence"),
+        (lambda m: m["calibration"].update(source_accuracy="abc"), "source_accuracy"),
+        (lambda m: m["model_config"].update(lstm_layers=10**6), "lstm_layers"),
+    ],
+)
+def test_forged_checkpoint_fields_give_one_line(run, synth_data, tmp_path, edit, needle):
+    out, cache = run
+    ck = _copy_run(out, tmp_path / "ck")
+    meta = json.loads((ck / "config.json").read_text())
+    edit(meta)
+    (ck / "config.json").write_text(json.dumps(meta))
+    t0 = time.monotonic()
+    _one_line_error(_predict(ck, synth_data, cache, tmp_path / "x.rrd"), needle)
+    assert time.monotonic() - t0 < 60 and not (tmp_path / "x.rrd").exists()
+
+
+def test_a_huge_mtcm_ctx_stack_is_refused_before_it_is_built():
+    from mtcm_model import MTCMCtxConfig
+
+    with pytest.raises(ValueError, match="n_layers must be an integer in"):
+        MTCMCtxConfig(n_layers=10**6)
+
+
+def test_mtcm_ctx_refuses_a_scene_with_more_candidates_than_it_attends_over(tmp_path):
+    from mtcm_model import MTCMCtxConfig
+    from mtcm_viz.data import load_split
+    from mtcm_viz.errors import UserError
+    from mtcm_viz.inference import check_scene_sizes
+    from tests.conftest import obj, write_image, write_split
+
+    most = MTCMCtxConfig.max_scene_candidates
+    root = tmp_path / "d"
+    write_image(root / "image_file" / "1.png", size=(2000, 2000))
+    boxes = [obj(1 + (k % 60) * 30, 1 + (k // 60) * 30, 20, 20, "take it") for k in range(most + 1)]
+    write_split(root, [{"image_file": "1.png", "objects": boxes}])
+    with pytest.raises(UserError, match=f"has {most + 1:,} candidates"):
+        check_scene_sizes(load_split(root, "validation"), MTCMCtxConfig())
+
+
+def test_resume_on_other_data_or_beyond_its_epochs_is_refused(run, synth_data, tmp_path):
+    out, cache = run
+    ck = _copy_run(out, tmp_path / "ck")
+    meta = json.loads((ck / "config.json").read_text())
+    meta["info"]["train_hash"] = "another data set"
+    (ck / "config.json").write_text(json.dumps(meta))
+    res = runner.invoke(
+        app,
+        [
+            "train",
+            str(synth_data),
+            "--out",
+            str(ck),
+            "--resume",
+            "--image-encoder",
+            "tiny",
+            "--epochs",
+            "3",
+            "--cache-dir",
+            str(cache),
+        ],
+    )
+    _one_line_error(res, "other training data")
+
+
+def test_two_trains_into_one_folder_do_not_both_write(tmp_path):
+    from mtcm_viz.errors import UserError
+    from mtcm_viz.io import lock_folder
+
+    first = lock_folder(tmp_path / "run")
+    with pytest.raises(UserError, match=f"pid {os.getpid()}"):
+        lock_folder(tmp_path / "run")
+    first.close()
+    lock_folder(tmp_path / "run").close()  # released with its holder
+
+
+def test_a_feature_cache_file_changed_in_place_is_recomputed(synth_data, tmp_path, caplog):
+    from mtcm_viz.data import load_split
+    from mtcm_viz.features.cache import cache_path, get_features
+    from mtcm_viz.features.encoders import EncoderSpec
+
+    ds = load_split(synth_data, "validation")
+    spec = EncoderSpec(text_encoder="word", image_encoder="tiny")
+    clean = get_features(ds, spec, cache_dir=tmp_path)
+    path = cache_path(ds, spec, cache_dir=tmp_path, with_text=True)
+    raw = bytearray(path.read_bytes())
+    raw[-64:] = bytes(64)  # same size, other values
+    path.write_bytes(bytes(raw))
+    again = get_features(ds, spec, cache_dir=tmp_path)
+    assert "checksum" in caplog.text and bool((again.img == clean.img).all())
+
+
+def test_synth_is_bounded_and_never_writes_into_someone_elses_data(tmp_path):
+    _one_line_error(runner.invoke(app, ["dataset", "synth", str(tmp_path / "d"), "--scenes", "10000000"]), "at most")
+    assert not (tmp_path / "d").exists()
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "en.train.jsonl").write_text("my data\n")
+    _one_line_error(runner.invoke(app, ["dataset", "synth", str(mine)]), "not written by dataset synth")
+    assert (mine / "en.train.jsonl").read_text() == "my data\n"
+
+
+def test_connect_to_nothing_or_not_a_url_is_one_line_before_predicting(tmp_path):
+    t0 = time.monotonic()
+    _one_line_error(runner.invoke(app, ["predict", "--connect", "not a url"]), "expected a viewer URL")
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]  # closed once the block ends: nobody listens there
+    _one_line_error(
+        runner.invoke(app, ["predict", "--connect", f"rerun+http://127.0.0.1:{port}/proxy"]), "no viewer answers"
+    )
+    assert time.monotonic() - t0 < 20
