@@ -142,22 +142,37 @@ def write_text_atomic(path: Path | str, text: str) -> Path:
 LOCK_FILE: Final = ".lock"
 
 
-def lock_folder(folder: Path, what: str = "train"):
-    """An exclusive lock on ``folder`` (a ``.lock`` file in it, flock'ed): held while the returned file stays
-    open, released when it closes or the process dies. A second writer gets one line naming the first."""
-    import fcntl
+class FolderLock:
+    """An exclusive lock on a folder (a ``.lock`` file in it, flock'ed), held until ``release()`` or the
+    process ends; ``release`` removes the file, so a finished run folder holds only its own files."""
 
-    folder.mkdir(parents=True, exist_ok=True)
-    f = open(folder / LOCK_FILE, "a+", encoding="utf-8")  # noqa: SIM115 - held open as the lock
-    try:
-        fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except BlockingIOError:
-        f.seek(0)
-        holder = f.read().strip() or "another process"
-        f.close()
-        raise UserError(f"{folder}: {holder} is writing to this folder; wait for it or choose another one") from None
-    f.seek(0)
-    f.truncate()
-    f.write(f"{what} (pid {os.getpid()})")
-    f.flush()
-    return f
+    def __init__(self, folder: Path, what: str = "train") -> None:
+        import fcntl
+
+        folder.mkdir(parents=True, exist_ok=True)
+        self.path = folder / LOCK_FILE
+        self.file = open(self.path, "a+", encoding="utf-8")  # noqa: SIM115 - held open as the lock
+        try:
+            fcntl.flock(self.file, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            self.file.seek(0)
+            holder = self.file.read().strip() or "another process"
+            self.file.close()
+            raise UserError(f"{folder}: {holder} is writing to this folder; wait for it or choose another") from None
+        self.file.seek(0)
+        self.file.truncate()
+        self.file.write(f"{what} (pid {os.getpid()})")
+        self.file.flush()
+
+    def release(self) -> None:
+        if not self.file.closed:
+            with contextlib.suppress(FileNotFoundError):
+                self.path.unlink()
+            self.file.close()
+
+    close = release
+
+
+def lock_folder(folder: Path, what: str = "train") -> FolderLock:
+    """``FolderLock(folder, what)``: a second writer gets one line naming the first."""
+    return FolderLock(folder, what)
