@@ -110,13 +110,13 @@ def test_a_few_steps_lower_the_loss(model, word):
 
 
 def test_config_rejects_impossible_values():
-    with pytest.raises(ValueError, match="lstm_layers must be an integer >= 1, got 0"):
+    with pytest.raises(ValueError, match=r"lstm_layers must be an integer in \[1, 64\], got 0"):
         MTCMConfig(lstm_layers=0)
     with pytest.raises(ValueError, match="model must be one of"):
         config_class("bert")
     with pytest.raises(ValueError, match="betas must be two values"):
         TrainConfig(betas=(1.2, 0.9))
-    with pytest.raises(ValueError, match="mlp_i must be a non-empty list"):
+    with pytest.raises(ValueError, match="mlp_i must be a list of 1 to 64 widths"):
         MTCMConfig(mlp_i=())
     with pytest.raises(ValueError, match="classic needs equal output widths"):
         ClassicConfig(mlp_i=(8,), mlp_v=(16,))
