@@ -1,9 +1,10 @@
-"""Peak memory of the hostile inputs of issue 11, each in its own process, beside a normal small run.
+"""Peak memory of hostile inputs, each in its own process, beside a normal small run.
 
 Builds a tiny synthetic data set and a 1-epoch checkpoint (tiny CNN), then runs the CLI on: the
 normal data (baseline), a config claiming lstm_hidden 10^9 / 15,000, a sparse 4 GiB
-model.safetensors, one image with 2,000 objects (`predict --limit 5`), and a 50 MB instruction
-(`dataset stats`). Prints the exit code, the first line of stderr and the peak RSS of each child
+model.safetensors, one image with 2,000 objects (`predict --limit 5`), a 50 MB instruction
+(`dataset stats`); with a 1-epoch mtcm-ctx checkpoint, a config claiming n_layers 10^6 and one image with
+10,000 objects; `dataset synth --scenes 10^7`. Prints the exit code, the first line of stderr and the peak RSS of each child
 (ru_maxrss of the waited-for process). Usage: python bench/hostile_memory.py [--work DIR]
 """
 
@@ -65,10 +66,32 @@ def main() -> None:
             capture_output=True,
         )
 
-    def variant(name: str, change) -> Path:
+    ctx_dir = work / "ctx"
+    if not ctx_dir.exists():
+        subprocess.run(
+            cli(
+                "train",
+                str(data),
+                "--out",
+                str(ctx_dir),
+                "--model",
+                "mtcm-ctx",
+                "--image-encoder",
+                "tiny",
+                "--epochs",
+                "1",
+                "--cache-dir",
+                str(cache),
+            ),
+            check=True,
+            cwd=ROOT,
+            capture_output=True,
+        )
+
+    def variant(name: str, change, base: Path = run_dir) -> Path:
         d = work / name
         shutil.rmtree(d, ignore_errors=True)
-        shutil.copytree(run_dir, d)
+        shutil.copytree(base, d)
         change(d)
         return d
 
@@ -95,6 +118,10 @@ def main() -> None:
             }
         ],
     )
+    throng = work / "throng"
+    write_image(throng / "image_file" / "1.png", size=(1000, 1000))
+    boxes = [obj(1 + (k % 100) * 9.9, 1 + (k // 100) * 9.9, 8, 8, f"the object {k}") for k in range(10_000)]
+    write_split(throng, [{"image_file": "1.png", "objects": boxes}])
     big = work / "big"
     write_image(big / "image_file" / "1.png")
     write_split(big, [{"image_file": "1.png", "objects": [obj(2, 2, 10, 10, "bring the red can " * 3_000_000)]}])
@@ -119,6 +146,9 @@ def main() -> None:
         ("sparse 4 GiB model.safetensors", predict(variant("sparse", sparse), data)),
         ("2,000 objects in one image, --limit 5", predict(run_dir, crowd, "--limit", "5")),
         ("50 MB instruction, dataset stats", cli("dataset", "stats", str(big))),
+        ("mtcm-ctx config n_layers = 10^6", predict(variant("l6", config("n_layers", 10**6), ctx_dir), data)),
+        ("10,000 objects in one image, mtcm-ctx --limit 1", predict(ctx_dir, throng, "--limit", "1")),
+        ("dataset synth --scenes 10^7", cli("dataset", "synth", str(work / "huge"), "--scenes", "10000000")),
     ]
     print("| case | exit | peak RSS (MiB) | last stderr line |")
     print("|---|---|---|---|")

@@ -132,7 +132,7 @@ def check_outputs(inputs: list, **outputs) -> None:
     """The output-path policy (``mtcm_viz.io.check_outputs``) for a command that reads ``inputs`` (data set or
     run folders, or files: a folder stands for its JSONL splits, its images and a checkpoint's files) and
     writes ``outputs`` (option name with dashes -> path)."""
-    from mtcm_viz.checkpoint import CONFIG_FILE, MODEL_FILE, OPTIM_FILE
+    from mtcm_viz.io import CONFIG_FILE, MODEL_FILE, OPTIM_FILE
     from mtcm_viz.io import check_outputs as check
 
     files: list[Path] = []

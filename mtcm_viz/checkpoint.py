@@ -23,15 +23,12 @@ from mtcm_model import ModelConfig, TrainConfig, build_model, config_class
 from mtcm_viz.calibration import Calibration
 from mtcm_viz.errors import UserError
 from mtcm_viz.features.encoders import EncoderSpec
-from mtcm_viz.io import atomic_path, write_text_atomic
+from mtcm_viz.io import CONFIG_FILE, MODEL_FILE, OPTIM_FILE, atomic_path, write_text_atomic
 
 log = logging.getLogger(__name__)
 FORMAT: Final = "mtcm-viz-checkpoint/2"
 FORMAT_V1: Final = "mtcm-viz-checkpoint/1"
 PICKLE_SUFFIXES: Final = (".pt", ".pth", ".pkl", ".pickle", ".bin", ".ckpt", ".tar")
-MODEL_FILE: Final = "model.safetensors"
-CONFIG_FILE: Final = "config.json"
-OPTIM_FILE: Final = "optimizer.safetensors"
 MAX_PARAMETERS: Final = 500_000_000  # values in model.safetensors (2 GB of float32; bert-large fine-tuned with
 # the paper's MTCM-GAN is 0.42e9): larger is refused, and so is more than a quarter of this machine's memory
 

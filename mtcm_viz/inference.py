@@ -80,6 +80,7 @@ def prepare_inference(
     ds = load_split(data, split, lang=lang, skip_invalid=skip_invalid)
     if limit is not None:
         ds = _limit(ds, limit)
+    check_scene_sizes(ds, ck.model_config)  # before any feature is extracted
     fs, dims = build_inputs(
         ds,
         ck.encoders,
@@ -91,7 +92,6 @@ def prepare_inference(
         progress=progress,
     )
     dims.check_fits(ck.model_config, f"checkpoint {ck.path} does not fit {data} ({split})")
-    check_scene_sizes(ds, ck.model_config)
     return Inference(ck, ds, fs, ck.build(device), device)
 
 

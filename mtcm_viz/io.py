@@ -22,6 +22,9 @@ from typing import Final
 from mtcm_viz.errors import UserError
 
 log = logging.getLogger(__name__)
+MODEL_FILE: Final = "model.safetensors"  # a run folder's files (mtcm_viz.checkpoint writes them)
+CONFIG_FILE: Final = "config.json"
+OPTIM_FILE: Final = "optimizer.safetensors"
 MAX_STEM: Final = 200  # bytes of the target's name kept in a temporary name (file names stop at 255)
 
 

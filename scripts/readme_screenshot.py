@@ -1,6 +1,7 @@
 """The README screenshot: the embedded demo's recording, opened (paused) at its first sample that triage calls
-ambiguous and the data tags ambiguous, with its set in the lower half of the image (the headless viewer's hover
-readout rests over the upper middle), so that the picture shows a candidate set of two.
+ambiguous and the data tags ambiguous, with its set in the upper half of the image (the headless viewer's hover
+readout opens below the window's centre, over the lower middle of the scene), so that the picture shows a
+candidate set of two.
 
 The recording holds that sample's scene, that sample first: the viewer opens at sample 0.
 Usage: python scripts/readme_screenshot.py OUT.rrd   (then render it as the README says)
@@ -29,9 +30,9 @@ def main(out: Path) -> None:
         sets = candidate_sets(sc.likelihood, cal.threshold, cal.sets, DEFAULT_COVERAGE)
         tri = triage_samples(ds.samples, sc, cal.threshold, sets=sets, **cal.triage_options())
 
-        def shown(i: int) -> bool:  # its set in the lower half: the viewer's hover readout covers the upper middle
+        def shown(i: int) -> bool:  # its set in the upper half: the viewer's hover readout covers the lower middle
             sc = ds.samples[i].scene
-            return all(sc.candidates[k].y > sc.height / 2 for k in tri[i].set_candidates)
+            return all(sc.candidates[k].y + sc.candidates[k].h < sc.height / 2 for k in tri[i].set_candidates)
 
         first = next(
             i
