@@ -184,7 +184,7 @@ def train_one_epoch(
     chunks = chunks[dist.rank :: dist.world][: batches_per_epoch(len(train_idx), cfg, dist.world)]
     rng = np.random.default_rng([cfg.seed, epoch, dist.rank])
     triplets = model.pair_sampling == "triplets"
-    negatives = "all" if model.pair_sampling == "scene" else cfg.negatives  # mtcm-ctx reads whole scenes
+    negatives = cfg.negatives  # mtcm-ctx ("scene" sampling) has "all": resolve_configs refuses anything else
     model.train()
     sums: dict[str, torch.Tensor] = {}
     steps, data_s, model_s = 0, 0.0, 0.0
