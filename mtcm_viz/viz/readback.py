@@ -30,7 +30,14 @@ def read_run(path: Path | str) -> RunRecord:
     """The run's properties and samples; one-line errors for anything that is not our recording."""
     path = Path(path)
     if not path.is_file():
-        raise UserError(f"{path}: no such file")
+        what = (
+            "a folder"
+            if path.is_dir()
+            else "not a regular file (a FIFO or a device?)"
+            if path.exists()
+            else "no such file"
+        )
+        raise UserError(f"{path}: {what}, expected a .rrd recording written by predict")
     try:
         from rerun.chunk import RrdReader
 
