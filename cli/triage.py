@@ -52,9 +52,7 @@ def triage(
       mtcm-viz triage run.rrd --coverage 0.95 --json report.json
       mtcm-viz triage run.rrd --sheet errors.png --n 24
     """
-    from rich import box
     from rich.console import Console
-    from rich.table import Table
 
     from mtcm_viz.triage_report import triage_recording
 
@@ -81,15 +79,34 @@ def triage(
         with user_errors():
             tiles = contact_sheet(recording, sheet, category=category, n=n)
         say(f"wrote {sheet} ({tiles} tiles)")
-    say(f"{recording.name}: {rep['samples']} samples, {rep['run'].get('model', '?')} on {rep['run'].get('split', '?')}")
+    _summary(console, say, recording, rep)
+    _crosstabs(console, rep)
+    _agreement(console, say, rep)
+    if rep.sweep is not None:
+        _sweep(console, rep)
+    if rep.suspects is not None:
+        _suspects(console, say, rep)
+    if rep.selected is not None:
+        sel = rep.selected["samples"]
+        console.print(f"[bold]{category}[/bold]: {len(sel)} samples (step on the `sample` timeline, instruction)")
+        for s in sel:
+            say(f"  {s['step']:>5}  {s['instruction']}")
+
+
+def _summary(console, say, recording: Path, rep) -> None:
+    """The run, the count per category and the candidate sets' coverage."""
+    from rich import box
+    from rich.table import Table
+
+    say(f"{recording.name}: {rep.samples} samples, {rep.run.get('model', '?')} on {rep.run.get('split', '?')}")
     t = Table(box=box.SIMPLE_HEAD, pad_edge=False)
     t.add_column("category")
     t.add_column("count", justify="right")
     t.add_column("share", justify="right")
-    for c, v in rep["categories"].items():
+    for c, v in rep.categories.items():
         t.add_row(c, str(v["count"]), f"{100 * v['share']:.1f} %")
     console.print(t)
-    cov = rep["coverage"]
+    cov = rep.coverage
     if cov is not None and cov["nominal"] is not None:
         pct = lambda v: "-" if v is None else f"{100 * v:.1f} %"
         say(
@@ -99,64 +116,71 @@ def triage(
         )
     elif cov is not None:
         console.print("candidate sets: the likely candidates (the checkpoint has no conformal calibration)")
-    cats = list(rep["crosstab"])
-    if rep["tags"]:
-        tags = [*rep["tags"], "(no tag)"]
+
+
+def _crosstabs(console, rep) -> None:
+    """Data set tags and facets of the words, each against the categories, fitted to the terminal."""
+    cats = list(rep.crosstab)
+    if rep.tags:
+        tags = [*rep.tags, "(no tag)"]
         rows = [
-            (
-                tag,
-                [str(rep["crosstab"][c].get(tag, 0)) for c in cats] + [str(rep["tags"].get(tag, {}).get("count", ""))],
-            )
+            (tag, [str(rep.crosstab[c].get(tag, 0)) for c in cats] + [str(rep.tags.get(tag, {}).get("count", ""))])
             for tag in tags
         ]
         for x in grid("\ndataset tag x category (samples; all = samples with the tag)", "tag", [*cats, "all"], rows):
             console.print(x)
-    facet_cols = [*rep["facets"], "(none)"]
-    rows = [(f, [str(rep["facet_crosstab"][c].get(f, 0)) for c in cats]) for f in facet_cols]
+    rows = [(f, [str(rep.facet_crosstab[c].get(f, 0)) for c in cats]) for f in [*rep.facets, "(none)"]]
     for x in grid("\nfacet (from the words) x category", "facet", cats, rows):
         console.print(x)
-    if not rep["tags"]:  # PFN-PIC and most user data: agreement with tags would read "0.0 %"
+
+
+def _agreement(console, say, rep) -> None:
+    """Each category against the tag it should find (only where the data has tags)."""
+    if not rep.tags:  # PFN-PIC and most user data: agreement with tags would read "0.0 %"
         console.print("tag agreement: no tags in this data (nothing to compare the categories with)", markup=False)
-    for name, a in rep["agreement"].items() if rep["tags"] else ():
+        return
+    for name, a in rep.agreement.items():
         if not a["tagged"]:
             say(f"{name}: no sample carries this tag in this data")
             continue
         p = "-" if a["precision"] is None else f"{100 * a['precision']:.1f} %"
         r = "-" if a["recall"] is None else f"{100 * a['recall']:.1f} %"
         say(f"{name}: precision {p}, recall {r} ({a['tp']} of {a['predicted']} predicted, {a['tagged']} tagged)")
-    if with_sweep:
-        sw = Table(title="threshold sweep (from the stored likelihoods)")
-        for col in ("threshold", "region acc.", "F1", *rep["categories"]):
-            sw.add_column(col, justify="right")
-        for r in rep["sweep"]:
-            sw.add_row(
-                f"{r['threshold']:.2f}",
-                f"{100 * r['region_accuracy']:.1f} %",
-                f"{r['f1']:.3f}",
-                *(str(r["categories"][c]) for c in rep["categories"]),
-            )
-        console.print(sw)
-    if n_suspects is not None:
-        console.print(
-            f"[bold]suspect labels[/bold]: the model prefers another candidate (top {n_suspects} by margin; "
-            "step, scene, annotated -> preferred, likelihoods, instruction)"
+
+
+def _sweep(console, rep) -> None:
+    rows = [
+        (
+            f"{r['threshold']:.2f}",
+            [f"{100 * r['region_accuracy']:.1f}", f"{r['f1']:.3f}"] + [str(r["categories"][c]) for c in rep.categories],
         )
-        for r in rep["suspects"]:
-            say(
-                f"  {r['step']:>5}  {r['scene']}  #{r['annotated']} -> #{r['preferred']}  "
-                f"{r['annotated_likelihood']:.2f} vs {r['preferred_likelihood']:.2f}  {r['instruction']}"
-            )
-        sp = rep["suspects_precision"]
-        if sp is not None:
-            say(
-                f"suspects vs tag {sp['tag']}: precision@{sp['k']} {100 * sp['precision_at_k']:.1f} % "
-                f"({sp['hits']} of the top {sp['k']})"
-            )
-    if category is not None:
-        sel = rep["selected"]["samples"]
-        console.print(f"[bold]{category}[/bold]: {len(sel)} samples (step on the `sample` timeline, instruction)")
-        for s in sel:
-            say(f"  {s['step']:>5}  {s['instruction']}")
+        for r in rep.sweep
+    ]
+    for x in grid(
+        "\nthreshold sweep (from the stored likelihoods; region-wise in %)",
+        "threshold",
+        ["region", "F1", *rep.categories],
+        rows,
+    ):
+        console.print(x)
+
+
+def _suspects(console, say, rep) -> None:
+    console.print(
+        f"[bold]suspect labels[/bold]: the model prefers another candidate (top {len(rep.suspects)} by margin; "
+        "step, scene, annotated -> preferred, likelihoods, instruction)"
+    )
+    for r in rep.suspects:
+        say(
+            f"  {r['step']:>5}  {r['scene']}  #{r['annotated']} -> #{r['preferred']}  "
+            f"{r['annotated_likelihood']:.2f} vs {r['preferred_likelihood']:.2f}  {r['instruction']}"
+        )
+    sp = rep.suspects_precision
+    if sp is not None:
+        say(
+            f"suspects vs tag {sp['tag']}: precision@{sp['k']} {100 * sp['precision_at_k']:.1f} % "
+            f"({sp['hits']} of the top {sp['k']})"
+        )
 
 
 def compare(

@@ -40,7 +40,7 @@ def triage_recording(
     threshold: float | None = None,
     coverage: float | None = None,
     with_sweep: bool = False,
-) -> dict[str, Any]:
+) -> TriageReport:
     """The triage report of a predict recording (see ``report``), also written as JSON / CSV when asked;
     ``threshold`` / ``coverage``: re-triaged at that threshold / with the candidate sets at that coverage from
     the stored likelihoods; ``with_sweep``: the categories and region-wise numbers over thresholds (key
@@ -50,9 +50,9 @@ def triage_recording(
         rec = retriage(rec, threshold=threshold, coverage=coverage)
     rep = report(rec, category=category, n_suspects=n_suspects)
     if with_sweep:
-        rep["sweep"] = sweep(rec)
+        rep.sweep = sweep(rec)
     if json_out:
-        write_text_atomic(json_out, json.dumps(rep, indent=2, ensure_ascii=False))
+        write_text_atomic(json_out, json.dumps(rep.to_dict(), indent=2, ensure_ascii=False))
     if csv_out:
         write_text_atomic(csv_out, to_csv(rep))
     return rep
@@ -229,7 +229,37 @@ def suspects_precision(samples: list[dict[str, Any]], tag: str = "label_noise") 
     return {"tag": tag, "k": k, "hits": hits, "precision_at_k": hits / k}
 
 
-def report(rec: RunRecord, *, category: str | None = None, n_suspects: int | None = None) -> dict[str, Any]:
+@dataclasses.dataclass
+class TriageReport:
+    """What ``triage`` reports on a recording: the CLI renders it, ``to_dict`` is its JSON."""
+
+    recording: str
+    run: dict[str, Any]
+    samples: int
+    coverage: dict[str, Any] | None  # the candidate sets: nominal and measured coverage, set sizes, N_acc / T_acc
+    categories: dict[str, dict[str, float]]  # category -> count, share
+    tags: dict[str, dict[str, float]]  # data set tag -> count, share
+    crosstab: dict[str, dict[str, int]]  # category -> tag -> samples
+    facets: dict[str, dict[str, float]]  # facet (from the words) -> count, share
+    facet_crosstab: dict[str, dict[str, int]]  # category -> facet -> samples
+    agreement: dict[str, dict[str, Any]]  # "category vs tag T" -> precision, recall, counts
+    rows: list[dict[str, Any]]  # one per sample (REPORT_FIELDS)
+    suspects: list[dict[str, Any]] | None = None  # --suspects N
+    suspects_precision: dict[str, Any] | None = None
+    selected: dict[str, Any] | None = None  # --category C: its samples
+    sweep: list[dict[str, Any]] | None = None  # --sweep
+
+    def to_dict(self) -> dict[str, Any]:
+        d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        for k in ("selected", "sweep"):  # only when asked for
+            if d[k] is None:
+                del d[k]
+        if d["suspects"] is None:
+            del d["suspects"], d["suspects_precision"]
+        return d
+
+
+def report(rec: RunRecord, *, category: str | None = None, n_suspects: int | None = None) -> TriageReport:
     """Counts and shares per category and tag, the category x tag table, tag agreement, one row per sample."""
     samples = rec.samples
     if category is not None and category not in CATEGORIES:
@@ -249,24 +279,9 @@ def report(rec: RunRecord, *, category: str | None = None, n_suspects: int | Non
             cross.setdefault(s["category"], {}).setdefault(t, 0)
             cross[s["category"]][t] += 1
     share = lambda c: c / n if n else 0.0
-    out = {
-        "recording": str(rec.path),
-        "run": rec.run,
-        "samples": n,
-        "coverage": set_summary(rec),
-        "categories": {c: {"count": cats.get(c, 0), "share": share(cats.get(c, 0))} for c in CATEGORIES},
-        "tags": {t: {"count": c, "share": share(c)} for t, c in sorted(tags.items())},
-        "crosstab": {c: dict(sorted(cross[c].items())) for c in CATEGORIES if c in cross},
-        "facets": {f: {"count": facet_counts.get(f, 0), "share": share(facet_counts.get(f, 0))} for f in FACETS},
-        "facet_crosstab": {c: by_facet[c] for c in CATEGORIES if c in by_facet},
-        "agreement": agreement_table([s["category"] for s in samples], [tuple(s["tags"]) for s in samples]),
-        "rows": [{f: (",".join(s[f]) if f in ("tags", "facets") else s[f]) for f in ROW_FIELDS} for s in samples],
-    }
-    if n_suspects is not None:
-        out["suspects"] = suspects(samples, n_suspects)
-        out["suspects_precision"] = suspects_precision(samples)
+    selected = None
     if category is not None:
-        out["selected"] = {
+        selected = {
             "category": category,
             "samples": [
                 {"step": s["step"], "index": s["index"], "instruction": s["instruction"]}
@@ -274,26 +289,41 @@ def report(rec: RunRecord, *, category: str | None = None, n_suspects: int | Non
                 if s["category"] == category
             ],
         }
-    return out
+    return TriageReport(
+        recording=str(rec.path),
+        run=rec.run,
+        samples=n,
+        coverage=set_summary(rec),
+        categories={c: {"count": cats.get(c, 0), "share": share(cats.get(c, 0))} for c in CATEGORIES},
+        tags={t: {"count": c, "share": share(c)} for t, c in sorted(tags.items())},
+        crosstab={c: dict(sorted(cross[c].items())) for c in CATEGORIES if c in cross},
+        facets={f: {"count": facet_counts.get(f, 0), "share": share(facet_counts.get(f, 0))} for f in FACETS},
+        facet_crosstab={c: by_facet[c] for c in CATEGORIES if c in by_facet},
+        agreement=agreement_table([s["category"] for s in samples], [tuple(s["tags"]) for s in samples]),
+        rows=[{f: (",".join(s[f]) if f in ("tags", "facets") else s[f]) for f in ROW_FIELDS} for s in samples],
+        suspects=None if n_suspects is None else suspects(samples, n_suspects),
+        suspects_precision=None if n_suspects is None else suspects_precision(samples),
+        selected=selected,
+    )
 
 
-def to_csv(rep: dict[str, Any]) -> str:
+def to_csv(rep: TriageReport) -> str:
     """The report's numbers as one CSV: summary rows (kind=category/tag/crosstab) then sample rows."""
     buf = io.StringIO()
     cols = ["kind", "name", "tag", "count", "share", *ROW_FIELDS]
     w = csv.DictWriter(buf, fieldnames=cols)
     w.writeheader()
-    for c, v in rep["categories"].items():
+    for c, v in rep.categories.items():
         w.writerow({"kind": "category", "name": c, "count": v["count"], "share": f"{v['share']:.6f}"})
-    for t, v in rep["tags"].items():
+    for t, v in rep.tags.items():
         w.writerow({"kind": "tag", "name": t, "count": v["count"], "share": f"{v['share']:.6f}"})
-    for c, row in rep["crosstab"].items():
+    for c, row in rep.crosstab.items():
         for t, k in row.items():
             w.writerow({"kind": "crosstab", "name": c, "tag": t, "count": k})
-    for c, row in rep["facet_crosstab"].items():
+    for c, row in rep.facet_crosstab.items():
         for f, k in row.items():
             w.writerow({"kind": "facet_crosstab", "name": c, "tag": f, "count": k})
-    for r in rep["rows"]:
+    for r in rep.rows:
         w.writerow({"kind": "sample", **r})
     return buf.getvalue()
 
