@@ -5,14 +5,14 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import ClassVar, Final
 
-from mtcm_model.configuration_mtcm import TEXT_LAYERS, TEXT_MODES
-from mtcm_model.configuration_utils import MAX_DEPTH, ConfigMixin, check_non_negative, check_positive_ints
+from mtcm_model.configuration_mtcm import InputsConfig
+from mtcm_model.configuration_utils import MAX_DEPTH, check_non_negative, check_positive_ints
 
 NEAREST: Final = 3  # nearest-neighbour ranks the geometry knows (1st / 2nd / 3rd)
 
 
 @dataclass
-class MTCMCtxConfig(ConfigMixin):
+class MTCMCtxConfig(InputsConfig):
     """mtcm-ctx: token and region embeddings, ``n_layers`` of self-attention, per-region target and source heads.
 
     Not in the paper: the scene-context model in the spirit of MTCM-AB (a context branch around each
@@ -24,16 +24,7 @@ class MTCMCtxConfig(ConfigMixin):
     # about 0.1 GB a layer
     max_scene_candidates: ClassVar[int] = 1000
 
-    # --- inputs (set from the feature extractor by ``build_inputs``), as MTCM's ---
-    text_dim: int = 384
-    img_dim: int = 1280
-    rel_dim: int = 5
-    n_sources: int = 4
-    text_mode: str = "subword"
-    vocab_size: int = 0
-    word_dim: int = 128
-    text_finetune: bool = False
-    text_layer: str = TEXT_LAYERS[0]
+    # inputs: InputsConfig's (set from the feature extractor by ``build_inputs``)
 
     # --- the context encoder ---
     d_model: int = 192  # token and region width
@@ -55,23 +46,14 @@ class MTCMCtxConfig(ConfigMixin):
     list_none: bool = False  # J_list also offers "none of these" (logit 0); absent targets choose it
 
     def __post_init__(self) -> None:
-        if self.text_mode not in TEXT_MODES:
-            raise ValueError(f"text_mode must be one of {', '.join(TEXT_MODES)}, got {self.text_mode!r}")
-        if self.text_layer not in TEXT_LAYERS:
-            raise ValueError(f"text_layer must be contextual or embeddings, got {self.text_layer!r}")
-        check_positive_ints(self, "text_dim", "img_dim", "n_sources", "word_dim", "d_model", "ff_dim")
+        self.check_inputs()
+        check_positive_ints(self, "d_model", "ff_dim")
         check_positive_ints(self, "n_layers", "n_heads", most=MAX_DEPTH)
-        check_non_negative(
-            self, "rel_dim", "neighbours", "lambda1", "lambda2", "lambda_list", "warmup_steps", "clip_norm"
-        )
+        check_non_negative(self, "neighbours", "lambda1", "lambda2", "lambda_list", "warmup_steps", "clip_norm")
         if self.neighbours > NEAREST:
             raise ValueError(f"neighbours must be at most {NEAREST}, got {self.neighbours}")
         if self.d_model % self.n_heads:
             raise ValueError(f"d_model ({self.d_model}) must be a multiple of n_heads ({self.n_heads})")
-        if self.text_finetune and self.text_mode != "subword":
-            raise ValueError("text_finetune needs text_mode 'subword'")
-        if self.text_mode == "word" and self.vocab_size < 2:
-            raise ValueError(f"vocab_size must be >= 2 for word-level text, got {self.vocab_size}")
         if not 0 <= self.dropout < 1:
             raise ValueError(f"dropout must be in [0, 1), got {self.dropout}")
 

@@ -20,12 +20,10 @@ FUSIONS: Final = ("concat", "product")
 
 
 @dataclass
-class MTCMConfig(ConfigMixin):
-    """MTCM: Bi-LSTM text encoder, MLP-I, MLP-V, the target head and MLP-S; J_MTCM's weights."""
+class InputsConfig(ConfigMixin):
+    """What a model reads, shared by MTCM (and so MTCM-GAN, Classic) and mtcm-ctx: set from the feature
+    extractor by ``build_inputs``; the defaults are the paper's encoders."""
 
-    model_type: ClassVar[str] = "mtcm"
-
-    # --- inputs (set from the feature extractor by ``build_inputs``) ---
     text_dim: int = 1024  # BERT-large embedding size (paper §V-A)
     img_dim: int = 4096  # VGG16 FC7 (paper §V-A)
     rel_dim: int = 5  # x_rel = [x/W, y/H, w/W, h/H, wh/(WH)] (paper §V-B)
@@ -35,6 +33,26 @@ class MTCMConfig(ConfigMixin):
     word_dim: int = 300  # word-level embedding size
     text_finetune: bool = False  # fine-tune the sub-word encoder with the model (paper §IV-C)
     text_layer: str = TEXT_LAYERS[0]  # with text_finetune: contextual outputs or the input-embedding table
+
+    def check_inputs(self) -> None:
+        """ValueError naming the first input field that is wrong."""
+        if self.text_mode not in TEXT_MODES:
+            raise ValueError(f"text_mode must be one of {', '.join(TEXT_MODES)}, got {self.text_mode!r}")
+        if self.text_layer not in TEXT_LAYERS:
+            raise ValueError(f"text_layer must be one of {', '.join(TEXT_LAYERS)}, got {self.text_layer!r}")
+        check_positive_ints(self, "text_dim", "img_dim", "n_sources", "word_dim")
+        check_non_negative(self, "rel_dim")
+        if self.text_finetune and self.text_mode != "subword":
+            raise ValueError("text_finetune needs text_mode 'subword'")
+        if self.text_mode == "word" and self.vocab_size < 2:
+            raise ValueError(f"vocab_size must be >= 2 for word-level text, got {self.vocab_size}")
+
+
+@dataclass
+class MTCMConfig(InputsConfig):
+    """MTCM: Bi-LSTM text encoder, MLP-I, MLP-V, the target head and MLP-S; J_MTCM's weights."""
+
+    model_type: ClassVar[str] = "mtcm"
 
     # --- text encoder ---
     lstm_layers: int = 3  # Bi-LSTM layers, Table I
@@ -58,19 +76,11 @@ class MTCMConfig(ConfigMixin):
 
     def __post_init__(self) -> None:
         as_tuples(self, "mlp_i", "mlp_v", "mlp_s")
-        if self.text_mode not in TEXT_MODES:
-            raise ValueError(f"text_mode must be one of {', '.join(TEXT_MODES)}, got {self.text_mode!r}")
-        if self.text_layer not in TEXT_LAYERS:
-            raise ValueError(f"text_layer must be contextual or embeddings, got {self.text_layer!r}")
-        check_positive_ints(self, "text_dim", "img_dim", "lstm_hidden", "n_sources", "targ_hidden", "word_dim")
+        self.check_inputs()
+        check_positive_ints(self, "lstm_hidden", "targ_hidden")
         check_positive_ints(self, "lstm_layers", most=MAX_DEPTH)
         check_widths(self, "mlp_i", "mlp_v", "mlp_s")
-        check_non_negative(self, "rel_dim", "lambda1", "lambda2", "lambda_list")
-
-        if self.text_finetune and self.text_mode != "subword":
-            raise ValueError("text_finetune needs text_mode 'subword'")
-        if self.text_mode == "word" and self.vocab_size < 2:
-            raise ValueError(f"vocab_size must be >= 2 for word-level text, got {self.vocab_size}")
+        check_non_negative(self, "lambda1", "lambda2", "lambda_list")
         if self.fusion not in FUSIONS:
             raise ValueError(f"fusion must be one of {', '.join(FUSIONS)}, got {self.fusion!r}")
         if self.fusion == "product" and self.mlp_i[-1] != self.mlp_v[-1]:
