@@ -31,12 +31,16 @@ class MTCMGANConfig(ConfigMixin):
     g_hidden: tuple[int, ...] = (100, 100, 100, 100)  # G widths, BN + ReLU, Table I
     d_hidden: tuple[int, ...] = (100, 200, 400, 1000)  # D widths, BN + ReLU, Table I
     gan_lambda: float = 0.2  # J_D = J_S + lambda * J, Table I
+    # pairs per step in the adversarial terms (J_S's real and fake halves, J_G): the paper's G / D batch of 64.
+    # D's J (the target likelihoods) still sees every pair; with every other candidate as a negative a step holds
+    # ~400 pairs, and running G and D over all of them made an epoch 2 x MTCM's
+    adversarial_pairs: int = 64
 
     def __post_init__(self) -> None:
         as_tuples(self, "g_hidden", "d_hidden")
         if not isinstance(self.mtcm, MTCMConfig):
             raise ValueError(f"mtcm must be an MTCM config, got {type(self.mtcm).__name__}")
-        check_positive_ints(self, "z_dim")
+        check_positive_ints(self, "z_dim", "adversarial_pairs")
         check_widths(self, "g_hidden", "d_hidden")
         check_non_negative(self, "gan_lambda")
 

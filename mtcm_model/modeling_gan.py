@@ -82,6 +82,14 @@ class MTCMGAN(TargetSourceModel):
     def attach_text_encoder(self, bert: nn.Module) -> None:
         self.mtcm.attach_text_encoder(bert)
 
+    def _adversarial_index(self, n: int, device) -> torch.Tensor:
+        """A random subset of ``adversarial_pairs`` of a step's ``n`` pairs (all of them when fewer)."""
+        k = self.cfg.adversarial_pairs
+        return torch.arange(n, device=device) if n <= k else torch.randperm(n, device=device)[:k]
+
+    def _adversarial(self, x: torch.Tensor) -> torch.Tensor:
+        return x[self._adversarial_index(x.shape[0], x.device)]
+
     def configure_optimizers(self, train: TrainConfig) -> dict[str, torch.optim.Optimizer]:
         """D's phase steps the MTCM part (its own lr) and D; G's phase steps G (Table I)."""
         return {
@@ -121,7 +129,7 @@ class MTCMGAN(TargetSourceModel):
 
     def forward(self, batch: Batch, phase: str = "d") -> Output:
         if phase == "g":  # J_G = -log D(S = real | G(z, o_V)); D is not stepped on this loss
-            o_V = self.mtcm.backbone.visual(batch).detach()
+            o_V = self._adversarial(self.mtcm.backbone.visual(batch).detach())
             s_fake, _ = self.D(self.G(o_V))
             real = torch.ones(s_fake.shape[0], dtype=torch.long, device=s_fake.device)
             j_g = F.cross_entropy(s_fake, real)
@@ -138,10 +146,11 @@ class MTCMGAN(TargetSourceModel):
         )
 
         if batch.has_labels:
-            x_fake = self.G(o_V.detach()).detach()
+            pick = self._adversarial_index(o_V.shape[0], o_V.device)
+            x_fake = self.G(o_V.detach()[pick]).detach()
             s_fake, _ = self.D(x_fake)
-            s_real_d, _ = self.D(x_real.detach())
-            ones = torch.ones(s_real.shape[0], dtype=torch.long, device=s_real.device)
+            s_real_d, _ = self.D(x_real.detach()[pick])
+            ones = torch.ones(s_real_d.shape[0], dtype=torch.long, device=s_real.device)
             j_s = 0.5 * F.cross_entropy(s_real_d, ones) + 0.5 * F.cross_entropy(s_fake, 0 * ones)
             j = F.cross_entropy(targ_logits, batch.y_targ)
             mtcm_logits = self.mtcm.target_logits(o_I, o_V)

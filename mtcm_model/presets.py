@@ -79,7 +79,7 @@ DEMO: Final = _preset(  # small enough to train on 2 CPU cores in a few minutes,
         list_none=True,  # recipe: "none of these" in J_list (absent targets, target-removed copies)
         named_source=True,  # recipe: the source the words name, for triage's wrong_source
     ),
-    MTCMGANConfig(g_hidden=(128, 128, 128, 128)),
+    MTCMGANConfig(g_hidden=(128, 128, 128, 128), d_hidden=(128, 128, 256, 256)),  # D as small as G and MTCM here
     TrainConfig(
         lr=1e-3,
         betas=(0.9, 0.999),
