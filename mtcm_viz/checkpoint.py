@@ -170,11 +170,15 @@ def file_sha256(path: Path) -> str:
 def _check_safetensors(path: Path) -> None:
     from safetensors import safe_open
 
-    head = b""
+    head, size = b"", 0
     if path.is_file():
-        with open(path, "rb") as f:  # 8 bytes, not the whole file
-            head = f.read(8)
-    if head[:1] == b"\x80" or head[:2] == b"PK":  # a pickle protocol marker or a zip (torch.save)
+        size = path.stat().st_size
+        with open(path, "rb") as f:  # 9 bytes, not the whole file
+            head = f.read(9)
+    # safetensors: a little-endian u64 header length, then the JSON header's "{"; a header length whose low byte
+    # is 0x80 or "PK" is still safetensors, so the pickle / zip markers count only when that shape is absent
+    shaped = len(head) == 9 and head[8:9] == b"{" and 8 + int.from_bytes(head[:8], "little") <= size
+    if not shaped and (head[:1] == b"\x80" or head[:2] == b"PK"):  # a pickle protocol marker or a zip (torch.save)
         raise UserError(f"{path}: is a pickle / torch.save file, not safetensors; refused (never unpickled)")
     try:
         with safe_open(str(path), framework="pt") as f:

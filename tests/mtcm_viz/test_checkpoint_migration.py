@@ -61,7 +61,7 @@ def _v1_of(meta: dict) -> dict:
     flat = {}
     cfg = meta["model_config"]
     flat.update(cfg.get("mtcm", {}))
-    flat.update({k: v for k, v in cfg.items() if k != "mtcm"})
+    flat.update({k: v for k, v in cfg.items() if k not in ("mtcm", "adversarial_pairs")})  # not in format 1
     t = meta["train_config"]
     flat.update({k: t[k] for k in ("lr", "betas", "epochs", "gamma", "gan_lr", "gan_betas")})
     gan = meta["model_type"] == "mtcm-gan"
@@ -85,7 +85,10 @@ def test_v1_runs_of_every_model_still_load_and_score_the_same(synth_data, tmp_pa
     cli_train(synth_data, out, cache, "--model", model, *extra, epochs=1)
     meta = json.loads((out / "config.json").read_text())
     v1 = _v1_of(meta)
-    assert migrate_v1(v1)["model_config"] == json.loads(json.dumps(meta["model_config"]))
+    from mtcm_model import config_class
+
+    cls = config_class(model)  # fields format 1 never had take their defaults
+    assert cls.from_dict(migrate_v1(v1)["model_config"]) == cls.from_dict(meta["model_config"])
     old = tmp_path / f"{model}-v1"
     old.mkdir()
     (old / "config.json").write_text(json.dumps(v1))
