@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import warnings
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -38,27 +40,13 @@ def read_run(path: Path | str) -> RunRecord:
             else "no such file"
         )
         raise UserError(f"{path}: {what}, expected a .rrd recording written by predict")
-    try:
-        from rerun.chunk import RrdReader
-
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            store = RrdReader(path).stream().collect()
-            names = {c.name for c in store.schema()}
-            if not any(n.startswith(f"/{schema.SAMPLES}") for n in names):
-                raise UserError(_not_predict(path, names))
-            contents = [f"/{schema.SAMPLES}/**", f"/{schema.SAMPLES_RAW}"]
-            rows = pylist(store.reader(index=schema.TIMELINE, contents=contents).to_arrow_table())
-            props = (
-                pylist(store.reader(index=None, contents="/__properties/**").to_arrow_table())
-                if any(n.startswith(f"property:{schema.RUN_PROPERTY}:") for n in names)
-                else []
-            )
-    except UserError:
-        raise
-    except Exception as e:
-        msg = str(e).splitlines()[0] if str(e) else type(e).__name__
-        raise UserError(f"{path}: not a readable Rerun recording ({msg})") from None
+    with _reading(path):
+        store, names = _store(path)
+        if not any(n.startswith(f"/{schema.SAMPLES}") for n in names):
+            raise UserError(_not_predict(path, names))
+        contents = [f"/{schema.SAMPLES}/**", f"/{schema.SAMPLES_RAW}"]
+        rows = pylist(store.reader(index=schema.TIMELINE, contents=contents).to_arrow_table())
+        props = _properties(store, names)
     grouped = schema.column(schema.entity_of("category"), "category") in names  # else written before the groups
 
     def col(f: str) -> str:
@@ -68,14 +56,8 @@ def read_run(path: Path | str) -> RunRecord:
     category = col("category")
     if category not in names:
         raise UserError(_not_predict(path, names))
-    run, summary, calibration = {}, {}, {}
-    groups = {schema.RUN_PROPERTY: run, schema.SUMMARY_PROPERTY: summary, schema.CALIBRATION_PROPERTY: calibration}
-    for row in props:
-        for k, v in row.items():
-            parts = k.split(":", 2)
-            if v is None or len(parts) != 3 or parts[1] not in groups:
-                continue
-            groups[parts[1]][parts[2]] = v[0] if isinstance(v, list) and v else v
+    run, summary = props.get(schema.RUN_PROPERTY, {}), props.get(schema.SUMMARY_PROPERTY, {})
+    calibration = props.get(schema.CALIBRATION_PROPERTY, {})
     if not summary:
         raise UserError(f"{path}: incomplete recording (the run summary, written last, is missing: truncated?)")
     samples = []
@@ -149,24 +131,43 @@ def pylist(table) -> list[dict[str, Any]]:
 
 def start_sample(path: Path | str) -> int:
     """The step a predict recording asks the viewer to open at (run property ``start_sample``; 0 when it
-    has none). Reads the file's properties only; one-line errors as ``read_run``."""
+    has none). One-line errors as ``read_run``."""
     path = Path(path)
-    try:
-        from rerun.chunk import RrdReader
+    with _reading(path):
+        v = _properties(*_store(path)).get(schema.RUN_PROPERTY, {}).get("start_sample")
+    return int(v) if isinstance(v, str) and v.isdigit() else 0
 
+
+@contextlib.contextmanager
+def _reading(path: Path) -> Iterator[None]:
+    """Any failure of the Rerun reader on ``path`` as one line (UserErrors pass through)."""
+    try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            store = RrdReader(path).stream().collect()
-            key = f"property:{schema.RUN_PROPERTY}:start_sample"
-            if key not in {c.name for c in store.schema()}:
-                return 0
-            rows = pylist(store.reader(index=None, contents="/__properties/**").to_arrow_table())
+            yield
+    except UserError:
+        raise
     except Exception as e:
         msg = str(e).splitlines()[0] if str(e) else type(e).__name__
         raise UserError(f"{path}: not a readable Rerun recording ({msg})") from None
-    for row in rows:
-        v = row.get(key)
-        v = v[0] if isinstance(v, list) and v else v
-        if isinstance(v, str) and v.isdigit():
-            return int(v)
-    return 0
+
+
+def _store(path: Path):
+    """The recording's chunk store and its column names."""
+    from rerun.chunk import RrdReader
+
+    store = RrdReader(path).stream().collect()
+    return store, {c.name for c in store.schema()}
+
+
+def _properties(store, names: set[str]) -> dict[str, dict[str, Any]]:
+    """The recording's properties by group (``run``, ``summary``, ``calibration``): name -> value."""
+    if not any(n.startswith("property:") for n in names):
+        return {}
+    out: dict[str, dict[str, Any]] = {}
+    for row in pylist(store.reader(index=None, contents="/__properties/**").to_arrow_table()):
+        for k, v in row.items():
+            parts = k.split(":", 2)
+            if v is not None and len(parts) == 3 and parts[0] == "property":
+                out.setdefault(parts[1], {})[parts[2]] = v[0] if isinstance(v, list) and v else v
+    return out
