@@ -47,46 +47,15 @@ def main() -> None:
     data, cache, run_dir = work / "data", work / "cache", work / "run"
     if not data.exists():
         generate(data, scenes=4, val_scenes=2, seed=1)
-    if not run_dir.exists():
-        subprocess.run(
-            cli(
-                "train",
-                str(data),
-                "--out",
-                str(run_dir),
-                "--image-encoder",
-                "tiny",
-                "--epochs",
-                "1",
-                "--cache-dir",
-                str(cache),
-            ),
-            check=True,
-            cwd=ROOT,
-            capture_output=True,
-        )
 
-    ctx_dir = work / "ctx"
-    if not ctx_dir.exists():
-        subprocess.run(
-            cli(
-                "train",
-                str(data),
-                "--out",
-                str(ctx_dir),
-                "--model",
-                "mtcm-ctx",
-                "--image-encoder",
-                "tiny",
-                "--epochs",
-                "1",
-                "--cache-dir",
-                str(cache),
-            ),
-            check=True,
-            cwd=ROOT,
-            capture_output=True,
-        )
+    def trained(out: Path, *extra: str) -> Path:  # a 1-epoch checkpoint with the tiny CNN, trained once
+        if not out.exists():
+            args = ("train", str(data), "--out", str(out), *extra, "--image-encoder", "tiny", "--epochs", "1")
+            subprocess.run(cli(*args, "--cache-dir", str(cache)), check=True, cwd=ROOT, capture_output=True)
+        return out
+
+    trained(run_dir)
+    ctx_dir = trained(work / "ctx", "--model", "mtcm-ctx")
 
     def variant(name: str, change, base: Path = run_dir) -> Path:
         d = work / name

@@ -147,7 +147,8 @@ LOCK_FILE: Final = ".lock"
 
 class FolderLock:
     """An exclusive lock on a folder (a ``.lock`` file in it, flock'ed), held until ``release()`` or the
-    process ends; ``release`` removes the file, so a finished run folder holds only its own files."""
+    process ends; a second writer gets one line naming the first. ``release`` removes the file, so a
+    finished run folder holds only its own files."""
 
     def __init__(self, folder: Path, what: str = "train") -> None:
         import fcntl
@@ -172,10 +173,3 @@ class FolderLock:
             with contextlib.suppress(FileNotFoundError):
                 self.path.unlink()
             self.file.close()
-
-    close = release
-
-
-def lock_folder(folder: Path, what: str = "train") -> FolderLock:
-    """``FolderLock(folder, what)``: a second writer gets one line naming the first."""
-    return FolderLock(folder, what)

@@ -105,9 +105,7 @@ def cli_predict(checkpoint: Path, data: Path, save: Path, cache: Path, *extra: s
 def screenshot(rrd: Path, shot: Path, display: str = ":96"):
     """The real viewer's screenshot of a recording (Xvfb + Vulkan), as an RGB array."""
     import os
-    import shutil
     import subprocess
-    import sys
     import time
 
     import numpy as np
@@ -117,7 +115,9 @@ def screenshot(rrd: Path, shot: Path, display: str = ":96"):
     )
     try:
         time.sleep(1.0)
-        exe = shutil.which("rerun") or str(Path(sys.executable).parent / "rerun")
+        from mtcm_viz.viz.stream import viewer_executable
+
+        exe = viewer_executable()
         env = {**os.environ, "DISPLAY": display, "WGPU_BACKEND": "vulkan", "RERUN_TELEMETRY_ENABLED": "false"}
         res = subprocess.run(
             [exe, str(rrd), "--screenshot-to", str(shot), "--window-size", "1280x720"],

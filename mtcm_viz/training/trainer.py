@@ -40,7 +40,7 @@ from mtcm_viz.features.cache import ProgressFactory
 from mtcm_viz.features.encoders import EncoderSpec, build_vocab, load_text_encoder
 from mtcm_viz.inference import check_device, check_scene_sizes
 from mtcm_viz.inputs import FeatureSet, build_inputs, make_batch, score_all
-from mtcm_viz.io import lock_folder
+from mtcm_viz.io import FolderLock
 from mtcm_viz.metrics import accuracy, region_pairs, source_accuracy, top1
 from mtcm_viz.training.pairs import absent_copy_pairs, training_pairs
 from mtcm_viz.viz.curves import TrainingCurves, training_curves
@@ -308,7 +308,7 @@ def train(
     model_cfg, train_cfg = resolve_configs(opts)
     finetune = model_cfg.backbone_config.text_finetune
     check_run_folder(out, resume=opts.resume, overwrite=opts.overwrite)
-    lock = lock_folder(out, "mtcm-viz train") if int(os.environ.get("RANK", "0")) == 0 else None  # held to the end
+    lock = FolderLock(out, "mtcm-viz train") if int(os.environ.get("RANK", "0")) == 0 else None  # held to the end
     word = opts.encoders.text_encoder == "word"
     if word and finetune:
         raise UserError("--finetune-text needs a sub-word text encoder, not --text-encoder word")
@@ -410,7 +410,7 @@ def train(
         save_checkpoint(ck.with_info(epoch=start_epoch, history=history), model, optimizers)
     teardown_distributed(dist)
     if lock is not None:
-        lock.close()
+        lock.release()
     return TrainResult(
         out,
         train_cfg.epochs,

@@ -154,11 +154,12 @@ def log_predictions(
         rec.log(schema.SOURCES, rr.AnnotationContext(SOURCE_CLASSES), static=True)
         metrics = RunningMetrics()
         cover = run.get("coverage")
+        reads = calibration is not None and calibration.reads_sources
         cols = _Columns(
-            f"candidate set ({float(cover):.0%} coverage)" if cover else "candidate set (likely ones)", fields
+            f"candidate set ({float(cover):.0%} coverage)" if cover else "candidate set (likely ones)",
+            fields,
+            named_confidence=calibration.named_source_confidence if reads else None,
         )
-        if calibration is not None and calibration.reads_sources:
-            cols.named_confidence = calibration.named_source_confidence
         last_scene = None
         scenes = 0
         advance = progress("logging", len(order)) if progress else None
@@ -303,10 +304,15 @@ def _encoded_image(path: Path) -> tuple[bytes, str]:
 class _Columns:
     """Everything a run logs, gathered per entity and sent with one ``send_columns`` each."""
 
-    def __init__(self, set_label: str = "candidate set", fields: tuple[str, ...] = schema.FIELDS) -> None:
+    def __init__(
+        self,
+        set_label: str = "candidate set",
+        fields: tuple[str, ...] = schema.FIELDS,
+        named_confidence: float | None = None,  # the named-source head's calibrated confidence (None: not read)
+    ) -> None:
         self.set_label = set_label
         self.fields = fields  # the samples table's columns
-        self.named_confidence: float | None = None  # the named-source head's calibrated confidence (None: not read)
+        self.named_confidence = named_confidence
         self.img_steps: list[int] = []
         self.img_blobs: list[bytes] = []
         self.img_types: list[str] = []

@@ -474,13 +474,13 @@ def test_resume_on_other_data_or_beyond_its_epochs_is_refused(run, synth_data, t
 
 def test_two_trains_into_one_folder_do_not_both_write(tmp_path):
     from mtcm_viz.errors import UserError
-    from mtcm_viz.io import lock_folder
+    from mtcm_viz.io import FolderLock
 
-    first = lock_folder(tmp_path / "run")
+    first = FolderLock(tmp_path / "run")
     with pytest.raises(UserError, match=f"pid {os.getpid()}"):
-        lock_folder(tmp_path / "run")
-    first.close()
-    lock_folder(tmp_path / "run").close()  # released with its holder
+        FolderLock(tmp_path / "run")
+    first.release()
+    FolderLock(tmp_path / "run").release()  # released with its holder
 
 
 def test_a_feature_cache_file_changed_in_place_is_recomputed(synth_data, tmp_path, caplog):

@@ -7,7 +7,6 @@ import shutil
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -100,7 +99,9 @@ def test_recording_content(run, synth_data, tmp_path):
     cols = {c.name for c in RrdReader(path).stream().collect().schema()}
     assert {"/metrics/top1:Scalars:scalars", "property:summary:top1", "property:run:checkpoint"} <= cols
     assert {"property:run:coverage", "property:calibration:json", "property:summary:set_coverage"} <= cols
-    rerun_exe = shutil.which("rerun") or str(Path(sys.executable).parent / "rerun")
+    from mtcm_viz.viz.stream import viewer_executable
+
+    rerun_exe = viewer_executable()
     verify = subprocess.run([rerun_exe, "rrd", "verify", str(path)], capture_output=True, text=True, timeout=120)
     assert verify.returncode == 0, verify.stderr
 
