@@ -111,6 +111,8 @@ def print_table(res: dict) -> None:
         f"calibration {cal['method']} (threshold {res['threshold']:.3f}): ECE {fmt(res['ece_uncalibrated'])} -> "
         f"{fmt(res['ece'])}, Brier {fmt(res['brier_uncalibrated'])} -> {fmt(res['brier'])} (all pairs, 15 bins)"
     )
+    if res.get("frechet_distance") is not None:
+        say(f"generator: Fréchet distance between real and generated (o_I, o_V) pairs {res['frechet_distance']:.2f}")
     if res.get("top1_similarity") is not None:
         say(f"top-1 by similarity matching cos(o_I, o_V): {100 * res['top1_similarity']:.1f} %")
     cs = res.get("candidate_sets")

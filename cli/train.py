@@ -60,10 +60,13 @@ def on_disk(out: Path) -> str:
 def epoch_line(row: dict) -> str:
     """One epoch of the training history, as train prints it."""
     pct = lambda k: "-" if row.get(k) is None or row[k] != row[k] else f"{100 * row[k]:.1f} %"
-    return (
+    line = (
         f"epoch {row['epoch']}: loss {row.get('loss', float('nan')):.4f}, validation top-1 {pct('val_top1')}, "
         f"region-wise (γ=1) {pct('val_region_g1')}, source at the target {pct('val_source_acc')}"
     )
+    # numbers with a folder in their name (MTCM-GAN's discriminator/real_accuracy): "discriminator real accuracy"
+    extra = [f"{k.replace('/', ' ').replace('_', ' ')} {pct(k)}" for k in row if "/" in k]
+    return "; ".join([line, *extra])
 
 
 def train(

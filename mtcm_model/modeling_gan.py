@@ -36,6 +36,9 @@ from mtcm_model.modeling_common import (
 from mtcm_model.modeling_mtcm import MTCM
 
 LEGACY_PREFIXES = ("backbone.", "targ_head.", "src_head.")  # checkpoint format 1 kept the MTCM part at the top
+# D's accuracy on the adversarial pairs of a step, beside the loss parts (a name with "/" is not a loss part)
+REAL_ACCURACY = "discriminator/real_accuracy"
+FAKE_ACCURACY = "discriminator/fake_accuracy"
 
 
 class Generator(nn.Module):
@@ -127,6 +130,13 @@ class MTCMGAN(TargetSourceModel):
         """A state-dict key as this version names it (format 1 had no ``mtcm.`` prefix)."""
         return f"mtcm.{key}" if key.startswith(LEGACY_PREFIXES) else key
 
+    @torch.no_grad()
+    def real_and_generated(self, batch: Batch) -> tuple[torch.Tensor, torch.Tensor]:
+        """Every pair's real x = tanh([o_I, o_V]) and a pair G generates for its o_V, (P, dim) each (for the
+        Frechet distance between the two)."""
+        o_I, o_V, _ = self.mtcm.backbone.encode(batch)
+        return torch.tanh(torch.cat([o_I, o_V], dim=-1)), self.G(o_V)
+
     def forward(self, batch: Batch, phase: str = "d") -> Output:
         if phase == "g":  # J_G = -log D(S = real | G(z, o_V)); D is not stepped on this loss
             o_V = self._adversarial(self.mtcm.backbone.visual(batch).detach())
@@ -157,6 +167,9 @@ class MTCMGAN(TargetSourceModel):
             j_mtcm = F.cross_entropy(mtcm_logits, batch.y_targ)
             loss = j_s + self.cfg.gan_lambda * j + self.cfg.mtcm.lambda1 * j_mtcm
             out.losses.update(J_S=j_s.detach(), J_targ=j.detach(), J_mtcm=j_mtcm.detach())
+            with torch.no_grad():  # how often D tells real from fake: near 1 / 1, G has collapsed or lost
+                out.losses[REAL_ACCURACY] = (s_real_d.argmax(-1) == 1).float().mean()
+                out.losses[FAKE_ACCURACY] = (s_fake.argmax(-1) == 0).float().mean()
             if self.cfg.mtcm.lambda_list > 0:  # recipe: J_list on D's likelihoods (they are the output) and MTCM's
                 none = self.cfg.mtcm.list_none
                 j_list = listwise_loss(targ_logits[:, 1] - targ_logits[:, 0], batch, none=none)

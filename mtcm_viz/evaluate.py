@@ -6,12 +6,13 @@ import json
 from pathlib import Path
 
 import numpy as np
+import torch
 
 from mtcm_viz.calibration import REGION_GAMMAS, pairs_of
 from mtcm_viz.conformal import DEFAULT_COVERAGE, coverage_option, coverage_report
 from mtcm_viz.errors import UserError
 from mtcm_viz.inference import Inference, calibrate_scores, prepare_inference, resolve_threshold
-from mtcm_viz.inputs import Scores
+from mtcm_viz.inputs import FeatureSet, Scores, make_batch
 from mtcm_viz.io import write_text_atomic
 from mtcm_viz.metrics import (
     absent_rejection,
@@ -19,6 +20,7 @@ from mtcm_viz.metrics import (
     brier,
     ece,
     f1,
+    frechet_distance,
     mean_std,
     region_pairs,
     roc_auc,
@@ -75,6 +77,33 @@ def evaluate_scores(
             m, s = mean_std(owns)
             res["region_gamma_threshold"][str(g)] = {"mean": m, "std": s, "values": owns, "threshold": own}
     return _no_nan(res)
+
+
+def generator_frechet_distance(model, fs: FeatureSet, *, device: str = "cpu", max_pairs: int = 4096) -> float | None:
+    """MTCM-GAN: the Frechet distance between the split's real (o_I, o_V) pairs and the pairs G generates for
+    their o_V (the paper reports 11.64 at the end of its training); None for a model without a generator.
+    G's noise is seeded, so the number is the same on every run."""
+    if not hasattr(model, "real_and_generated"):
+        return None
+    model.eval()
+    reals, fakes = [], []
+    ps, pc = [], []
+    with torch.random.fork_rng(devices=[]), torch.inference_mode():
+        torch.manual_seed(0)
+        for s in range(fs.n_samples + 1):  # batches of about max_pairs pairs, a sample's pairs together
+            c = fs.scene_candidates(s) if s < fs.n_samples else []
+            if ps and (s == fs.n_samples or sum(map(len, pc)) + len(c) > max_pairs):
+                batch = make_batch(fs, np.concatenate(ps), np.concatenate(pc), device=device)
+                real, fake = model.real_and_generated(batch)
+                reals.append(real.double().cpu().numpy())
+                fakes.append(fake.double().cpu().numpy())
+                ps, pc = [], []
+            if len(c):
+                ps.append(np.full(len(c), s))
+                pc.append(c)
+    if sum(len(r) for r in reals) < 2:
+        return None
+    return frechet_distance(np.concatenate(reals), np.concatenate(fakes))
 
 
 def _without_scores(cal: dict) -> dict:
@@ -145,6 +174,7 @@ def evaluate(
         candidate_sets=coverage_report(sc.likelihood, targets, sets, coverage) if sets is not None else None,
         top1_by_tag=top1_by_tag(sc.likelihood, targets, [s.tags for s in ds.samples]),
         top1_similarity=top1(raw.similarity, targets) if raw.similarity is not None else None,
+        frechet_distance=generator_frechet_distance(inf.model, inf.fs, device=inf.device),
     )
     res.update(
         checkpoint=str(inf.ck.path),

@@ -174,3 +174,19 @@ def top1_by_tag(
         for tag in ts or ("(no tag)",):
             groups.setdefault(tag, []).append(hit)
     return {tag: {"n": len(h), "top1": float(np.mean(h))} for tag, h in sorted(groups.items())}
+
+
+def frechet_distance(real: np.ndarray, fake: np.ndarray) -> float:
+    """Frechet distance between Gaussians fitted to two sets of rows (N, d) (Heusel et al., 2017, on features):
+    ||mu_r - mu_f||^2 + Tr(S_r + S_f - 2 (S_r S_f)^(1/2)). Tr((S_r S_f)^(1/2)) is the sum of the square roots of
+    the eigenvalues of S_r^(1/2) S_f S_r^(1/2), symmetric, so no complex matrix square root is needed."""
+    real, fake = np.asarray(real, dtype=np.float64), np.asarray(fake, dtype=np.float64)
+    if real.ndim != 2 or real.shape[1] != fake.shape[1] or min(len(real), len(fake)) < 2:
+        raise ValueError(f"need two sets of at least 2 rows of the same width, got {real.shape} and {fake.shape}")
+    mu_r, mu_f = real.mean(0), fake.mean(0)
+    s_r, s_f = np.cov(real, rowvar=False), np.cov(fake, rowvar=False)
+    w, v = np.linalg.eigh(s_r)
+    root_r = (v * np.sqrt(np.clip(w, 0, None))) @ v.T
+    cross = np.linalg.eigvalsh(root_r @ s_f @ root_r)
+    tr_cross = np.sqrt(np.clip(cross, 0, None)).sum()
+    return float(((mu_r - mu_f) ** 2).sum() + np.trace(s_r) + np.trace(s_f) - 2 * tr_cross)

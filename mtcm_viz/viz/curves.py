@@ -10,7 +10,8 @@ from mtcm_viz.viz.stream import Sink, open_stream
 
 
 class TrainingCurves:
-    """Scalars on a ``step`` timeline: ``train/<loss part>`` and ``validation/<metric>``."""
+    """Scalars on a ``step`` timeline: ``train/<loss part>`` and ``validation/<metric>``; a step's number whose
+    name already has a folder (MTCM-GAN's ``discriminator/real_accuracy``) is logged under that name."""
 
     def __init__(self, rec) -> None:
         import rerun as rr
@@ -21,7 +22,7 @@ class TrainingCurves:
     def log_losses(self, step: int, losses: dict[str, float]) -> None:
         self.rec.set_time("step", sequence=step)
         for k, v in losses.items():
-            self.rec.log(f"train/{k}", self._rr.Scalars(v))
+            self.rec.log(k if "/" in k else f"train/{k}", self._rr.Scalars(v))
 
     def log_validation(self, step: int, metrics: dict[str, float]) -> None:
         self.rec.set_time("step", sequence=step)
@@ -44,11 +45,16 @@ def training_curves(path: Path, *, model_type: str, preset: str) -> Iterator[Tra
     import rerun.blueprint as rrb
 
     whole = whole_timeline("step")
+    views = [
+        rrb.TimeSeriesView(name="losses", origin="train", time_ranges=whole),
+        rrb.TimeSeriesView(name="validation", origin="validation", time_ranges=whole),
+    ]
+    if model_type == "mtcm-gan":  # D's real / fake accuracy: both near 1 means G lost, near 0.5 that D is fooled
+        views.append(
+            rrb.TimeSeriesView(name="discriminator: real / fake accuracy", origin="discriminator", time_ranges=whole)
+        )
     bp = rrb.Blueprint(  # every step in view and the time cursor at the end, as TensorBoard and W&B open
-        rrb.Vertical(
-            rrb.TimeSeriesView(name="losses", origin="train", time_ranges=whole),
-            rrb.TimeSeriesView(name="validation", origin="validation", time_ranges=whole),
-        ),
+        rrb.Vertical(*views),
         rrb.BlueprintPanel(state="collapsed"),
         rrb.SelectionPanel(state="collapsed"),
         rrb.TimePanel(state="collapsed", timeline="step", play_state="following"),

@@ -11,6 +11,7 @@ from mtcm_viz.metrics import (
     absent_rejection,
     accuracy,
     f1,
+    frechet_distance,
     mean_std,
     region_pairs,
     roc_auc,
@@ -70,3 +71,14 @@ def test_trials_use_different_negatives_and_same_seed_same_metrics():
     assert a == b
     vals = a["region"]["1"]["values"]
     assert len(set(vals)) > 1 and a["region"]["1"]["std"] > 0
+
+
+def test_frechet_distance_of_gaussians_matches_the_closed_form():
+    rng = np.random.default_rng(0)
+    a = rng.normal(size=(100_000, 3)) * [1, 2, 3]
+    b = rng.normal(size=(100_000, 3)) * [2, 2, 1] + [1, 0, 0]
+    # diagonal covariances: |mu_a - mu_b|^2 + sum (sd_a - sd_b)^2 = 1 + (1 + 0 + 4)
+    assert frechet_distance(a, b) == pytest.approx(6.0, abs=0.1)
+    assert frechet_distance(a, a) == pytest.approx(0.0, abs=1e-6)
+    with pytest.raises(ValueError, match="same width"):
+        frechet_distance(a, b[:, :2])

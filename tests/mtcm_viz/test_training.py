@@ -64,6 +64,20 @@ def test_train_cli_writes_safetensors_checkpoint(synth_data, cache, tmp_path, mo
 
     cols = {c.name for c in RrdReader(tmp_path / "train.rrd").stream().collect().schema()}
     assert any(c.startswith("/train/loss") for c in cols) and any(c.startswith("/validation/top1") for c in cols)
+    gan_cols = [c for c in cols if c.startswith("/discriminator/")]
+    if model != "mtcm-gan":
+        assert not gan_cols
+        return
+    # D's real / fake accuracy: in the curves, in every epoch's line and history row, and G's Frechet distance
+    assert any("real_accuracy" in c for c in gan_cols) and any("fake_accuracy" in c for c in gan_cols)
+    assert res.output.count("discriminator real accuracy") == 2 and "discriminator fake accuracy" in res.output
+    for row in meta["info"]["history"]:
+        assert 0 <= row["discriminator/real_accuracy"] <= 1 and 0 <= row["discriminator/fake_accuracy"] <= 1
+    res = runner.invoke(
+        app, ["evaluate", str(out), str(synth_data), "--cache-dir", str(cache), "--json", str(tmp_path / "e.json")]
+    )
+    fd = json.loads((tmp_path / "e.json").read_text())["frechet_distance"]
+    assert res.exit_code == 0 and fd > 0 and f"pairs {fd:.2f}" in res.output
 
 
 def test_train_cli_turns_the_none_recipe_on_and_off(synth_data, cache, tmp_path):

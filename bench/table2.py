@@ -1,0 +1,135 @@
+"""MTCM against MTCM-GAN without and with conditioning, the paper's Table II shape: top-1, region-wise accuracy,
+F1 and AUC at gamma = 1, 2, 4, 5, 10 (mean +- sample std over training seeds), the same epochs for every model,
+on the whole training set and on a share of it (``--fractions 1 0.1``), and G's Frechet distance.
+
+Usage: python bench/table2.py DATA --out RUNS [--seeds 0 1 2] [--epochs 10] [--fractions 1 0.1]
+       [--gammas 1 2 4 5 10] [--cache-dir DIR] [--json OUT.json]
+       python bench/table2.py --table A.json [B.json ...]        # the markdown table of written results
+Each model is its demo preset with early stopping off (``patience`` 0) so that all train the same epochs; nothing
+is tuned on the validation split it reports (thresholds come from the calibration split carved from training).
+Run folders that hold a complete checkpoint are measured again, not retrained.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+VARIANTS = {  # name -> model, architecture overrides
+    "MTCM": ("mtcm", {}),
+    "MTCM-GAN w/o conditioning": ("mtcm-gan", {"conditioning": False}),
+    "MTCM-GAN w/ conditioning": ("mtcm-gan", {"conditioning": True}),
+}
+
+
+def run_name(variant: str, fraction: float, seed: int) -> str:
+    model, arch = VARIANTS[variant]
+    cond = "" if model == "mtcm" else ("-cond" if arch["conditioning"] else "-nocond")
+    return f"{model}{cond}-f{fraction:g}-s{seed}"
+
+
+def complete(run: Path, epochs: int) -> bool:
+    try:
+        info = json.loads((run / "config.json").read_text())["info"]
+    except (OSError, ValueError, KeyError):
+        return False
+    return info.get("epoch") == epochs
+
+
+def train_run(data: Path, run: Path, variant: str, fraction: float, seed: int, epochs: int, cache: Path | None):
+    from mtcm_viz.training.trainer import TrainOptions, train
+
+    model, arch = VARIANTS[variant]
+    opts = TrainOptions(
+        model=model,
+        preset="demo",
+        cache_dir=cache,
+        model_overrides=arch,
+        train_overrides={"epochs": epochs, "patience": 0, "seed": seed, "train_fraction": fraction},
+        overwrite=True,
+    )
+    res = train(data, run, opts)
+    print(f"trained {run.name}: {res.seconds:.0f} s, loop {res.data_seconds + res.model_seconds:.0f} s", flush=True)
+
+
+def measure(run: Path, data: Path, gammas: list[int], cache: Path | None) -> dict:
+    from mtcm_viz.evaluate import evaluate
+
+    res = evaluate(run, data, gammas=gammas, trials=5, cache_dir=cache)
+    out = {"top1": res["top1"], "frechet_distance": res.get("frechet_distance")}
+    for key in ("region", "f1", "auc"):
+        out[key] = {g: res[key][g]["mean"] for g in res[key]}
+    return out
+
+
+def cell(xs: list, scale: float = 100) -> str:
+    """Mean +- sample std (percent by default)."""
+    xs = [x for x in xs if x is not None]
+    if not xs:
+        return "–"
+    v = scale * np.asarray(xs, dtype=float)
+    return f"{v.mean():.1f}" + (f" ± {v.std(ddof=1):.1f}" if len(v) > 1 else "")
+
+
+def table(rows: list[dict]) -> str:
+    gammas = sorted({g for r in rows for g in r["region"]}, key=int)
+    head = ["data", "train share", "model", "seeds", "top-1", *[f"region γ={g}" for g in gammas]]
+    head += [f"F1 γ={g}" for g in gammas[:1]] + [f"AUC γ={g}" for g in gammas[:1]] + ["Fréchet distance"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    keys = []
+    for r in rows:
+        k = (r["data"], r["fraction"], r["variant"])
+        if k not in keys:
+            keys.append(k)
+    for data, frac, variant in keys:
+        rs = [r for r in rows if (r["data"], r["fraction"], r["variant"]) == (data, frac, variant)]
+        cells = [Path(data).name, f"{100 * frac:g} %", variant, str(len(rs)), cell([r["top1"] for r in rs])]
+        cells += [cell([r["region"].get(g) for r in rs]) for g in gammas]
+        cells += [cell([r["f1"].get(g) for r in rs]) for g in gammas[:1]]
+        cells += [cell([r["auc"].get(g) for r in rs]) for g in gammas[:1]]
+        cells.append(cell([r["frechet_distance"] for r in rs], scale=1))
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("data", type=Path, nargs="?")
+    ap.add_argument("--out", type=Path, default=Path("bench/out/table2"))
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    ap.add_argument("--epochs", type=int, default=10)
+    ap.add_argument("--fractions", type=float, nargs="+", default=[1.0, 0.1])
+    ap.add_argument("--gammas", type=int, nargs="+", default=[1, 2, 4, 5, 10])
+    ap.add_argument("--variants", nargs="+", choices=VARIANTS, default=list(VARIANTS))
+    ap.add_argument("--cache-dir", type=Path)
+    ap.add_argument("--json", type=Path)
+    ap.add_argument("--table", type=Path, nargs="+")
+    args = ap.parse_args()
+    if args.table:
+        print(table([r for p in args.table for r in json.loads(p.read_text())]))
+        return
+    if args.data is None:
+        ap.error("DATA is required unless --table is given")
+    rows = []
+    for frac in args.fractions:
+        for seed in args.seeds:  # seed by seed, so that a cut-short run still has every model of its first seeds
+            for variant in args.variants:
+                run = args.out / run_name(variant, frac, seed)
+                if not complete(run, args.epochs):
+                    train_run(args.data, run, variant, frac, seed, args.epochs, args.cache_dir)
+                row = {"data": str(args.data), "fraction": frac, "variant": variant, "seed": seed, "run": str(run)}
+                rows.append(row | measure(run, args.data, args.gammas, args.cache_dir))
+                print(json.dumps(rows[-1]), flush=True)
+                if args.json:
+                    args.json.write_text(json.dumps(rows, indent=1))
+    print(table(rows))
+
+
+if __name__ == "__main__":
+    main()
