@@ -1,8 +1,8 @@
-"""Speed and size of `predict` (issue: predict / Rerun recordings). Prints ratios measured side by side.
+"""Speed and size of `predict` and the CLI. Prints ratios measured side by side.
 
 - .rrd bytes / (bytes of the unique scene images + 2 KiB per sample)      target <= 1.2
 - predict wall / evaluate wall, same split and checkpoint, warm caches      target <= 1.2
-- `mtcm-viz --help` / `python -c "import typer"`                             target <= 1.5
+- `mtcm-viz --help` / `python -c "import typer"`, 15 interleaved runs each    target <= 1.3
 - the embedded demo `predict --save` with a cold feature cache, seconds     target < 60
 
 Usage: python bench/bench_predict.py
@@ -60,14 +60,17 @@ def main() -> None:
         budget = img_bytes + 2048 * len(ds.samples)
         rrd = (tmp / "p.rrd").stat().st_size
         # 4. --help vs import typer
-        t_help = wall([exe, "--help"], repeat=7)
-        t_typer = wall([sys.executable, "-c", "import typer"], repeat=7)
+        helps, typers = [], []
+        for _ in range(15):  # interleaved, so that the machine's load hits both alike
+            helps.append(wall([exe, "--help"]))
+            typers.append(wall([sys.executable, "-c", "import typer"]))
     print(f"rrd size: {rrd:,} B for {len(ds.samples)} samples, {len(ds.scenes)} images ({img_bytes:,} B)")
     print(f"  ratio rrd / (images + 2 KiB per sample) = {rrd / budget:.2f}   (target <= 1.2)")
     print(f"predict {t_pred:.2f} s vs evaluate {t_eval:.2f} s (warm cache, median of 5, interleaved)")
     print(f"  ratio predict / evaluate = {t_pred / t_eval:.2f}   (target <= 1.2)")
-    print(f"mtcm-viz --help {t_help * 1000:.0f} ms vs import typer {t_typer * 1000:.0f} ms (median of 7)")
-    print(f"  ratio = {t_help / t_typer:.2f}   (target <= 1.5)")
+    h, t = statistics.median(helps), statistics.median(typers)
+    print(f"mtcm-viz --help {h * 1000:.0f} ms vs import typer {t * 1000:.0f} ms (medians of 15, interleaved)")
+    print(f"  ratio = {h / t:.2f} (minima {min(helps) / min(typers):.2f})   (target <= 1.3)")
     print(f"demo predict, cold feature cache: {t_demo:.1f} s   (target < 60 s)")
 
 

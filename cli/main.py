@@ -1,14 +1,64 @@
-"""The `mtcm-viz` app: one sub-app or command per file, joined here."""
+"""The `mtcm-viz` app: one sub-app or command per file, joined here.
+
+Commands are built on first use (``LazyCommands``): `mtcm-viz --help` lists them from ``COMMANDS`` without
+importing their modules or building their options, so it costs little more than importing typer.
+"""
 
 from __future__ import annotations
 
-from typing import Annotated
+import importlib
+from typing import Annotated, Final
 
 import typer
+import typer.main
+from typer.core import TyperGroup
 
-from cli import dataset, evaluate, features, predict, train, triage
+# name -> (module, attribute: a command function or a sub-app, one-line summary for the listing); the summary is
+# the command's own first help line (a test holds the two together)
+COMMANDS: Final = {
+    "train": ("cli.train", "train", "Train a model on a data set's train split."),
+    "evaluate": ("cli.evaluate", "evaluate", "The paper's protocol: top-1, region-wise, F1, AUC."),
+    "predict": ("cli.predict", "predict", "Predict a split and write a Rerun recording to review."),
+    "open": ("cli.predict", "open_", "Open a recording in the viewer, at a chosen sample."),
+    "triage": ("cli.triage", "triage", "Error categories of a recording, without the model."),
+    "compare": ("cli.triage", "compare", "Two recordings of one split side by side."),
+    "dataset": ("cli.dataset", "app", "Synthesise, summarise and view data sets."),
+    "features": ("cli.features", "app", "Compute and cache encoder features."),
+}
+
+
+def build_command(name: str):
+    """The click command of ``COMMANDS[name]``, built from its module's typer function or sub-app."""
+    module, attr, _ = COMMANDS[name]
+    obj = getattr(importlib.import_module(module), attr)
+    if isinstance(obj, typer.Typer):  # a sub-app stays a group, also with one command (`features extract`)
+        cmd = typer.main.get_group(obj)
+    else:  # a command function: a one-command app gives its click command
+        one = typer.Typer(rich_markup_mode=None)
+        one.command(name)(obj)
+        cmd = typer.main.get_command(one)
+    cmd.name = name
+    return cmd
+
+
+class LazyCommands(TyperGroup):
+    """A group whose sub-commands are imported and built only when one is run (or its help asked for)."""
+
+    def list_commands(self, ctx) -> list[str]:
+        return list(COMMANDS)
+
+    def get_command(self, ctx, cmd_name: str):
+        if cmd_name not in self.commands and cmd_name in COMMANDS:
+            self.commands[cmd_name] = build_command(cmd_name)
+        return self.commands.get(cmd_name)
+
+    def format_commands(self, ctx, formatter) -> None:
+        with formatter.section("Commands"):
+            formatter.write_dl([(name, summary) for name, (_, _, summary) in COMMANDS.items()])
+
 
 app = typer.Typer(
+    cls=LazyCommands,
     no_args_is_help=True,
     pretty_exceptions_enable=False,
     rich_markup_mode=None,  # plain click help: `mtcm-viz --help` stays as fast as importing typer
@@ -31,16 +81,6 @@ def _options(
     ] = False,
 ) -> None:
     pass
-
-
-app.add_typer(dataset.app, name="dataset")
-app.add_typer(features.app, name="features")
-app.command()(train.train)
-app.command()(evaluate.evaluate)
-app.command()(predict.predict)
-app.command("open")(predict.open_)
-app.command()(triage.triage)
-app.command()(triage.compare)
 
 
 def main() -> None:

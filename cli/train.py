@@ -21,29 +21,21 @@ from cli.options import (
     TextLayerOpt,
     encoder_spec,
 )
+from mtcm_model.configuration_train import NEGATIVES
+from mtcm_model.presets import PRESETS
+from mtcm_model.registry import MODEL_TYPES
 
 
-class ModelName(str, Enum):
-    """The models `--model` selects."""
-
-    mtcm = "mtcm"
-    mtcm_gan = "mtcm-gan"
-    classic = "classic"
-    mtcm_ctx = "mtcm-ctx"
+def choices(name: str, values) -> type[Enum]:
+    """A typer choice enum of ``values`` (members named as the values, "-" as "_")."""
+    return Enum(name, {v.replace("-", "_"): v for v in values}, type=str)
 
 
-class Negatives(str, Enum):
-    """How training draws the incorrect pairs."""
-
-    random = "random"
-    all = "all"
-
-
-class Preset(str, Enum):
-    """The named config presets."""
-
-    paper = "paper"
-    demo = "demo"
+# the choices come from mtcm_model (its registry, presets and TrainConfig's negatives): importing it costs a few
+# ms, paid only when `train` is run or its help shown (the top-level --help does not import this module)
+ModelName = choices("ModelName", MODEL_TYPES)
+Negatives = choices("Negatives", NEGATIVES)
+Preset = choices("Preset", PRESETS)
 
 
 def on_disk(out: Path) -> str:
