@@ -42,19 +42,31 @@ def complete(run: Path, epochs: int) -> bool:
     return info.get("epoch") == epochs
 
 
-def train_run(data: Path, run: Path, variant: str, fraction: float, seed: int, epochs: int, cache: Path | None):
-    from mtcm_viz.training.trainer import TrainOptions, train
+def train_run(
+    data: Path,
+    run: Path,
+    model: str,
+    arch: dict,
+    train: dict,
+    *,
+    fraction: float,
+    seed: int,
+    epochs: int,
+    cache: Path | None,
+) -> None:
+    """One demo-preset training with early stopping off (every model the same epochs)."""
+    from mtcm_viz.training.trainer import TrainOptions
+    from mtcm_viz.training.trainer import train as run_training
 
-    model, arch = VARIANTS[variant]
     opts = TrainOptions(
         model=model,
         preset="demo",
         cache_dir=cache,
         model_overrides=arch,
-        train_overrides={"epochs": epochs, "patience": 0, "seed": seed, "train_fraction": fraction},
+        train_overrides={"epochs": epochs, "patience": 0, "seed": seed, "train_fraction": fraction, **train},
         overwrite=True,
     )
-    res = train(data, run, opts)
+    res = run_training(data, run, opts)
     print(f"trained {run.name}: {res.seconds:.0f} s, loop {res.data_seconds + res.model_seconds:.0f} s", flush=True)
 
 
@@ -122,7 +134,18 @@ def main() -> None:
             for variant in args.variants:
                 run = args.out / run_name(variant, frac, seed)
                 if not complete(run, args.epochs):
-                    train_run(args.data, run, variant, frac, seed, args.epochs, args.cache_dir)
+                    model, arch = VARIANTS[variant]
+                    train_run(
+                        args.data,
+                        run,
+                        model,
+                        arch,
+                        {},
+                        fraction=frac,
+                        seed=seed,
+                        epochs=args.epochs,
+                        cache=args.cache_dir,
+                    )
                 row = {"data": str(args.data), "fraction": frac, "variant": variant, "seed": seed, "run": str(run)}
                 rows.append(row | measure(run, args.data, args.gammas, args.cache_dir))
                 print(json.dumps(rows[-1]), flush=True)

@@ -35,6 +35,9 @@ class MTCMGANConfig(ConfigMixin):
     # D's J (the target likelihoods) still sees every pair; with every other candidate as a negative a step holds
     # ~400 pairs, and running G and D over all of them made an epoch 2 x MTCM's
     adversarial_pairs: int = 64
+    # --- stabilisers (none in the paper) ---
+    spectral_norm: bool = False  # D's linear layers spectrally normalised, no BN in D (Miyato et al., ICLR 2018)
+    real_label: float = 1.0  # J_S's target for real pairs; 0.9 is one-sided label smoothing (Salimans et al., 2016)
 
     def __post_init__(self) -> None:
         as_tuples(self, "g_hidden", "d_hidden")
@@ -43,6 +46,12 @@ class MTCMGANConfig(ConfigMixin):
         check_positive_ints(self, "z_dim", "adversarial_pairs")
         check_widths(self, "g_hidden", "d_hidden")
         check_non_negative(self, "gan_lambda")
+        if isinstance(self.real_label, bool) or not isinstance(self.real_label, (int, float)):
+            raise ValueError(f"real_label must be a number in (0.5, 1], got {self.real_label!r}")
+        if not 0.5 < self.real_label <= 1:
+            raise ValueError(f"real_label must be in (0.5, 1], got {self.real_label}")
+        if not isinstance(self.spectral_norm, bool):
+            raise ValueError(f"spectral_norm must be true or false, got {self.spectral_norm!r}")
 
     @property
     def o_dim(self) -> int:

@@ -34,6 +34,7 @@ class TrainConfig(ConfigMixin):
     # --- Adam: G and D of MTCM-GAN ---
     gan_lr: float = 2e-4  # Table I
     gan_betas: tuple[float, float] = (0.5, 0.9)  # Table I
+    g_lr: float | None = None  # G's own learning rate (TTUR, Heusel et al., 2017); None: gan_lr, as Table I
 
     def __post_init__(self) -> None:
         as_tuples(self, "betas", "gan_betas")
@@ -51,7 +52,7 @@ class TrainConfig(ConfigMixin):
         if not 0 <= self.calibration_fraction < 1:
             raise ValueError(f"calibration_fraction must be in [0, 1), got {self.calibration_fraction}")
 
-        for name in ("lr", "gan_lr"):
-            if not getattr(self, name) > 0:
+        for name in ("lr", "gan_lr", *(("g_lr",) if self.g_lr is not None else ())):
+            if isinstance(getattr(self, name), bool) or not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
         check_betas(self, "betas", "gan_betas")

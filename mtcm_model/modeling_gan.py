@@ -18,6 +18,7 @@ from typing import Any, ClassVar
 import torch
 from torch import nn
 from torch.nn import functional as F
+from torch.nn.utils.parametrizations import spectral_norm
 
 from mtcm_model.batch import Batch
 from mtcm_model.configuration_gan import MTCMGANConfig
@@ -61,9 +62,13 @@ class Discriminator(nn.Module):
 
     def __init__(self, cfg: MTCMGANConfig) -> None:
         super().__init__()
-        self.body = make_mlp([cfg.o_dim, *cfg.d_hidden])
+        self.body = make_mlp([cfg.o_dim, *cfg.d_hidden], norm=not cfg.spectral_norm)  # SN-GAN's D has no BN
         self.head_s = nn.Linear(cfg.d_hidden[-1], 2)  # real / fake
         self.head_targ = nn.Linear(cfg.d_hidden[-1], 2)  # unlikely / likely
+        if cfg.spectral_norm:
+            for m in [*self.body, self.head_s, self.head_targ]:
+                if isinstance(m, nn.Linear):
+                    spectral_norm(m)
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         h = self.body(x)
@@ -102,7 +107,7 @@ class MTCMGAN(TargetSourceModel):
                     {"params": list(self.D.parameters()), "lr": train.gan_lr, "betas": train.gan_betas},
                 ]
             ),
-            "g": torch.optim.Adam(self.G.parameters(), lr=train.gan_lr, betas=train.gan_betas),
+            "g": torch.optim.Adam(self.G.parameters(), lr=train.g_lr or train.gan_lr, betas=train.gan_betas),
         }
 
     def training_step(
@@ -161,7 +166,9 @@ class MTCMGAN(TargetSourceModel):
             s_fake, _ = self.D(x_fake)
             s_real_d, _ = self.D(x_real.detach()[pick])
             ones = torch.ones(s_real_d.shape[0], dtype=torch.long, device=s_real.device)
-            j_s = 0.5 * F.cross_entropy(s_real_d, ones) + 0.5 * F.cross_entropy(s_fake, 0 * ones)
+            r = self.cfg.real_label  # < 1: one-sided label smoothing, fake pairs keep their hard label
+            real_target = torch.tensor([1 - r, r], device=s_real.device).expand(len(ones), 2)
+            j_s = 0.5 * F.cross_entropy(s_real_d, real_target) + 0.5 * F.cross_entropy(s_fake, 0 * ones)
             j = F.cross_entropy(targ_logits, batch.y_targ)
             mtcm_logits = self.mtcm.target_logits(o_I, o_V)
             j_mtcm = F.cross_entropy(mtcm_logits, batch.y_targ)

@@ -213,3 +213,36 @@ def test_named_source_reads_the_words_alone(model):
         c = net(moved).y_named_src
     torch.testing.assert_close(a, c)  # the candidates do not change what the words name
     torch.testing.assert_close(a[0], a[2])  # the same for every pair of an instruction
+
+
+def test_gan_stabilisers_spectral_norm_label_smoothing_and_ttur():
+    from torch.nn.utils import parametrize
+
+    cfg = SMALL["mtcm-gan"].replace(spectral_norm=True, real_label=0.9)
+    gan = build_model(cfg)
+    assert not any(isinstance(m, torch.nn.BatchNorm1d) for m in gan.D.modules())  # SN replaces BN in D
+    linears = [m for m in gan.D.modules() if isinstance(m, torch.nn.Linear)]
+    assert linears and all(parametrize.is_parametrized(m, "weight") for m in linears)
+    opts = gan.configure_optimizers(TrainConfig(gan_lr=4e-4, g_lr=1e-4))
+    assert opts["g"].param_groups[0]["lr"] == 1e-4 and opts["d"].param_groups[1]["lr"] == 4e-4
+    assert (
+        build_model(SMALL["mtcm-gan"]).configure_optimizers(TrainConfig(gan_lr=4e-4))["g"].param_groups[0]["lr"] == 4e-4
+    )  # without g_lr, G shares gan_lr (Table I)
+    b = _batch(cfg)
+    for _ in range(20):  # power iteration runs once a training forward: the spectral norms approach 1
+        losses = gan.training_step(gan, b, opts)
+    assert all(torch.isfinite(v) for v in losses.values())
+    for m in linears:
+        assert float(torch.linalg.matrix_norm(m.weight.detach(), ord=2)) == pytest.approx(1.0, abs=0.1)
+    assert 0 <= float(losses["discriminator/real_accuracy"]) <= 1
+    state = gan.state_dict()  # parametrised weights save and load as tensors (safetensors-friendly)
+    again = build_model(cfg)
+    again.load_state_dict(state)
+    gan.eval()
+    again.eval()
+    with torch.no_grad():
+        torch.testing.assert_close(gan(b.without_labels()).y_targ, again(b.without_labels()).y_targ)
+    with pytest.raises(ValueError, match="real_label"):
+        cfg.replace(real_label=0.4)
+    with pytest.raises(ValueError, match="g_lr"):
+        TrainConfig(g_lr=0.0)

@@ -1,0 +1,100 @@
+"""MTCM-GAN's stabilisers, chosen on the calibration split only: top-1 and region-wise gamma = 1 on the
+calibration split carved from training (never the validation split), mean +- sample std over training seeds.
+
+Usage: python bench/gan_stability.py DATA --out RUNS [--seeds 0 1 2] [--epochs 10] [--fraction 0.1]
+       [--variants demo sn smooth ttur all] [--cache-dir DIR] [--json OUT.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from table2 import cell, complete, train_run  # noqa: E402
+
+VARIANTS = {  # name -> model, architecture overrides, training overrides
+    "mtcm": ("mtcm", {}, {}),
+    "demo": ("mtcm-gan", {}, {}),
+    "sn": ("mtcm-gan", {"spectral_norm": True}, {}),
+    "smooth": ("mtcm-gan", {"real_label": 0.9}, {}),
+    "ttur": ("mtcm-gan", {}, {"g_lr": 1e-4}),  # D (gan_lr 5e-4) four times as fast as G
+    "all": ("mtcm-gan", {"spectral_norm": True, "real_label": 0.9}, {"g_lr": 1e-4}),
+}
+
+
+def on_calibration(run: Path, data: Path, cache: Path | None) -> dict:
+    """Top-1 and region-wise gamma = 1 (at the calibrated threshold) on the run's calibration split."""
+    from mtcm_viz.checkpoint import load_checkpoint
+    from mtcm_viz.evaluate import evaluate_scores
+    from mtcm_viz.inference import calibrate_scores, prepare_inference
+    from mtcm_viz.inputs import score_all
+    from mtcm_viz.training.trainer import split_training_samples
+
+    ck = load_checkpoint(run)
+    inf = prepare_inference(ck, data, split="train", cache_dir=cache)
+    _, calib = split_training_samples(inf.fs, len(inf.ds.scenes), ck.train_config)
+    sc = calibrate_scores(score_all(inf.model, inf.fs, samples=calib), inf.calibration)
+    samples = [inf.ds.samples[i] for i in calib]
+    ev = evaluate_scores(
+        sc,
+        [s.target for s in samples],
+        [s.target_source for s in samples],
+        gammas=[1],
+        trials=5,
+        threshold=inf.calibration.threshold,
+    )
+    return {"top1": ev["top1"], "region_g1": ev["region"]["1"]["mean"], "samples": len(samples)}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("data", type=Path)
+    ap.add_argument("--out", type=Path, default=Path("bench/out/gan_stability"))
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    ap.add_argument("--epochs", type=int, default=10)
+    ap.add_argument("--fraction", type=float, default=0.1)
+    ap.add_argument("--variants", nargs="+", choices=VARIANTS, default=list(VARIANTS))
+    ap.add_argument("--cache-dir", type=Path)
+    ap.add_argument("--json", type=Path)
+    args = ap.parse_args()
+    rows = []
+    for seed in args.seeds:
+        for name in args.variants:
+            model, arch, train = VARIANTS[name]
+            run = args.out / f"{name}-f{args.fraction:g}-s{seed}"
+            if not complete(run, args.epochs):
+                train_run(
+                    args.data,
+                    run,
+                    model,
+                    arch,
+                    train,
+                    fraction=args.fraction,
+                    seed=seed,
+                    epochs=args.epochs,
+                    cache=args.cache_dir,
+                )
+            rows.append({"variant": name, "seed": seed, **on_calibration(run, args.data, args.cache_dir)})
+            print(json.dumps(rows[-1]), flush=True)
+            if args.json:
+                args.json.write_text(json.dumps(rows, indent=1))
+    print("| variant | seeds | top-1 (calibration split) | region γ=1 (calibration split) | std of region γ=1 |")
+    print("|---|---|---|---|---|")
+    for name in args.variants:
+        rs = [r for r in rows if r["variant"] == name]
+        sd = np.std([100 * r["region_g1"] for r in rs], ddof=1) if len(rs) > 1 else float("nan")
+        print(
+            f"| {name} | {len(rs)} | {cell([r['top1'] for r in rs])} | {cell([r['region_g1'] for r in rs])} | "
+            f"{sd:.1f} |"
+        )
+
+
+if __name__ == "__main__":
+    main()
