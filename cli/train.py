@@ -91,6 +91,13 @@ def train(
     text_layer: TextLayerOpt = None,
     no_source_head: Annotated[bool, typer.Option("--no-source-head", help="Ablation: no MLP-S / J_src.")] = False,
     no_conditioning: Annotated[bool, typer.Option("--no-conditioning", help="MTCM-GAN: G sees z only.")] = False,
+    spectral_norm: Annotated[
+        Optional[bool], typer.Option("--spectral-norm/--no-spectral-norm", help="MTCM-GAN: spectral norm in D.")
+    ] = None,
+    real_label: Annotated[
+        Optional[float], typer.Option(help="MTCM-GAN: J_S's target for real pairs (0.9: one-sided smoothing).")
+    ] = None,
+    g_lr: Annotated[Optional[float], typer.Option(help="MTCM-GAN: G's learning rate (default: D's).")] = None,
     finetune_text: Annotated[bool, typer.Option("--finetune-text", help="Fine-tune the sub-word encoder too.")] = False,
     lang: LangOpt = Lang.en,
     cache_dir: CacheOpt = None,
@@ -123,12 +130,15 @@ def train(
                 train_fraction=train_fraction,
                 absent_copies=absent_copies,
                 negatives=negatives.value if negatives else None,
+                g_lr=g_lr,
             ),
             model_overrides=given(
                 source_head=False if no_source_head else None,
                 conditioning=False if no_conditioning else None,
                 text_finetune=True if finetune_text else None,
                 list_none=list_none,
+                spectral_norm=spectral_norm,
+                real_label=real_label,
             ),
             encoders=encoder_spec(text_encoder, image_encoder, text_layer),
             device=device.value,
