@@ -1,10 +1,11 @@
 """The README screenshot: the embedded demo's recording, opened (paused) at its first sample that triage calls
-ambiguous and the data tags ambiguous, with its set in the upper half of the image (the headless viewer's hover
-readout opens below the window's centre, over the lower middle of the scene), so that the picture shows a
-candidate set of two.
+ambiguous and the data tags ambiguous, so that the picture shows a candidate set of two.
 
 The recording holds that sample's scene, that sample first: the viewer opens at sample 0.
-Usage: python scripts/readme_screenshot.py OUT.rrd   (then render it as the README says)
+Usage: python scripts/readme_screenshot.py OUT.rrd, then render it headless on a screen larger than twice the
+window, so that the pointer (it rests at the screen's centre) is outside the window and no hover readout shows:
+  Xvfb :77 -screen 0 3000x1800x24 &
+  DISPLAY=:77 WGPU_BACKEND=vulkan rerun OUT.rrd --screenshot-to docs/screenshot.png --window-size 1280x720
 """
 
 from __future__ import annotations
