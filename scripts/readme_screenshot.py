@@ -31,14 +31,10 @@ def main(out: Path) -> None:
         sets = candidate_sets(sc.likelihood, cal.threshold, cal.sets, DEFAULT_COVERAGE)
         tri = triage_samples(ds.samples, sc, cal.threshold, sets=sets, **cal.triage_options())
 
-        def shown(i: int) -> bool:  # its set in the upper half: the viewer's hover readout covers the lower middle
-            sc = ds.samples[i].scene
-            return all(sc.candidates[k].y + sc.candidates[k].h < sc.height / 2 for k in tri[i].set_candidates)
-
         first = next(
             i
             for i, (s, t) in enumerate(zip(ds.samples, tri))
-            if t.category == "ambiguous" and "ambiguous" in s.tags and shown(i)
+            if t.category == "ambiguous" and "ambiguous" in s.tags
         )
         scene = ds.samples[first].scene
         keep = [first] + [i for i, s in enumerate(ds.samples) if s.scene is scene and i != first]
