@@ -33,9 +33,8 @@ def on_calibration(run: Path, data: Path, cache: Path | None) -> dict:
     """Top-1 and region-wise gamma = 1 (at the calibrated threshold) on the run's calibration split."""
     from mtcm_viz.checkpoint import load_checkpoint
     from mtcm_viz.evaluate import evaluate_scores
-    from mtcm_viz.inference import calibrate_scores, prepare_inference
+    from mtcm_viz.inference import calibrate_scores, prepare_inference, split_training_samples
     from mtcm_viz.inputs import score_all
-    from mtcm_viz.training.trainer import split_training_samples
 
     ck = load_checkpoint(run)
     inf = prepare_inference(ck, data, split="train", cache_dir=cache)

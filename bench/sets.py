@@ -97,9 +97,8 @@ def measure(run: Path, data: Path, cache: Path | None, split: str = "validation"
 def diagnose(run: Path, data: Path, cache: Path | None, coverage: float = 0.9) -> dict:
     """Decisiveness on instructions tagged ambiguous: trained-on instructions against the calibration split's."""
     from mtcm_viz.checkpoint import load_checkpoint
-    from mtcm_viz.inference import calibrate_scores, prepare_inference
+    from mtcm_viz.inference import calibrate_scores, prepare_inference, split_training_samples
     from mtcm_viz.inputs import score_all
-    from mtcm_viz.training.trainer import split_training_samples
 
     ck = load_checkpoint(run)
     inf = prepare_inference(ck, data, split="train", cache_dir=cache)

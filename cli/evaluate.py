@@ -14,6 +14,12 @@ from cli.options import CacheOpt, DataArg, Device, DeviceOpt, Lang, LangOpt
 def evaluate(
     run_dir: Annotated[Path, typer.Argument(metavar="RUN", help="Checkpoint folder written by train.")],
     data: DataArg,
+    ensemble: Annotated[
+        Optional[list[Path]],
+        typer.Option(
+            "--ensemble", metavar="RUN", help="Another checkpoint averaged with RUN (repeat it: a deep ensemble)."
+        ),
+    ] = None,
     split: Annotated[str, typer.Option(help="Split to evaluate.")] = "validation",
     gammas: Annotated[
         Optional[str],
@@ -42,6 +48,7 @@ def evaluate(
     \b
       mtcm-viz evaluate runs/mtcm DATA
       mtcm-viz evaluate runs/mtcm DATA --gammas 1,2 --json results.json
+      mtcm-viz evaluate runs/s0 DATA --ensemble runs/s1 --ensemble runs/s2
     """
     from mtcm_viz.evaluate import evaluate as run_eval
 
@@ -49,10 +56,10 @@ def evaluate(
         gamma_list = None if gammas is None else [int(g) for g in gammas.split(",") if g.strip()]
     except ValueError:
         raise fail(f"--gammas: expected comma-separated integers, got {gammas!r}") from None
-    check_outputs([run_dir, data], json=json_out)
+    check_outputs([run_dir, *(ensemble or []), data], json=json_out)
     with user_errors():
         res = run_eval(
-            run_dir,
+            [run_dir, *ensemble] if ensemble else run_dir,
             data,
             split=split,
             lang=lang.value,

@@ -20,7 +20,10 @@ class Only(str, Enum):
 
 
 def predict(
-    checkpoint: Annotated[Optional[Path], typer.Option(help="Run folder (default: the embedded demo).")] = None,
+    checkpoint: Annotated[
+        Optional[list[Path]],
+        typer.Option(help="Run folder (default: the embedded demo); repeat it for a deep ensemble of several."),
+    ] = None,
     data: Annotated[Optional[Path], typer.Option(help="Data set folder (default: the demo split).")] = None,
     split: Annotated[str, typer.Option(help="Split to predict.")] = "validation",
     lang: LangOpt = Lang.en,
@@ -57,6 +60,7 @@ def predict(
       mtcm-viz predict --save run.rrd
       mtcm-viz predict --checkpoint runs/ctx --data DATA --save run.rrd
       mtcm-viz predict --checkpoint runs/ctx --data DATA --serve-web
+      mtcm-viz predict --checkpoint runs/s0 --checkpoint runs/s1 --data DATA --save ensemble.rrd
     """
     import tempfile
 
@@ -64,7 +68,7 @@ def predict(
 
     if sum([save is not None, spawn, connect is not None, serve_web]) != 1:
         raise fail("choose exactly one of --save FILE, --spawn, --connect URL, --serve-web")
-    check_outputs([checkpoint, data], save=save)
+    check_outputs([*(checkpoint or []), data], save=save)
     with user_errors():  # before the prediction runs: a viewer that is not there, a port that is taken
         if connect is not None:
             check_connect(connect)

@@ -67,6 +67,10 @@ def train(
     model: Annotated[ModelName, typer.Option(help="Which model.")] = ModelName.mtcm,
     preset: Annotated[Preset, typer.Option(help="paper: Table I; demo: small, CPU.")] = Preset.demo,
     seed: Annotated[int, typer.Option(help="Random seed.")] = 0,
+    split_seed: Annotated[
+        Optional[int],
+        typer.Option(help="Seed of the calibration split (default: --seed); one for all members of an ensemble."),
+    ] = None,
     epochs: Annotated[Optional[int], typer.Option(min=0, help="Epochs (default: the preset's).")] = None,
     gamma: Annotated[Optional[int], typer.Option(min=1, help="Incorrect pairs per correct pair.")] = None,
     negatives: Annotated[
@@ -125,6 +129,7 @@ def train(
             preset=preset.value,
             train_overrides=given(
                 seed=seed,
+                split_seed=split_seed,
                 epochs=epochs,
                 gamma=gamma,
                 train_fraction=train_fraction,

@@ -21,6 +21,8 @@ class TrainConfig(ConfigMixin):
     negatives: str = "random"  # random: gamma random other candidates (paper); all: every other candidate
     train_fraction: float = 1.0  # share of the training samples used (seeded subset)
     seed: int = 0  # model initialisation, subset, shuffling, negative sampling, calibration split
+    split_seed: int | None = None  # the calibration split and the subset from this seed instead (None: seed):
+    # models of an ensemble differ in seed and share split_seed, so that none has trained on its calibration split
     calibration_fraction: float = 0.1  # share of training scenes held out to calibrate (0: none)
     patience: int = 0  # recipe: stop once the calibration split's NLL has not improved for this many epochs and
     # keep the best epoch's weights (early stopping against memorised training scenes; 0: every epoch, paper)
@@ -36,11 +38,19 @@ class TrainConfig(ConfigMixin):
     gan_betas: tuple[float, float] = (0.5, 0.9)  # Table I
     g_lr: float | None = None  # G's own learning rate (TTUR, Heusel et al., 2017); None: gan_lr, as Table I
 
+    @property
+    def data_seed(self) -> int:
+        """The seed of the calibration split and of the ``train_fraction`` subset."""
+        return self.seed if self.split_seed is None else self.split_seed
+
     def __post_init__(self) -> None:
         as_tuples(self, "betas", "gan_betas")
         check_positive_ints(self, "batch_size", "gamma")
         if not isinstance(self.epochs, int) or self.epochs < 0:
             raise ValueError(f"epochs must be an integer >= 0, got {self.epochs!r}")
+        for name in ("seed", *(("split_seed",) if self.split_seed is not None else ())):
+            if isinstance(getattr(self, name), bool) or not isinstance(getattr(self, name), int):
+                raise ValueError(f"{name} must be an integer, got {getattr(self, name)!r}")
         if not 0 < self.train_fraction <= 1:
             raise ValueError(f"train_fraction must be in (0, 1], got {self.train_fraction}")
         if self.negatives not in NEGATIVES:

@@ -123,7 +123,7 @@ def _no_nan(x):
 
 
 def evaluate(
-    run_dir: Path,
+    run_dir: Path | list[Path],
     data: Path,
     *,
     split: str = "validation",
@@ -138,7 +138,7 @@ def evaluate(
     inference: Inference | None = None,
     json_out: Path | None = None,
 ) -> dict:
-    """The paper's protocol for a checkpoint on one split (also written as JSON when asked).
+    """The paper's protocol for a checkpoint (several: a deep ensemble) on one split (also as JSON when asked).
 
     Likelihoods are calibrated with the checkpoint's calibration and ``threshold`` defaults to its
     threshold; ECE (15 bins) and Brier over all pairs are reported before and after calibration,
@@ -177,8 +177,8 @@ def evaluate(
         frechet_distance=generator_frechet_distance(inf.model, inf.fs, device=inf.device),
     )
     res.update(
-        checkpoint=str(inf.ck.path),
-        model=inf.ck.model_type,
+        checkpoint=inf.checkpoint_label,
+        model=inf.model_label,
         preset=inf.ck.preset,
         data=str(data),
         split=split,

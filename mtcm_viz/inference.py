@@ -9,28 +9,55 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from mtcm_viz.calibration import IDENTITY, Calibration, threshold_option
+from mtcm_model import TrainConfig
+from mtcm_model.modeling_common import Output
+from mtcm_viz.calibration import (
+    IDENTITY,
+    Calibration,
+    calibration_scenes,
+    fit_calibration,
+    named_source_reliability,
+    split_rule,
+    threshold_option,
+)
 from mtcm_viz.checkpoint import Checkpoint, load_checkpoint
+from mtcm_viz.conformal import MIN_NONE
 from mtcm_viz.data import load_split
 from mtcm_viz.data.schema import Dataset
 from mtcm_viz.errors import UserError
 from mtcm_viz.inputs import FeatureSet, Scores, build_inputs, score_all
+from mtcm_viz.metrics import source_accuracy
 
 
 @dataclass
 class Inference:
-    """A trained model and the split it scores."""
+    """A trained model (or a deep ensemble of several) and the split it scores."""
 
-    ck: Checkpoint
+    ck: Checkpoint  # the model's checkpoint; an ensemble's first member
     ds: Dataset
     fs: FeatureSet
     model: torch.nn.Module
     device: str
+    members: tuple[Checkpoint, ...] = ()  # an ensemble's checkpoints (empty for one model)
+    fitted: Calibration | None = None  # an ensemble's calibration, fitted on its members' calibration split
 
     @property
     def calibration(self) -> Calibration:
-        """The checkpoint's calibration (the identity, threshold 0.5, for checkpoints without one)."""
-        return self.ck.calibration or IDENTITY
+        """The checkpoint's calibration (an ensemble's own; the identity, threshold 0.5, without one)."""
+        return self.fitted or self.ck.calibration or IDENTITY
+
+    @property
+    def checkpoint_label(self) -> str:
+        """The checkpoint folder, or an ensemble's folders joined by " + "."""
+        return " + ".join(str(c.path) for c in self.members) if self.members else str(self.ck.path)
+
+    @property
+    def model_label(self) -> str:
+        """The model type, or "ensemble of N mtcm-ctx" (types in order, once each)."""
+        if not self.members:
+            return self.ck.model_type
+        types = list(dict.fromkeys(c.model_type for c in self.members))
+        return f"ensemble of {len(self.members)} {' / '.join(types)}"
 
     def score(self, *, calibrated: bool = True) -> Scores:
         """Likelihoods (calibrated by default) and source probabilities of every (instruction, candidate) pair."""
@@ -62,8 +89,45 @@ def check_device(device: str) -> str:
     return device
 
 
+class Ensemble(torch.nn.Module):
+    """A deep ensemble (Lakshminarayanan et al., NeurIPS 2017): each pair's target likelihood, source and
+    named-source probabilities averaged over the members. For scoring only; its calibration is fitted anew."""
+
+    def __init__(self, members: list[torch.nn.Module]) -> None:
+        super().__init__()
+        self.members = torch.nn.ModuleList(members)
+
+    def forward(self, batch) -> Output:
+        outs = [m(batch) for m in self.members]
+
+        def mean(name: str) -> torch.Tensor | None:
+            parts = [getattr(o, name) for o in outs]
+            return None if any(p is None for p in parts) else torch.stack(parts).mean(0)
+
+        return Output(y_targ=mean("y_targ"), y_src=mean("y_src"), y_named_src=mean("y_named_src"))
+
+
+def check_members(cks: list[Checkpoint]) -> None:
+    """Members of an ensemble read the same inputs and hold out the same calibration split, so that the
+    ensemble is calibrated on instructions none of them trained on."""
+    first = cks[0]
+    for ck in cks[1:]:
+        pair = f"checkpoints {first.path} and {ck.path}"
+        if (ck.encoders, ck.vocab, ck.source_context) != (first.encoders, first.vocab, first.source_context):
+            raise UserError(f"{pair} read different inputs (encoders, vocabulary or sources): not one ensemble")
+        if ck.info.get("train_hash") != first.info.get("train_hash"):
+            raise UserError(f"{pair} were trained on different data: an ensemble's members share their training set")
+        a, b = first.train_config, ck.train_config
+        if (a.calibration_fraction, a.data_seed) != (b.calibration_fraction, b.data_seed) or not a.calibration_fraction:
+            raise UserError(
+                f"{pair} hold out different calibration splits (split seeds {a.data_seed} and {b.data_seed}, shares "
+                f"{a.calibration_fraction} and {b.calibration_fraction}): train the members with one --split-seed, "
+                "so that none has trained on the instructions the ensemble is calibrated on"
+            )
+
+
 def prepare_inference(
-    checkpoint: Path | Checkpoint,
+    checkpoint: Path | Checkpoint | list[Path | Checkpoint],
     data: Path,
     *,
     split: str = "validation",
@@ -74,25 +138,52 @@ def prepare_inference(
     skip_invalid: bool = False,
     limit: int | None = None,
 ) -> Inference:
-    """The checkpoint's model and the split's inputs, checked to fit each other."""
+    """The checkpoint's model and the split's inputs, checked to fit each other. Several checkpoints make a
+    deep ensemble, calibrated on their shared calibration split of ``data``'s train split."""
     device = check_device(device)
-    ck = checkpoint if isinstance(checkpoint, Checkpoint) else load_checkpoint(checkpoint)
+    given = checkpoint if isinstance(checkpoint, list) else [checkpoint]
+    cks = [c if isinstance(c, Checkpoint) else load_checkpoint(c) for c in given]
+    if len(cks) > 1:
+        check_members(cks)
+    ck = cks[0]
     ds = load_split(data, split, lang=lang, skip_invalid=skip_invalid)
     if limit is not None:
         ds = _limit(ds, limit)
-    check_scene_sizes(ds, ck.model_config)  # before any feature is extracted
+    fs = _inputs(cks, ds, data, cache_dir=cache_dir, device=device, progress=progress)
+    if len(cks) == 1:
+        return Inference(ck, ds, fs, ck.build(device), device)
+    model = Ensemble([c.build(device) for c in cks]).eval()
+    train_ds = ds if split == "train" and limit is None else load_split(data, "train", lang=lang)
+    if train_ds.content_hash != ck.info.get("train_hash"):
+        raise UserError(
+            f"{data}: its train split is not the one the ensemble's members were trained on, and the ensemble is "
+            "calibrated on their calibration split of it"
+        )
+    train_fs = fs if train_ds is ds else _inputs(cks, train_ds, data, cache_dir=cache_dir, device=device)
+    _, calib = split_training_samples(train_fs, len(train_ds.scenes), ck.train_config)
+    rule = split_rule(ck.train_config.calibration_fraction, ck.train_config.data_seed)
+    fitted = calibrate(model, train_fs, calib, device, rule=f"{rule}, shared by {len(cks)} ensemble members")
+    return Inference(ck, ds, fs, model, device, members=tuple(cks), fitted=fitted)
+
+
+def _inputs(cks: list[Checkpoint], ds: Dataset, data: Path, *, cache_dir, device: str, progress=None) -> FeatureSet:
+    """The split's inputs as the checkpoints read them (members of an ensemble read the same), checked to fit."""
+    ck = cks[0]
+    for c in cks:
+        check_scene_sizes(ds, c.model_config)  # before any feature is extracted
     fs, dims = build_inputs(
         ds,
         ck.encoders,
         vocab=ck.vocab,
         source_context=ck.source_context,
-        finetune=ck.model_config.backbone_config.text_finetune,
+        finetune=any(c.model_config.backbone_config.text_finetune for c in cks),
         cache_dir=cache_dir,
         device=device,
         progress=progress,
     )
-    dims.check_fits(ck.model_config, f"checkpoint {ck.path} does not fit {data} ({split})")
-    return Inference(ck, ds, fs, ck.build(device), device)
+    for c in cks:
+        dims.check_fits(c.model_config, f"checkpoint {c.path} does not fit {data} ({ds.split})")
+    return fs
 
 
 def check_scene_sizes(ds: Dataset, cfg) -> None:
@@ -116,3 +207,37 @@ def _limit(ds: Dataset, limit: int) -> Dataset:
     keep = {id(s.scene) for s in samples}
     scenes = [sc for sc in ds.scenes if id(sc) in keep]
     return Dataset(ds.root, ds.split, ds.lang, scenes, samples, ds.skipped, f"{ds.content_hash}-first{limit}")
+
+
+# --- the calibration split ------------------------------------------------------------------
+
+
+def split_training_samples(fs: FeatureSet, n_scenes: int, cfg: TrainConfig) -> tuple[np.ndarray, np.ndarray]:
+    """(samples trained on, calibration samples): the calibration scenes' samples are held out, then the
+    ``train_fraction`` subset of the rest is drawn (both seeded)."""
+    held = np.isin(fs.sample_scene, calibration_scenes(n_scenes, cfg.calibration_fraction, cfg.data_seed))
+    pool, calib = np.flatnonzero(~held), np.flatnonzero(held)
+    if cfg.train_fraction < 1:
+        n = max(1, int(round(cfg.train_fraction * len(pool))))
+        pool = np.sort(np.random.default_rng(cfg.data_seed).choice(pool, size=n, replace=False))
+    return pool, calib
+
+
+def calibrate(model: torch.nn.Module, fs: FeatureSet, samples: np.ndarray, device: str, *, rule: str):
+    """The calibration fitted on the held-out training samples (None when there are none)."""
+    if len(samples) == 0:
+        return None
+    sc = score_all(model, fs, device=device, samples=samples)
+    targets = [
+        int(fs.sample_target[s] - fs.cand_offset[fs.sample_scene[s]]) if fs.sample_target[s] >= 0 else None
+        for s in samples
+    ]
+    sources = [int(fs.sample_source[s]) if fs.sample_source[s] >= 0 else None for s in samples]
+    src_acc = source_accuracy(sc.source, targets, sources) if sc.source[0] is not None else None
+    named = named_source_reliability(sc.named_source, sources)
+    removed = None  # "none" is calibrated on copies with the target removed when the data has few absent targets
+    if sum(t is None for t in targets) < MIN_NONE:
+        removed = score_all(model, fs, device=device, samples=samples, drop_target=True).likelihood
+    return fit_calibration(
+        sc.likelihood, targets, rule=rule, source_accuracy=src_acc, named_source=named, removed=removed
+    )

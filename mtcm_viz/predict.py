@@ -37,7 +37,7 @@ def demo_data(ck_info: dict):
 
 def predict(
     *,
-    checkpoint: Path | None,
+    checkpoint: Path | list[Path] | None,
     data: Path | None,
     sink: Sink,
     split: str = "validation",
@@ -51,22 +51,25 @@ def predict(
     progress=None,
 ) -> PredictSummary:
     """Score a split (default: the embedded demo on its regenerated split) and log it to ``sink``; candidate
-    sets at ``coverage`` (the checkpoint's conformal calibration; the likely candidates without one)."""
+    sets at ``coverage`` (the checkpoint's conformal calibration; the likely candidates without one). Several
+    checkpoints are scored as a deep ensemble (``prepare_inference``)."""
     if threshold is not None:
         resolve_threshold(threshold, IDENTITY)  # a bad value fails before anything is loaded
     coverage = coverage_option(coverage)
 
-    ck = load_checkpoint(checkpoint or demo_checkpoint_path())
-    props = {"embedded_demo": str(checkpoint is None)}
-    if data is None and checkpoint is not None:
+    given = checkpoint if isinstance(checkpoint, list) else [checkpoint] if checkpoint else []
+    cks = [load_checkpoint(c) for c in given] or [load_checkpoint(demo_checkpoint_path())]
+    ck = cks[0]
+    props = {"embedded_demo": str(not given)}
+    if data is None and given:
         saved = ck.info.get("data")
         if not saved or not Path(saved).is_dir():
-            raise UserError(f"--data is required: the data set of {checkpoint} ({saved}) is not here")
+            raise UserError(f"--data is required: the data set of {ck.path} ({saved}) is not here")
         data = Path(saved)
     ctx = demo_data(ck.info) if data is None else contextlib.nullcontext(data)
     with ctx as root:
         inf = prepare_inference(
-            ck, root, split=split, lang=lang, device=device, cache_dir=cache_dir, progress=progress, limit=limit
+            cks, root, split=split, lang=lang, device=device, cache_dir=cache_dir, progress=progress, limit=limit
         )
         scores = inf.score()
         threshold = resolve_threshold(threshold, inf.calibration)
@@ -93,8 +96,8 @@ def predict(
 def run_properties(inf: Inference, *, threshold: float, only_errors: bool, **extra: str) -> dict[str, str]:
     """What a recording says about its run: checkpoint, model, data set, split, data hash, threshold."""
     return {
-        "checkpoint": str(inf.ck.path),
-        "model": inf.ck.model_type,
+        "checkpoint": inf.checkpoint_label,
+        "model": inf.model_label,
         "dataset": str(inf.ds.root),
         "split": inf.ds.split,
         "lang": inf.ds.lang,

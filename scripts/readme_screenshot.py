@@ -32,9 +32,7 @@ def main(out: Path) -> None:
         tri = triage_samples(ds.samples, sc, cal.threshold, sets=sets, **cal.triage_options())
 
         first = next(
-            i
-            for i, (s, t) in enumerate(zip(ds.samples, tri))
-            if t.category == "ambiguous" and "ambiguous" in s.tags
+            i for i, (s, t) in enumerate(zip(ds.samples, tri)) if t.category == "ambiguous" and "ambiguous" in s.tags
         )
         scene = ds.samples[first].scene
         keep = [first] + [i for i, s in enumerate(ds.samples) if s.scene is scene and i != first]

@@ -21,7 +21,7 @@ import numpy as np
 import torch
 
 from mtcm_model import PRESETS, ModelConfig, TrainConfig, build_model
-from mtcm_viz.calibration import calibration_scenes, fit_calibration, named_source_reliability, split_rule
+from mtcm_viz.calibration import split_rule
 from mtcm_viz.checkpoint import (
     CONFIG_FILE,
     MODEL_FILE,
@@ -31,14 +31,13 @@ from mtcm_viz.checkpoint import (
     load_optimizers,
     save_checkpoint,
 )
-from mtcm_viz.conformal import MIN_NONE
 from mtcm_viz.data import load_split
 from mtcm_viz.data.schema import Dataset
 from mtcm_viz.data.synth import read_manifest
 from mtcm_viz.errors import UserError
 from mtcm_viz.features.cache import ProgressFactory
 from mtcm_viz.features.encoders import EncoderSpec, build_vocab, load_text_encoder
-from mtcm_viz.inference import check_device, check_scene_sizes
+from mtcm_viz.inference import calibrate, check_device, check_scene_sizes, split_training_samples
 from mtcm_viz.inputs import FeatureSet, build_inputs, make_batch, score_all
 from mtcm_viz.io import FolderLock
 from mtcm_viz.metrics import accuracy, region_pairs, source_accuracy, top1
@@ -248,37 +247,6 @@ class EarlyStopping:
         return decision
 
 
-def split_training_samples(fs: FeatureSet, n_scenes: int, cfg: TrainConfig) -> tuple[np.ndarray, np.ndarray]:
-    """(samples trained on, calibration samples): the calibration scenes' samples are held out, then the
-    ``train_fraction`` subset of the rest is drawn (both seeded)."""
-    held = np.isin(fs.sample_scene, calibration_scenes(n_scenes, cfg.calibration_fraction, cfg.seed))
-    pool, calib = np.flatnonzero(~held), np.flatnonzero(held)
-    if cfg.train_fraction < 1:
-        n = max(1, int(round(cfg.train_fraction * len(pool))))
-        pool = np.sort(np.random.default_rng(cfg.seed).choice(pool, size=n, replace=False))
-    return pool, calib
-
-
-def calibrate(model: torch.nn.Module, fs: FeatureSet, samples: np.ndarray, device: str, *, rule: str):
-    """The calibration fitted on the held-out training samples (None when there are none)."""
-    if len(samples) == 0:
-        return None
-    sc = score_all(model, fs, device=device, samples=samples)
-    targets = [
-        int(fs.sample_target[s] - fs.cand_offset[fs.sample_scene[s]]) if fs.sample_target[s] >= 0 else None
-        for s in samples
-    ]
-    sources = [int(fs.sample_source[s]) if fs.sample_source[s] >= 0 else None for s in samples]
-    src_acc = source_accuracy(sc.source, targets, sources) if sc.source[0] is not None else None
-    named = named_source_reliability(sc.named_source, sources)
-    removed = None  # "none" is calibrated on copies with the target removed when the data has few absent targets
-    if sum(t is None for t in targets) < MIN_NONE:
-        removed = score_all(model, fs, device=device, samples=samples, drop_target=True).likelihood
-    return fit_calibration(
-        sc.likelihood, targets, rule=rule, source_accuracy=src_acc, named_source=named, removed=removed
-    )
-
-
 def validate(model: torch.nn.Module, fs: FeatureSet, ds: Dataset, device: str) -> dict[str, float]:
     """Validation numbers logged during training: top-1, region-wise (gamma = 1), source accuracy."""
     sc = score_all(model, fs, device=device)
@@ -347,7 +315,7 @@ def train(
         )
 
     train_idx, calib_idx = split_training_samples(fs, len(train_ds.scenes), train_cfg)
-    rule = split_rule(train_cfg.calibration_fraction, train_cfg.seed)
+    rule = split_rule(train_cfg.calibration_fraction, train_cfg.data_seed)
     ck = ck.with_info(
         seed=train_cfg.seed,
         train_hash=train_ds.content_hash,

@@ -101,8 +101,7 @@ def test_training_calibrates_on_held_out_training_scenes(synth_data, tmp_path):
     from mtcm_viz.checkpoint import load_checkpoint
     from mtcm_viz.data import load_split
     from mtcm_viz.evaluate import evaluate
-    from mtcm_viz.inference import prepare_inference
-    from mtcm_viz.training.trainer import split_training_samples
+    from mtcm_viz.inference import prepare_inference, split_training_samples
 
     out, cache = tmp_path / "run", tmp_path / "cache"
     res = cli_train(synth_data, out, cache)
