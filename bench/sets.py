@@ -17,7 +17,9 @@ calibration split's NLL where the preset has it); ``noes`` = the same without ea
 without any of the three (the recipe before the candidate sets).
 
 Usage: python bench/sets.py DATA --out RUNS --model mtcm-ctx --recipe sets --seeds 0 1 2 [--epochs N]
-       [--measure-on OTHER ...] [--json FILE]
+       [--measure-on OTHER ...] [--json FILE] [--ensemble]
+``--ensemble`` (with ``--recipe shared``) also measures the seeds' runs as one deep ensemble, calibrated on the
+calibration split they all held out (row recipe ``shared+ensemble``).
 Run folders that exist are measured, not retrained.
 """
 
@@ -34,6 +36,7 @@ RECIPES = {
     "noes": ({"patience": 0}, {}),  # without early stopping
     "copies": ({"absent_copies": 0.25}, {}),  # with target-removed copies (the preset has none for mtcm-ctx)
     "before": ({"absent_copies": 0.0, "patience": 0}, {"list_none": False}),
+    "shared": ({"split_seed": 0}, {}),  # the preset, every seed holding out seed 0's calibration split (ensembles)
 }
 COVERAGES = (0.8, 0.9, 0.95)
 
@@ -47,8 +50,8 @@ def train_run(data: Path, run: Path, *, model: str, recipe: str, seed: int, epoc
     train_recipe(data, run, model, train_over, arch, seed=seed, epochs=epochs, cache=cache)
 
 
-def measure(run: Path, data: Path, cache: Path | None, split: str = "validation") -> dict:
-    """The sets, categories and accuracies of ``run`` on ``data``'s ``split``."""
+def measure(run: Path | list[Path], data: Path, cache: Path | None, split: str = "validation") -> dict:
+    """The sets, categories and accuracies of ``run`` (several: a deep ensemble) on ``data``'s ``split``."""
     from mtcm_viz.conformal import coverage_report
     from mtcm_viz.evaluate import evaluate_scores
     from mtcm_viz.inference import prepare_inference
@@ -138,6 +141,7 @@ def main() -> None:
     ap.add_argument("--cache-dir", type=Path)
     ap.add_argument("--json", type=Path)
     ap.add_argument("--table", type=Path, nargs="*", help="print the table of these JSON files and stop")
+    ap.add_argument("--ensemble", action="store_true", help="also measure the seeds' runs as one ensemble")
     args = ap.parse_args()
     if args.table:
         print(table([r for f in args.table for r in json.loads(f.read_text())]))
@@ -162,6 +166,12 @@ def main() -> None:
             row["measured"].append(measure(run, data, args.cache_dir))
         if not args.no_diagnosis:
             row["diagnosis"] = diagnose(run, args.data, args.cache_dir)
+        rows.append(row)
+        print(json.dumps(summary(row), indent=1))
+    if args.ensemble and not args.train_only:
+        runs = [args.out / f"{args.model}-{args.recipe}-s{seed}" for seed in args.seeds]
+        row = {"model": args.model, "recipe": f"{args.recipe}+ensemble", "seed": None, "run": [str(r) for r in runs]}
+        row["measured"] = [measure(runs, data, args.cache_dir) for data in [args.data, *args.measure_on]]
         rows.append(row)
         print(json.dumps(summary(row), indent=1))
     if args.json and rows:
