@@ -38,6 +38,9 @@ class MTCMGANConfig(ConfigMixin):
     # --- stabilisers (none in the paper) ---
     spectral_norm: bool = False  # D's linear layers spectrally normalised, no BN in D (Miyato et al., ICLR 2018)
     real_label: float = 1.0  # J_S's target for real pairs; 0.9 is one-sided label smoothing (Salimans et al., 2016)
+    # D's input: concat, the pair (o_I, o_V) as Table I; product, also o_I * o_V (the MTCM recipe's fusion, here
+    # inside D, for real and generated pairs alike: an MLP on the concatenation must learn the match itself)
+    d_fusion: str = "concat"
 
     def __post_init__(self) -> None:
         as_tuples(self, "g_hidden", "d_hidden")
@@ -50,6 +53,12 @@ class MTCMGANConfig(ConfigMixin):
             raise ValueError(f"real_label must be a number in (0.5, 1], got {self.real_label!r}")
         if not 0.5 < self.real_label <= 1:
             raise ValueError(f"real_label must be in (0.5, 1], got {self.real_label}")
+        if self.d_fusion not in ("concat", "product"):
+            raise ValueError(f"d_fusion must be concat or product, got {self.d_fusion!r}")
+        if self.d_fusion == "product" and self.mtcm.mlp_i[-1] != self.mtcm.mlp_v[-1]:
+            raise ValueError(
+                f"d_fusion 'product' needs mlp_i[-1] == mlp_v[-1], got {self.mtcm.mlp_i[-1]}, {self.mtcm.mlp_v[-1]}"
+            )
         if not isinstance(self.spectral_norm, bool):
             raise ValueError(f"spectral_norm must be true or false, got {self.spectral_norm!r}")
 

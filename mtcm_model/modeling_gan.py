@@ -62,7 +62,9 @@ class Discriminator(nn.Module):
 
     def __init__(self, cfg: MTCMGANConfig) -> None:
         super().__init__()
-        self.body = make_mlp([cfg.o_dim, *cfg.d_hidden], norm=not cfg.spectral_norm)  # SN-GAN's D has no BN
+        self.split = cfg.mtcm.mlp_i[-1] if cfg.d_fusion == "product" else None  # where o_I ends in a pair
+        in_dim = cfg.o_dim + (cfg.mtcm.mlp_v[-1] if self.split else 0)
+        self.body = make_mlp([in_dim, *cfg.d_hidden], norm=not cfg.spectral_norm)  # SN-GAN's D has no BN
         self.head_s = nn.Linear(cfg.d_hidden[-1], 2)  # real / fake
         self.head_targ = nn.Linear(cfg.d_hidden[-1], 2)  # unlikely / likely
         if cfg.spectral_norm:
@@ -71,6 +73,8 @@ class Discriminator(nn.Module):
                     spectral_norm(m)
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        if self.split:  # d_fusion product: (o_I, o_V, o_I * o_V)
+            x = torch.cat([x, x[:, : self.split] * x[:, self.split :]], dim=-1)
         h = self.body(x)
         return self.head_s(h), self.head_targ(h)  # (P, 2), (P, 2)
 

@@ -246,3 +246,14 @@ def test_gan_stabilisers_spectral_norm_label_smoothing_and_ttur():
         cfg.replace(real_label=0.4)
     with pytest.raises(ValueError, match="g_lr"):
         TrainConfig(g_lr=0.0)
+
+
+def test_gan_d_fusion_product_gives_d_the_match_of_the_two_halves():
+    cfg = SMALL["mtcm-gan"].replace(d_fusion="product")
+    gan = build_model(cfg)
+    assert gan.D.body[0].in_features == cfg.o_dim + cfg.mtcm.mlp_v[-1]  # (o_I, o_V, o_I * o_V)
+    losses = gan.training_step(gan, _batch(cfg), gan.configure_optimizers(TrainConfig()))
+    assert all(torch.isfinite(v) for v in losses.values())
+    with pytest.raises(ValueError, match="d_fusion"):
+        cfg.replace(d_fusion="sum")
+    assert PAPER.model_config("mtcm-gan").d_fusion == "concat"  # Table I's D takes the pair as it is
