@@ -61,7 +61,8 @@ def _v1_of(meta: dict) -> dict:
     flat = {}
     cfg = meta["model_config"]
     flat.update(cfg.get("mtcm", {}))
-    flat.update({k: v for k, v in cfg.items() if k not in ("mtcm", "adversarial_pairs")})  # not in format 1
+    not_in_v1 = ("mtcm", "adversarial_pairs", "spectral_norm", "real_label", "d_fusion")
+    flat.update({k: v for k, v in cfg.items() if k not in not_in_v1})
     t = meta["train_config"]
     flat.update({k: t[k] for k in ("lr", "betas", "epochs", "gamma", "gan_lr", "gan_betas")})
     gan = meta["model_type"] == "mtcm-gan"
