@@ -60,7 +60,7 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--epochs", type=int, default=10)
     ap.add_argument("--fraction", type=float, default=0.1)
-    ap.add_argument("--variants", nargs="+", choices=VARIANTS, default=list(VARIANTS))
+    ap.add_argument("--variants", nargs="+", choices=VARIANTS, default=[v for v in VARIANTS if v != "all"])
     ap.add_argument("--cache-dir", type=Path)
     ap.add_argument("--json", type=Path)
     args = ap.parse_args()
