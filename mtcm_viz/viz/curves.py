@@ -61,4 +61,12 @@ def training_curves(path: Path, *, model_type: str, preset: str) -> Iterator[Tra
     )
     with open_stream(Sink(save=path), application_id="mtcm-viz-train", blueprint=bp) as rec:
         rec.send_property("config", rr.AnyValues(model=model_type, preset=preset))
+        if model_type == "mtcm-gan":  # two colours a reader tells apart (the default palette may repeat one)
+            from mtcm_model.modeling_gan import FAKE_ACCURACY, REAL_ACCURACY
+
+            for key, name, colour in (
+                (REAL_ACCURACY, "real pairs", 0x4CAF50FF),
+                (FAKE_ACCURACY, "generated pairs", 0xFF9800FF),
+            ):
+                rec.log(key, rr.SeriesLines(colors=colour, names=name), static=True)
         yield TrainingCurves(rec)
