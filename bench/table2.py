@@ -25,12 +25,16 @@ VARIANTS = {  # name -> model, architecture overrides
     "MTCM": ("mtcm", {}),
     "MTCM-GAN w/o conditioning": ("mtcm-gan", {"conditioning": False}),
     "MTCM-GAN w/ conditioning": ("mtcm-gan", {"conditioning": True}),
+    # not in the paper: D also sees o_I * o_V (chosen on the calibration split by bench/gan_stability.py)
+    "MTCM-GAN w/ conditioning, D product": ("mtcm-gan", {"conditioning": True, "d_fusion": "product"}),
 }
+DEFAULT_VARIANTS = list(VARIANTS)[:3]  # the paper's Table II rows
 
 
 def run_name(variant: str, fraction: float, seed: int) -> str:
     model, arch = VARIANTS[variant]
     cond = "" if model == "mtcm" else ("-cond" if arch["conditioning"] else "-nocond")
+    cond += "-dprod" if arch.get("d_fusion") == "product" else ""
     return f"{model}{cond}-f{fraction:g}-s{seed}"
 
 
@@ -118,7 +122,7 @@ def main() -> None:
     ap.add_argument("--epochs", type=int, default=10)
     ap.add_argument("--fractions", type=float, nargs="+", default=[1.0, 0.1])
     ap.add_argument("--gammas", type=int, nargs="+", default=[1, 2, 4, 5, 10])
-    ap.add_argument("--variants", nargs="+", choices=VARIANTS, default=list(VARIANTS))
+    ap.add_argument("--variants", nargs="+", choices=VARIANTS, default=DEFAULT_VARIANTS)
     ap.add_argument("--cache-dir", type=Path)
     ap.add_argument("--json", type=Path)
     ap.add_argument("--table", type=Path, nargs="+")
