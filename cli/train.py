@@ -21,6 +21,7 @@ from cli.options import (
     TextLayerOpt,
     encoder_spec,
 )
+from mtcm_model.configuration_gan import D_FUSIONS
 from mtcm_model.configuration_train import NEGATIVES
 from mtcm_model.presets import PRESETS
 from mtcm_model.registry import MODEL_TYPES
@@ -36,6 +37,7 @@ def choices(name: str, values) -> type[Enum]:
 ModelName = choices("ModelName", MODEL_TYPES)
 Negatives = choices("Negatives", NEGATIVES)
 Preset = choices("Preset", PRESETS)
+DFusion = choices("DFusion", D_FUSIONS)
 
 
 def on_disk(out: Path) -> str:
@@ -102,6 +104,9 @@ def train(
         Optional[float], typer.Option(help="MTCM-GAN: J_S's target for real pairs (0.9: one-sided smoothing).")
     ] = None,
     g_lr: Annotated[Optional[float], typer.Option(help="MTCM-GAN: G's learning rate (default: D's).")] = None,
+    d_fusion: Annotated[
+        Optional[DFusion], typer.Option(help="MTCM-GAN: D sees the pair (concat) or also o_I * o_V (product).")
+    ] = None,
     finetune_text: Annotated[bool, typer.Option("--finetune-text", help="Fine-tune the sub-word encoder too.")] = False,
     lang: LangOpt = Lang.en,
     cache_dir: CacheOpt = None,
@@ -144,6 +149,7 @@ def train(
                 list_none=list_none,
                 spectral_norm=spectral_norm,
                 real_label=real_label,
+                d_fusion=d_fusion.value if d_fusion else None,
             ),
             encoders=encoder_spec(text_encoder, image_encoder, text_layer),
             device=device.value,

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Final
 
 from mtcm_model.configuration_mtcm import MTCMConfig
 from mtcm_model.configuration_utils import (
@@ -15,6 +15,8 @@ from mtcm_model.configuration_utils import (
     check_widths,
     field_names,
 )
+
+D_FUSIONS: Final = ("concat", "product")
 
 
 @dataclass
@@ -53,8 +55,8 @@ class MTCMGANConfig(ConfigMixin):
             raise ValueError(f"real_label must be a number in (0.5, 1], got {self.real_label!r}")
         if not 0.5 < self.real_label <= 1:
             raise ValueError(f"real_label must be in (0.5, 1], got {self.real_label}")
-        if self.d_fusion not in ("concat", "product"):
-            raise ValueError(f"d_fusion must be concat or product, got {self.d_fusion!r}")
+        if self.d_fusion not in D_FUSIONS:
+            raise ValueError(f"d_fusion must be one of {', '.join(D_FUSIONS)}, got {self.d_fusion!r}")
         if self.d_fusion == "product" and self.mtcm.mlp_i[-1] != self.mtcm.mlp_v[-1]:
             raise ValueError(
                 f"d_fusion 'product' needs mlp_i[-1] == mlp_v[-1], got {self.mtcm.mlp_i[-1]}, {self.mtcm.mlp_v[-1]}"

@@ -8,6 +8,7 @@ import sys
 from typer.testing import CliRunner
 
 from cli.main import COMMANDS, app, build_command
+from mtcm_model.configuration_gan import D_FUSIONS
 from mtcm_model.configuration_train import NEGATIVES
 from mtcm_model.presets import PRESETS
 from mtcm_model.registry import MODEL_TYPES
@@ -39,7 +40,7 @@ def test_each_listed_summary_is_the_commands_own_first_help_line():
 def test_train_choices_are_the_registrys():
     res = CliRunner().invoke(app, ["train", "--help"], terminal_width=200)
     assert res.exit_code == 0
-    for values in (MODEL_TYPES, tuple(PRESETS), NEGATIVES):
+    for values in (MODEL_TYPES, tuple(PRESETS), NEGATIVES, D_FUSIONS):
         assert "<" + "|".join(values) + ">" in res.output
     res = CliRunner().invoke(app, ["train", "x", "--out", "y", "--model", "nope"])
     assert res.exit_code == 2 and "mtcm-ctx" in res.output
