@@ -79,7 +79,9 @@ DEMO: Final = _preset(  # small enough to train on 2 CPU cores in a few minutes,
         list_none=True,  # recipe: "none of these" in J_list (absent targets, target-removed copies)
         named_source=True,  # recipe: the source the words name, for triage's wrong_source
     ),
-    MTCMGANConfig(g_hidden=(128, 128, 128, 128), d_hidden=(128, 128, 256, 256)),  # D as small as G and MTCM here
+    # D as small as G and MTCM here; D also sees o_I * o_V (chosen on the calibration split, bench/gan_stability.py:
+    # top-1 41.9 vs 37.4 %, seed spread of region-wise gamma = 1 0.8 vs 2.3 points, 10 % of s11, 3 seeds)
+    MTCMGANConfig(g_hidden=(128, 128, 128, 128), d_hidden=(128, 128, 256, 256), d_fusion="product"),
     TrainConfig(
         lr=1e-3,
         betas=(0.9, 0.999),

@@ -82,7 +82,8 @@ def _v1_of(meta: dict) -> dict:
 def test_v1_runs_of_every_model_still_load_and_score_the_same(synth_data, tmp_path, model):
     out = tmp_path / model
     cache = tmp_path / "cache"
-    extra = ["--text-encoder", "word"] if model == "classic" else []
+    # format 1's D took the plain pair (the demo preset's D now also sees o_I * o_V)
+    extra = {"classic": ["--text-encoder", "word"], "mtcm-gan": ["--d-fusion", "concat"]}[model]
     cli_train(synth_data, out, cache, "--model", model, *extra, epochs=1)
     meta = json.loads((out / "config.json").read_text())
     v1 = _v1_of(meta)
