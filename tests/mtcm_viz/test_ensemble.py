@@ -27,6 +27,13 @@ def test_ensemble_averages_its_members_and_calibrates_on_their_shared_split(synt
     assert (ie.calibration.a, ie.calibration.b) != (ia.calibration.a, ia.calibration.b)
     assert "shared by 2 ensemble members" in ie.calibration.rule and ie.calibration.sets is not None
 
+    # on other data (held-out images) it is calibrated on the data its members recorded, as on their own
+    from mtcm_viz.data.synth import generate
+
+    generate(tmp_path / "other", scenes=1, val_scenes=2, seed=9)
+    io = prepare_inference([a, b], tmp_path / "other", cache_dir=cache)
+    assert (io.calibration.a, io.calibration.b) == (ie.calibration.a, ie.calibration.b) and len(io.ds.samples)
+
     rrd = tmp_path / "e.rrd"
     args = ["predict", "--checkpoint", str(a), "--checkpoint", str(b), "--data", str(synth_data)]
     res = runner.invoke(app, [*args, "--save", str(rrd), "--cache-dir", str(cache)])
