@@ -283,9 +283,13 @@ def test_open_puts_the_viewer_at_the_first_error(run, synth_data, tmp_path, monk
                 client = ViewerClient.connect(f"rerun+http://127.0.0.1:{port}/proxy")
                 state = client.get_state()
                 assert [(r.current_timeline, r.current_time) for r in state.recordings] == [("sample", at)]
-            finally:
+            finally:  # the cursor is the subject, not how the viewer shuts down: kill it if SIGINT is slow
                 proc.send_signal(signal.SIGINT)
-                proc.wait(timeout=30)
+                try:
+                    proc.wait(timeout=15)
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+                    proc.wait(timeout=15)
     finally:
         xvfb.terminate()
         xvfb.wait(timeout=10)
