@@ -13,7 +13,11 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-RECIPES = {"before": {"adversarial_pairs": 65536, "d_hidden": (100, 200, 400, 1000)}, "after": {}}
+# both on the plain pair (the demo preset's D also sees o_I * o_V since bench/gan_stability.py chose it)
+RECIPES = {
+    "before": {"adversarial_pairs": 65536, "d_hidden": (100, 200, 400, 1000), "d_fusion": "concat"},
+    "after": {"d_fusion": "concat"},
+}
 
 
 def main() -> None:

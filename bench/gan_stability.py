@@ -19,13 +19,14 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from table2 import cell, complete, train_run  # noqa: E402
 
+PLAIN = {"d_fusion": "concat"}  # the demo preset's D before this study chose its product fusion
 VARIANTS = {  # name -> model, architecture overrides, training overrides
     "mtcm": ("mtcm", {}, {}),
-    "demo": ("mtcm-gan", {}, {}),
-    "sn": ("mtcm-gan", {"spectral_norm": True}, {}),
-    "smooth": ("mtcm-gan", {"real_label": 0.9}, {}),
-    "ttur": ("mtcm-gan", {}, {"g_lr": 1e-4}),  # D (gan_lr 5e-4) four times as fast as G
-    "all": ("mtcm-gan", {"spectral_norm": True, "real_label": 0.9}, {"g_lr": 1e-4}),
+    "demo": ("mtcm-gan", PLAIN, {}),
+    "sn": ("mtcm-gan", {**PLAIN, "spectral_norm": True}, {}),
+    "smooth": ("mtcm-gan", {**PLAIN, "real_label": 0.9}, {}),
+    "ttur": ("mtcm-gan", PLAIN, {"g_lr": 1e-4}),  # D (gan_lr 5e-4) four times as fast as G
+    "all": ("mtcm-gan", {**PLAIN, "spectral_norm": True, "real_label": 0.9}, {"g_lr": 1e-4}),
     "dfusion": ("mtcm-gan", {"d_fusion": "product"}, {}),  # D also sees o_I * o_V, as MTCM's recipe head does
 }
 

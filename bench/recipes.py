@@ -38,8 +38,10 @@ def train_recipe(
     epochs: int | None,
     cache: Path | None,
     resume: bool = False,
-) -> None:
-    """Train ``model`` with the demo preset and a recipe's overrides (train config, architecture) into ``run``."""
+    overwrite: bool = False,
+):
+    """Train ``model`` with the demo preset and a recipe's overrides (train config, architecture) into ``run``;
+    the ``TrainResult``."""
     from mtcm_viz.training.trainer import TrainOptions, train
 
     opts = TrainOptions(
@@ -49,8 +51,9 @@ def train_recipe(
         model_overrides=arch,
         train_overrides={**train_over, "seed": seed, **({"epochs": epochs} if epochs is not None else {})},
         resume=resume,
+        overwrite=overwrite,
     )
-    train(data, run, opts)
+    return train(data, run, opts)
 
 
 def study(

@@ -19,12 +19,14 @@ from pathlib import Path
 
 import numpy as np
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 VARIANTS = {  # name -> model, architecture overrides
     "MTCM": ("mtcm", {}),
-    "MTCM-GAN w/o conditioning": ("mtcm-gan", {"conditioning": False}),
-    "MTCM-GAN w/ conditioning": ("mtcm-gan", {"conditioning": True}),
+    # Table I's D on the plain pair (the demo preset's D also sees o_I * o_V since gan_stability.py chose it)
+    "MTCM-GAN w/o conditioning": ("mtcm-gan", {"conditioning": False, "d_fusion": "concat"}),
+    "MTCM-GAN w/ conditioning": ("mtcm-gan", {"conditioning": True, "d_fusion": "concat"}),
     # not in the paper: D also sees o_I * o_V (chosen on the calibration split by bench/gan_stability.py)
     "MTCM-GAN w/ conditioning, D product": ("mtcm-gan", {"conditioning": True, "d_fusion": "product"}),
 }
@@ -59,18 +61,10 @@ def train_run(
     cache: Path | None,
 ) -> None:
     """One demo-preset training with early stopping off (every model the same epochs)."""
-    from mtcm_viz.training.trainer import TrainOptions
-    from mtcm_viz.training.trainer import train as run_training
+    from recipes import train_recipe
 
-    opts = TrainOptions(
-        model=model,
-        preset="demo",
-        cache_dir=cache,
-        model_overrides=arch,
-        train_overrides={"epochs": epochs, "patience": 0, "seed": seed, "train_fraction": fraction, **train},
-        overwrite=True,
-    )
-    res = run_training(data, run, opts)
+    over = {"patience": 0, "train_fraction": fraction, **train}
+    res = train_recipe(data, run, model, over, arch, seed=seed, epochs=epochs, cache=cache, overwrite=True)
     print(f"trained {run.name}: {res.seconds:.0f} s, loop {res.data_seconds + res.model_seconds:.0f} s", flush=True)
 
 
