@@ -12,7 +12,7 @@ from mtcm_viz.calibration import REGION_GAMMAS, pairs_of
 from mtcm_viz.conformal import DEFAULT_COVERAGE, coverage_option, coverage_report
 from mtcm_viz.errors import UserError
 from mtcm_viz.inference import Inference, calibrate_scores, prepare_inference, resolve_threshold
-from mtcm_viz.inputs import FeatureSet, Scores, make_batch
+from mtcm_viz.inputs import FeatureSet, Scores, make_batch, pair_batches
 from mtcm_viz.io import write_text_atomic
 from mtcm_viz.metrics import (
     absent_rejection,
@@ -87,20 +87,13 @@ def generator_frechet_distance(model, fs: FeatureSet, *, device: str = "cpu", ma
         return None
     model.eval()
     reals, fakes = [], []
-    ps, pc = [], []
     with torch.random.fork_rng(devices=[]), torch.inference_mode():
         torch.manual_seed(0)
-        for s in range(fs.n_samples + 1):  # batches of about max_pairs pairs, a sample's pairs together
-            c = fs.scene_candidates(s) if s < fs.n_samples else []
-            if ps and (s == fs.n_samples or sum(map(len, pc)) + len(c) > max_pairs):
-                batch = make_batch(fs, np.concatenate(ps), np.concatenate(pc), device=device)
-                real, fake = model.real_and_generated(batch)
+        for ps, pc, _ in pair_batches(list(range(fs.n_samples)), fs.scene_candidates, max_pairs):
+            if len(ps):
+                real, fake = model.real_and_generated(make_batch(fs, ps, pc, device=device))
                 reals.append(real.double().cpu().numpy())
                 fakes.append(fake.double().cpu().numpy())
-                ps, pc = [], []
-            if len(c):
-                ps.append(np.full(len(c), s))
-                pc.append(c)
     if sum(len(r) for r in reals) < 2:
         return None
     return frechet_distance(np.concatenate(reals), np.concatenate(fakes))

@@ -153,9 +153,7 @@ def prepare_inference(
     if len(cks) == 1:
         return Inference(ck, ds, fs, ck.build(device), device)
     model = Ensemble([c.build(device) for c in cks]).eval()
-    train_root, train_ds = _members_training_data(ck, data, lang)
-    if split == "train" and limit is None and train_root == data:
-        train_ds = ds
+    train_root, train_ds = _members_training_data(ck, data, lang, ds if split == "train" and limit is None else None)
     train_fs = fs if train_ds is ds else _inputs(cks, train_ds, train_root, cache_dir=cache_dir, device=device)
     _, calib = split_training_samples(train_fs, len(train_ds.scenes), ck.train_config)
     rule = split_rule(ck.train_config.calibration_fraction, ck.train_config.data_seed)
@@ -163,17 +161,23 @@ def prepare_inference(
     return Inference(ck, ds, fs, model, device, members=tuple(cks), fitted=fitted)
 
 
-def _members_training_data(ck: Checkpoint, data: Path, lang: str) -> tuple[Path, Dataset]:
+def _members_training_data(
+    ck: Checkpoint, data: Path, lang: str, loaded: Dataset | None = None
+) -> tuple[Path, Dataset]:
     """The data set whose train split the ensemble's members trained on (the ensemble is calibrated on their
-    calibration split of it): ``data`` itself when its train split is that one, else the folder the members
-    recorded, when it is still there and unchanged."""
+    calibration split of it): ``data`` itself when its train split is that one (``loaded``, when the caller has
+    read it already), else the folder the members recorded, when it is still there and unchanged."""
     want = ck.info.get("train_hash")
     saved = ck.info.get("data")
     for root in dict.fromkeys([Path(data), *([Path(saved)] if saved else [])]):
-        if (root / f"{lang}.train.jsonl").is_file():
+        if loaded is not None and root == Path(data):
+            train = loaded
+        elif (root / f"{lang}.train.jsonl").is_file():
             train = load_split(root, "train", lang=lang)
-            if train.content_hash == want:
-                return root, train
+        else:
+            continue
+        if train.content_hash == want:
+            return root, train
     raise UserError(
         f"{data}: neither its train split nor the members' training data ({saved or 'not recorded'}) is the train "
         "split the ensemble's members were trained on, and the ensemble is calibrated on their calibration split of it"

@@ -3,6 +3,7 @@ dimensions they give a model (``InputDims``), batches of pairs (``make_batch``) 
 
 from __future__ import annotations
 
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Final
 
@@ -240,6 +241,24 @@ def _numpy(t: torch.Tensor | None) -> np.ndarray | None:
     return None if t is None else (t.float() if t.is_floating_point() else t).cpu().numpy()
 
 
+def pair_batches(
+    samples: list[int], cands: Callable[[int], np.ndarray], max_pairs: int
+) -> Iterator[tuple[np.ndarray, np.ndarray, list[int]]]:
+    """The (sample, candidate) pairs of ``samples`` in order, in batches of at most ``max_pairs`` pairs (a
+    sample's pairs stay together; one with more is a batch of its own): (pair samples, pair candidates, pairs
+    per sample)."""
+    k = 0
+    while k < len(samples):
+        ps, pc, bounds = [], [], []
+        while k < len(samples) and (not ps or sum(bounds) + len(cands(samples[k])) <= max_pairs):
+            c = cands(samples[k])
+            ps.append(np.full(len(c), samples[k]))
+            pc.append(c)
+            bounds.append(len(c))
+            k += 1
+        yield np.concatenate(ps), np.concatenate(pc), bounds
+
+
 def score_all(
     model: torch.nn.Module,
     fs: FeatureSet,
@@ -265,18 +284,9 @@ def score_all(
 
     if drop_target:
         todo = [s for s in todo if fs.sample_target[s] >= 0 and len(cands(s))]
-    k = 0
     with torch.inference_mode():
-        while k < len(todo):
-            ps, pc, bounds = [], [], []
-            while k < len(todo) and (not ps or sum(bounds) + len(cands(todo[k])) <= max_pairs):
-                c = cands(todo[k])
-                ps.append(np.full(len(c), todo[k]))
-                pc.append(c)
-                bounds.append(len(c))
-                k += 1
-
-            out = model(make_batch(fs, np.concatenate(ps), np.concatenate(pc), device=device))
+        for ps, pc, bounds in pair_batches(todo, cands, max_pairs):
+            out = model(make_batch(fs, ps, pc, device=device))
             y, ysrc, ynamed = _numpy(out.y_targ), _numpy(out.y_src), _numpy(out.y_named_src)
             # a sample's pairs are consecutive, in candidate order: a pair's slot is its candidate index
             ys = {f: _numpy(getattr(out, o)) for f, o in PER_PAIR.items()}
