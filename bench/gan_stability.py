@@ -2,7 +2,7 @@
 calibration split carved from training (never the validation split), mean +- sample std over training seeds.
 
 Usage: python bench/gan_stability.py DATA --out RUNS [--seeds 0 1 2] [--epochs 10] [--fraction 0.1]
-       [--variants mtcm demo sn smooth ttur all dfusion] [--cache-dir DIR] [--json OUT.json]
+       [--variants mtcm demo sn smooth ttur all dfusion dfusion-ttur dfusion-detach] [--cache-dir DIR] [--json OUT.json]
 """
 
 from __future__ import annotations
@@ -28,6 +28,10 @@ VARIANTS = {  # name -> model, architecture overrides, training overrides
     "ttur": ("mtcm-gan", PLAIN, {"g_lr": 1e-4}),  # D (gan_lr 5e-4) four times as fast as G
     "all": ("mtcm-gan", {**PLAIN, "spectral_norm": True, "real_label": 0.9}, {"g_lr": 1e-4}),
     "dfusion": ("mtcm-gan", {"d_fusion": "product"}, {}),  # D also sees o_I * o_V, as MTCM's recipe head does
+    # the two that brought the spread under a point, together
+    "dfusion-ttur": ("mtcm-gan", {"d_fusion": "product"}, {"g_lr": 1e-4}),
+    # D learns on detached real pairs: the MTCM part trains from J_MTCM alone, as MTCM does
+    "dfusion-detach": ("mtcm-gan", {"d_fusion": "product", "d_trains_mtcm": False}, {}),
 }
 
 

@@ -7,7 +7,10 @@ Per run (model, recipe, seed) and per validation split measured on: empirical co
 and region-wise gamma = 1. Then the diagnosis on the training data itself: how decisive the model is between
 candidates the words cannot tell apart (instructions tagged ambiguous: the gap between the two highest
 likelihoods, and how often the second one reaches the 0.9 set) on the instructions it trained on against the
-calibration split's (memorised scenes show as a larger gap on the training instructions).
+calibration split's (memorised scenes show as a larger gap on the training instructions). And a ceiling:
+the highest ``ambiguous`` precision at recall >= 0.8 that any cut of the ratio of the two highest likelihoods
+reaches on the split (the cut picked with the tags, so no set rule on these likelihoods does better), and the
+coverage of the tagged-ambiguous instructions with and without a destination phrase.
 
 Nothing here is used at train or predict time; the tags are the generator's and only measure. Thresholds,
 Platt and the conformal quantiles all come from the calibration split carved from training.
@@ -37,6 +40,7 @@ RECIPES = {
     "copies": ({"absent_copies": 0.25}, {}),  # with target-removed copies (the preset has none for mtcm-ctx)
     "before": ({"absent_copies": 0.0, "patience": 0}, {"list_none": False}),
     "shared": ({"split_seed": 0}, {}),  # the preset, every seed holding out seed 0's calibration split (ensembles)
+    "finetune": ({"split_seed": 0}, {"text_finetune": True}),  # "shared" with the sub-word encoder fine-tuned
 }
 COVERAGES = (0.8, 0.9, 0.95)
 
@@ -94,7 +98,44 @@ def measure(run: Path | list[Path], data: Path, cache: Path | None, split: str =
     # before the sets: the likely candidates at the calibrated threshold (what triage did without them)
     tri = triage_samples(ds.samples, sc, cal.threshold, **cal.triage_options())
     out["threshold_sets"] = {"agreement": agreement_table([t.category for t in tri], list(tags))}
+    out["ambiguity_ceiling"] = ambiguity_ceiling(sc.likelihood, targets, tags)
+    sets = candidate_sets(sc.likelihood, cal.threshold, conf, 0.9)
+    out["ambiguous_by_destination"] = {}
+    for name, want in (("with", True), ("without", False)):
+        got = [
+            (t in m, not [k for k in m if k >= 0])
+            for m, t, tg in zip(sets, targets, tags)
+            if "ambiguous" in tg and ("destination" in tg) == want
+        ]
+        out["ambiguous_by_destination"][name] = {
+            "n": len(got),
+            "coverage": float(np.mean([g[0] for g in got])) if got else None,
+            "empty": float(np.mean([g[1] for g in got])) if got else None,
+        }
     return out
+
+
+def ambiguity_ceiling(likelihoods: list, targets: list, tags: list) -> dict:
+    """The best any rule on the two highest likelihoods could do: instructions with a target and at least two
+    candidates ranked by p2 / p1, and the highest precision (against the tag) at recall >= 0.8 and >= 0.5 over
+    every cut of that ranking (the cut chosen with the tags: a ceiling, not a rule)."""
+    ratio, amb = [], []
+    for lik, t, tg in zip(likelihoods, targets, tags):
+        if t is None or len(lik) < 2:
+            continue
+        p = np.sort(np.asarray(lik))[::-1]
+        ratio.append(p[1] / max(p[0], 1e-12))
+        amb.append("ambiguous" in tg)
+    y = np.asarray(amb, dtype=bool)
+    if not y.any():
+        return {"p_at_r80": None, "p_at_r50": None, "share": 0.0}
+    hits = np.cumsum(y[np.argsort(-np.asarray(ratio), kind="stable")])
+    precision, recall = hits / np.arange(1, len(y) + 1), hits / y.sum()
+    return {
+        "p_at_r80": float(precision[recall >= 0.8].max()),
+        "p_at_r50": float(precision[recall >= 0.5].max()),
+        "share": float(y.mean()),
+    }
 
 
 def diagnose(run: Path, data: Path, cache: Path | None, coverage: float = 0.9) -> dict:
@@ -144,7 +185,9 @@ def main() -> None:
     ap.add_argument("--ensemble", action="store_true", help="also measure the seeds' runs as one ensemble")
     args = ap.parse_args()
     if args.table:
-        print(table([r for f in args.table for r in json.loads(f.read_text())]))
+        rows = [r for f in args.table for r in json.loads(f.read_text())]
+        print(table(rows))
+        print(ceiling_table(rows))
         return
     rows = []
     for seed in args.seeds:
@@ -178,6 +221,7 @@ def main() -> None:
         args.json.write_text(json.dumps(rows, indent=1))
     if rows:
         print(table(rows))
+        print(ceiling_table(rows))
 
 
 def _ms(xs: list) -> str:
@@ -236,6 +280,44 @@ def table(rows: list[dict]) -> str:
             pr(agr, ws),
             pr(before, amb),
             pr(before, absent),
+        ]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def ceiling_table(rows: list[dict]) -> str:
+    """Markdown: how far any set rule could take ``ambiguous`` with these likelihoods, and the tagged-ambiguous
+    instructions' coverage at 0.9 with and without a destination phrase (rows measured before these existed: –)."""
+    head = [
+        "model",
+        "recipe",
+        "data",
+        "ambiguous share",
+        "ceiling P at R ≥ 0.8 / 0.5",
+        "ambiguous with destination: n, coverage, empty",
+        "without destination: n, coverage, empty",
+    ]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    groups: dict = {}
+    for r in rows:
+        for m in r["measured"]:
+            if "ambiguity_ceiling" in m:
+                groups.setdefault((r["model"], r["recipe"], Path(m["data"]).name), []).append(m)
+    for (model, recipe, data), ms in groups.items():
+        ce = [m["ambiguity_ceiling"] for m in ms]
+        by = lambda k: (
+            f"{np.mean([m['ambiguous_by_destination'][k]['n'] for m in ms]):.0f}, "
+            f"{_ms([m['ambiguous_by_destination'][k]['coverage'] for m in ms])}, "
+            f"{_ms([m['ambiguous_by_destination'][k]['empty'] for m in ms])}"
+        )
+        cells = [
+            model,
+            recipe,
+            data,
+            _ms([c["share"] for c in ce]),
+            f"{_ms([c['p_at_r80'] for c in ce])} / {_ms([c['p_at_r50'] for c in ce])}",
+            by("with"),
+            by("without"),
         ]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)

@@ -107,6 +107,13 @@ def train(
     d_fusion: Annotated[
         Optional[DFusion], typer.Option(help="MTCM-GAN: D sees the pair (concat) or also o_I * o_V (product).")
     ] = None,
+    d_trains_mtcm: Annotated[
+        Optional[bool],
+        typer.Option(
+            "--d-trains-mtcm/--no-d-trains-mtcm",
+            help="MTCM-GAN: D's target loss also trains the MTCM part (the paper) or D learns on detached pairs.",
+        ),
+    ] = None,
     finetune_text: Annotated[bool, typer.Option("--finetune-text", help="Fine-tune the sub-word encoder too.")] = False,
     lang: LangOpt = Lang.en,
     cache_dir: CacheOpt = None,
@@ -150,6 +157,7 @@ def train(
                 spectral_norm=spectral_norm,
                 real_label=real_label,
                 d_fusion=d_fusion.value if d_fusion else None,
+                d_trains_mtcm=d_trains_mtcm,
             ),
             encoders=encoder_spec(text_encoder, image_encoder, text_layer),
             device=device.value,

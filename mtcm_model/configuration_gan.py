@@ -43,6 +43,9 @@ class MTCMGANConfig(ConfigMixin):
     # D's input: concat, the pair (o_I, o_V) as Table I; product, also o_I * o_V (the MTCM recipe's fusion, here
     # inside D, for real and generated pairs alike: an MLP on the concatenation must learn the match itself)
     d_fusion: str = "concat"
+    # D's J (and J_list) on real pairs also trains the MTCM part that makes them (True, the paper's J_D); False: D
+    # learns on detached real pairs and the MTCM part only from J_MTCM, so D's noisy early gradients cannot slow it
+    d_trains_mtcm: bool = True
 
     def __post_init__(self) -> None:
         as_tuples(self, "g_hidden", "d_hidden")
@@ -61,8 +64,9 @@ class MTCMGANConfig(ConfigMixin):
             raise ValueError(
                 f"d_fusion 'product' needs mlp_i[-1] == mlp_v[-1], got {self.mtcm.mlp_i[-1]}, {self.mtcm.mlp_v[-1]}"
             )
-        if not isinstance(self.spectral_norm, bool):
-            raise ValueError(f"spectral_norm must be true or false, got {self.spectral_norm!r}")
+        for name in ("spectral_norm", "d_trains_mtcm"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"{name} must be true or false, got {getattr(self, name)!r}")
 
     @property
     def o_dim(self) -> int:

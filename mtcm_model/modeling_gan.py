@@ -4,7 +4,7 @@ The MTCM part (an ``MTCM``: Bi-LSTM, MLP-I, MLP-V, its target head and MLP-S) is
 as in MTCM; its pairs x_real = (o_I, o_V) feed the GAN. G(z, o_V) generates fake pairs; D takes real
 or fake pairs and outputs p_D(S = real) and the target likelihood p_D(y_targ).
 J_D = J_S + lambda * J (J on real pairs, whose labels are known; its gradient also reaches the
-MTCM part), J_G = -J_S (non-saturating form). With the recipe's ``lambda_list`` > 0 (demo preset, not
+MTCM part, unless ``d_trains_mtcm`` is off), J_G = -J_S (non-saturating form). With the recipe's ``lambda_list`` > 0 (demo preset, not
 the paper's) J_list ranks each instruction's target above its other candidates on D's likelihoods and
 on the MTCM part's: with every other candidate as a negative and only the pairwise J, D learns to call
 everything unlikely (12 % top-1 on the PFN-PIC-sized benchmark). Real pairs pass through tanh so that real and
@@ -155,7 +155,7 @@ class MTCMGAN(TargetSourceModel):
             return Output(y_targ=s_fake.softmax(-1)[:, 1], loss=j_g, losses={"J_G": j_g.detach()})
         o_I, o_V, named = self.mtcm.backbone.encode(batch)  # (P, d_I), (P, d_V), (U, S) or None
         x_real = torch.tanh(torch.cat([o_I, o_V], dim=-1))  # (P, dim(o_I) + dim(o_V))
-        s_real, targ_logits = self.D(x_real)
+        _, targ_logits = self.D(x_real if self.cfg.d_trains_mtcm else x_real.detach())
         src_logits = self.mtcm.source_logits(o_I, o_V)  # (P, S)
         out = Output(
             y_targ=targ_logits.softmax(-1)[:, 1],
@@ -169,9 +169,9 @@ class MTCMGAN(TargetSourceModel):
             x_fake = self.G(o_V.detach()[pick]).detach()
             s_fake, _ = self.D(x_fake)
             s_real_d, _ = self.D(x_real.detach()[pick])
-            ones = torch.ones(s_real_d.shape[0], dtype=torch.long, device=s_real.device)
+            ones = torch.ones(s_real_d.shape[0], dtype=torch.long, device=s_real_d.device)
             r = self.cfg.real_label  # < 1: one-sided label smoothing, fake pairs keep their hard label
-            real_target = torch.tensor([1 - r, r], device=s_real.device).expand(len(ones), 2)
+            real_target = torch.tensor([1 - r, r], device=s_real_d.device).expand(len(ones), 2)
             j_s = 0.5 * F.cross_entropy(s_real_d, real_target) + 0.5 * F.cross_entropy(s_fake, 0 * ones)
             j = F.cross_entropy(targ_logits, batch.y_targ)
             mtcm_logits = self.mtcm.target_logits(o_I, o_V)

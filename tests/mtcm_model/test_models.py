@@ -257,3 +257,19 @@ def test_gan_d_fusion_product_gives_d_the_match_of_the_two_halves():
     with pytest.raises(ValueError, match="d_fusion"):
         cfg.replace(d_fusion="sum")
     assert PAPER.model_config("mtcm-gan").d_fusion == "concat"  # Table I's D takes the pair as it is
+
+
+def test_gan_d_trains_mtcm_off_keeps_d_gradients_out_of_the_mtcm_part():
+    """With ``d_trains_mtcm`` off, J_D moves D only: with the MTCM part's own losses off, it gets no gradient."""
+
+    def mtcm_grad(cfg) -> float:
+        gan = build_model(cfg)
+        gan(_batch(cfg)).loss.backward()
+        return sum(float(p.grad.abs().sum()) for p in gan.mtcm.parameters() if p.grad is not None)
+
+    cfg = SMALL["mtcm-gan"].replace(lambda1=0.0, lambda2=0.0, lambda_list=0.0, source_head=False)
+    assert cfg.d_trains_mtcm and PAPER.model_config("mtcm-gan").d_trains_mtcm  # the paper's J_D
+    assert mtcm_grad(cfg) > 0
+    assert mtcm_grad(cfg.replace(d_trains_mtcm=False)) == 0
+    with pytest.raises(ValueError, match="d_trains_mtcm"):
+        cfg.replace(d_trains_mtcm="no")

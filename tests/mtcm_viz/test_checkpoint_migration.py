@@ -61,7 +61,7 @@ def _v1_of(meta: dict) -> dict:
     flat = {}
     cfg = meta["model_config"]
     flat.update(cfg.get("mtcm", {}))
-    not_in_v1 = ("mtcm", "adversarial_pairs", "spectral_norm", "real_label", "d_fusion")
+    not_in_v1 = ("mtcm", "adversarial_pairs", "spectral_norm", "real_label", "d_fusion", "d_trains_mtcm")
     flat.update({k: v for k, v in cfg.items() if k not in not_in_v1})
     t = meta["train_config"]
     flat.update({k: t[k] for k in ("lr", "betas", "epochs", "gamma", "gan_lr", "gan_betas")})

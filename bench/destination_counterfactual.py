@@ -1,0 +1,74 @@
+"""Does the destination phrase make the scene-context model miss ambiguous instructions? The same validation
+split scored twice: as it is, and with the destination clause cut from every instruction tagged ambiguous that
+names no source ("Get the red tin and put it in the bottom right box" -> "Get the red tin."). Prints the
+coverage at 0.9 and the share of empty sets of those instructions, before and after the cut.
+
+A diagnosis only: the cut follows this repository's generator grammar (" and put it", " to the ", " into the ")
+and its tags; nothing at train or predict time does this.
+
+Usage: python bench/destination_counterfactual.py DATA RUN [RUN ...] [--cache-dir DIR]
+(several RUNs: one deep ensemble)
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import sys
+import tempfile
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+CUT = re.compile(r" and put it| to the | into the ")
+
+
+def cut_copy(data: Path, out: Path) -> int:
+    """``data`` with the destination clause cut from ambiguous instructions without a source phrase (in
+    ``out``; images linked); the number of instructions cut."""
+    for name in ("image_file", "synth.json"):
+        if (data / name).exists():
+            os.symlink((data / name).resolve(), out / name)
+    n = 0
+    for split in ("train", "validation"):
+        lines = []
+        for line in (data / f"en.{split}.jsonl").read_text().splitlines():
+            rec = json.loads(line)
+            for o in rec["objects"] if split == "validation" else []:
+                for k, (text, tags) in enumerate(zip(o["instructions"], o["instruction_tags"])):
+                    parts = CUT.split(text, maxsplit=1)
+                    if "ambiguous" in tags and "destination" in tags and "source_phrase" not in tags and len(parts) > 1:
+                        o["instructions"][k] = parts[0].rstrip(" ,.") + "."
+                        n += 1
+            lines.append(json.dumps(rec))
+        (out / f"en.{split}.jsonl").write_text("\n".join(lines) + "\n")
+    return n
+
+
+def main() -> None:
+    from sets import measure
+
+    ap = argparse.ArgumentParser()
+    ap.add_argument("data", type=Path)
+    ap.add_argument("runs", type=Path, nargs="+")
+    ap.add_argument("--cache-dir", type=Path)
+    args = ap.parse_args()
+    run = args.runs if len(args.runs) > 1 else args.runs[0]
+    with tempfile.TemporaryDirectory() as tmp:
+        n = cut_copy(args.data, Path(tmp))
+        rows = {
+            "as it is": measure(run, args.data, args.cache_dir),
+            "destination cut": measure(run, Path(tmp), args.cache_dir),
+        }
+    print(f"{n} ambiguous instructions with a destination and no source phrase cut")
+    print("| instructions | tagged ambiguous with a destination: n, coverage at 0.9, empty sets | top-1 (all) |")
+    print("|---|---|---|")
+    for name, m in rows.items():
+        d = m["ambiguous_by_destination"]["with"]
+        print(f"| {name} | {d['n']}, {100 * d['coverage']:.1f} %, {100 * d['empty']:.1f} % | {100 * m['top1']:.1f} |")
+
+
+if __name__ == "__main__":
+    main()
