@@ -29,6 +29,11 @@ VARIANTS = {  # name -> model, architecture overrides
     "MTCM-GAN w/ conditioning": ("mtcm-gan", {"conditioning": True, "d_fusion": "concat"}),
     # not in the paper: D also sees o_I * o_V (chosen on the calibration split by bench/gan_stability.py)
     "MTCM-GAN w/ conditioning, D product": ("mtcm-gan", {"conditioning": True, "d_fusion": "product"}),
+    # and D learns on detached real pairs (the MTCM part trains from J_MTCM only; bench/gan_stability.py)
+    "MTCM-GAN w/ conditioning, D product, detached": (
+        "mtcm-gan",
+        {"conditioning": True, "d_fusion": "product", "d_trains_mtcm": False},
+    ),
 }
 DEFAULT_VARIANTS = list(VARIANTS)[:3]  # the paper's Table II rows
 
@@ -37,6 +42,7 @@ def run_name(variant: str, fraction: float, seed: int) -> str:
     model, arch = VARIANTS[variant]
     cond = "" if model == "mtcm" else ("-cond" if arch["conditioning"] else "-nocond")
     cond += "-dprod" if arch.get("d_fusion") == "product" else ""
+    cond += "-detach" if arch.get("d_trains_mtcm") is False else ""
     return f"{model}{cond}-f{fraction:g}-s{seed}"
 
 

@@ -559,7 +559,7 @@ def _markdown(
         *([("top candidate attended to", f"#{attended} ({attention:.2f})")] if attended >= 0 else []),
         *([("landmark (relationship module)", f"#{landmark} (logit {vote:+.2f})")] if landmark >= 0 else []),
         ("threshold", f"{threshold:g}"),
-        ("sample", f"{i}, scene `{s.scene.scene_id}`, line {s.line}"),
     ]
     table = "\n".join(f"| {k} | {v} |" for k, v in rows)
-    return f"### {md_escape(s.instruction)}\n\n| | |\n|---|---|\n{table}\n"
+    head = f"| sample {i} | scene `{s.scene.scene_id}`, line {s.line} |"  # a header, not an empty row
+    return f"### {md_escape(s.instruction)}\n\n{head}\n|---|---|\n{table}\n"

@@ -93,6 +93,8 @@ def test_recording_content(run, synth_data, tmp_path):
     texts = _table(path, "/instruction")
     assert all("candidate set (90% coverage)" in t["/instruction:TextDocument:text"][0] for t in texts)
     assert inf.ds.samples[0].instruction.split()[0] in texts[0]["/instruction:TextDocument:text"][0]
+    first = texts[0]["/instruction:TextDocument:text"][0].split("\n")[2]  # the table's header row: never empty
+    assert first.startswith("| sample 0 | scene ") and "| |" not in first
     from rerun.chunk import RrdReader
 
     assert RrdReader(path).blueprints(), "the default blueprint must be stored in the file"
