@@ -22,7 +22,9 @@ without any of the three (the recipe before the candidate sets).
 Usage: python bench/sets.py DATA --out RUNS --model mtcm-ctx --recipe sets --seeds 0 1 2 [--epochs N]
        [--measure-on OTHER ...] [--json FILE] [--ensemble]
 ``--ensemble`` (with ``--recipe shared``) also measures the seeds' runs as one deep ensemble, calibrated on the
-calibration split they all held out (row recipe ``shared+ensemble``).
+calibration split they all held out (row recipe ``shared+ensemble``); ``--pair-with MODEL`` measures each seed's
+run together with MODEL's run of the same recipe and seed (an ensemble of two model types, e.g. MTCM and
+mtcm-ctx).
 Run folders that exist are measured, not retrained.
 """
 
@@ -183,6 +185,11 @@ def main() -> None:
     ap.add_argument("--json", type=Path)
     ap.add_argument("--table", type=Path, nargs="*", help="print the table of these JSON files and stop")
     ap.add_argument("--ensemble", action="store_true", help="also measure the seeds' runs as one ensemble")
+    ap.add_argument(
+        "--pair-with",
+        metavar="MODEL",
+        help="also measure each seed's run with MODEL's run of the same recipe and seed as one ensemble",
+    )
     args = ap.parse_args()
     if args.table:
         rows = [r for f in args.table for r in json.loads(f.read_text())]
@@ -217,6 +224,14 @@ def main() -> None:
         row["measured"] = [measure(runs, data, args.cache_dir) for data in [args.data, *args.measure_on]]
         rows.append(row)
         print(json.dumps(summary(row), indent=1))
+    if args.pair_with and not args.train_only:
+        for seed in args.seeds:
+            runs = [args.out / f"{m}-{args.recipe}-s{seed}" for m in (args.model, args.pair_with)]
+            row = {"model": f"{args.model} + {args.pair_with}", "recipe": f"{args.recipe}+ensemble", "seed": seed}
+            row["run"] = [str(r) for r in runs]
+            row["measured"] = [measure(runs, data, args.cache_dir) for data in [args.data, *args.measure_on]]
+            rows.append(row)
+            print(json.dumps(summary(row), indent=1))
     if args.json and rows:
         args.json.write_text(json.dumps(rows, indent=1))
     if rows:
