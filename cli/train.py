@@ -104,6 +104,9 @@ def train(
         Optional[float], typer.Option(help="MTCM-GAN: J_S's target for real pairs (0.9: one-sided smoothing).")
     ] = None,
     g_lr: Annotated[Optional[float], typer.Option(help="MTCM-GAN: G's learning rate (default: D's).")] = None,
+    text_lr: Annotated[
+        Optional[float], typer.Option(help="With --finetune-text: the text encoder's learning rate (default 2e-5).")
+    ] = None,
     d_fusion: Annotated[
         Optional[DFusion], typer.Option(help="MTCM-GAN: D sees the pair (concat) or also o_I * o_V (product).")
     ] = None,
@@ -148,6 +151,7 @@ def train(
                 absent_copies=absent_copies,
                 negatives=negatives.value if negatives else None,
                 g_lr=g_lr,
+                text_lr=text_lr,
             ),
             model_overrides=given(
                 source_head=False if no_source_head else None,

@@ -37,6 +37,9 @@ class TrainConfig(ConfigMixin):
     gan_lr: float = 2e-4  # Table I
     gan_betas: tuple[float, float] = (0.5, 0.9)  # Table I
     g_lr: float | None = None  # G's own learning rate (TTUR, Heusel et al., 2017); None: gan_lr, as Table I
+    # the fine-tuned text encoder's learning rate (text_finetune): Table I's 2e-5, whatever ``lr`` the rest has;
+    # the demo presets' 5e-4 / 1e-3 on MiniLM wiped out what it knew (mtcm-ctx: 15 % top-1 after 3 epochs)
+    text_lr: float = 2e-5
 
     @property
     def data_seed(self) -> int:
@@ -62,7 +65,7 @@ class TrainConfig(ConfigMixin):
         if not 0 <= self.calibration_fraction < 1:
             raise ValueError(f"calibration_fraction must be in [0, 1), got {self.calibration_fraction}")
 
-        for name in ("lr", "gan_lr", *(("g_lr",) if self.g_lr is not None else ())):
+        for name in ("lr", "gan_lr", "text_lr", *(("g_lr",) if self.g_lr is not None else ())):
             if isinstance(getattr(self, name), bool) or not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
         check_betas(self, "betas", "gan_betas")

@@ -310,8 +310,8 @@ class TargetSourceModel(nn.Module):
         self.backbone.text.attach_bert(bert)
 
     def configure_optimizers(self, train: TrainConfig) -> dict[str, torch.optim.Optimizer]:
-        """One Adam over all parameters (Table I)."""
-        return {"model": torch.optim.Adam(self.parameters(), lr=train.lr, betas=train.betas)}
+        """One Adam over all parameters (Table I); a fine-tuned text encoder at its own ``text_lr``."""
+        return {"model": torch.optim.Adam(param_groups(self, train.lr, train.text_lr), betas=train.betas)}
 
     def training_step(
         self, forward: Forward, batch: Batch, optimizers: dict[str, torch.optim.Optimizer]
@@ -323,3 +323,13 @@ class TargetSourceModel(nn.Module):
         out.loss.backward()
         opt.step()
         return out.losses
+
+
+def param_groups(module: nn.Module, lr: float, text_lr: float) -> list[dict]:
+    """``module``'s parameters as Adam groups: those of an attached text encoder (``bert``, fine-tuned) at
+    ``text_lr``, the rest at ``lr`` (a group only where it has parameters)."""
+    named = list(module.named_parameters())
+    text = [p for n, p in named if ".bert." in f".{n}"]
+    rest = [p for n, p in named if ".bert." not in f".{n}"]
+    return [g for g in ({"params": rest, "lr": lr}, {"params": text, "lr": text_lr}) if g["params"]]
+

@@ -32,6 +32,7 @@ from mtcm_model.modeling_common import (
     listwise_loss,
     make_mlp,
     named_source_probs,
+    param_groups,
     similarity,
 )
 from mtcm_model.modeling_mtcm import MTCM
@@ -103,11 +104,12 @@ class MTCMGAN(TargetSourceModel):
         return x[self._adversarial_index(x.shape[0], x.device)]
 
     def configure_optimizers(self, train: TrainConfig) -> dict[str, torch.optim.Optimizer]:
-        """D's phase steps the MTCM part (its own lr) and D; G's phase steps G (Table I)."""
+        """D's phase steps the MTCM part (its own lr; a fine-tuned text encoder at ``text_lr``) and D; G's phase
+        steps G (Table I)."""
         return {
             "d": torch.optim.Adam(
                 [
-                    {"params": list(self.mtcm.parameters()), "lr": train.lr, "betas": train.betas},
+                    *({**g, "betas": train.betas} for g in param_groups(self.mtcm, train.lr, train.text_lr)),
                     {"params": list(self.D.parameters()), "lr": train.gan_lr, "betas": train.gan_betas},
                 ]
             ),

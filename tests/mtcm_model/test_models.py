@@ -273,3 +273,24 @@ def test_gan_d_trains_mtcm_off_keeps_d_gradients_out_of_the_mtcm_part():
     assert mtcm_grad(cfg.replace(d_trains_mtcm=False)) == 0
     with pytest.raises(ValueError, match="d_trains_mtcm"):
         cfg.replace(d_trains_mtcm="no")
+
+
+def test_a_fine_tuned_text_encoder_learns_at_its_own_rate():
+    """``text_lr`` reaches the attached encoder's parameters in every model's optimiser; the rest keep ``lr``."""
+    from torch import nn
+
+    train = TrainConfig(lr=1e-3, text_lr=2e-5)
+    configs = {**SMALL, "mtcm-ctx": DEMO.model_config("mtcm-ctx").replace(text_dim=12, img_dim=20, d_model=16)}
+    for name in ("mtcm", "classic", "mtcm-ctx", "mtcm-gan"):
+        model = build_model(configs[name])
+        bert = nn.Linear(3, 3)
+        model.attach_text_encoder(bert)
+        opt = next(iter(model.configure_optimizers(train).values()))
+        rate = {id(p): g["lr"] for g in opt.param_groups for p in g["params"]}
+        assert {rate[id(p)] for p in bert.parameters()} == {2e-5}, name
+        part = model.mtcm if name == "mtcm-gan" else model  # MTCM-GAN's D and G keep gan_lr
+        others = [p for n, p in part.named_parameters() if "bert" not in n]
+        assert others and {rate[id(p)] for p in others} == {1e-3}, name
+    assert TrainConfig().text_lr == 2e-5  # Table I's rate for the fine-tuned encoder
+    with pytest.raises(ValueError, match="text_lr"):
+        TrainConfig(text_lr=0.0)
