@@ -332,4 +332,3 @@ def param_groups(module: nn.Module, lr: float, text_lr: float) -> list[dict]:
     text = [p for n, p in named if ".bert." in f".{n}"]
     rest = [p for n, p in named if ".bert." not in f".{n}"]
     return [g for g in ({"params": rest, "lr": lr}, {"params": text, "lr": text_lr}) if g["params"]]
-
