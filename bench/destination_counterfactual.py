@@ -28,22 +28,21 @@ CUT = re.compile(r" and put it| to the | into the ")
 def cut_copy(data: Path, out: Path) -> int:
     """``data`` with the destination clause cut from ambiguous instructions without a source phrase (in
     ``out``; images linked); the number of instructions cut."""
-    for name in ("image_file", "synth.json"):
+    for name in ("image_file", "synth.json", "en.train.jsonl"):  # the train split as it is: an ensemble's calibration
         if (data / name).exists():
             os.symlink((data / name).resolve(), out / name)
     n = 0
-    for split in ("train", "validation"):
-        lines = []
-        for line in (data / f"en.{split}.jsonl").read_text().splitlines():
-            rec = json.loads(line)
-            for o in rec["objects"] if split == "validation" else []:
-                for k, (text, tags) in enumerate(zip(o["instructions"], o["instruction_tags"])):
-                    parts = CUT.split(text, maxsplit=1)
-                    if "ambiguous" in tags and "destination" in tags and "source_phrase" not in tags and len(parts) > 1:
-                        o["instructions"][k] = parts[0].rstrip(" ,.") + "."
-                        n += 1
-            lines.append(json.dumps(rec))
-        (out / f"en.{split}.jsonl").write_text("\n".join(lines) + "\n")
+    lines = []
+    for line in (data / "en.validation.jsonl").read_text().splitlines():
+        rec = json.loads(line)
+        for o in rec["objects"]:
+            for k, (text, tags) in enumerate(zip(o["instructions"], o["instruction_tags"])):
+                parts = CUT.split(text, maxsplit=1)
+                if "ambiguous" in tags and "destination" in tags and "source_phrase" not in tags and len(parts) > 1:
+                    o["instructions"][k] = parts[0].rstrip(" ,.") + "."
+                    n += 1
+        lines.append(json.dumps(rec))
+    (out / "en.validation.jsonl").write_text("\n".join(lines) + "\n")
     return n
 
 

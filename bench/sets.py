@@ -58,7 +58,7 @@ def train_run(data: Path, run: Path, *, model: str, recipe: str, seed: int, epoc
 
 def measure(run: Path | list[Path], data: Path, cache: Path | None, split: str = "validation") -> dict:
     """The sets, categories and accuracies of ``run`` (several: a deep ensemble) on ``data``'s ``split``."""
-    from mtcm_viz.conformal import coverage_report
+    from mtcm_viz.conformal import candidates_of, coverage_report
     from mtcm_viz.evaluate import evaluate_scores
     from mtcm_viz.inference import prepare_inference
     from mtcm_viz.triage import candidate_sets, triage_samples
@@ -84,13 +84,12 @@ def measure(run: Path | list[Path], data: Path, cache: Path | None, split: str =
     out["region_g1"] = ev["region"]["1"]["mean"]
     out["region_g1_own"] = (ev["region_gamma_threshold"].get("1") or {}).get("mean")
     out["coverage"] = {}
+    sets_at = {}
     for c in COVERAGES:
         rep = coverage_report(sc.likelihood, targets, conf, c)
-        sets = candidate_sets(sc.likelihood, cal.threshold, conf, c)
+        sets = sets_at[c] = candidate_sets(sc.likelihood, cal.threshold, conf, c)
         single = [
-            len([k for k in m if k >= 0])
-            for m, t, tg in zip(sets, targets, tags)
-            if t is not None and "ambiguous" not in tg
+            len(candidates_of(m)) for m, t, tg in zip(sets, targets, tags) if t is not None and "ambiguous" not in tg
         ]
         rep["mean_set_size_single"] = float(np.mean(single)) if single else None
         tri = triage_samples(ds.samples, sc, cal.threshold, sets=sets, **cal.triage_options())
@@ -101,12 +100,11 @@ def measure(run: Path | list[Path], data: Path, cache: Path | None, split: str =
     tri = triage_samples(ds.samples, sc, cal.threshold, **cal.triage_options())
     out["threshold_sets"] = {"agreement": agreement_table([t.category for t in tri], list(tags))}
     out["ambiguity_ceiling"] = ambiguity_ceiling(sc.likelihood, targets, tags)
-    sets = candidate_sets(sc.likelihood, cal.threshold, conf, 0.9)
     out["ambiguous_by_destination"] = {}
     for name, want in (("with", True), ("without", False)):
         got = [
-            (t in m, not [k for k in m if k >= 0])
-            for m, t, tg in zip(sets, targets, tags)
+            (t in m, not candidates_of(m))
+            for m, t, tg in zip(sets_at[0.9], targets, tags)
             if "ambiguous" in tg and ("destination" in tg) == want
         ]
         out["ambiguous_by_destination"][name] = {
@@ -247,6 +245,22 @@ def _ms(xs: list) -> str:
     return f"{np.mean(xs):.1f}" + (f" ± {np.std(xs, ddof=1):.1f}" if len(xs) > 1 else "")
 
 
+def _head(head: list[str]) -> list[str]:
+    """A markdown table's header and rule."""
+    return ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+
+
+def _groups(rows: list[dict], need: str | None = None) -> dict:
+    """The measurements of ``rows`` per (model, recipe, data set name), in order; with ``need``, only those
+    that hold that key (rows measured before it existed have none)."""
+    groups: dict = {}
+    for r in rows:
+        for m in r["measured"]:
+            if need is None or need in m:
+                groups.setdefault((r["model"], r["recipe"], Path(m["data"]).name), []).append(m)
+    return groups
+
+
 def table(rows: list[dict]) -> str:
     """Markdown, one line per (model, recipe, data set measured): mean ± std over the seeds."""
     head = [
@@ -265,12 +279,8 @@ def table(rows: list[dict]) -> str:
         "before: ambiguous P / R",
         "before: absent P / R",
     ]
-    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    groups: dict = {}
-    for r in rows:
-        for m in r["measured"]:
-            groups.setdefault((r["model"], r["recipe"], Path(m["data"]).name), []).append(m)
-    for (model, recipe, data), ms in groups.items():
+    lines = _head(head)
+    for (model, recipe, data), ms in _groups(rows).items():
         c9 = [m["coverage"]["0.9"] for m in ms]
         pr = lambda src, k: f"{_ms([a[k]['precision'] for a in src])} / {_ms([a[k]['recall'] for a in src])}"
         agr = [c["agreement"] for c in c9]
@@ -312,13 +322,8 @@ def ceiling_table(rows: list[dict]) -> str:
         "ambiguous with destination: n, coverage, empty",
         "without destination: n, coverage, empty",
     ]
-    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    groups: dict = {}
-    for r in rows:
-        for m in r["measured"]:
-            if "ambiguity_ceiling" in m:
-                groups.setdefault((r["model"], r["recipe"], Path(m["data"]).name), []).append(m)
-    for (model, recipe, data), ms in groups.items():
+    lines = _head(head)
+    for (model, recipe, data), ms in _groups(rows, need="ambiguity_ceiling").items():
         ce = [m["ambiguity_ceiling"] for m in ms]
         by = lambda k: (
             f"{np.mean([m['ambiguous_by_destination'][k]['n'] for m in ms]):.0f}, "
