@@ -17,7 +17,9 @@ Platt and the conformal quantiles all come from the calibration split carved fro
 
 Recipes: ``sets`` = the preset as it is ("none" in J_list, target-removed copies, early stopping on the
 calibration split's NLL where the preset has it); ``noes`` = the same without early stopping; ``before`` =
-without any of the three (the recipe before the candidate sets).
+without any of the three (the recipe before the candidate sets); ``shared`` = the preset with every seed holding
+out seed 0's calibration split (for ensembles); ``shared-copies`` = ``shared`` with "none" in J_list and
+target-removed copies (0.25); ``finetune`` = ``shared`` with the text encoder fine-tuned.
 
 Usage: python bench/sets.py DATA --out RUNS --model mtcm-ctx --recipe sets --seeds 0 1 2 [--epochs N]
        [--measure-on OTHER ...] [--json FILE] [--ensemble]
@@ -43,6 +45,7 @@ RECIPES = {
     "before": ({"absent_copies": 0.0, "patience": 0}, {"list_none": False}),
     "shared": ({"split_seed": 0}, {}),  # the preset, every seed holding out seed 0's calibration split (ensembles)
     "finetune": ({"split_seed": 0}, {"text_finetune": True}),  # "shared" with the sub-word encoder fine-tuned
+    "shared-copies": ({"split_seed": 0, "absent_copies": 0.25}, {"list_none": True}),  # "shared" + "none" + copies
 }
 COVERAGES = (0.8, 0.9, 0.95)
 
