@@ -359,10 +359,7 @@ class _Columns:
             np.array([b.as_xywh() for b in sc.candidates], dtype=np.float32),
             t.outcomes,
             [LIKELY_RADIUS if is_likely(o) else UNLIKELY_RADIUS for o in t.outcomes],
-            [
-                f"#{k} {OUTCOMES[o]} {v:.2f}{' in set' if k in in_set else ''}"
-                for k, (o, v) in enumerate(zip(t.outcomes, lik))
-            ],
+            [candidate_label(k, o, v, k in in_set) for k, (o, v) in enumerate(zip(t.outcomes, lik))],
         )
         src_probs = scores.source[i][t.top_candidate] if scores.source[i] is not None else None
         src_ids = [
@@ -526,6 +523,14 @@ def _set_text(members: list[int], lik) -> str:
     if not cands:
         return "empty: no candidate fits" + (" (none of these)" if NONE in members else "")
     return text + (" or none of these" if NONE in members else "")
+
+
+def candidate_label(k: int, outcome: int, likelihood: float, in_set: bool) -> str:
+    """A candidate box's label: ``#k OUTCOME likelihood`` (+ " in set"); a TN outside the set, which the model
+    rules out, only ``#k`` (crowded bins stay legible; its likelihood is in the tables)."""
+    if OUTCOMES[outcome] == "TN" and not in_set:
+        return f"#{k}"
+    return f"#{k} {OUTCOMES[outcome]} {likelihood:.2f}{' in set' if in_set else ''}"
 
 
 def _markdown(

@@ -15,7 +15,7 @@ from typer.testing import CliRunner
 from cli.main import app
 from mtcm_viz.errors import UserError
 from mtcm_viz.inference import prepare_inference
-from mtcm_viz.triage import ERROR_CATEGORIES, outcomes
+from mtcm_viz.triage import ERROR_CATEGORIES, OUTCOMES, outcomes
 from tests.conftest import blueprint_values, cli_predict, cli_train, screenshot
 
 runner = CliRunner()
@@ -84,7 +84,9 @@ def test_recording_content(run, synth_data, tmp_path):
     for r, m, lik in zip(rows, sets, sc.likelihood):  # every set member's label says so
         labels = r["/scene/candidates:Boxes2D:labels"]
         assert [k for k, lab in enumerate(labels) if lab.endswith("in set")] == [k for k in m if k >= 0]
-        assert all(lab.startswith(f"#{k} ") for k, lab in enumerate(labels))
+        for k, (lab, o) in enumerate(zip(labels, r["/scene/candidates:Boxes2D:class_ids"])):
+            ruled_out = OUTCOMES[o] == "TN" and k not in m  # only its index: crowded bins stay legible
+            assert lab == f"#{k}" if ruled_out else lab.startswith(f"#{k} {OUTCOMES[o]} ")
     assert [r[_col("set_size")][0] for r in samples] == [len([k for k in m if k >= 0]) for m in sets]
     expect_in = [
         (s.target in m) if s.target is not None else not [k for k in m if k >= 0] for s, m in zip(inf.ds.samples, sets)
