@@ -33,6 +33,7 @@ Run folders that exist are measured, not retrained.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 from pathlib import Path
 
@@ -63,11 +64,14 @@ def measure(run: Path | list[Path], data: Path, cache: Path | None, split: str =
     """The sets, categories and accuracies of ``run`` (several: a deep ensemble) on ``data``'s ``split``."""
     from mtcm_viz.conformal import candidates_of, coverage_report
     from mtcm_viz.evaluate import evaluate_scores
-    from mtcm_viz.inference import prepare_inference
+    from mtcm_viz.inference import prepare_inference, refit_calibration
     from mtcm_viz.triage import candidate_sets, triage_samples
     from mtcm_viz.triage_report import agreement_table
 
     inf = prepare_inference(run, data, split=split, cache_dir=cache)
+    if not inf.members and inf.calibration.sets is not None and not inf.calibration.sets.present:
+        # calibrated before the absent test: refit on its calibration split with this version's rules
+        inf = dataclasses.replace(inf, fitted=refit_calibration([inf.ck], inf.model, data, cache_dir=cache))
     cal = inf.calibration
     conf = cal.sets
     sc = inf.score()

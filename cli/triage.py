@@ -29,6 +29,13 @@ def triage(
         Optional[float],
         typer.Option(help="Re-derive the candidate sets at this coverage from the stored likelihoods (no model)."),
     ] = None,
+    absent_error: Annotated[
+        Optional[float],
+        typer.Option(
+            help="Re-derive the sets with this share of instructions with a target allowed to be called target "
+            "absent (no model; default: the recorded one, 0.01)."
+        ),
+    ] = None,
     with_sweep: Annotated[bool, typer.Option("--sweep", help="Categories and region metrics over thresholds.")] = False,
     sheet: Annotated[
         Optional[Path], typer.Option(help="Write a PNG contact sheet of the most confident errors (of --category).")
@@ -66,6 +73,7 @@ def triage(
             n_suspects=n_suspects,
             threshold=threshold,
             coverage=coverage,
+            absent_error=absent_error,
             with_sweep=with_sweep,
         )
     console = Console()
@@ -112,7 +120,8 @@ def _summary(console, say, recording: Path, rep) -> None:
         say(
             f"candidate sets at coverage {pct(cov['nominal'])}: the target is in its set for {pct(cov['empirical'])} "
             f"of samples with a target; mean set size {cov['mean_set_size'] or 0:.2f}; empty sets {pct(cov['empty_sets'])}"
-            f" (absent targets with an empty set: {pct(cov['n_acc'])})"
+            f" (absent targets with an empty set: {pct(cov['n_acc'])}"
+            + (f"; absent test at error {pct(cov['absent_error'])})" if cov.get("absent_error") else ")")
         )
     elif cov is not None:
         console.print("candidate sets: the likely candidates (the checkpoint has no conformal calibration)")

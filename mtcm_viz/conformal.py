@@ -17,8 +17,20 @@ the smallest sets on average, and the one KnowNo uses to decide when a robot sho
 At coverage 1 - alpha, q = the ceil((n + 1)(1 - alpha))-th smallest score (1 when that exceeds n: every
 candidate), and the set is {j : 1 - p_j <= q} plus "none" when max_j p_j <= q_none. Then, for exchangeable
 instructions, the target is in the set with probability >= 1 - alpha, and "none" is in it for an absent
-target with probability >= 1 - alpha. The set can hold no candidate at all: that is triage's
-"target absent" (``none_likely`` / ``correct_reject``).
+target with probability >= 1 - alpha.
+
+"Target absent" is a test of its own, with its own error rate: a set holds no candidate only when max_j p_j
+< tau, tau = the floor((n + 1) e)-th smallest max_j p_j of the calibration instructions with a target (e =
+``absent_error``, default 0.01). For an exchangeable instruction with a target, P(max p < tau) <= e: at most
+a share e of them is called "target absent" (GREC's T_acc >= 1 - e), whatever the coverage. Otherwise the set
+always keeps the most likely candidate, and the coverage quantile q is taken over scores that say so: 0 for a
+calibration instruction whose target is its most likely candidate and passes the test, 1 - p_target for the
+others (so the coverage stays at 1 - alpha rather than above it; tau comes from the same split, which moves
+the guarantee by O(1/n)). Tying the empty set to the coverage instead calls about 1 - coverage of the
+instructions with a target "absent", far more than the absent ones in PFN-PIC-layout data (a few per cent):
+most of `none_likely` was model misses. The calibration stores (p_target, max p) per instruction
+(``present``), so that another ``absent_error`` re-derives both tau and q from a recording.
+Checkpoints calibrated before ``present`` existed keep the earlier rule (empty when nothing reaches the cut).
 
 A maintained library (torchcp, mapie, crepes, puncc) was not used: each expects one fixed label space of
 classes per example and a classifier's softmax, while here the labels are a varying number of candidates
@@ -40,9 +52,27 @@ NONE: Final = -1  # the "none of these" label in a set
 MIN_NONE: Final = 30  # fewer absent instructions than this in the calibration split: use target-removed copies
 RULE: Final = (
     "split conformal, class-conditional: candidate j is in the set when 1 - p_j <= q (q from 1 - p_target of "
-    "calibration instructions with a target); 'none' when max_j p_j <= q_none (from max p of absent ones)"
+    "calibration instructions with a target); 'none' when max_j p_j <= q_none (from max p of absent ones); "
+    "no candidate only when max_j p_j < tau (the absent_error quantile of max p of instructions with a target), "
+    "else the most likely one always (q then from scores 0 for instructions whose target it is)"
 )
 DIGITS: Final = 6  # significant digits of the stored scores
+ABSENT_ERROR: Final = 0.01  # share of instructions with a target that the absent test may call "target absent"
+
+
+def check_absent_error(e: float) -> float:
+    """``e`` when it is in (0, 1), else a ValueError naming it."""
+    if not isinstance(e, (int, float)) or isinstance(e, bool) or not 0 < e < 1:
+        raise ValueError(f"absent_error must be in (0, 1), got {e!r}")
+    return float(e)
+
+
+def absent_error_option(e: float | None) -> float | None:
+    """``--absent-error`` checked (None: the calibrated one): a one-line UserError when it is not in (0, 1)."""
+    try:
+        return None if e is None else check_absent_error(e)
+    except ValueError as err:
+        raise UserError(f"--absent-error: {err}") from None
 
 
 def check_coverage(coverage: float) -> float:
@@ -76,24 +106,51 @@ class Conformal:
     none_scores: tuple[float, ...] = ()  # max p of absent (or target-removed) calibration instructions, sorted
     none_from: str = ""  # "absent instructions" | "target-removed copies" | "" (none)
     rule: str = RULE
+    present: tuple[tuple[float, float], ...] = ()  # (p_target, max p) of calibration instructions with a target
+    absent_error: float = ABSENT_ERROR  # the absent test's error rate on instructions with a target
 
-    def quantiles(self, coverage: float) -> tuple[float, float | None]:
-        """(q, q_none) at ``coverage``; q_none None without absent calibration instructions."""
-        q = conformal_quantile(np.asarray(self.scores), coverage)
+    def absent_cut(self, absent_error: float | None = None) -> float | None:
+        """tau: a set holds no candidate only when the best likelihood is below it (0.0: never; None: no
+        ``present`` rows, a checkpoint calibrated before the absent test)."""
+        if not self.present:
+            return None
+        e = self.absent_error if absent_error is None else check_absent_error(absent_error)
+        k = math.floor((len(self.present) + 1) * e + 1e-9)
+        return 0.0 if k < 1 else float(sorted(m for _, m in self.present)[k - 1])
+
+    def quantiles(self, coverage: float, absent_error: float | None = None) -> tuple[float, float | None]:
+        """(q, q_none) at ``coverage``; q_none None without absent calibration instructions. With the absent
+        test, an instruction whose target is the most likely candidate and passes the test scores 0 (the set
+        always keeps that candidate), the others 1 - p_target."""
+        if self.present:
+            tau = self.absent_cut(absent_error)
+            kept = [0.0 if t >= m - 1e-12 and m >= tau else 1.0 - t for t, m in self.present]
+            q = conformal_quantile(np.sort(kept), coverage)
+        else:
+            q = conformal_quantile(np.asarray(self.scores), coverage)
         qn = conformal_quantile(np.asarray(self.none_scores), coverage) if self.none_scores else None
         return q, qn
 
-    def cut(self, coverage: float) -> float:
-        """The likelihood a candidate needs to be in the set: 1 - q."""
-        return 1.0 - self.quantiles(coverage)[0]
+    def cut(self, coverage: float, absent_error: float | None = None) -> float:
+        """The likelihood a candidate other than the most likely one needs to be in the set: 1 - q."""
+        return 1.0 - self.quantiles(coverage, absent_error)[0]
 
-    def members(self, likelihood: np.ndarray, coverage: float) -> list[int]:
-        """The set of one instruction: its candidates with 1 - p <= q, then NONE when max p <= q_none."""
-        q, qn = self.quantiles(coverage)
-        return set_members(likelihood, 1.0 - q, None if qn is None else qn)
+    def members(self, likelihood: np.ndarray, coverage: float, absent_error: float | None = None) -> list[int]:
+        """The set of one instruction: the most likely candidate unless the absent test rejects, the candidates
+        with 1 - p <= q, then NONE when max p <= q_none."""
+        return self.sets([likelihood], coverage, absent_error)[0]
 
-    def to_dict(self, coverage: float = DEFAULT_COVERAGE) -> dict[str, Any]:
-        q, qn = self.quantiles(coverage)
+    def sets(
+        self, likelihoods: list[np.ndarray], coverage: float, absent_error: float | None = None
+    ) -> list[list[int]]:
+        """``members`` of each instruction (the quantiles computed once)."""
+        q, qn = self.quantiles(coverage, absent_error)
+        tau = self.absent_cut(absent_error)
+        return [set_members(lik, 1.0 - q, qn, tau) for lik in likelihoods]
+
+    def to_dict(self, coverage: float = DEFAULT_COVERAGE, absent_error: float | None = None) -> dict[str, Any]:
+        e = self.absent_error if absent_error is None else check_absent_error(absent_error)
+        q, qn = self.quantiles(coverage, e)
         return {
             "rule": self.rule,
             "coverage": coverage,
@@ -103,8 +160,11 @@ class Conformal:
             "n": len(self.scores),
             "n_none": len(self.none_scores),
             "none_from": self.none_from,
+            "absent_error": e,
+            "absent_cut": self.absent_cut(e),
             "scores": list(self.scores),
             "none_scores": list(self.none_scores),
+            "present": [list(r) for r in self.present],
         }
 
     @classmethod
@@ -125,13 +185,30 @@ class Conformal:
         for key in ("none_from", "rule"):
             if not isinstance(d.get(key, ""), str):
                 raise ValueError(f"conformal.{key} must be a string")
-        return cls(out["scores"], out["none_scores"], d.get("none_from", ""), d.get("rule", RULE))
+        present = d.get("present", [])
+        unit = lambda x: isinstance(x, (int, float)) and not isinstance(x, bool) and 0 <= x <= 1
+        if not isinstance(present, list) or not all(
+            isinstance(r, list) and len(r) == 2 and unit(r[0]) and unit(r[1]) and r[0] <= r[1] + 1e-9 for r in present
+        ):
+            raise ValueError("conformal.present must be a list of [p_target, max p] pairs in [0, 1], p_target <= max p")
+        try:
+            e = check_absent_error(d.get("absent_error", ABSENT_ERROR))
+        except ValueError as err:
+            raise ValueError(f"conformal.{err}") from None
+        rows = tuple((float(t), float(m)) for t, m in present)
+        return cls(out["scores"], out["none_scores"], d.get("none_from", ""), d.get("rule", RULE), rows, e)
 
 
-def set_members(likelihood: np.ndarray, cut: float, none_quantile: float | None = None) -> list[int]:
-    """Candidates with a likelihood >= ``cut`` (by index), then NONE when the best one is <= ``none_quantile``."""
+def set_members(
+    likelihood: np.ndarray, cut: float, none_quantile: float | None = None, absent_cut: float | None = None
+) -> list[int]:
+    """Candidates with a likelihood >= ``cut`` (by index); when none reaches it and the best one is >=
+    ``absent_cut`` (the absent test does not reject), the best one alone; then NONE when the best one is <=
+    ``none_quantile``."""
     lik = np.asarray(likelihood, dtype=np.float64)
     out = [int(k) for k in np.flatnonzero(lik >= cut - 1e-12)]
+    if not out and absent_cut is not None and len(lik) and float(lik.max()) >= absent_cut:
+        out = [int(np.argmax(lik))]
     if none_quantile is not None and (len(lik) == 0 or float(lik.max()) <= none_quantile + 1e-12):
         out.append(NONE)
     return out
@@ -142,8 +219,12 @@ def candidates_of(members: list[int]) -> list[int]:
     return [k for k in members if k != NONE]
 
 
+def _digits(v: float) -> float:
+    return float(f"{min(max(v, 0.0), 1.0):.{DIGITS}g}")
+
+
 def _rounded(x: np.ndarray) -> tuple[float, ...]:
-    return tuple(sorted(float(f"{v:.{DIGITS}g}") for v in np.clip(x, 0.0, 1.0)))
+    return tuple(sorted(_digits(float(v)) for v in x))
 
 
 def fit_conformal(
@@ -155,20 +236,30 @@ def fit_conformal(
     present = [1.0 - float(lik[t]) for lik, t in zip(likelihoods, targets) if t is not None]
     if not present:
         return None
+    rows = [(float(lik[t]), float(np.max(lik))) for lik, t in zip(likelihoods, targets) if t is not None]
     absent = [float(np.max(lik)) if len(lik) else 0.0 for lik, t in zip(likelihoods, targets) if t is None]
     none_from = "absent instructions" if absent else ""
     if len(absent) < MIN_NONE and removed:
         absent = [float(np.max(lik)) if len(lik) else 0.0 for lik in removed]
         none_from = "target-removed copies"
-    return Conformal(_rounded(np.array(present)), _rounded(np.array(absent)), none_from if absent else "")
+    return Conformal(
+        _rounded(np.array(present)),
+        _rounded(np.array(absent)),
+        none_from if absent else "",
+        present=tuple(sorted((_digits(t), _digits(m)) for t, m in rows)),
+    )
 
 
 def coverage_report(
-    likelihoods: list[np.ndarray], targets: list[int | None], conformal: Conformal, coverage: float
+    likelihoods: list[np.ndarray],
+    targets: list[int | None],
+    conformal: Conformal,
+    coverage: float,
+    absent_error: float | None = None,
 ) -> dict[str, Any]:
     """Empirical coverage and set sizes of a split at ``coverage``; N_acc / T_acc (GREC): the share of absent
     instructions whose set holds no candidate, of instructions with a target whose set holds one."""
-    sets = [candidates_of(conformal.members(lik, coverage)) for lik in likelihoods]
+    sets = [candidates_of(m) for m in conformal.sets(likelihoods, coverage, absent_error)]
     with_t = [(s, t) for s, t in zip(sets, targets) if t is not None]
     absent = [s for s, t in zip(sets, targets) if t is None]
     mean = lambda xs: float(np.mean(xs)) if len(xs) else None
@@ -179,5 +270,5 @@ def coverage_report(
         "empty_sets": mean([not s for s in sets]),
         "n_acc": mean([not s for s in absent]),
         "t_acc": mean([bool(s) for s, _ in with_t]),
-        "cut": conformal.cut(coverage),
+        "cut": conformal.cut(coverage, absent_error),
     }

@@ -153,12 +153,35 @@ def prepare_inference(
     if len(cks) == 1:
         return Inference(ck, ds, fs, ck.build(device), device)
     model = Ensemble([c.build(device) for c in cks]).eval()
-    train_root, train_ds = _members_training_data(ck, data, lang, ds if split == "train" and limit is None else None)
-    train_fs = fs if train_ds is ds else _inputs(cks, train_ds, train_root, cache_dir=cache_dir, device=device)
+    loaded = (ds, fs) if split == "train" and limit is None else None
+    fitted = refit_calibration(cks, model, data, lang=lang, cache_dir=cache_dir, device=device, loaded=loaded)
+    return Inference(ck, ds, fs, model, device, members=tuple(cks), fitted=fitted)
+
+
+def refit_calibration(
+    cks: list[Checkpoint],
+    model: torch.nn.Module,
+    data: Path,
+    *,
+    lang: str = "en",
+    cache_dir: Path | None = None,
+    device: str = "cpu",
+    loaded: tuple[Dataset, FeatureSet] | None = None,
+):
+    """``model``'s calibration (one checkpoint's model, or an ensemble of ``cks``), fitted anew with this
+    version's rules on the checkpoints' calibration split of the train split they trained on (``data``'s, or
+    the folder they recorded); ``loaded``: that train split and its inputs, when the caller has them."""
+    ck = cks[0]
+    train_root, train_ds = _members_training_data(ck, data, lang, loaded[0] if loaded else None)
+    if loaded is not None and train_ds is loaded[0]:
+        train_fs = loaded[1]
+    else:
+        train_fs = _inputs(cks, train_ds, train_root, cache_dir=cache_dir, device=device)
     _, calib = split_training_samples(train_fs, len(train_ds.scenes), ck.train_config)
     rule = split_rule(ck.train_config.calibration_fraction, ck.train_config.data_seed)
-    fitted = calibrate(model, train_fs, calib, device, rule=f"{rule}, shared by {len(cks)} ensemble members")
-    return Inference(ck, ds, fs, model, device, members=tuple(cks), fitted=fitted)
+    if len(cks) > 1:
+        rule = f"{rule}, shared by {len(cks)} ensemble members"
+    return calibrate(model, train_fs, calib, device, rule=rule)
 
 
 def _members_training_data(

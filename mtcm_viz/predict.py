@@ -80,6 +80,8 @@ def predict(
         props["set_rule"] = "conformal" if conformal else "threshold"
         if conformal:
             props["coverage"] = str(coverage)
+            if conformal.present:  # the absent test (older checkpoints: empty when nothing reaches the cut)
+                props["absent_error"] = str(conformal.absent_error)
         return log_predictions(
             inf.ds,
             scores,

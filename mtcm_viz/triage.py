@@ -138,13 +138,17 @@ def categorize(
 
 
 def candidate_sets(
-    likelihoods: list[np.ndarray], threshold: float, conformal: Conformal | None, coverage: float
+    likelihoods: list[np.ndarray],
+    threshold: float,
+    conformal: Conformal | None,
+    coverage: float,
+    absent_error: float | None = None,
 ) -> list[list[int]]:
-    """Every sample's candidate set: conformal at ``coverage`` when calibrated, else the likely candidates."""
+    """Every sample's candidate set: conformal at ``coverage`` (and the absent test at ``absent_error``, default
+    the calibrated one) when calibrated, else the likely candidates."""
     if conformal is None:
         return [set_members(lik, threshold) for lik in likelihoods]
-    q, qn = conformal.quantiles(coverage)
-    return [set_members(lik, 1.0 - q, qn) for lik in likelihoods]
+    return conformal.sets(likelihoods, coverage, absent_error)
 
 
 def triage_samples(

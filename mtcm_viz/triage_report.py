@@ -13,7 +13,7 @@ from typing import Any, Final
 import numpy as np
 
 from mtcm_viz.calibration import DEFAULT_THRESHOLD, threshold_option
-from mtcm_viz.conformal import DEFAULT_COVERAGE, Conformal, coverage_option
+from mtcm_viz.conformal import DEFAULT_COVERAGE, Conformal, absent_error_option, coverage_option
 from mtcm_viz.errors import UserError
 from mtcm_viz.facets import FACETS
 from mtcm_viz.io import write_text_atomic
@@ -39,15 +39,16 @@ def triage_recording(
     n_suspects: int | None = None,
     threshold: float | None = None,
     coverage: float | None = None,
+    absent_error: float | None = None,
     with_sweep: bool = False,
 ) -> TriageReport:
     """The triage report of a predict recording (see ``report``), also written as JSON / CSV when asked;
-    ``threshold`` / ``coverage``: re-triaged at that threshold / with the candidate sets at that coverage from
-    the stored likelihoods; ``with_sweep``: the categories and region-wise numbers over thresholds (key
-    ``sweep``)."""
+    ``threshold`` / ``coverage`` / ``absent_error``: re-triaged at that threshold / with the candidate sets at
+    that coverage / with the absent test at that error rate, from the stored likelihoods; ``with_sweep``: the
+    categories and region-wise numbers over thresholds (key ``sweep``)."""
     rec = read_run(path)
-    if threshold is not None or coverage is not None:
-        rec = retriage(rec, threshold=threshold, coverage=coverage)
+    if threshold is not None or coverage is not None or absent_error is not None:
+        rec = retriage(rec, threshold=threshold, coverage=coverage, absent_error=absent_error)
     rep = report(rec, category=category, n_suspects=n_suspects)
     if with_sweep:
         rep.sweep = sweep(rec)
@@ -83,26 +84,36 @@ def recorded_conformal(rec: RunRecord) -> Conformal | None:
     return rec.calibration.sets if rec.calibration else None
 
 
-def retriage(rec: RunRecord, *, threshold: float | None = None, coverage: float | None = None) -> RunRecord:
+def retriage(
+    rec: RunRecord,
+    *,
+    threshold: float | None = None,
+    coverage: float | None = None,
+    absent_error: float | None = None,
+) -> RunRecord:
     """The recording's samples re-triaged from their stored likelihoods (no model): at ``threshold`` (likely /
-    unlikely boxes; the candidate sets too for a recording without a conformal calibration) and with the
-    candidate sets at ``coverage``; each defaults to the recorded one."""
+    unlikely boxes; the candidate sets too for a recording without a conformal calibration), with the
+    candidate sets at ``coverage`` and the absent test at ``absent_error``; each defaults to the recorded one."""
     if threshold is not None:
         threshold_option(threshold)
     conformal = recorded_conformal(rec)
-    if coverage is not None:
-        coverage = coverage_option(coverage)
-        if conformal is None:
+    absent_error = absent_error_option(absent_error)
+    for name, given in (("--coverage", coverage), ("--absent-error", absent_error)):
+        if given is not None and conformal is None:
             raise UserError(
                 f"{rec.path}: recorded without candidate sets (its checkpoint has no conformal calibration); "
-                "--coverage needs a checkpoint trained with them"
+                f"{name} needs a checkpoint trained with them"
             )
+    if coverage is not None:
+        coverage = coverage_option(coverage)
+    if absent_error is None and conformal is not None and rec.run.get("absent_error"):
+        absent_error = _recorded_float(rec, "absent_error", conformal.absent_error)
     th = threshold if threshold is not None else _recorded_float(rec, "threshold", DEFAULT_THRESHOLD)
     cover = coverage if coverage is not None else _recorded_float(rec, "coverage", DEFAULT_COVERAGE)
     liks = [_floats(s["likelihoods"]) for s in rec.samples]
     if any(not len(lik) for lik in liks):
         raise UserError(f"{rec.path}: written before likelihoods were stored per candidate; run predict again")
-    sets = candidate_sets(liks, th, conformal, cover)
+    sets = candidate_sets(liks, th, conformal, cover, absent_error)
     opts = _reader_options(rec)
     out = []
     for s, lik, members in zip(rec.samples, liks, sets):
@@ -129,6 +140,8 @@ def retriage(rec: RunRecord, *, threshold: float | None = None, coverage: float 
     run = {**rec.run, "threshold": th}
     if conformal is not None:
         run["coverage"] = cover
+        if conformal.present:
+            run["absent_error"] = absent_error if absent_error is not None else conformal.absent_error
     return dataclasses.replace(rec, samples=out, run=run)
 
 
@@ -158,6 +171,7 @@ def set_summary(rec: RunRecord) -> dict[str, Any] | None:
     return {
         "rule": rec.run.get("set_rule", "conformal" if recorded_conformal(rec) else "threshold"),
         "nominal": float(rec.run["coverage"]) if rec.run.get("coverage") else None,
+        "absent_error": float(rec.run["absent_error"]) if rec.run.get("absent_error") else None,
         "empirical": mean([s["target_in_set"] for s in with_t]),
         "mean_set_size": mean([s["set_size"] for s in with_t]),
         "mean_set_size_untagged_ambiguous": mean(single) if tagged else None,

@@ -7,6 +7,7 @@ import pytest
 
 from mtcm_viz.calibration import Calibration, fit_calibration
 from mtcm_viz.conformal import (
+    ABSENT_ERROR,
     MIN_NONE,
     NONE,
     Conformal,
@@ -45,7 +46,7 @@ def test_quantile_is_the_finite_sample_order_statistic():
 
 @pytest.mark.parametrize("coverage", [0.8, 0.9, 0.95])
 def test_coverage_holds_on_exchangeable_instructions(coverage):
-    hits, none_hits = [], []
+    hits, none_hits, top1 = [], [], []
     for trial in range(40):  # the guarantee is marginal over calibration and test draws: average over both
         rng = np.random.default_rng(trial)
         conf = fit_conformal(*scenes(rng, 300, absent_share=0.2))
@@ -54,10 +55,13 @@ def test_coverage_holds_on_exchangeable_instructions(coverage):
         for lik, t in zip(test_l, test_t):
             m = conf.members(lik, coverage)
             (hits if t is not None else none_hits).append(t in m if t is not None else NONE in m)
-    assert coverage - 0.01 <= np.mean(hits) <= coverage + 0.03
+            if t is not None:
+                top1.append(int(np.argmax(lik)) == t)
+    # a set keeps its most likely candidate, so the coverage is at least the top-1 accuracy (here ~0.89)
+    assert coverage - 0.01 <= np.mean(hits) <= max(coverage, np.mean(top1)) + 0.03
     assert coverage - 0.02 <= np.mean(none_hits) <= coverage + 0.05
     rep = coverage_report(test_l, test_t, conf, coverage)
-    assert rep["mean_set_size"] >= 1 and 0 <= rep["n_acc"] <= 1 and rep["t_acc"] >= coverage - 0.05
+    assert rep["mean_set_size"] > 0.9 and 0 <= rep["n_acc"] <= 1 and rep["t_acc"] >= coverage - 0.05
 
 
 def test_sets_widen_with_coverage_and_can_be_empty():
@@ -97,3 +101,55 @@ def test_the_calibration_stores_the_sets_and_refuses_forged_ones():
             Calibration.from_dict({**cal.to_dict(), "conformal": bad})
     with pytest.raises(ValueError, match="conformal"):
         Conformal.from_dict({"scores": [True]})
+
+
+@pytest.mark.parametrize("error", [0.01, 0.05])
+def test_the_absent_test_calls_at_most_its_error_rate_of_targets_absent(error):
+    false_absent, caught, old_false = [], [], []
+    for trial in range(40):  # marginal over calibration and test draws
+        rng = np.random.default_rng(100 + trial)
+        conf = fit_conformal(*scenes(rng, 300, absent_share=0.2))
+        assert len(conf.present) == len(conf.scores) and conf.absent_error == ABSENT_ERROR
+        old = Conformal(conf.scores, conf.none_scores, conf.none_from)  # calibrated before the absent test
+        test_l, test_t = scenes(rng, 300, absent_share=0.2)
+        for lik, t in zip(test_l, test_t):
+            empty = not [k for k in conf.members(lik, 0.9, error) if k != NONE]
+            (false_absent if t is not None else caught).append(empty)
+            if t is not None:
+                old_false.append(not [k for k in old.members(lik, 0.9) if k != NONE])
+    assert error / 2 <= np.mean(false_absent) <= error + 0.005  # T_acc >= 1 - error, and the test is used
+    assert np.mean(caught) > 0.5  # most absent targets still get an empty set
+    assert np.mean(old_false) > max(np.mean(false_absent), 2 * 0.01)  # tied to the coverage: more called absent
+
+
+def test_a_set_is_empty_only_when_the_absent_test_rejects():
+    lik = np.array([0.2, 0.3, 0.1])  # nothing reaches the cut 0.5
+    assert set_members(lik, 0.5, absent_cut=0.25) == [1]  # the best one alone: not evidence of absence
+    assert set_members(lik, 0.5, absent_cut=0.35) == []  # below tau: target absent
+    assert set_members(lik, 0.5, none_quantile=0.4, absent_cut=0.25) == [1, NONE]
+    assert set_members(lik, 0.5) == []  # no absent test (older checkpoints): empty when nothing reaches the cut
+    rows = tuple((float(m) if k % 2 else float(m) / 2, float(m)) for k, m in enumerate(np.linspace(0.05, 0.95, 99)))
+    conf = Conformal((0.1, 0.5), present=rows, absent_error=0.05)
+    assert conf.absent_cut() == pytest.approx(0.05 + 0.9 * 4 / 98)  # floor(100 * 0.05) = 5th smallest max p
+    assert conf.absent_cut(0.001) == 0.0  # fewer than one: never rejects
+    assert Conformal((0.1,)).absent_cut() is None
+    d = conf.to_dict()
+    assert d["absent_error"] == 0.05 and d["absent_cut"] == pytest.approx(conf.absent_cut())
+    assert Conformal.from_dict(d) == conf
+    old = {k: v for k, v in d.items() if k not in ("present", "absent_error")}
+    assert Conformal.from_dict(old).absent_cut() is None  # a checkpoint from before the absent test
+    with pytest.raises(ValueError, match="conformal.absent_error"):
+        Conformal.from_dict({**d, "absent_error": 1.5})
+    for bad in ([[0.9, 0.5]], [[0.1]], "x", [[0.1, 1.2]]):  # p_target above max p, not a pair, not in [0, 1]
+        with pytest.raises(ValueError, match="conformal.present"):
+            Conformal.from_dict({**d, "present": bad})
+
+
+def test_the_quantile_counts_the_kept_most_likely_candidate():
+    # calibration: 8 of 10 targets are the most likely candidate (and pass the test), 2 are not (p 0.3, 0.1)
+    rows = tuple([(0.9, 0.9)] * 8 + [(0.3, 0.8), (0.1, 0.7)])
+    conf = Conformal(tuple(sorted(1 - t for t, _ in rows)), present=rows)
+    assert conf.quantiles(0.7)[0] == 0.0  # ceil(11 * 0.7) = 8th smallest score: 0, the most likely one alone
+    assert conf.members(np.array([0.6, 0.5, 0.2]), 0.7) == [0]
+    assert conf.quantiles(0.8)[0] == pytest.approx(0.7)  # the 9th smallest: 1 - 0.3
+    assert conf.members(np.array([0.6, 0.5, 0.2]), 0.8) == [0, 1]

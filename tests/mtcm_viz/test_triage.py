@@ -263,19 +263,30 @@ def test_rethreshold_and_sweep_from_the_recording_match_the_model(two_runs, synt
     inf = prepare_inference(root / "run1", synth_data, cache_dir=cache)
     cal = inf.calibration
     sc = inf.score()
-    for th, cover in ((0.2, None), (0.7, None), (None, 0.95), (0.3, 0.6)):
+    assert cal.sets.present  # the absent test is calibrated
+    for th, cover, err in (
+        (0.2, None, None),
+        (0.7, None, None),
+        (None, 0.95, None),
+        (0.3, 0.6, None),
+        (None, None, 0.3),
+    ):
         args = [*(["--threshold", str(th)] if th else []), *(["--coverage", str(cover)] if cover else [])]
+        args += ["--absent-error", str(err)] if err else []
         res = runner.invoke(app, ["triage", str(a), *args, "--json", str(tmp_path / "t.json")])
         assert res.exit_code == 0, res.output
         rep = json.loads((tmp_path / "t.json").read_text())
         t_used = th or cal.threshold
-        sets = candidate_sets(sc.likelihood, t_used, cal.sets, cover or 0.9)
+        sets = candidate_sets(sc.likelihood, t_used, cal.sets, cover or 0.9, err)
         tri = triage_samples(inf.ds.samples, sc, t_used, sets=sets, **cal.triage_options())
         assert [r["category"] for r in rep["rows"]] == [t.category for t in tri]  # as if predict had used them
         assert [r["set_size"] for r in rep["rows"]] == [len(t.set_candidates) for t in tri]
         assert rep["coverage"]["nominal"] == (cover or 0.9)
-    res = runner.invoke(app, ["triage", str(a), "--coverage", "1.5"])
-    assert res.exit_code == 1 and "--coverage" in res.stderr and len(res.stderr.strip().splitlines()) == 1
+        assert rep["coverage"]["absent_error"] == (err or 0.01)
+    assert cal.sets.absent_cut(0.3) > cal.sets.absent_cut()  # a looser absent test: a higher cut, the rows above
+    for flag in ("--coverage", "--absent-error"):
+        res = runner.invoke(app, ["triage", str(a), flag, "1.5"])
+        assert res.exit_code == 1 and flag in res.stderr and len(res.stderr.strip().splitlines()) == 1
     res = runner.invoke(app, ["triage", str(a), "--sweep", "--json", str(tmp_path / "s.json")])
     assert res.exit_code == 0 and "threshold sweep" in res.output
     sweep = json.loads((tmp_path / "s.json").read_text())["sweep"]
