@@ -123,6 +123,11 @@ def _summary(console, say, recording: Path, rep) -> None:
             f" (absent targets with an empty set: {pct(cov['n_acc'])}"
             + (f"; absent test at error {pct(cov['absent_error'])})" if cov.get("absent_error") else ")")
         )
+        if cov.get("top_only"):
+            say(
+                "  the model's top-1 on its calibration split reaches this coverage, so each set is the most likely "
+                "candidate alone and none is ambiguous: a higher --coverage (0.95, 0.98) shows the look-alikes"
+            )
     elif cov is not None:
         console.print("candidate sets: the likely candidates (the checkpoint has no conformal calibration)")
 

@@ -178,7 +178,18 @@ def set_summary(rec: RunRecord) -> dict[str, Any] | None:
         "empty_sets": mean([s["set_size"] == 0 for s in samples]),
         "n_acc": mean([s["set_size"] == 0 for s in absent]),
         "t_acc": mean([s["set_size"] > 0 for s in with_t]),
+        "top_only": _top_only(rec),
     }
+
+
+def _top_only(rec: RunRecord) -> bool:
+    """Whether the sets at the recorded coverage can hold only the most likely candidate: the model's top-1
+    on the calibration split already reaches the coverage (q = 0), so no set is ``ambiguous``."""
+    conformal = recorded_conformal(rec)
+    if conformal is None or not conformal.present or not rec.run.get("coverage"):
+        return False
+    err = float(rec.run["absent_error"]) if rec.run.get("absent_error") else None
+    return conformal.quantiles(float(rec.run["coverage"]), err)[0] == 0.0
 
 
 def sweep(rec: RunRecord, thresholds: tuple[float, ...] = SWEEP) -> list[dict[str, Any]]:

@@ -284,6 +284,16 @@ def test_rethreshold_and_sweep_from_the_recording_match_the_model(two_runs, synt
         assert rep["coverage"]["nominal"] == (cover or 0.9)
         assert rep["coverage"]["absent_error"] == (err or 0.01)
     assert cal.sets.absent_cut(0.3) > cal.sets.absent_cut()  # a looser absent test: a higher cut, the rows above
+    top = np.mean([t >= m for t, m in cal.sets.present])  # calibration instructions whose target is the top one
+    assert top > 0.02
+    for cover, alone in ((round(top / 2, 3), True), (0.9, False)):  # below the top-1 share: single sets
+        res = runner.invoke(app, ["triage", str(a), "--coverage", str(cover), "--json", str(tmp_path / "t.json")])
+        rep = json.loads((tmp_path / "t.json").read_text())
+        assert rep["coverage"]["top_only"] is alone and ("most likely candidate alone" in res.output) is alone
+        if alone:
+            assert all(r["set_size"] <= 1 for r in rep["rows"]) and "ambiguous" not in {
+                r["category"] for r in rep["rows"]
+            }
     for flag in ("--coverage", "--absent-error"):
         res = runner.invoke(app, ["triage", str(a), flag, "1.5"])
         assert res.exit_code == 1 and flag in res.stderr and len(res.stderr.strip().splitlines()) == 1
