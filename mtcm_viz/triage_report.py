@@ -106,8 +106,8 @@ def retriage(
             )
     if coverage is not None:
         coverage = coverage_option(coverage)
-    if absent_error is None and conformal is not None and rec.run.get("absent_error"):
-        absent_error = _recorded_float(rec, "absent_error", conformal.absent_error)
+    if absent_error is None and conformal is not None:
+        absent_error = _recorded_absent_error(rec)
     th = threshold if threshold is not None else _recorded_float(rec, "threshold", DEFAULT_THRESHOLD)
     cover = coverage if coverage is not None else _recorded_float(rec, "coverage", DEFAULT_COVERAGE)
     liks = [_floats(s["likelihoods"]) for s in rec.samples]
@@ -171,7 +171,7 @@ def set_summary(rec: RunRecord) -> dict[str, Any] | None:
     return {
         "rule": rec.run.get("set_rule", "conformal" if recorded_conformal(rec) else "threshold"),
         "nominal": float(rec.run["coverage"]) if rec.run.get("coverage") else None,
-        "absent_error": float(rec.run["absent_error"]) if rec.run.get("absent_error") else None,
+        "absent_error": _recorded_absent_error(rec),
         "empirical": mean([s["target_in_set"] for s in with_t]),
         "mean_set_size": mean([s["set_size"] for s in with_t]),
         "mean_set_size_untagged_ambiguous": mean(single) if tagged else None,
@@ -188,8 +188,13 @@ def _top_only(rec: RunRecord) -> bool:
     conformal = recorded_conformal(rec)
     if conformal is None or not conformal.present or not rec.run.get("coverage"):
         return False
-    err = float(rec.run["absent_error"]) if rec.run.get("absent_error") else None
-    return conformal.quantiles(float(rec.run["coverage"]), err)[0] == 0.0
+    cover = _recorded_float(rec, "coverage", DEFAULT_COVERAGE)
+    return conformal.quantiles(cover, _recorded_absent_error(rec))[0] == 0.0
+
+
+def _recorded_absent_error(rec: RunRecord) -> float | None:
+    """The absent test's error rate the recording was written (or re-triaged) with; None: not recorded."""
+    return _recorded_float(rec, "absent_error", 0.0) if rec.run.get("absent_error") else None
 
 
 def sweep(rec: RunRecord, thresholds: tuple[float, ...] = SWEEP) -> list[dict[str, Any]]:
