@@ -41,6 +41,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any, Final
 
 import numpy as np
@@ -116,7 +117,12 @@ class Conformal:
             return None
         e = self.absent_error if absent_error is None else check_absent_error(absent_error)
         k = math.floor((len(self.present) + 1) * e + 1e-9)
-        return 0.0 if k < 1 else float(sorted(m for _, m in self.present)[k - 1])
+        return 0.0 if k < 1 else self._best[k - 1]
+
+    @cached_property
+    def _best(self) -> tuple[float, ...]:
+        """max p of the ``present`` rows, sorted (sorted once: every set, cut and report reads it)."""
+        return tuple(sorted(m for _, m in self.present))
 
     def quantiles(self, coverage: float, absent_error: float | None = None) -> tuple[float, float | None]:
         """(q, q_none) at ``coverage``; q_none None without absent calibration instructions. With the absent

@@ -25,7 +25,7 @@ def main() -> None:
     meta = json.loads(config.read_text())
     meta["calibration"] = cal.to_dict()
     write_text_atomic(config, json.dumps(meta, indent=1))
-    sets = cal.to_dict()["conformal"]
+    sets = meta["calibration"]["conformal"]
     print(
         f"wrote {config}: threshold {cal.threshold:.3f}, cut at 0.9 {1 - sets['quantile']:.3f}, "
         f"absent cut {sets['absent_cut']:.3f} ({sets['n']} calibration instructions with a target)"
