@@ -51,13 +51,31 @@ RECIPES = {
 COVERAGES = (0.8, 0.9, 0.95)
 
 
-def train_run(data: Path, run: Path, *, model: str, recipe: str, seed: int, epochs: int | None, cache: Path | None):
+def train_run(
+    data: Path,
+    run: Path,
+    *,
+    model: str,
+    recipe: str,
+    seed: int,
+    epochs: int | None,
+    cache: Path | None,
+    resume: bool = False,
+):
     from recipes import train_recipe
 
     train_over, arch = RECIPES[recipe]
     if model == "mtcm-gan":
         arch = {}  # its MTCM part's list_none comes with the preset's MTCM
-    train_recipe(data, run, model, train_over, arch, seed=seed, epochs=epochs, cache=cache)
+    train_recipe(data, run, model, train_over, arch, seed=seed, epochs=epochs, cache=cache, resume=resume)
+
+
+def stopped_short(run: Path) -> bool:
+    """The run's checkpoint holds fewer epochs than its train config asks (a job stopped mid-way; early
+    stopping keeps the epoch count it reached, so it is not "short")."""
+    c = json.loads((run / "config.json").read_text())
+    info, epochs = c.get("info", {}), c["train_config"]["epochs"]
+    return int(info.get("epoch", epochs)) < epochs and not info.get("stopped_early")
 
 
 def measure(run: Path | list[Path], data: Path, cache: Path | None, split: str = "validation") -> dict:
@@ -185,6 +203,7 @@ def main() -> None:
     ap.add_argument("--epochs", type=int)
     ap.add_argument("--measure-on", type=Path, nargs="*", default=[])
     ap.add_argument("--train-only", action="store_true")
+    ap.add_argument("--resume", action="store_true", help="continue a seed's run that stopped before its epochs")
     ap.add_argument("--no-diagnosis", action="store_true")
     ap.add_argument("--cache-dir", type=Path)
     ap.add_argument("--json", type=Path)
@@ -204,7 +223,8 @@ def main() -> None:
     rows = []
     for seed in args.seeds:
         run = args.out / f"{args.model}-{args.recipe}-s{seed}"
-        if not (run / "config.json").is_file():
+        again = args.resume and (run / "config.json").is_file() and stopped_short(run)
+        if again or not (run / "config.json").is_file():
             train_run(
                 args.data,
                 run,
@@ -213,6 +233,7 @@ def main() -> None:
                 seed=seed,
                 epochs=args.epochs,
                 cache=args.cache_dir,
+                resume=again,
             )
         if args.train_only:
             continue
