@@ -39,9 +39,11 @@ def train_recipe(
     cache: Path | None,
     resume: bool = False,
     overwrite: bool = False,
+    encoders: dict | None = None,
 ):
-    """Train ``model`` with the demo preset and a recipe's overrides (train config, architecture) into ``run``;
-    the ``TrainResult``."""
+    """Train ``model`` with the demo preset and a recipe's overrides (train config, architecture, encoder
+    spec) into ``run``; the ``TrainResult``."""
+    from mtcm_viz.features.encoders import EncoderSpec
     from mtcm_viz.training.trainer import TrainOptions, train
 
     opts = TrainOptions(
@@ -52,6 +54,7 @@ def train_recipe(
         train_overrides={**train_over, "seed": seed, **({"epochs": epochs} if epochs is not None else {})},
         resume=resume,
         overwrite=overwrite,
+        encoders=EncoderSpec(**(encoders or {})),
     )
     return train(data, run, opts)
 

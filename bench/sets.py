@@ -19,7 +19,8 @@ Recipes: ``sets`` = the preset as it is ("none" in J_list, target-removed copies
 calibration split's NLL where the preset has it); ``noes`` = the same without early stopping; ``before`` =
 without any of the three (the recipe before the candidate sets); ``shared`` = the preset with every seed holding
 out seed 0's calibration split (for ensembles); ``shared-copies`` = ``shared`` with "none" in J_list and
-target-removed copies (0.25); ``finetune`` = ``shared`` with the text encoder fine-tuned.
+target-removed copies (0.25); ``finetune`` = ``shared`` with the text encoder fine-tuned; ``embeddings`` =
+``shared`` on the text encoder's input-embedding table (context-free token features).
 
 Usage: python bench/sets.py DATA --out RUNS --model mtcm-ctx --recipe sets --seeds 0 1 2 [--epochs N]
        [--measure-on OTHER ...] [--json FILE] [--ensemble]
@@ -27,7 +28,7 @@ Usage: python bench/sets.py DATA --out RUNS --model mtcm-ctx --recipe sets --see
 calibration split they all held out (row recipe ``shared+ensemble``); ``--pair-with MODEL`` measures each seed's
 run together with MODEL's run of the same recipe and seed (an ensemble of two model types, e.g. MTCM and
 mtcm-ctx).
-Run folders that exist are measured, not retrained.
+Run folders that exist are measured, not retrained (``--resume`` continues one that stopped before its epochs).
 """
 
 from __future__ import annotations
@@ -47,7 +48,9 @@ RECIPES = {
     "shared": ({"split_seed": 0}, {}),  # the preset, every seed holding out seed 0's calibration split (ensembles)
     "finetune": ({"split_seed": 0}, {"text_finetune": True}),  # "shared" with the sub-word encoder fine-tuned
     "shared-copies": ({"split_seed": 0, "absent_copies": 0.25}, {"list_none": True}),  # "shared" + "none" + copies
+    "embeddings": ({"split_seed": 0}, {}),  # "shared" on the encoder's input-embedding table (context-free tokens)
 }
+ENCODERS = {"embeddings": {"text_layer": "embeddings"}}  # a recipe's encoder spec, where not the default
 COVERAGES = (0.8, 0.9, 0.95)
 
 
@@ -67,7 +70,8 @@ def train_run(
     train_over, arch = RECIPES[recipe]
     if model == "mtcm-gan":
         arch = {}  # its MTCM part's list_none comes with the preset's MTCM
-    train_recipe(data, run, model, train_over, arch, seed=seed, epochs=epochs, cache=cache, resume=resume)
+    enc = ENCODERS.get(recipe)
+    train_recipe(data, run, model, train_over, arch, seed=seed, epochs=epochs, cache=cache, resume=resume, encoders=enc)
 
 
 def stopped_short(run: Path) -> bool:
