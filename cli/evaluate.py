@@ -33,6 +33,13 @@ def evaluate(
     coverage: Annotated[
         float, typer.Option(help="Candidate sets hold the target for this share of instructions (conformal).")
     ] = 0.9,
+    absent_error: Annotated[
+        Optional[float],
+        typer.Option(
+            help="Share of instructions with a target the sets may call target absent (default: the calibrated "
+            "one, 0.01)."
+        ),
+    ] = None,
     json_out: Annotated[Optional[Path], typer.Option("--json", help="Write the results as JSON.")] = None,
     lang: LangOpt = Lang.en,
     device: DeviceOpt = Device.cpu,
@@ -67,6 +74,7 @@ def evaluate(
             trials=trials,
             threshold=threshold,
             coverage=coverage,
+            absent_error=absent_error,
             device=device.value,
             cache_dir=cache_dir,
             json_out=json_out,
@@ -129,6 +137,11 @@ def print_table(res: dict) -> None:
             f"candidate sets at coverage {p(cs['coverage'])}: target in set {p(cs['empirical_coverage'])}, mean size "
             f"{cs['mean_set_size'] or 0:.2f}, empty {p(cs['empty_sets'])}; N_acc {p(cs['n_acc'])}, T_acc {p(cs['t_acc'])}"
         )
+        if cs.get("absent_cut") is not None:
+            say(
+                f"  empty (target absent) only when the best likelihood < {cs['absent_cut']:.3f}: at most "
+                f"{p(cs['absent_error'])} of instructions with a target (--absent-error)"
+            )
     by_tag = res["top1_by_tag"]
 
     if len(by_tag) > 1:

@@ -277,4 +277,6 @@ def coverage_report(
         "n_acc": mean([not s for s in absent]),
         "t_acc": mean([bool(s) for s, _ in with_t]),
         "cut": conformal.cut(coverage, absent_error),
+        "absent_cut": conformal.absent_cut(absent_error),
+        "absent_error": conformal.absent_error if absent_error is None else absent_error,
     }

@@ -9,7 +9,7 @@ import numpy as np
 import torch
 
 from mtcm_viz.calibration import REGION_GAMMAS, pairs_of
-from mtcm_viz.conformal import DEFAULT_COVERAGE, coverage_option, coverage_report
+from mtcm_viz.conformal import DEFAULT_COVERAGE, absent_error_option, coverage_option, coverage_report
 from mtcm_viz.errors import UserError
 from mtcm_viz.inference import Inference, calibrate_scores, prepare_inference, resolve_threshold
 from mtcm_viz.inputs import FeatureSet, Scores, make_batch, pair_batches
@@ -125,6 +125,7 @@ def evaluate(
     trials: int = 5,
     threshold: float | None = None,
     coverage: float = DEFAULT_COVERAGE,
+    absent_error: float | None = None,
     device: str = "cpu",
     cache_dir: Path | None = None,
     progress=None,
@@ -142,6 +143,7 @@ def evaluate(
     )
     threshold = resolve_threshold(threshold, inf.calibration)
     coverage = coverage_option(coverage)
+    absent_error = absent_error_option(absent_error)
     raw = inf.score(calibrated=False)
     sc = calibrate_scores(raw, inf.calibration)
     ds = inf.ds
@@ -164,7 +166,9 @@ def evaluate(
         brier=brier(p_cal, y),
         brier_uncalibrated=brier(p_raw, y),
         calibration=_without_scores(inf.calibration.to_dict()),
-        candidate_sets=coverage_report(sc.likelihood, targets, sets, coverage) if sets is not None else None,
+        candidate_sets=coverage_report(sc.likelihood, targets, sets, coverage, absent_error)
+        if sets is not None
+        else None,
         top1_by_tag=top1_by_tag(sc.likelihood, targets, [s.tags for s in ds.samples]),
         top1_similarity=top1(raw.similarity, targets) if raw.similarity is not None else None,
         frechet_distance=generator_frechet_distance(inf.model, inf.fs, device=inf.device),

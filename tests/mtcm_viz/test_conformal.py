@@ -122,6 +122,17 @@ def test_the_absent_test_calls_at_most_its_error_rate_of_targets_absent(error):
     assert np.mean(old_false) > max(np.mean(false_absent), 2 * 0.01)  # tied to the coverage: more called absent
 
 
+def test_the_coverage_report_states_the_absent_test_it_used():
+    rng = np.random.default_rng(7)
+    conf = fit_conformal(*scenes(rng, 300, absent_share=0.2))
+    test_l, test_t = scenes(rng, 300, absent_share=0.2)
+    low, high = (coverage_report(test_l, test_t, conf, 0.9, e) for e in (None, 0.2))
+    assert low["absent_error"] == ABSENT_ERROR and low["absent_cut"] == pytest.approx(conf.absent_cut())
+    assert high["absent_error"] == 0.2 and high["absent_cut"] == pytest.approx(conf.absent_cut(0.2))
+    assert high["absent_cut"] > low["absent_cut"]
+    assert high["t_acc"] < low["t_acc"] and high["n_acc"] >= low["n_acc"]  # a looser test: more sets empty
+
+
 def test_a_set_is_empty_only_when_the_absent_test_rejects():
     lik = np.array([0.2, 0.3, 0.1])  # nothing reaches the cut 0.5
     assert set_members(lik, 0.5, absent_cut=0.25) == [1]  # the best one alone: not evidence of absence

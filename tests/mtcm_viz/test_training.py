@@ -209,6 +209,22 @@ def test_checkpoint_that_does_not_fit_the_data(synth_data, cache, tmp_path):
     assert res.exit_code == 1 and "does not fit" in res.stderr and "1280-d" in res.stderr
 
 
+def test_evaluate_states_and_takes_the_absent_test(synth_data, cache, tmp_path):
+    out = tmp_path / "run"
+    _train(synth_data, out, cache)
+    res = runner.invoke(
+        app, ["evaluate", str(out), str(synth_data), "--cache-dir", str(cache), "--json", str(tmp_path / "e.json")]
+    )
+    cs = json.loads((tmp_path / "e.json").read_text())["candidate_sets"]
+    assert res.exit_code == 0 and cs["absent_error"] == 0.01 and f"< {cs['absent_cut']:.3f}" in res.output
+    args = ["evaluate", str(out), str(synth_data), "--cache-dir", str(cache), "--absent-error"]
+    res = runner.invoke(app, [*args, "0.3", "--json", str(tmp_path / "f.json")])
+    loose = json.loads((tmp_path / "f.json").read_text())["candidate_sets"]
+    assert res.exit_code == 0 and loose["absent_error"] == 0.3 and loose["absent_cut"] >= cs["absent_cut"]
+    res = runner.invoke(app, [*args, "1.5"])
+    assert res.exit_code == 1 and "--absent-error" in res.stderr and "Traceback" not in res.output
+
+
 @pytest.mark.parametrize("model", ["mtcm", "mtcm-ctx"])
 def test_torchrun_two_cpu_processes(synth_data, cache, tmp_path, model):
     exe = shutil.which("mtcm-viz") or str(Path(sys.executable).parent / "mtcm-viz")
