@@ -342,10 +342,12 @@ def _draw_object(img: Image.Image, o: Obj) -> None:
     mask = Image.new("L", (W, H), 0)
     md = ImageDraw.Draw(mask)
     c = o.category
-    if c in ("can", "cup", "ball"):
+    if c == "cup":  # a round body and a ring handle that sticks out: a cup must not look like a ball
+        md.ellipse([0, 0, w * 0.78, h], fill=255)
+        md.ellipse([w * 0.62, h * 0.28, w, h * 0.72], fill=255)
+        md.ellipse([w * 0.8, h * 0.4, w * 0.92, h * 0.6], fill=0)
+    elif c in ("can", "ball"):
         md.ellipse([0, 0, w, h], fill=255)
-        if c == "cup":
-            md.rectangle([w * 0.75, h * 0.4, w, h * 0.6], fill=255)
     elif c == "bottle":
         md.rounded_rectangle([0, h * 0.15, w, h], radius=w * 0.3, fill=255)
         md.rectangle([w * 0.3, 0, w * 0.7, h * 0.2], fill=255)
