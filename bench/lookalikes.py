@@ -1,0 +1,102 @@
+"""Which look-alikes a model confuses, and how many of its `ambiguous` false alarms are pictures that are the same.
+
+For each instruction with a target not tagged ambiguous, where the model's second likelihood is at least
+``--ratio`` of its first (the model says "these two fit"), the generator's categories and colours of the two
+candidates, counted by pair. ``--same cup=ball`` merges categories for the tag: an instruction counts as
+ambiguous when the generator's matcher, with those categories as one, fits two objects (what a viewer of the
+picture would say when the two are drawn alike). The ambiguity ceiling (`bench/sets.py`) is then printed
+against the tag and against that wider tag. Only synthetic data has the categories: measurement only.
+
+Usage: python bench/lookalikes.py DATA RUN [RUN ...] [--same cup=ball] [--ratio 0.7] [--cache-dir CACHE]
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+
+
+def merged(desc, same: dict[str, str]):
+    """``desc`` (and the landmark it names) with the merged categories."""
+    if desc is None:
+        return None
+    near = merged(desc.near, same) if desc.near is not None else None
+    return dataclasses.replace(desc, category=same.get(desc.category, desc.category), near=near)
+
+
+def lookalikes(data: Path, run: Path, same: dict[str, str], ratio: float, cache: Path | None) -> dict:
+    from sets import ambiguity_ceiling
+
+    from mtcm_viz.data.grammar import matches
+    from mtcm_viz.data.synth import iter_scenes, read_manifest
+    from mtcm_viz.inference import prepare_inference
+
+    params = read_manifest(data)
+    if params is None:
+        raise SystemExit(f"{data}: no synth.json: this needs a data set written by `mtcm-viz dataset synth`")
+    wide, objects = {}, {}
+    for split, sc in iter_scenes(**params):
+        if split != "validation":
+            continue
+        objs = [dataclasses.replace(o, category=same.get(o.category, o.category)) for o in sc.objects]
+        objects[sc.image_file] = sc.objects
+        for spec in [s for per in sc.instructions for s in per] + sc.unmatched:
+            wide[(sc.image_file, spec.text)] = len(matches(merged(spec.desc, same), objs)) > 1
+    inf = prepare_inference(run, data, split="validation", cache_dir=cache)
+    lik = inf.score().likelihood
+    samples = inf.ds.samples
+    targets = [s.target for s in samples]
+    tags = [tuple(s.tags) for s in samples]
+    wider = [
+        tuple(
+            set(t) | ({"ambiguous"} if wide[(s.scene.scene_id, s.instruction)] and "wrong_source" not in t else set())
+        )
+        for s, t in zip(samples, tags)
+    ]
+    pairs = collections.Counter()
+    for s, p in zip(samples, lik):
+        if s.target is None or "ambiguous" in s.tags or len(p) < 2:
+            continue
+        top = np.argsort(-p)
+        if p[top[1]] < ratio * p[top[0]]:
+            continue
+        a, b = (objects[s.scene.scene_id][k] for k in top[:2])
+        pairs[(" / ".join(sorted((a.category, b.category))), a.colour == b.colour)] += 1
+    return {
+        "run": str(run),
+        "only_by_picture": sum(
+            "ambiguous" in w and "ambiguous" not in t and y is not None for w, t, y in zip(wider, tags, targets)
+        ),
+        "ceiling_tag": ambiguity_ceiling(lik, targets, tags),
+        "ceiling_wide": ambiguity_ceiling(lik, targets, wider),
+        "pairs": pairs.most_common(8),
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("data", type=Path)
+    ap.add_argument("runs", type=Path, nargs="+")
+    ap.add_argument("--same", default="cup=ball", help="categories drawn alike, a=b[,c=d]")
+    ap.add_argument("--ratio", type=float, default=0.7)
+    ap.add_argument("--cache-dir", type=Path)
+    args = ap.parse_args()
+    same = dict(kv.split("=", 1) for kv in args.same.split(",") if kv)
+    pct = lambda v: "-" if v is None else f"{100 * v:.1f}"
+    print(f"| run | ambiguous only by picture ({args.same}) | ceiling P at R 0.8: tag | tag or picture | top-2 pairs |")
+    print("|---|---|---|---|---|")
+    for run in args.runs:
+        r = lookalikes(args.data, run, same, args.ratio, args.cache_dir)
+        top = ", ".join(f"{k} ({'same' if c else 'other'} colour) {n}" for (k, c), n in r["pairs"][:4])
+        print(
+            f"| {run.name} | {r['only_by_picture']} | {pct(r['ceiling_tag']['p_at_r80'])} "
+            f"| {pct(r['ceiling_wide']['p_at_r80'])} | {top} |"
+        )
+
+
+if __name__ == "__main__":
+    main()
