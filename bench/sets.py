@@ -82,8 +82,12 @@ def stopped_short(run: Path) -> bool:
     return int(info.get("epoch", epochs)) < epochs and not info.get("stopped_early")
 
 
-def measure(run: Path | list[Path], data: Path, cache: Path | None, split: str = "validation") -> dict:
-    """The sets, categories and accuracies of ``run`` (several: a deep ensemble) on ``data``'s ``split``."""
+def measure(
+    run: Path | list[Path], data: Path, cache: Path | None, split: str = "validation", refit: bool = False
+) -> dict:
+    """The sets, categories and accuracies of ``run`` (several: a deep ensemble) on ``data``'s ``split``;
+    ``refit``: the calibration fitted anew with this version's rules (as it is for runs calibrated before the
+    absent test, and for ensembles)."""
     from mtcm_viz.conformal import candidates_of, coverage_report
     from mtcm_viz.evaluate import evaluate_scores
     from mtcm_viz.inference import prepare_inference, refit_calibration
@@ -91,7 +95,7 @@ def measure(run: Path | list[Path], data: Path, cache: Path | None, split: str =
     from mtcm_viz.triage_report import agreement_table
 
     inf = prepare_inference(run, data, split=split, cache_dir=cache)
-    if not inf.members and inf.calibration.sets is not None and not inf.calibration.sets.present:
+    if not inf.members and inf.calibration.sets is not None and (refit or not inf.calibration.sets.present):
         # calibrated before the absent test: refit on its calibration split with this version's rules
         inf = dataclasses.replace(inf, fitted=refit_calibration([inf.ck], inf.model, data, cache_dir=cache))
     cal = inf.calibration
@@ -208,6 +212,7 @@ def main() -> None:
     ap.add_argument("--measure-on", type=Path, nargs="*", default=[])
     ap.add_argument("--train-only", action="store_true")
     ap.add_argument("--resume", action="store_true", help="continue a seed's run that stopped before its epochs")
+    ap.add_argument("--refit", action="store_true", help="measure with the calibration refitted by this version")
     ap.add_argument("--no-diagnosis", action="store_true")
     ap.add_argument("--cache-dir", type=Path)
     ap.add_argument("--json", type=Path)
@@ -243,7 +248,7 @@ def main() -> None:
             continue
         row = {"model": args.model, "recipe": args.recipe, "seed": seed, "run": str(run), "measured": []}
         for data in [args.data, *args.measure_on]:
-            row["measured"].append(measure(run, data, args.cache_dir))
+            row["measured"].append(measure(run, data, args.cache_dir, refit=args.refit))
         if not args.no_diagnosis:
             row["diagnosis"] = diagnose(run, args.data, args.cache_dir)
         rows.append(row)

@@ -32,6 +32,14 @@ most of `none_likely` was model misses. The calibration stores (p_target, max p)
 (``present``), so that another ``absent_error`` re-derives both tau and q from a recording.
 Checkpoints calibrated before ``present`` existed keep the earlier rule (empty when nothing reaches the cut).
 
+The score of a candidate is relative to the instruction's best one (``score = "ratio"``, every calibration
+since): s_j = 1 - p_j / max_k p_k, so the set is the most likely candidate and every j with p_j >= (1 - q)
+max_k p_k. The likelihoods' scale moves from one instruction to the next (a scene the model finds hard
+lowers them all); a second candidate almost as likely as the first is what "the words fit both" looks like
+at any scale. Chosen on the calibration split (seed 0 of bench/sets.py's runs): at 0.9 the mean set size
+there is 1.30 against 1.44 (MTCM) and 1.21 against 1.27 (mtcm-ctx) for s_j = 1 - p_j (``score = "likelihood"``, which calibrations stored
+before keep). The coverage guarantee is the same: any score fitted on exchangeable data gives it.
+
 A maintained library (torchcp, mapie, crepes, puncc) was not used: each expects one fixed label space of
 classes per example and a classifier's softmax, while here the labels are a varying number of candidates
 plus "none" scored by independent region-wise likelihoods; the rule itself is the order statistic below.
@@ -52,12 +60,19 @@ DEFAULT_COVERAGE: Final = 0.9
 NONE: Final = -1  # the "none of these" label in a set
 MIN_NONE: Final = 30  # fewer absent instructions than this in the calibration split: use target-removed copies
 RULE: Final = (
+    "split conformal, class-conditional: candidate j is in the set when 1 - p_j / max_k p_k <= q (q from "
+    "1 - p_target / max p of calibration instructions with a target); 'none' when max_j p_j <= q_none (from max p "
+    "of absent ones); no candidate only when max_j p_j < tau (the absent_error quantile of max p of instructions "
+    "with a target), else the most likely one always (q then from scores 0 for instructions whose target it is)"
+)
+LIKELIHOOD_RULE: Final = (  # calibrations stored before the relative score
     "split conformal, class-conditional: candidate j is in the set when 1 - p_j <= q (q from 1 - p_target of "
     "calibration instructions with a target); 'none' when max_j p_j <= q_none (from max p of absent ones); "
     "no candidate only when max_j p_j < tau (the absent_error quantile of max p of instructions with a target), "
     "else the most likely one always (q then from scores 0 for instructions whose target it is)"
 )
 DIGITS: Final = 6  # significant digits of the stored scores
+SCORES: Final = ("ratio", "likelihood")  # a candidate's nonconformity: 1 - p_j / max p (since), 1 - p_j (before)
 ABSENT_ERROR: Final = 0.01  # share of instructions with a target that the absent test may call "target absent"
 
 
@@ -106,9 +121,10 @@ class Conformal:
     scores: tuple[float, ...]  # 1 - p_target of calibration instructions with a target, sorted
     none_scores: tuple[float, ...] = ()  # max p of absent (or target-removed) calibration instructions, sorted
     none_from: str = ""  # "absent instructions" | "target-removed copies" | "" (none)
-    rule: str = RULE
+    rule: str = LIKELIHOOD_RULE
     present: tuple[tuple[float, float], ...] = ()  # (p_target, max p) of calibration instructions with a target
     absent_error: float = ABSENT_ERROR  # the absent test's error rate on instructions with a target
+    score: str = "likelihood"  # "ratio": s_j = 1 - p_j / max p (needs ``present``); "likelihood": 1 - p_j
 
     def absent_cut(self, absent_error: float | None = None) -> float | None:
         """tau: a set holds no candidate only when the best likelihood is below it (0.0: never; None: no
@@ -130,7 +146,11 @@ class Conformal:
         always keeps that candidate), the others 1 - p_target."""
         if self.present:
             tau = self.absent_cut(absent_error)
-            kept = [0.0 if t >= m - 1e-12 and m >= tau else 1.0 - t for t, m in self.present]
+            if self.score == "ratio":  # an empty set (m < tau) never holds the target: score 1
+                miss = lambda t, m: 1.0 - t / m if m >= tau and m > 0 else 1.0
+            else:
+                miss = lambda t, m: 1.0 - t
+            kept = [0.0 if t >= m - 1e-12 and m >= tau else miss(t, m) for t, m in self.present]
             q = conformal_quantile(np.sort(kept), coverage)
         else:
             q = conformal_quantile(np.asarray(self.scores), coverage)
@@ -138,12 +158,13 @@ class Conformal:
         return q, qn
 
     def cut(self, coverage: float, absent_error: float | None = None) -> float:
-        """The likelihood a candidate other than the most likely one needs to be in the set: 1 - q."""
+        """What a candidate other than the most likely one needs to be in the set, 1 - q: that likelihood, or
+        (``score`` "ratio") that share of the best one's."""
         return 1.0 - self.quantiles(coverage, absent_error)[0]
 
     def members(self, likelihood: np.ndarray, coverage: float, absent_error: float | None = None) -> list[int]:
         """The set of one instruction: the most likely candidate unless the absent test rejects, the candidates
-        with 1 - p <= q, then NONE when max p <= q_none."""
+        with 1 - p <= q (1 - p / max p <= q), then NONE when max p <= q_none."""
         return self.sets([likelihood], coverage, absent_error)[0]
 
     def sets(
@@ -152,13 +173,15 @@ class Conformal:
         """``members`` of each instruction (the quantiles computed once)."""
         q, qn = self.quantiles(coverage, absent_error)
         tau = self.absent_cut(absent_error)
-        return [set_members(lik, 1.0 - q, qn, tau) for lik in likelihoods]
+        relative = self.score == "ratio"
+        return [set_members(lik, 1.0 - q, qn, tau, relative=relative) for lik in likelihoods]
 
     def to_dict(self, coverage: float = DEFAULT_COVERAGE, absent_error: float | None = None) -> dict[str, Any]:
         e = self.absent_error if absent_error is None else check_absent_error(absent_error)
         q, qn = self.quantiles(coverage, e)
         return {
             "rule": self.rule,
+            "score": self.score,
             "coverage": coverage,
             "alpha": round(1 - coverage, 10),
             "quantile": q,
@@ -202,17 +225,31 @@ class Conformal:
         except ValueError as err:
             raise ValueError(f"conformal.{err}") from None
         rows = tuple((float(t), float(m)) for t, m in present)
-        return cls(out["scores"], out["none_scores"], d.get("none_from", ""), d.get("rule", RULE), rows, e)
+        score = d.get("score", "likelihood")  # calibrations stored before the relative score: 1 - p_j
+        if score not in SCORES or (score == "ratio" and not rows):
+            raise ValueError(f"conformal.score must be one of {', '.join(SCORES)} ('ratio' needs present rows)")
+        rule = d.get("rule", RULE if score == "ratio" else LIKELIHOOD_RULE)
+        return cls(out["scores"], out["none_scores"], d.get("none_from", ""), rule, rows, e, score)
 
 
 def set_members(
-    likelihood: np.ndarray, cut: float, none_quantile: float | None = None, absent_cut: float | None = None
+    likelihood: np.ndarray,
+    cut: float,
+    none_quantile: float | None = None,
+    absent_cut: float | None = None,
+    *,
+    relative: bool = False,
 ) -> list[int]:
-    """Candidates with a likelihood >= ``cut`` (by index); when none reaches it and the best one is >=
-    ``absent_cut`` (the absent test does not reject), the best one alone; then NONE when the best one is <=
-    ``none_quantile``."""
+    """Candidates with a likelihood >= ``cut`` (``relative``: >= ``cut`` times the best one's, when the best
+    one is >= ``absent_cut``) by index; when none reaches it and the best one is >= ``absent_cut`` (the
+    absent test does not reject), the best one alone; then NONE when the best one is <= ``none_quantile``."""
     lik = np.asarray(likelihood, dtype=np.float64)
-    out = [int(k) for k in np.flatnonzero(lik >= cut - 1e-12)]
+    best = float(lik.max()) if len(lik) else 0.0
+    if relative:
+        rejected = absent_cut is not None and best < absent_cut
+        out = [] if rejected or not len(lik) else [int(k) for k in np.flatnonzero(lik >= cut * best - 1e-12)]
+    else:
+        out = [int(k) for k in np.flatnonzero(lik >= cut - 1e-12)]
     if not out and absent_cut is not None and len(lik) and float(lik.max()) >= absent_cut:
         out = [int(np.argmax(lik))]
     if none_quantile is not None and (len(lik) == 0 or float(lik.max()) <= none_quantile + 1e-12):
@@ -252,7 +289,9 @@ def fit_conformal(
         _rounded(np.array(present)),
         _rounded(np.array(absent)),
         none_from if absent else "",
+        RULE,
         present=tuple(sorted((_digits(t), _digits(m)) for t, m in rows)),
+        score="ratio",
     )
 
 

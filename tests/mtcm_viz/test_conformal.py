@@ -164,3 +164,32 @@ def test_the_quantile_counts_the_kept_most_likely_candidate():
     assert conf.members(np.array([0.6, 0.5, 0.2]), 0.7) == [0]
     assert conf.quantiles(0.8)[0] == pytest.approx(0.7)  # the 9th smallest: 1 - 0.3
     assert conf.members(np.array([0.6, 0.5, 0.2]), 0.8) == [0, 1]
+
+
+def test_the_relative_score_reads_a_close_second_at_any_scale():
+    rng = np.random.default_rng(3)
+    conf = fit_conformal(*scenes(rng, 400))
+    assert conf.score == "ratio" and "p_j / max_k p_k" in conf.rule
+    old = Conformal(conf.scores, conf.none_scores, conf.none_from, present=conf.present)  # 1 - p_j
+    assert old.score == "likelihood"
+    lik = np.array([0.9, 0.8, 0.05])
+    for scale in (1.0, 0.6):  # a scene the model finds hard lowers every likelihood: the close second stays
+        got = [k for k in conf.members(lik * scale, 0.95) if k != NONE]
+        assert got == [0, 1]
+    assert [k for k in old.members(lik * 0.6, 0.95) if k != NONE] == [0]  # an absolute cut drops it
+    tau = conf.absent_cut()
+    assert [k for k in conf.members(np.array([tau * 0.9, tau * 0.8]), 0.9) if k != NONE] == []  # absent test
+    test_l, test_t = scenes(rng, 400)
+    small = [np.mean([len(c.members(x, 0.95)) for x in test_l]) for c in (conf, old)]
+    assert small[0] <= small[1] + 0.05  # no larger sets on this model's kind of scores
+
+
+def test_the_score_is_stored_and_older_calibrations_keep_theirs():
+    conf = fit_conformal(*scenes(np.random.default_rng(4), 100))
+    d = conf.to_dict()
+    assert d["score"] == "ratio" and Conformal.from_dict(d) == conf
+    older = {k: v for k, v in d.items() if k not in ("score", "rule")}
+    assert Conformal.from_dict(older).score == "likelihood"  # a checkpoint or recording written before
+    for bad in ({**d, "score": "softmax"}, {**d, "present": []}):
+        with pytest.raises(ValueError, match="conformal.score"):
+            Conformal.from_dict(bad)

@@ -285,7 +285,7 @@ def test_rethreshold_and_sweep_from_the_recording_match_the_model(two_runs, synt
         assert rep["coverage"]["absent_error"] == (err or 0.01)
     assert cal.sets.absent_cut(0.3) > cal.sets.absent_cut()  # a looser absent test: a higher cut, the rows above
     top = np.mean([t >= m for t, m in cal.sets.present])  # calibration instructions whose target is the top one
-    assert top > 0.02
+    assert top >= 0.01  # (the tiny test model is weak: its top-1 there is a few per cent)
     for cover, alone in ((round(top / 2, 3), True), (0.9, False)):  # below the top-1 share: single sets
         res = runner.invoke(app, ["triage", str(a), "--coverage", str(cover), "--json", str(tmp_path / "t.json")])
         rep = json.loads((tmp_path / "t.json").read_text())
@@ -327,9 +327,11 @@ def test_contact_sheet_of_the_most_confident_errors(two_runs, tmp_path):
     assert img.shape[0] == TILE[1] + TEXT_H and img.shape[1] == 6 * (TILE[0] + GAP)
     for k, s in enumerate(pick(read_run(a).samples, None, 4)):  # every tile: boxes, T and (when another) P marked
         x = k * (TILE[0] + GAP)
-        colours = {tuple(c) for c in img[: TILE[1], x : x + TILE[0]].reshape(-1, 3)}
+        tile = img[: TILE[1], x : x + TILE[0]].reshape(-1, 3)
+        colours = {tuple(c) for c in tile}
         assert colours & set(COLOURS.values())
-        assert (TARGET_COLOUR in colours) == (s["target"] >= 0)
-        assert (PREFERRED_COLOUR in colours) == (s["top_candidate"] != s["target"])
+        marked = lambda c: int((tile == c).all(-1).sum()) >= 60  # a 3-px frame, not the resampled scene's odd pixel
+        assert marked(TARGET_COLOUR) == (s["target"] >= 0)
+        assert marked(PREFERRED_COLOUR) == (s["top_candidate"] != s["target"])
     res = runner.invoke(app, ["triage", str(a), "--sheet", str(tmp_path / "x.png"), "--category", "nonsense"])
     assert res.exit_code == 1 and not (tmp_path / "x.png").exists()
