@@ -168,8 +168,10 @@ def set_summary(rec: RunRecord) -> dict[str, Any] | None:
     mean = lambda xs: float(np.mean(xs)) if len(xs) else None
     tagged = any(s["tags"] for s in samples)
     single = [s["set_size"] for s in with_t if "ambiguous" not in s["tags"]] if tagged else []
+    conformal = recorded_conformal(rec)
     return {
-        "rule": rec.run.get("set_rule", "conformal" if recorded_conformal(rec) else "threshold"),
+        "rule": rec.run.get("set_rule", "conformal" if conformal else "threshold"),
+        "score": conformal.score if conformal is not None else None,  # a candidate's score: ratio | likelihood
         "nominal": float(rec.run["coverage"]) if rec.run.get("coverage") else None,
         "absent_error": _recorded_absent_error(rec),
         "empirical": mean([s["target_in_set"] for s in with_t]),

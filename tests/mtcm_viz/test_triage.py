@@ -282,7 +282,7 @@ def test_rethreshold_and_sweep_from_the_recording_match_the_model(two_runs, synt
         assert [r["category"] for r in rep["rows"]] == [t.category for t in tri]  # as if predict had used them
         assert [r["set_size"] for r in rep["rows"]] == [len(t.set_candidates) for t in tri]
         assert rep["coverage"]["nominal"] == (cover or 0.9)
-        assert rep["coverage"]["absent_error"] == (err or 0.01)
+        assert rep["coverage"]["absent_error"] == (err or 0.01) and rep["coverage"]["score"] == "ratio"
     assert cal.sets.absent_cut(0.3) > cal.sets.absent_cut()  # a looser absent test: a higher cut, the rows above
     top = np.mean([t >= m for t, m in cal.sets.present])  # calibration instructions whose target is the top one
     assert top >= 0.01  # (the tiny test model is weak: its top-1 there is a few per cent)
