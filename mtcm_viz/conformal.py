@@ -37,8 +37,9 @@ since): s_j = 1 - p_j / max_k p_k, so the set is the most likely candidate and e
 max_k p_k. The likelihoods' scale moves from one instruction to the next (a scene the model finds hard
 lowers them all); a second candidate almost as likely as the first is what "the words fit both" looks like
 at any scale. Chosen on the calibration split (seed 0 of bench/sets.py's runs): at 0.9 the mean set size
-there is 1.30 against 1.44 (MTCM) and 1.21 against 1.27 (mtcm-ctx) for s_j = 1 - p_j (``score = "likelihood"``, which calibrations stored
-before keep). The coverage guarantee is the same: any score fitted on exchangeable data gives it.
+there is 1.30 against 1.44 (MTCM) and 1.21 against 1.27 (mtcm-ctx) for s_j = 1 - p_j (``score =
+"likelihood"``, which calibrations stored before keep). The coverage guarantee is the same: any score fitted
+on exchangeable data gives it.
 
 A maintained library (torchcp, mapie, crepes, puncc) was not used: each expects one fixed label space of
 classes per example and a classifier's softmax, while here the labels are a varying number of candidates
@@ -143,7 +144,8 @@ class Conformal:
     def quantiles(self, coverage: float, absent_error: float | None = None) -> tuple[float, float | None]:
         """(q, q_none) at ``coverage``; q_none None without absent calibration instructions. With the absent
         test, an instruction whose target is the most likely candidate and passes the test scores 0 (the set
-        always keeps that candidate), the others 1 - p_target."""
+        always keeps that candidate), the others 1 - p_target / max p (``score`` "ratio"; 1 when the test
+        rejects) or 1 - p_target."""
         if self.present:
             tau = self.absent_cut(absent_error)
             if self.score == "ratio":  # an empty set (m < tau) never holds the target: score 1
@@ -247,12 +249,12 @@ def set_members(
     best = float(lik.max()) if len(lik) else 0.0
     if relative:
         rejected = absent_cut is not None and best < absent_cut
-        out = [] if rejected or not len(lik) else [int(k) for k in np.flatnonzero(lik >= cut * best - 1e-12)]
+        out = [] if rejected or best <= 0 else [int(k) for k in np.flatnonzero(lik >= cut * best - 1e-12)]
     else:
         out = [int(k) for k in np.flatnonzero(lik >= cut - 1e-12)]
-    if not out and absent_cut is not None and len(lik) and float(lik.max()) >= absent_cut:
+    if not out and absent_cut is not None and len(lik) and best >= absent_cut:
         out = [int(np.argmax(lik))]
-    if none_quantile is not None and (len(lik) == 0 or float(lik.max()) <= none_quantile + 1e-12):
+    if none_quantile is not None and (len(lik) == 0 or best <= none_quantile + 1e-12):
         out.append(NONE)
     return out
 

@@ -179,6 +179,7 @@ def test_the_relative_score_reads_a_close_second_at_any_scale():
     assert [k for k in old.members(lik * 0.6, 0.95) if k != NONE] == [0]  # an absolute cut drops it
     tau = conf.absent_cut()
     assert [k for k in conf.members(np.array([tau * 0.9, tau * 0.8]), 0.9) if k != NONE] == []  # absent test
+    assert set_members(np.zeros(3), 0.8, absent_cut=0.0, relative=True) == [0]  # not "all within 0.8 of 0"
     test_l, test_t = scenes(rng, 400)
     small = [np.mean([len(c.members(x, 0.95)) for x in test_l]) for c in (conf, old)]
     assert small[0] <= small[1] + 0.05  # no larger sets on this model's kind of scores
