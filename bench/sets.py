@@ -96,7 +96,7 @@ def measure(
 
     inf = prepare_inference(run, data, split=split, cache_dir=cache)
     if not inf.members and inf.calibration.sets is not None and (refit or not inf.calibration.sets.present):
-        # calibrated before the absent test: refit on its calibration split with this version's rules
+        # asked, or calibrated before the absent test: refit on its calibration split with this version's rules
         inf = dataclasses.replace(inf, fitted=refit_calibration([inf.ck], inf.model, data, cache_dir=cache))
     cal = inf.calibration
     conf = cal.sets

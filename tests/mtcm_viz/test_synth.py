@@ -110,3 +110,27 @@ def test_validation_sized_split_is_one_flag_away(tmp_path):
     assert len(va.scenes) == 20
     assert 300 <= n_boxes <= 420
     assert 750 <= len(va.samples) <= 1100
+
+
+def test_every_category_is_its_own_picture():
+    """Two categories drawn alike make the words fit two objects on screen while the tags say one (a cup
+    was once a disc with its handle inside, the same picture as a ball): every pair must differ."""
+    import numpy as np
+    from PIL import Image
+
+    from mtcm_viz.data.synth import Obj, _draw_object
+
+    def picture(category: str) -> np.ndarray:
+        w = 30 * (0.55 if category in ("bottle", "book") else 1.1 if category == "sandal" else 1.0)
+        h = 30 * (0.5 if category == "sandal" else 1.0)  # the aspect `_place` gives them
+        img = Image.new("RGB", (60, 60), (222, 214, 196))
+        obj = Obj(source=0, box=(10, 10, w, h), category=category, colour="blue", size="small", pattern="plain")
+        _draw_object(img, obj)
+        return np.asarray(img, dtype=np.int16)
+
+    pics = {c: picture(c) for c in CATEGORIES}
+    for a in pics:
+        for b in pics:
+            if a < b:
+                differ = (np.abs(pics[a] - pics[b]).sum(-1) > 40).mean()
+                assert differ > 0.01, (a, b, differ)  # at least 36 of the 3,600 pixels (the old cup: ~0.3 %)
