@@ -127,12 +127,16 @@ class Conformal:
     absent_error: float = ABSENT_ERROR  # the absent test's error rate on instructions with a target
     score: str = "likelihood"  # "ratio": s_j = 1 - p_j / max p (needs ``present``); "likelihood": 1 - p_j
 
+    def error_rate(self, absent_error: float | None = None) -> float:
+        """The absent test's error rate: ``absent_error`` checked, or the calibrated one."""
+        return self.absent_error if absent_error is None else check_absent_error(absent_error)
+
     def absent_cut(self, absent_error: float | None = None) -> float | None:
         """tau: a set holds no candidate only when the best likelihood is below it (0.0: never; None: no
         ``present`` rows, a checkpoint calibrated before the absent test)."""
         if not self.present:
             return None
-        e = self.absent_error if absent_error is None else check_absent_error(absent_error)
+        e = self.error_rate(absent_error)
         k = math.floor((len(self.present) + 1) * e + 1e-9)
         return 0.0 if k < 1 else self._best[k - 1]
 
@@ -179,7 +183,7 @@ class Conformal:
         return [set_members(lik, 1.0 - q, qn, tau, relative=relative) for lik in likelihoods]
 
     def to_dict(self, coverage: float = DEFAULT_COVERAGE, absent_error: float | None = None) -> dict[str, Any]:
-        e = self.absent_error if absent_error is None else check_absent_error(absent_error)
+        e = self.error_rate(absent_error)
         q, qn = self.quantiles(coverage, e)
         return {
             "rule": self.rule,
@@ -319,5 +323,5 @@ def coverage_report(
         "t_acc": mean([bool(s) for s, _ in with_t]),
         "cut": conformal.cut(coverage, absent_error),
         "absent_cut": conformal.absent_cut(absent_error),
-        "absent_error": conformal.absent_error if absent_error is None else absent_error,
+        "absent_error": conformal.error_rate(absent_error),
     }
