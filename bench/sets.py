@@ -2,7 +2,7 @@
 
 Per run (model, recipe, seed) and per validation split measured on: empirical coverage against nominal at
 0.8 / 0.9 / 0.95, mean set size on instructions with a target not tagged ambiguous (one object fits),
-``ambiguous`` / absent / ``wrong_source`` precision and recall against the tags at 0.9, GREC's N_acc
+``ambiguous`` / absent / ``wrong_source`` precision and recall against the tags at 0.9 (``ambiguous`` at 0.98 too), GREC's N_acc
 (absent instructions with an empty set) and T_acc (instructions with a target whose set is not empty), top-1
 and region-wise gamma = 1. Then the diagnosis on the training data itself: how decisive the model is between
 candidates the words cannot tell apart (instructions tagged ambiguous: the gap between the two highest
@@ -52,6 +52,7 @@ RECIPES = {
 }
 ENCODERS = {"embeddings": {"text_layer": "embeddings"}}  # a recipe's encoder spec, where not the default
 COVERAGES = (0.8, 0.9, 0.95)
+HIGH = 0.98  # where a model's sets of two appear when its top-1 exceeds 0.95: `ambiguous` measured there too
 
 
 def train_run(
@@ -118,7 +119,7 @@ def measure(
     out["region_g1_own"] = (ev["region_gamma_threshold"].get("1") or {}).get("mean")
     out["coverage"] = {}
     sets_at = {}
-    for c in COVERAGES:
+    for c in (*COVERAGES, HIGH):
         rep = coverage_report(sc.likelihood, targets, conf, c)
         sets = sets_at[c] = candidate_sets(sc.likelihood, cal.threshold, conf, c)
         single = [
@@ -356,10 +357,19 @@ def ceiling_table(rows: list[dict]) -> str:
         "data",
         "ambiguous share",
         "ceiling P at R ≥ 0.8 / 0.5",
+        f"ambiguous P / R at {HIGH}",
         "ambiguous with destination: n, coverage, empty",
         "without destination: n, coverage, empty",
     ]
     lines = _head(head)
+
+    def high(ms: list[dict]) -> str:
+        got = [m["coverage"][str(HIGH)]["agreement"] for m in ms if str(HIGH) in m["coverage"]]
+        if not got:
+            return "–"
+        k = "ambiguous vs tag ambiguous"
+        return f"{_ms([a[k]['precision'] for a in got])} / {_ms([a[k]['recall'] for a in got])}"
+
     for (model, recipe, data), ms in _groups(rows, need="ambiguity_ceiling").items():
         ce = [m["ambiguity_ceiling"] for m in ms]
         by = lambda k: (
@@ -373,6 +383,7 @@ def ceiling_table(rows: list[dict]) -> str:
             data,
             _ms([c["share"] for c in ce]),
             f"{_ms([c['p_at_r80'] for c in ce])} / {_ms([c['p_at_r50'] for c in ce])}",
+            high(ms),
             by("with"),
             by("without"),
         ]

@@ -149,6 +149,18 @@ def phrase_tags(desc: Desc, destination: str | None) -> list[str]:
     return [t for t in PHRASE_TAGS if used[t]]
 
 
+# How a viewer reads ordinals and relations (``matches(..., ties=True)``, what the ``ambiguous`` tag counts): two
+# objects whose centres are closer in x than this share of their mean width (their extents overlap by more
+# than half) are both "the leftmost"; an object is "next to" a landmark no farther than this many times its
+# nearest neighbour. Chosen from the geometry, before any model was measured against the tag.
+ORDINAL_TIE: Final = 0.5
+NEAR_TIE: Final = 1.25
+
+
+def _distance(a: Obj, b: Obj) -> float:
+    return ((a.center[0] - b.center[0]) ** 2 + (a.center[1] - b.center[1]) ** 2) ** 0.5
+
+
 def nearest_neighbour(objs: list[Obj], i: int) -> int:
     """Index of the object whose centre is closest to object ``i``'s."""
     cx, cy = objs[i].center
@@ -156,8 +168,20 @@ def nearest_neighbour(objs: list[Obj], i: int) -> int:
     return min(dists)[1]
 
 
-def matches(desc: Desc, objs: list[Obj]) -> list[int]:
-    """Indices of the objects that fit a description, by its words."""
+def _next_to(objs: list[Obj], i: int, landmarks: list[int], ties: bool) -> bool:
+    """Whether object ``i`` is next to one of ``landmarks``: its nearest neighbour is one (``ties``: one is no
+    farther than NEAR_TIE times its nearest neighbour)."""
+    nb = nearest_neighbour(objs, i)
+    if not ties:
+        return nb in landmarks
+    near = [_distance(objs[i], objs[j]) for j in landmarks if j != i]
+    return bool(near) and min(near) <= NEAR_TIE * _distance(objs[i], objs[nb])
+
+
+def matches(desc: Desc, objs: list[Obj], *, ties: bool = False) -> list[int]:
+    """Indices of the objects that fit a description, by its words: exactly (the instruction generator writes an
+    ordinal or a relation when that picks its target alone), or with ``ties`` as a viewer reads them, where
+    near-equal positions fit too (ORDINAL_TIE, NEAR_TIE; always a superset)."""
     out = []
     for i, o in enumerate(objs):
         if desc.category is not None and o.category != desc.category:
@@ -171,12 +195,14 @@ def matches(desc: Desc, objs: list[Obj]) -> list[int]:
         if desc.source is not None and o.source != desc.source:
             continue
         if desc.near is not None and len(objs) > 1:
-            if nearest_neighbour(objs, i) not in matches(desc.near, objs):
+            if not _next_to(objs, i, matches(desc.near, objs, ties=ties), ties):
                 continue
         out.append(i)
     if desc.ordinal and out:
-        key = lambda i: objs[i].center[0]
-        out = [min(out, key=key) if desc.ordinal == "leftmost" else max(out, key=key)]
+        x = lambda i: objs[i].center[0]
+        end = min(out, key=x) if desc.ordinal == "leftmost" else max(out, key=x)
+        tie = lambda i: ties and abs(x(i) - x(end)) < ORDINAL_TIE * (objs[i].box[2] + objs[end].box[2]) / 2
+        out = [i for i in out if i == end or tie(i)]
     return out
 
 

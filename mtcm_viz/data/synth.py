@@ -297,7 +297,7 @@ def _instruction(rng: random.Random, real: Realiser, objs: list[Obj], t: int) ->
             desc = describe(rng, objs, t)
     else:
         desc = describe(rng, objs, t, with_source=True if rng.random() < 0.4 else None)
-    if "wrong_source" not in tags and len(matches(desc, objs)) > 1:
+    if "wrong_source" not in tags and len(matches(desc, objs, ties=True)) > 1:  # as a viewer reads the words
         tags.append("ambiguous")
     text = real.sentence(desc, dest)
     if rng.random() < 0.12:

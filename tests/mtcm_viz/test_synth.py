@@ -6,7 +6,7 @@ import random
 import re
 
 from mtcm_viz.data import load_split
-from mtcm_viz.data.grammar import CATEGORIES, COLOUR_WORDS, MISSPELLINGS, PHRASE_TAGS, matches
+from mtcm_viz.data.grammar import CATEGORIES, COLOUR_WORDS, MISSPELLINGS, PHRASE_TAGS, Desc, Obj, matches
 from mtcm_viz.data.synth import generate, make_scene
 
 
@@ -62,24 +62,44 @@ def test_tags_are_true_by_the_words():
                     assert _words_in(spec.text, CATEGORIES[d.category])
                     if d.colour:
                         assert _words_in(spec.text, COLOUR_WORDS[d.colour])
-                    fit = matches(d, sc.objects)
+                    fit, seen_fit = matches(d, sc.objects), matches(d, sc.objects, ties=True)
                     seen.update(spec.tags)
+                    if len(fit) == 1 and len(seen_fit) > 1:
+                        seen.add("near tie")  # written as if exact, tagged as a viewer reads it
                     if "wrong_source" in spec.tags:
                         assert fit == [] and sc.objects[t].source != d.source
                         from dataclasses import replace
 
                         assert matches(replace(d, source=None), sc.objects) == [t]
                     elif "ambiguous" in spec.tags:
-                        assert len(fit) >= 2 and t in fit
+                        assert len(seen_fit) >= 2 and t in fit
                     else:
-                        assert fit == [t], spec.text
+                        assert fit == seen_fit == [t], spec.text
                     if "misspelled" in spec.tags:
                         assert any(bad in spec.text.lower() for bad in MISSPELLINGS.values())
                     _check_phrase_tags(spec)
             for spec in sc.unmatched:
                 assert spec.tags == ["absent", "colour", "destination"] and matches(spec.desc, sc.objects) == []
                 _check_phrase_tags(spec)
-    assert seen >= {"ambiguous", "wrong_source", "misspelled", *PHRASE_TAGS}
+    assert seen >= {"ambiguous", "wrong_source", "misspelled", "near tie", *PHRASE_TAGS}
+
+
+def _obj(x: float, y: float, w: float = 20.0, category: str = "book", colour: str = "black") -> Obj:
+    return Obj(category, colour, "large", "plain", 0, (x, y, w, 40.0))
+
+
+def test_a_near_tie_fits_both_objects_as_a_viewer_reads_it():
+    leftmost = Desc(category="book", ordinal="leftmost")
+    stacked = [_obj(100, 0), _obj(109, 60), _obj(300, 0)]  # x-extents overlap by more than half
+    apart = [_obj(100, 0), _obj(125, 60), _obj(300, 0)]  # beside each other
+    assert matches(leftmost, stacked) == [0] and matches(leftmost, stacked, ties=True) == [0, 1]
+    assert matches(leftmost, apart) == matches(leftmost, apart, ties=True) == [0]
+    beside_cup = Desc(category="book", near=Desc(category="cup", colour="red"))
+    cup = _obj(200, 0, category="cup", colour="red")
+    both_near = [_obj(140, 0), _obj(260, 10), cup, _obj(310, 10, category="ball")]  # book 1's neighbour: the ball
+    one_near = [_obj(140, 0), _obj(260, 10), cup, _obj(282, 10, category="ball")]
+    assert matches(beside_cup, both_near) == [0] and matches(beside_cup, both_near, ties=True) == [0, 1]
+    assert matches(beside_cup, one_near) == matches(beside_cup, one_near, ties=True) == [0]
 
 
 def _check_phrase_tags(spec) -> None:
