@@ -1,13 +1,16 @@
-"""Which look-alikes a model confuses, and how many of its `ambiguous` false alarms are pictures that are the same.
+"""Which look-alikes a model confuses, and how many of its `ambiguous` false alarms a wider tag would call ambiguous.
 
 For each instruction with a target not tagged ambiguous, where the model's second likelihood is at least
 ``--ratio`` of its first (the model says "these two fit"), the generator's categories and colours of the two
-candidates, counted by pair. ``--same cup=ball`` merges categories for the tag: an instruction counts as
-ambiguous when the generator's matcher, with those categories as one, fits two objects (what a viewer of the
-picture would say when the two are drawn alike). The ambiguity ceiling (`bench/sets.py`) is then printed
-against the tag and against that wider tag. Only synthetic data has the categories: measurement only.
+candidates, counted by pair. A wider tag: ``--same cup=ball`` merges categories (an instruction counts as
+ambiguous when the generator's matcher, with those categories as one, fits two objects: what a viewer of the
+picture would say when the two are drawn alike); ``--ties ORDINAL,NEAR`` reads ordinals and relations with
+those tolerances (`matches(..., ties=True)`; the generator's tag uses 0.5,1.25). The ambiguity ceiling
+(`bench/sets.py`) is then printed against the data's tag and against the wider one. Only synthetic data has
+the categories: measurement only.
 
-Usage: python bench/lookalikes.py DATA RUN [RUN ...] [--same cup=ball] [--ratio 0.7] [--cache-dir CACHE]
+Usage: python bench/lookalikes.py DATA RUN [RUN ...] [--same cup=ball] [--ties 0.5,1.25] [--ratio 0.7]
+       [--cache-dir CACHE]
 """
 
 from __future__ import annotations
@@ -28,7 +31,9 @@ def merged(desc, same: dict[str, str]):
     return dataclasses.replace(desc, category=same.get(desc.category, desc.category), near=near)
 
 
-def lookalikes(data: Path, run: Path, same: dict[str, str], ratio: float, cache: Path | None) -> dict:
+def lookalikes(
+    data: Path, run: Path, same: dict[str, str], ratio: float, cache: Path | None, ties: tuple[float, float] | None
+) -> dict:
     from sets import ambiguity_ceiling
 
     from mtcm_viz.data.grammar import matches
@@ -45,7 +50,8 @@ def lookalikes(data: Path, run: Path, same: dict[str, str], ratio: float, cache:
         objs = [dataclasses.replace(o, category=same.get(o.category, o.category)) for o in sc.objects]
         objects[sc.image_file] = sc.objects
         for spec in [s for per in sc.instructions for s in per] + sc.unmatched:
-            wide[(sc.image_file, spec.text)] = len(matches(merged(spec.desc, same), objs)) > 1
+            tol = {"ties": True, "ordinal_tie": ties[0], "near_tie": ties[1]} if ties else {}
+            wide[(sc.image_file, spec.text)] = len(matches(merged(spec.desc, same), objs, **tol)) > 1
     inf = prepare_inference(run, data, split="validation", cache_dir=cache)
     lik = inf.score().likelihood
     samples = inf.ds.samples
@@ -68,7 +74,7 @@ def lookalikes(data: Path, run: Path, same: dict[str, str], ratio: float, cache:
         pairs[(" / ".join(sorted((a.category, b.category))), a.colour == b.colour)] += 1
     return {
         "run": str(run),
-        "only_by_picture": sum(
+        "only_by_wider": sum(
             "ambiguous" in w and "ambiguous" not in t and y is not None for w, t, y in zip(wider, tags, targets)
         ),
         "ceiling_tag": ambiguity_ceiling(lik, targets, tags),
@@ -81,19 +87,22 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("data", type=Path)
     ap.add_argument("runs", type=Path, nargs="+")
-    ap.add_argument("--same", default="cup=ball", help="categories drawn alike, a=b[,c=d]")
+    ap.add_argument("--same", default="", help="categories drawn alike, a=b[,c=d]")
+    ap.add_argument("--ties", help="read ordinals and relations with these tolerances: ORDINAL,NEAR")
     ap.add_argument("--ratio", type=float, default=0.7)
     ap.add_argument("--cache-dir", type=Path)
     args = ap.parse_args()
     same = dict(kv.split("=", 1) for kv in args.same.split(",") if kv)
+    ties = tuple(float(v) for v in args.ties.split(",")) if args.ties else None
+    wider = ", ".join([*([args.same] if same else []), *([f"ties {args.ties}"] if ties else [])]) or "none"
     pct = lambda v: "-" if v is None else f"{100 * v:.1f}"
-    print(f"| run | ambiguous only by picture ({args.same}) | ceiling P at R 0.8: tag | tag or picture | top-2 pairs |")
+    print(f"| run | ambiguous only by the wider tag ({wider}) | ceiling P at R 0.8: tag | wider tag | top-2 pairs |")
     print("|---|---|---|---|---|")
     for run in args.runs:
-        r = lookalikes(args.data, run, same, args.ratio, args.cache_dir)
+        r = lookalikes(args.data, run, same, args.ratio, args.cache_dir, ties)
         top = ", ".join(f"{k} ({'same' if c else 'other'} colour) {n}" for (k, c), n in r["pairs"][:4])
         print(
-            f"| {run.name} | {r['only_by_picture']} | {pct(r['ceiling_tag']['p_at_r80'])} "
+            f"| {run.name} | {r['only_by_wider']} | {pct(r['ceiling_tag']['p_at_r80'])} "
             f"| {pct(r['ceiling_wide']['p_at_r80'])} | {top} |"
         )
 

@@ -168,20 +168,22 @@ def nearest_neighbour(objs: list[Obj], i: int) -> int:
     return min(dists)[1]
 
 
-def _next_to(objs: list[Obj], i: int, landmarks: list[int], ties: bool) -> bool:
-    """Whether object ``i`` is next to one of ``landmarks``: its nearest neighbour is one (``ties``: one is no
-    farther than NEAR_TIE times its nearest neighbour)."""
+def _next_to(objs: list[Obj], i: int, landmarks: list[int], near_tie: float | None) -> bool:
+    """Whether object ``i`` is next to one of ``landmarks``: its nearest neighbour is one (with ``near_tie``:
+    one is no farther than that many times its nearest neighbour)."""
     nb = nearest_neighbour(objs, i)
-    if not ties:
+    if near_tie is None:
         return nb in landmarks
     near = [_distance(objs[i], objs[j]) for j in landmarks if j != i]
-    return bool(near) and min(near) <= NEAR_TIE * _distance(objs[i], objs[nb])
+    return bool(near) and min(near) <= near_tie * _distance(objs[i], objs[nb])
 
 
-def matches(desc: Desc, objs: list[Obj], *, ties: bool = False) -> list[int]:
+def matches(
+    desc: Desc, objs: list[Obj], *, ties: bool = False, ordinal_tie: float = ORDINAL_TIE, near_tie: float = NEAR_TIE
+) -> list[int]:
     """Indices of the objects that fit a description, by its words: exactly (the instruction generator writes an
     ordinal or a relation when that picks its target alone), or with ``ties`` as a viewer reads them, where
-    near-equal positions fit too (ORDINAL_TIE, NEAR_TIE; always a superset)."""
+    near-equal positions fit too (``ordinal_tie``, ``near_tie``: ORDINAL_TIE, NEAR_TIE; always a superset)."""
     out = []
     for i, o in enumerate(objs):
         if desc.category is not None and o.category != desc.category:
@@ -195,13 +197,14 @@ def matches(desc: Desc, objs: list[Obj], *, ties: bool = False) -> list[int]:
         if desc.source is not None and o.source != desc.source:
             continue
         if desc.near is not None and len(objs) > 1:
-            if not _next_to(objs, i, matches(desc.near, objs, ties=ties), ties):
+            landmarks = matches(desc.near, objs, ties=ties, ordinal_tie=ordinal_tie, near_tie=near_tie)
+            if not _next_to(objs, i, landmarks, near_tie if ties else None):
                 continue
         out.append(i)
     if desc.ordinal and out:
         x = lambda i: objs[i].center[0]
         end = min(out, key=x) if desc.ordinal == "leftmost" else max(out, key=x)
-        tie = lambda i: ties and abs(x(i) - x(end)) < ORDINAL_TIE * (objs[i].box[2] + objs[end].box[2]) / 2
+        tie = lambda i: ties and abs(x(i) - x(end)) < ordinal_tie * (objs[i].box[2] + objs[end].box[2]) / 2
         out = [i for i in out if i == end or tie(i)]
     return out
 
