@@ -2,7 +2,7 @@
 
 For each instruction with a target not tagged ambiguous, where the model's second likelihood is at least
 ``--ratio`` of its first (the model says "these two fit"), the generator's categories and colours of the two
-candidates, counted by pair. A wider tag: ``--same cup=ball`` merges categories (an instruction counts as
+candidates, counted by pair, and how many use a relation or an ordinal. A wider tag: ``--same cup=ball`` merges categories (an instruction counts as
 ambiguous when the generator's matcher, with those categories as one, fits two objects: what a viewer of the
 picture would say when the two are drawn alike); ``--ties ORDINAL,NEAR`` reads ordinals and relations with
 those tolerances (`matches(..., ties=True)`; the generator's tag uses 0.5,1.25). The ambiguity ceiling
@@ -63,7 +63,7 @@ def lookalikes(
         )
         for s, t in zip(samples, tags)
     ]
-    pairs = collections.Counter()
+    pairs, phrases = collections.Counter(), collections.Counter()
     for s, p in zip(samples, lik):
         if s.target is None or "ambiguous" in s.tags or len(p) < 2:
             continue
@@ -72,6 +72,7 @@ def lookalikes(
             continue
         a, b = (objects[s.scene.scene_id][k] for k in top[:2])
         pairs[(" / ".join(sorted((a.category, b.category))), a.colour == b.colour)] += 1
+        phrases[next((k for k in ("relation", "ordinal") if k in s.tags), "neither")] += 1
     return {
         "run": str(run),
         "only_by_wider": sum(
@@ -80,6 +81,7 @@ def lookalikes(
         "ceiling_tag": ambiguity_ceiling(lik, targets, tags),
         "ceiling_wide": ambiguity_ceiling(lik, targets, wider),
         "pairs": pairs.most_common(8),
+        "phrases": phrases,
     }
 
 
@@ -96,14 +98,17 @@ def main() -> None:
     ties = tuple(float(v) for v in args.ties.split(",")) if args.ties else None
     wider = ", ".join([*([args.same] if same else []), *([f"ties {args.ties}"] if ties else [])]) or "none"
     pct = lambda v: "-" if v is None else f"{100 * v:.1f}"
-    print(f"| run | ambiguous only by the wider tag ({wider}) | ceiling P at R 0.8: tag | wider tag | top-2 pairs |")
-    print("|---|---|---|---|---|")
+    print(
+        f"| run | ambiguous only by the wider tag ({wider}) | ceiling P at R 0.8: tag | wider tag | doubtful untagged: relation / ordinal / neither | top-2 pairs |"
+    )
+    print("|---|---|---|---|---|---|")
     for run in args.runs:
         r = lookalikes(args.data, run, same, args.ratio, args.cache_dir, ties)
         top = ", ".join(f"{k} ({'same' if c else 'other'} colour) {n}" for (k, c), n in r["pairs"][:4])
         print(
             f"| {run.name} | {r['only_by_wider']} | {pct(r['ceiling_tag']['p_at_r80'])} "
-            f"| {pct(r['ceiling_wide']['p_at_r80'])} | {top} |"
+            f"| {pct(r['ceiling_wide']['p_at_r80'])} "
+            f"| {' / '.join(str(r['phrases'][k]) for k in ('relation', 'ordinal', 'neither'))} | {top} |"
         )
 
 
