@@ -21,15 +21,12 @@ def words_ceiling(data: Path, split: str = "validation") -> dict:
     """Expected top-1 of the ideal reader, overall and per tag, and how many samples no reader resolves."""
     from mtcm_viz.data import load_split
     from mtcm_viz.data.grammar import matches
-    from mtcm_viz.data.synth import iter_scenes, read_manifest
+    from mtcm_viz.data.synth import regenerated
 
-    params = read_manifest(data)
-    if params is None:
+    scenes = regenerated(data, split)
+    if scenes is None:
         raise SystemExit(f"{data}: no synth.json: the ceiling needs a data set written by `mtcm-viz dataset synth`")
-    specs = []
-    for sp, sc in iter_scenes(**params):
-        if sp == split:
-            specs += [(spec, sc.objects) for per_obj in sc.instructions for spec in per_obj]
+    specs = [(spec, sc.objects) for sc in scenes for per_obj in sc.instructions for spec in per_obj]
     loaded = [s for s in load_split(data, split).samples if s.target is not None]
     if [s.instruction for s in loaded] != [spec.text for spec, _ in specs]:
         raise SystemExit(f"{data}: the files differ from what synth.json regenerates (edited after generation?)")

@@ -37,20 +37,18 @@ def lookalikes(
     from sets import ambiguity_ceiling
 
     from mtcm_viz.data.grammar import matches
-    from mtcm_viz.data.synth import iter_scenes, read_manifest
+    from mtcm_viz.data.synth import regenerated
     from mtcm_viz.inference import prepare_inference
 
-    params = read_manifest(data)
-    if params is None:
+    scenes = regenerated(data, "validation")
+    if scenes is None:
         raise SystemExit(f"{data}: no synth.json: this needs a data set written by `mtcm-viz dataset synth`")
+    tol = {"ties": True, "ordinal_tie": ties[0], "near_tie": ties[1]} if ties else {}
     wide, objects = {}, {}
-    for split, sc in iter_scenes(**params):
-        if split != "validation":
-            continue
+    for sc in scenes:
         objs = [dataclasses.replace(o, category=same.get(o.category, o.category)) for o in sc.objects]
         objects[sc.image_file] = sc.objects
         for spec in [s for per in sc.instructions for s in per] + sc.unmatched:
-            tol = {"ties": True, "ordinal_tie": ties[0], "near_tie": ties[1]} if ties else {}
             wide[(sc.image_file, spec.text)] = len(matches(merged(spec.desc, same), objs, **tol)) > 1
     inf = prepare_inference(run, data, split="validation", cache_dir=cache)
     lik = inf.score().likelihood

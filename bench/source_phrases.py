@@ -32,17 +32,14 @@ def kind(text: str) -> str:
 
 
 def by_kind(data: Path, run: Path, cache: Path | None) -> dict:
-    from mtcm_viz.data.synth import iter_scenes, read_manifest
+    from mtcm_viz.data.synth import regenerated
     from mtcm_viz.inference import prepare_inference
     from mtcm_viz.triage import candidate_sets, triage_samples
 
-    params = read_manifest(data)
-    if params is None:
+    scenes = regenerated(data, "validation")
+    if scenes is None:
         raise SystemExit(f"{data}: no synth.json: this needs a data set written by `mtcm-viz dataset synth`")
-    named = {}
-    for _, sc in iter_scenes(**params):
-        for spec in [s for per in sc.instructions for s in per]:
-            named[(sc.image_file, spec.text)] = spec.desc.source
+    named = {(sc.image_file, spec.text): spec.desc.source for sc in scenes for per in sc.instructions for spec in per}
     inf = prepare_inference(run, data, split="validation", cache_dir=cache)
     cal, sc = inf.calibration, inf.score()
     opts = cal.triage_options()

@@ -157,15 +157,17 @@ ORDINAL_TIE: Final = 0.5
 NEAR_TIE: Final = 1.25
 
 
+def _squared_distance(a: Obj, b: Obj) -> float:
+    return (a.center[0] - b.center[0]) ** 2 + (a.center[1] - b.center[1]) ** 2
+
+
 def _distance(a: Obj, b: Obj) -> float:
-    return ((a.center[0] - b.center[0]) ** 2 + (a.center[1] - b.center[1]) ** 2) ** 0.5
+    return _squared_distance(a, b) ** 0.5
 
 
 def nearest_neighbour(objs: list[Obj], i: int) -> int:
     """Index of the object whose centre is closest to object ``i``'s."""
-    cx, cy = objs[i].center
-    dists = [((o.center[0] - cx) ** 2 + (o.center[1] - cy) ** 2, j) for j, o in enumerate(objs) if j != i]
-    return min(dists)[1]
+    return min((_squared_distance(o, objs[i]), j) for j, o in enumerate(objs) if j != i)[1]
 
 
 def _next_to(objs: list[Obj], i: int, landmarks: list[int], near_tie: float | None) -> bool:

@@ -170,6 +170,15 @@ def iter_scenes(*, scenes: int, val_scenes: int, seed: int, layout: str, phrasin
             yield split, make_scene(random.Random(rng.getrandbits(64)), f"{n}.png", layout, phrasing)
 
 
+def regenerated(root: Path, split: str) -> list[SynthScene] | None:
+    """The scenes of ``root``'s ``split`` as the generator made them, with its descriptions (for measuring
+    against what it meant), regenerated from synth.json; None for a folder that ``dataset synth`` did not write."""
+    params = read_manifest(root)
+    if params is None:
+        return None
+    return [sc for sp, sc in iter_scenes(**params) if sp == split]
+
+
 def read_manifest(root: Path) -> dict | None:
     """The generator parameters of a synthetic benchmark folder (None for other data sets)."""
     try:
