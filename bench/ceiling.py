@@ -4,9 +4,12 @@ The reader is the generator's own matcher (``grammar.matches``) on the generator
 each instruction: the candidates that fit every word said (for a wrong-source instruction, which
 fits nothing, every word but the source phrase). It picks one of them at random, so its expected
 top-1 is the mean of 1 / |fit| over the samples with a target (0 when the target does not fit).
+It reads near-ties as a viewer does and as the ``ambiguous`` tag does (``matches(..., ties=True)``: two
+objects at nearly the same x are both "the leftmost"); ``--strict`` reads ordinals and relations exactly,
+as the generator settled them (the reading of tags written before the tie-aware tag).
 Only synthetic data has these descriptions: this lives in bench/, never at train or predict time.
 
-Usage: python bench/ceiling.py DATA [--split validation]   (DATA written by `mtcm-viz dataset synth`)
+Usage: python bench/ceiling.py DATA [--split validation] [--strict]   (DATA written by `mtcm-viz dataset synth`)
 """
 
 from __future__ import annotations
@@ -17,7 +20,7 @@ from dataclasses import replace
 from pathlib import Path
 
 
-def words_ceiling(data: Path, split: str = "validation") -> dict:
+def words_ceiling(data: Path, split: str = "validation", *, ties: bool = True) -> dict:
     """Expected top-1 of the ideal reader, overall and per tag, and how many samples no reader resolves."""
     from mtcm_viz.data import load_split
     from mtcm_viz.data.grammar import matches
@@ -32,9 +35,9 @@ def words_ceiling(data: Path, split: str = "validation") -> dict:
         raise SystemExit(f"{data}: the files differ from what synth.json regenerates (edited after generation?)")
     per_sample, by_tag, unresolved = [], {}, 0
     for spec, objs in specs:
-        fit = matches(spec.desc, objs)
+        fit = matches(spec.desc, objs, ties=ties)
         if not fit and spec.desc.source is not None:  # a wrong source: the reader drops the source phrase
-            fit = matches(replace(spec.desc, source=None), objs)
+            fit = matches(replace(spec.desc, source=None), objs, ties=ties)
         p = 1 / len(fit) if spec.target in fit else 0.0
         unresolved += p < 1
         per_sample.append(p)
@@ -44,6 +47,7 @@ def words_ceiling(data: Path, split: str = "validation") -> dict:
     return {
         "data": str(data),
         "split": split,
+        "ties": ties,
         "samples": len(per_sample),
         "top1": mean(per_sample),
         "unresolvable": unresolved,
@@ -55,11 +59,12 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("data", type=Path)
     ap.add_argument("--split", default="validation")
+    ap.add_argument("--strict", action="store_true", help="read ordinals and relations exactly (no near-ties)")
     ap.add_argument("--json", type=Path)
     args = ap.parse_args()
-    res = words_ceiling(args.data, args.split)
+    res = words_ceiling(args.data, args.split, ties=not args.strict)
     print(
-        f"{res['data']} [{res['split']}]: words ceiling top-1 {100 * res['top1']:.1f} % over {res['samples']} "
+        f"{res['data']} [{res['split']}, {'strict' if args.strict else 'near-ties'}]: words ceiling top-1 {100 * res['top1']:.1f} % over {res['samples']} "
         f"samples with a target; {res['unresolvable']} no reader can resolve (several fit)"
     )
     for t, v in res["top1_by_tag"].items():
