@@ -33,6 +33,7 @@ RELIABLE_SOURCE: Final = 0.9  # source accuracy on the calibration split above w
 # split; wrong-source instructions count against it, so 0.8 leaves room for a fifth of those readings
 RELIABLE_NAMED: Final = 0.8
 MIN_NAMED_READINGS: Final = 5  # and at least this many of them
+NAMED_WINDOW: Final = 0.05  # ... and so must the last this share of the readings above the cut (the margin)
 NAMED_FLOOR: Final = 0.5  # a reading puts more than half its mass on one source, whatever the split says
 REGION_GAMMAS: Final = (1, 2, 4, 5, 10)  # the paper's Table I
 
@@ -214,12 +215,15 @@ def best_region_threshold(likelihoods: list[np.ndarray], targets: list[int | Non
 
 
 def named_source_reliability(named: list[np.ndarray] | None, sources: list[int | None]) -> dict[str, float | None]:
-    """When to trust the named-source head, from the calibration split: the lowest confidence (max p),
-    at least ``NAMED_FLOOR``, at which its readings, taken from the most confident down, still match the
-    target's source at least ``RELIABLE_NAMED`` of the time (over instructions whose target is in the
-    scene). The floor keeps out the guesses on instructions that name no source: a cumulative share
-    stays high while the marginal readings near 1 / #sources are mostly wrong. Returns the Calibration
-    fields; ``named_source_confidence`` None when no confidence qualifies (or no head)."""
+    """When to trust the source reader (the named-source head, or the scene's source names), from the
+    calibration split: the lowest confidence (max p), at least ``NAMED_FLOOR``, at which its readings, taken
+    from the most confident down, still match the target's source at least ``RELIABLE_NAMED`` of the time
+    (over instructions whose target is in the scene), both all of them and the last ``NAMED_WINDOW`` of them
+    (at least ``MIN_NAMED_READINGS``, with every reading tied at the cut): the marginal readings, not only
+    the cumulative share, which stays high while readings near the cut are mostly wrong (a name's colour
+    word said of the object, "the white cup", beside a white shelf). The scan stops where the margin first
+    falls short. Returns the Calibration fields; ``named_source_confidence`` None when no confidence
+    qualifies (or no reader)."""
     out: dict[str, float | None] = {
         "named_source_confidence": None,
         "named_source_precision": None,
@@ -234,10 +238,19 @@ def named_source_reliability(named: list[np.ndarray] | None, sources: list[int |
     conf = np.array([c for c, _ in known])
     right = np.array([r for _, r in known], dtype=np.float64)
     order = np.argsort(-conf, kind="mergesort")
-    precision = np.cumsum(right[order]) / np.arange(1, len(order) + 1)
-    last = np.r_[conf[order][1:] != conf[order][:-1], True]  # cut only between distinct confidences
-    enough = np.arange(1, len(order) + 1) >= MIN_NAMED_READINGS
-    ok = np.flatnonzero((precision >= RELIABLE_NAMED) & last & enough & (conf[order] >= NAMED_FLOOR))
+    c, hits = conf[order], np.r_[0.0, np.cumsum(right[order])]
+    n = np.arange(1, len(order) + 1)
+    precision = hits[1:] / n
+    last = np.r_[c[1:] != c[:-1], True]  # cut only between distinct confidences
+    first = np.searchsorted(-c, -c, side="left")  # where each reading's tie block starts
+    w = max(MIN_NAMED_READINGS, int(round(NAMED_WINDOW * len(order))))
+    start = np.minimum(first, np.maximum(n - w, 0))  # the window ending at each reading, its ties included
+    margin = (hits[1:] - hits[start]) / (n - start)
+    enough = n >= MIN_NAMED_READINGS
+    short = np.flatnonzero(enough & last & (margin < RELIABLE_NAMED))
+    scanned = n <= (short[0] if len(short) else len(order))  # up to where the margin first falls short
+    ok = np.flatnonzero((precision >= RELIABLE_NAMED) & (margin >= RELIABLE_NAMED) & last & enough & scanned)
+    ok = ok[c[ok] >= NAMED_FLOOR]
     if len(ok):
         k = int(ok[-1])
         out.update(

@@ -16,6 +16,7 @@ from mtcm_viz.data.schema import BIN_NAMES, Dataset
 from mtcm_viz.errors import UserError
 from mtcm_viz.features.cache import Features, ProgressFactory, get_features
 from mtcm_viz.features.encoders import EncoderSpec, load_text_encoder, word_tokens
+from mtcm_viz.source_names import read_source_names
 
 SRC_REL_DIM: Final = 4  # candidate box relative to its source box, for source_context
 
@@ -69,6 +70,9 @@ class FeatureSet:
     rel: torch.Tensor  # (N_cand, R)
     n_sources: int
     source_context: bool = False  # candidates carry their source crop and position in it
+    named_by_words: list[np.ndarray] | None = None  # per sample (S,): the source its words name, read against
+    # the scene's own source names (``mtcm_viz.source_names``); None without named sources or when no
+    # instruction says any name (then the model's named-source head, if any, reads them)
 
     @property
     def n_samples(self) -> int:
@@ -170,7 +174,20 @@ def _feature_set(
         torch.from_numpy(np.concatenate(rels)),
         max(len(sc.sources) for sc in ds.scenes),
         source_context,
+        named_by_words(ds),
     )
+
+
+def named_by_words(ds: Dataset) -> list[np.ndarray] | None:
+    """Per sample, the source its words name among its scene's source names, where the scenes name their own
+    sources (WRS style; a named-source head maps words to a source *index*, which means a different piece of
+    furniture in each scene); None for PFN-PIC's bins, or when no instruction says any source's name."""
+    if not has_explicit_sources(ds):
+        return None
+    n = max(len(sc.sources) for sc in ds.scenes)
+    names = {id(sc): [src.name for src in sc.sources] for sc in ds.scenes}
+    read = [read_source_names(s.instruction, names[id(s.scene)], n) for s in ds.samples]
+    return read if any(float(p.max()) > float(p.min()) for p in read) else None
 
 
 def make_batch(
@@ -219,7 +236,8 @@ class Scores:
     likelihood: list[np.ndarray]  # (N_c,) per sample
     source: list[np.ndarray | None]  # (N_c, S) per sample, None without a source head
     similarity: list[np.ndarray] | None = None  # (N_c,) per sample: cos(o_I, o_V), when the model gives it
-    named_source: list[np.ndarray] | None = None  # (S,) per sample: the source its words name (named-source head)
+    named_source: list[np.ndarray] | None = None  # (S,) per sample: the source its words name (the scenes'
+    # source names where they have them, else the named-source head)
     attended: list[np.ndarray] | None = None  # (N_c,) per sample (mtcm-ctx): the other candidate each attended to
     # most in the last layer, -1 when alone
     attention: list[np.ndarray] | None = None  # (N_c,) per sample: that attention weight
@@ -301,4 +319,6 @@ def score_all(
                         per_pair[f].append(v[start : start + n])
                 start += n
     complete = lambda xs: xs if len(xs) == len(liks) else None
+    if fs.named_by_words is not None:  # the scene's own source names, not the head's source index
+        named = [fs.named_by_words[s] for s in todo]
     return Scores(liks, srcs, named_source=complete(named), **{f: complete(v) for f, v in per_pair.items()})

@@ -182,3 +182,21 @@ def test_calibration_keeps_the_order_of_tiny_likelihoods():
     for cal in (Calibration(method="platt", a=0.34, b=1.56, threshold=0.04), IDENTITY):
         out = cal.apply(raw)
         assert np.all(np.diff(out[:4]) < 0) and out[4] > out[0], cal.method
+
+
+def test_the_source_reader_is_trusted_down_to_where_its_marginal_readings_stay_right():
+    from mtcm_viz.calibration import named_source_reliability
+
+    # 300 sure readings (one in 20 wrong: a wrong-source instruction), then 120 weak ones tied at 0.79, half
+    # wrong (a name's colour word said of the object): the cumulative share stays above 0.8 with them all
+    sure = [np.array([0.99, 0.01, 0.0])] * 300
+    weak = [np.array([0.79, 0.11, 0.1])] * 120
+    sources = [0 if k % 20 else 1 for k in range(300)] + [0 if k % 2 else 2 for k in range(120)]
+    right = [s == 0 for s in sources]
+    assert np.mean(right) > 0.8  # what the cumulative rule alone would have accepted at 0.79
+    out = named_source_reliability(sure + weak, sources)
+    assert out["named_source_confidence"] == 0.99
+    assert out["named_source_share"] == 300 / 420
+    # readings that stay right all the way down are all trusted
+    out = named_source_reliability(sure + weak, [0] * 420)
+    assert out["named_source_confidence"] == 0.79 and out["named_source_share"] == 1.0
