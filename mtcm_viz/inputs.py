@@ -71,8 +71,8 @@ class FeatureSet:
     n_sources: int
     source_context: bool = False  # candidates carry their source crop and position in it
     named_by_words: list[np.ndarray] | None = None  # per sample (S,): the source its words name, read against
-    # the scene's own source names (``mtcm_viz.source_names``); None without named sources or when no
-    # instruction says any name (then the model's named-source head, if any, reads them)
+    # the scene's own source names (``mtcm_viz.source_names``); None for PFN-PIC's bins (then the model's
+    # named-source head, if any, reads them)
 
     @property
     def n_samples(self) -> int:
@@ -181,13 +181,13 @@ def _feature_set(
 def named_by_words(ds: Dataset) -> list[np.ndarray] | None:
     """Per sample, the source its words name among its scene's source names, where the scenes name their own
     sources (WRS style; a named-source head maps words to a source *index*, which means a different piece of
-    furniture in each scene); None for PFN-PIC's bins, or when no instruction says any source's name."""
+    furniture in each scene); None for PFN-PIC's bins (the named-source head reads those). Decided by the
+    data's layout alone, so that a calibration and the predictions it is applied to read alike."""
     if not has_explicit_sources(ds):
         return None
     n = max(len(sc.sources) for sc in ds.scenes)
     names = {id(sc): [src.name for src in sc.sources] for sc in ds.scenes}
-    read = [read_source_names(s.instruction, names[id(s.scene)], n) for s in ds.samples]
-    return read if any(float(p.max()) > float(p.min()) for p in read) else None
+    return [read_source_names(s.instruction, names[id(s.scene)], n) for s in ds.samples]
 
 
 def make_batch(

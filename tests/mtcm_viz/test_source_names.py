@@ -67,3 +67,21 @@ def test_the_reading_follows_the_name_wherever_the_scene_puts_it(tmp_path):
 
 def test_bins_keep_the_named_source_head(pfn):
     assert named_by_words(load_split(pfn, "validation")) is None
+
+
+def test_a_model_on_named_sources_is_calibrated_and_triaged_on_the_names(tmp_path):
+    import json
+
+    from mtcm_viz.data.synth import generate
+    from mtcm_viz.inference import prepare_inference
+    from tests.conftest import cli_train
+
+    data, run = tmp_path / "wrs", tmp_path / "run"
+    generate(data, scenes=10, val_scenes=2, seed=5, layout="wrs")
+    cli_train(data, run, tmp_path / "cache", epochs=1)
+    cal = json.loads((run / "config.json").read_text())["calibration"]
+    assert cal["named_source_share"] > 0  # the names were read confidently on the calibration split
+    inf = prepare_inference(run, data, cache_dir=tmp_path / "cache")
+    sc = inf.score()
+    want = named_by_words(inf.ds)
+    assert want is not None and all(np.array_equal(a, b) for a, b in zip(sc.named_source, want))
