@@ -15,6 +15,7 @@ LAYERS = {  # inside mtcm_viz: a module may import only lower layers and its own
     "mtcm_viz.metrics": 1,
     "mtcm_viz.conformal": 1,
     "mtcm_viz.facets": 1,
+    "mtcm_viz.source_names": 1,
     "mtcm_viz.features": 2,
     "mtcm_viz.inputs": 3,
     "mtcm_viz.calibration": 2,
