@@ -2,7 +2,8 @@
 
 For each instruction with a target not tagged ambiguous, where the model's second likelihood is at least
 ``--ratio`` of its first (the model says "these two fit"), the generator's categories and colours of the two
-candidates, counted by pair, and how many use a relation or an ordinal. A wider tag: ``--same cup=ball`` merges categories (an instruction counts as
+candidates, counted by pair, and how many use a relation or an ordinal; then, per kind of phrase, the model's
+top-1 and how often it splits between two candidates on the instructions one object fits. A wider tag: ``--same cup=ball`` merges categories (an instruction counts as
 ambiguous when the generator's matcher, with those categories as one, fits two objects: what a viewer of the
 picture would say when the two are drawn alike); ``--ties ORDINAL,NEAR`` reads ordinals and relations with
 those tolerances (`matches(..., ties=True)`; the generator's tag uses 0.5,1.25). The ambiguity ceiling
@@ -62,10 +63,15 @@ def lookalikes(
         for s, t in zip(samples, tags)
     ]
     pairs, phrases = collections.Counter(), collections.Counter()
+    reading = collections.defaultdict(collections.Counter)  # per phrase kind: n, top-1 right, split
     for s, p in zip(samples, lik):
         if s.target is None or "ambiguous" in s.tags or len(p) < 2:
             continue
         top = np.argsort(-p)
+        r = reading[next((k for k in ("relation", "ordinal") if k in s.tags), "neither")]
+        r["n"] += 1
+        r["right"] += int(top[0]) == s.target
+        r["split"] += p[top[1]] >= ratio * p[top[0]]
         if p[top[1]] < ratio * p[top[0]]:
             continue
         a, b = (objects[s.scene.scene_id][k] for k in top[:2])
@@ -80,6 +86,7 @@ def lookalikes(
         "ceiling_wide": ambiguity_ceiling(lik, targets, wider),
         "pairs": pairs.most_common(8),
         "phrases": phrases,
+        "reading": reading,
     }
 
 
@@ -100,13 +107,23 @@ def main() -> None:
         f"| run | ambiguous only by the wider tag ({wider}) | ceiling P at R 0.8: tag | wider tag | doubtful untagged: relation / ordinal / neither | top-2 pairs |"
     )
     print("|---|---|---|---|---|---|")
-    for run in args.runs:
-        r = lookalikes(args.data, run, same, args.ratio, args.cache_dir, ties)
+    results = [lookalikes(args.data, run, same, args.ratio, args.cache_dir, ties) for run in args.runs]
+    for run, r in zip(args.runs, results):
         top = ", ".join(f"{k} ({'same' if c else 'other'} colour) {n}" for (k, c), n in r["pairs"][:4])
         print(
             f"| {run.name} | {r['only_by_wider']} | {pct(r['ceiling_tag']['p_at_r80'])} "
             f"| {pct(r['ceiling_wide']['p_at_r80'])} "
             f"| {' / '.join(str(r['phrases'][k]) for k in ('relation', 'ordinal', 'neither'))} | {top} |"
+        )
+    kinds = ("relation", "ordinal", "neither")
+    print(f"\nInstructions with a target not tagged ambiguous: n, top-1 and share split (p2 >= {args.ratio} p1)")
+    print("| run | " + " | ".join(kinds) + " |")
+    print("|---|" + "---|" * len(kinds))
+    for run, r in zip(args.runs, results):
+        cells = [r["reading"][k] for k in kinds]
+        share = lambda c, f: pct(c[f] / c["n"]) if c["n"] else "-"
+        print(
+            f"| {run.name} | " + " | ".join(f"{c['n']}, {share(c, 'right')}, {share(c, 'split')}" for c in cells) + " |"
         )
 
 
