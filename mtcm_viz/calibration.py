@@ -222,7 +222,7 @@ def named_source_reliability(named: list[np.ndarray] | None, sources: list[int |
     (at least ``MIN_NAMED_READINGS``, with every reading tied at the cut): the marginal readings, not only
     the cumulative share, which stays high while readings near the cut are mostly wrong (a name's colour
     word said of the object, "the white cup", beside a white shelf). The scan stops where the margin first
-    falls short. Returns the Calibration fields; ``named_source_confidence`` None when no confidence
+    falls short once the window is full. Returns the Calibration fields; ``named_source_confidence`` None when no confidence
     qualifies (or no reader)."""
     out: dict[str, float | None] = {
         "named_source_confidence": None,
@@ -247,8 +247,10 @@ def named_source_reliability(named: list[np.ndarray] | None, sources: list[int |
     start = np.minimum(first, np.maximum(n - w, 0))  # the window ending at each reading, its ties included
     margin = (hits[1:] - hits[start]) / (n - start)
     enough = n >= MIN_NAMED_READINGS
-    short = np.flatnonzero(enough & last & (margin < RELIABLE_NAMED))
-    scanned = n <= (short[0] if len(short) else len(order))  # up to where the margin first falls short
+    # the scan stops where the margin first falls short, once the window is full (before, the margin is the
+    # cumulative share, and a few wrong-source instructions among the first readings must not end it)
+    short = np.flatnonzero(enough & last & (n >= w) & (margin < RELIABLE_NAMED))
+    scanned = n <= (short[0] if len(short) else len(order))
     ok = np.flatnonzero((precision >= RELIABLE_NAMED) & (margin >= RELIABLE_NAMED) & last & enough & scanned)
     ok = ok[c[ok] >= NAMED_FLOOR]
     if len(ok):

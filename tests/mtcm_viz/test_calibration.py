@@ -200,3 +200,13 @@ def test_the_source_reader_is_trusted_down_to_where_its_marginal_readings_stay_r
     # readings that stay right all the way down are all trusted
     out = named_source_reliability(sure + weak, [0] * 420)
     assert out["named_source_confidence"] == 0.79 and out["named_source_share"] == 1.0
+
+
+def test_a_few_wrong_source_instructions_among_the_surest_readings_do_not_end_the_scan():
+    from mtcm_viz.calibration import named_source_reliability
+
+    # the two surest readings name a source the target is not in (wrong-source instructions), then 398 right
+    named = [np.array([1.0 - 1e-4 * k, 1e-4 * k, 0.0]) for k in range(400)]
+    sources = [1, 1] + [0] * 398
+    out = named_source_reliability(named, sources)
+    assert out["named_source_share"] == 1.0
