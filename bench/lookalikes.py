@@ -68,15 +68,17 @@ def lookalikes(
         if s.target is None or "ambiguous" in s.tags or len(p) < 2:
             continue
         top = np.argsort(-p)
-        r = reading[next((k for k in ("relation", "ordinal") if k in s.tags), "neither")]
+        kind = next((k for k in ("relation", "ordinal") if k in s.tags), "neither")
+        split = p[top[1]] >= ratio * p[top[0]]
+        r = reading[kind]
         r["n"] += 1
         r["right"] += int(top[0]) == s.target
-        r["split"] += p[top[1]] >= ratio * p[top[0]]
-        if p[top[1]] < ratio * p[top[0]]:
+        r["split"] += split
+        if not split:
             continue
         a, b = (objects[s.scene.scene_id][k] for k in top[:2])
         pairs[(" / ".join(sorted((a.category, b.category))), a.colour == b.colour)] += 1
-        phrases[next((k for k in ("relation", "ordinal") if k in s.tags), "neither")] += 1
+        phrases[kind] += 1
     return {
         "run": str(run),
         "only_by_wider": sum(
@@ -107,15 +109,15 @@ def main() -> None:
         f"| run | ambiguous only by the wider tag ({wider}) | ceiling P at R 0.8: tag | wider tag | doubtful untagged: relation / ordinal / neither | top-2 pairs |"
     )
     print("|---|---|---|---|---|---|")
+    kinds = ("relation", "ordinal", "neither")
     results = [lookalikes(args.data, run, same, args.ratio, args.cache_dir, ties) for run in args.runs]
     for run, r in zip(args.runs, results):
         top = ", ".join(f"{k} ({'same' if c else 'other'} colour) {n}" for (k, c), n in r["pairs"][:4])
         print(
             f"| {run.name} | {r['only_by_wider']} | {pct(r['ceiling_tag']['p_at_r80'])} "
             f"| {pct(r['ceiling_wide']['p_at_r80'])} "
-            f"| {' / '.join(str(r['phrases'][k]) for k in ('relation', 'ordinal', 'neither'))} | {top} |"
+            f"| {' / '.join(str(r['phrases'][k]) for k in kinds)} | {top} |"
         )
-    kinds = ("relation", "ordinal", "neither")
     print(f"\nInstructions with a target not tagged ambiguous: n, top-1 and share split (p2 >= {args.ratio} p1)")
     print("| run | " + " | ".join(kinds) + " |")
     print("|---|" + "---|" * len(kinds))

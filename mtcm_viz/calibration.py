@@ -256,7 +256,7 @@ def named_source_reliability(named: list[np.ndarray] | None, sources: list[int |
     if len(ok):
         k = int(ok[-1])
         out.update(
-            named_source_confidence=float(conf[order][k]),
+            named_source_confidence=float(c[k]),
             named_source_precision=float(precision[k]),
             named_source_share=(k + 1) / len(known),
         )

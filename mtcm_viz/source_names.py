@@ -13,6 +13,7 @@ uniform. How far to trust it is calibrated like the head's readings (``named_sou
 from __future__ import annotations
 
 import re
+from functools import cache
 from typing import Final
 
 import numpy as np
@@ -37,6 +38,7 @@ def _one_edit(a: str, b: str) -> bool:
     return short[i:] == long_[i + 1 :]
 
 
+@cache  # a data set's vocabulary is small: each (word, name word) pair is decided once
 def alike(word: str, name_word: str) -> bool:
     """A word of the instruction that says a word of a source's name."""
     if word == name_word:
