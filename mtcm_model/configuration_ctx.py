@@ -37,6 +37,7 @@ class MTCMCtxConfig(InputsConfig):
     source_head: bool = True  # per-region source distribution and J_src
     named_source: bool = False  # the source the words name, from the words alone (triage: wrong_source)
     superlatives: bool = False  # "the leftmost / larger one": counts of fitting others by direction and size
+    superlative_words: bool = False  # its weights read a word-attention phrase, not the mean token feature
     neighbours: int = 0  # relationship module ("next to the cup") over each region's n nearest others (0: none)
 
     # --- loss: J = lambda1 J_targ + lambda_list J_list + lambda2 J_src, as MTCM's recipe ---

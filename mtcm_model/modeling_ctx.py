@@ -37,7 +37,7 @@ class Scene(NamedTuple):
     slot: torch.Tensor  # (P,) each pair's place among its instruction's regions
     boxes: torch.Tensor  # (U, K, 4) x_rel's box of each region
     pad: torch.Tensor  # (U, K) padded regions
-    text: torch.Tensor  # (U, D) mean token feature
+    text: torch.Tensor  # (U, D) or (U, SUPERLATIVES, D): what the superlative module reads of the words
 
 
 class ContextLayer(nn.Module):
@@ -148,21 +148,36 @@ class SuperlativeModule(nn.Module):
 
     "Fit the words" is the target head's own first reading (sigmoid of its logit margin, detached, so
     this module cannot bend it); the comparisons are soft (sigmoid of the centre offset / 0.02 image
-    widths, of the log area ratio / 0.1). Per instruction six weights read from the mean token
-    feature (zero at the start) turn the six counts into a score: "leftmost" learns a large negative
-    weight on "fitting others to my left". The location module of MAttNet compares a candidate with
-    the same-category objects around it; here the learned reading of the words stands in for "same
-    category".
+    widths, of the log area ratio / 0.1). Per instruction six weights (zero at the start) turn the six
+    counts into a score: "leftmost" learns a large negative weight on "fitting others to my left". They
+    are read from the mean token feature, or with ``words`` each from a phrase of its own that a learned
+    word attention pools from the tokens (as the relationship module reads its landmark; uniform at the
+    start, so it begins as the mean): in the mean, "leftmost" and "rightmost" are one token of ten apart,
+    and one shared phrase settles on the size words ("the big mug"), which are more common. The location
+    module of MAttNet compares a candidate with the same-category objects around it; here the learned
+    reading of the words stands in for "same category".
     """
 
-    def __init__(self, text_dim: int) -> None:
+    def __init__(self, text_dim: int, words: bool = False) -> None:
         super().__init__()
+        self.word_attn = nn.Linear(text_dim, SUPERLATIVES) if words else None  # one word attention per count
+        if self.word_attn is not None:
+            nn.init.zeros_(self.word_attn.weight)
+            nn.init.zeros_(self.word_attn.bias)
         self.weights = nn.Linear(text_dim, SUPERLATIVES)
         nn.init.zeros_(self.weights.weight)
         nn.init.zeros_(self.weights.bias)
 
+    def phrase(self, x: torch.Tensor, tok_pad: torch.Tensor, mean: torch.Tensor) -> torch.Tensor:
+        """x (U, T, D) tokens, tok_pad (U, T), mean (U, D) their mean -> what the weights read: (U, D), or
+        with ``words`` (U, SUPERLATIVES, D), a phrase per count."""
+        if self.word_attn is None:
+            return mean
+        a = self.word_attn(x).masked_fill(tok_pad[..., None], -torch.inf).softmax(1)  # (U, T, SUPERLATIVES)
+        return torch.einsum("utk,utd->ukd", a, x)
+
     def forward(self, text: torch.Tensor, fit: torch.Tensor, boxes: torch.Tensor, pad: torch.Tensor) -> torch.Tensor:
-        """text (U, D) mean token feature, fit (U, K) in [0, 1], boxes (U, K, 4), pad (U, K) -> (U, K)."""
+        """text (U, D) or (U, SUPERLATIVES, D) from ``phrase``, fit (U, K) in [0, 1], boxes (U, K, 4), pad (U, K) -> (U, K)."""
         x, y, w, h = boxes.unbind(-1)
         cx, cy = x + w / 2, y + h / 2
         area = torch.log(w.clamp(min=1e-4) * h.clamp(min=1e-4))
@@ -174,7 +189,11 @@ class SuperlativeModule(nn.Module):
         counts = torch.stack(
             [(others * c).sum(-1) for c in (left, 1 - left, above, 1 - above, larger, 1 - larger)], dim=-1
         )  # (U, K, 6)
-        return (counts * self.weights(text)[:, None, :]).sum(-1)  # (U, K)
+        if text.dim() == 3:  # a phrase per count: each weight reads its own
+            weights = (text * self.weights.weight).sum(-1) + self.weights.bias  # (U, SUPERLATIVES)
+        else:
+            weights = self.weights(text)
+        return (counts * weights[:, None, :]).sum(-1)  # (U, K)
 
 
 class MTCMCtx(TargetSourceModel):
@@ -193,7 +212,7 @@ class MTCMCtx(TargetSourceModel):
         self.type_embed = nn.Embedding(2, d)
         # "next to the cup": MAttNet's relationship module (Yu et al. 2018) over the nearest other regions
         self.relation = RelationModule(self.text.in_dim, d, d) if cfg.neighbours else None
-        self.superlative = SuperlativeModule(self.text.in_dim) if cfg.superlatives else None
+        self.superlative = SuperlativeModule(self.text.in_dim, cfg.superlative_words) if cfg.superlatives else None
         # region-to-region attention bias per head from their relative geometry ("next to", "leftmost", "larger")
         self.geometry_bias = nn.Sequential(nn.Linear(GEOMETRY_DIM, 32), nn.GELU(), nn.Linear(32, cfg.n_heads))
         self.layers = nn.ModuleList(ContextLayer(d, cfg.n_heads, cfg.ff_dim, cfg.dropout) for _ in range(cfg.n_layers))
@@ -261,7 +280,8 @@ class MTCMCtx(TargetSourceModel):
         u = batch.pair_text
         region_attn = w[:, T:, T:][u, slot]  # (P, K): from each pair's region to the scene's regions
         rel = (relation[u, slot], landmark[u, slot]) if relation is not None else None  # (P,), (P,)
-        scene = Scene(slot, boxes, reg_pad, mean)
+        words = self.superlative.phrase(x, tok_pad, mean) if self.superlative is not None else mean
+        scene = Scene(slot, boxes, reg_pad, words)
         return h[:, T:][u, slot], region_attn, named, rel, scene
 
     def forward(self, batch: Batch) -> Output:

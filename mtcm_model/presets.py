@@ -38,7 +38,7 @@ def _known(model_type: str) -> str:
 # not in the paper: the same small setting in both presets. Neither "none" in J_list nor target-removed copies
 # (both options exist): on the demo data, seed 0, they slowed its training (top-1 after 6 epochs: 73 % without
 # either, 58 % with "none", 51 % with "none" and copies)
-CTX = MTCMCtxConfig(named_source=True, neighbours=3, superlatives=True)
+CTX = MTCMCtxConfig(named_source=True, neighbours=3, superlatives=True, superlative_words=True)
 CTX_TRAIN = TrainConfig(lr=5e-4, betas=(0.9, 0.999), batch_size=256, epochs=6, negatives="all")
 
 

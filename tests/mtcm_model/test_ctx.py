@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import pytest
 import torch
+from torch import nn
 
 from mtcm_model import DEMO, MTCMCtxConfig, TrainConfig, build_model
 from mtcm_model.batch import Batch
@@ -102,6 +103,52 @@ def test_superlative_counts_the_fitting_others_to_the_left():
     pad = torch.tensor([[False, False, False, True]])
     score = module(torch.zeros(1, 2), fit, boxes, pad)[0]
     torch.testing.assert_close(score[:3], torch.tensor([-10.0, 0.0, -10.0]), atol=1e-3, rtol=0)
+
+
+def _ordinal_scenes(n: int, g: torch.Generator, u: torch.Tensor, v: torch.Tensor):
+    """Instructions of ten token features: nine that vary from one instruction to the next (the colour, the
+    category, the verb) and one "leftmost" (u + v) or "rightmost" (u - v) somewhere among them; four
+    candidates that all fit the words, the target at one end."""
+    d = u.shape[0]
+    x = 2 * torch.randn(n, 10, d, generator=g)
+    left = torch.rand(n, generator=g) < 0.5
+    x[torch.arange(n), torch.randint(0, 10, (n,), generator=g)] = u + torch.where(left[:, None], v, -v)
+    boxes = torch.zeros(n, 4, 4)
+    boxes[..., 0], boxes[..., 2:] = torch.rand(n, 4, generator=g), 0.05
+    return x, boxes, torch.where(left, boxes[..., 0].argmin(1), boxes[..., 0].argmax(1))
+
+
+def _superlative_top1(words: bool) -> float:
+    torch.manual_seed(0)
+    g = torch.Generator().manual_seed(0)
+    u, v = torch.randn(16, generator=g), torch.randn(16, generator=g)
+    module = SuperlativeModule(16, words=words)
+    opt = torch.optim.Adam(module.parameters(), lr=1e-2)
+
+    def score(x: torch.Tensor, boxes: torch.Tensor) -> torch.Tensor:
+        n = x.shape[0]
+        phrase = module.phrase(x, torch.zeros(n, 10, dtype=torch.bool), x.mean(1))
+        return module(phrase, torch.ones(n, 4), boxes, torch.zeros(n, 4, dtype=torch.bool))
+
+    for _ in range(300):
+        x, boxes, target = _ordinal_scenes(64, g, u, v)
+        loss = nn.functional.cross_entropy(score(x, boxes), target)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    x, boxes, target = _ordinal_scenes(500, g, u, v)
+    with torch.no_grad():
+        return float((score(x, boxes).argmax(1) == target).float().mean())
+
+
+def test_superlative_words_start_as_the_mean_and_find_the_ordinal_among_the_other_words():
+    x = torch.randn(2, 5, 8)
+    tok_pad = torch.tensor([[False] * 5, [False, False, False, True, True]])
+    mean = torch.stack([x[0].mean(0), x[1, :3].mean(0)])
+    torch.testing.assert_close(SuperlativeModule(8, words=True).phrase(x, tok_pad, mean), mean[:, None].expand(-1, 6, -1))
+    # the mean dilutes "leftmost" among the other words; a learned word attention picks it out
+    assert _superlative_top1(words=True) >= 0.9
+    assert _superlative_top1(words=False) <= 0.85
 
 
 def test_a_neighbour_changes_the_context_likelihood_and_not_mtcms():
