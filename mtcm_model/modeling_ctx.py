@@ -140,6 +140,10 @@ class RelationModule(nn.Module):
 
 
 SUPERLATIVES: Final = 6  # fitting others to the left, right, above, below; larger, smaller
+# with ``words``, the six weights are scaled by this, so that under Adam they move this much faster: at 1 they stayed
+# under 1 after the preset's 6 epochs on WRS (ordinals 70 % top-1, 79 % split between two look-alikes; at 5: 79 %
+# and 49 %, calibration-free measure on held-out images, bench/RESULTS.md)
+WORDS_GAIN: Final = 5.0
 
 
 class SuperlativeModule(nn.Module):
@@ -153,7 +157,8 @@ class SuperlativeModule(nn.Module):
     are read from the mean token feature, or with ``words`` each from a phrase of its own that a learned
     word attention pools from the tokens (as the relationship module reads its landmark; uniform at the
     start, so it begins as the mean): in the mean, "leftmost" and "rightmost" are one token of ten apart,
-    and one shared phrase settles on the size words ("the big mug"), which are more common. The location
+    and one shared phrase settles on the size words ("the big mug"), which are more common (these weights
+    are scaled by WORDS_GAIN). The location
     module of MAttNet compares a candidate with the same-category objects around it; here the learned
     reading of the words stands in for "same category".
     """
@@ -177,7 +182,8 @@ class SuperlativeModule(nn.Module):
         return torch.einsum("utk,utd->ukd", a, x)
 
     def forward(self, text: torch.Tensor, fit: torch.Tensor, boxes: torch.Tensor, pad: torch.Tensor) -> torch.Tensor:
-        """text (U, D) or (U, SUPERLATIVES, D) from ``phrase``, fit (U, K) in [0, 1], boxes (U, K, 4), pad (U, K) -> (U, K)."""
+        """text (U, D) or (U, SUPERLATIVES, D) from ``phrase``, fit (U, K) in [0, 1], boxes (U, K, 4), pad
+        (U, K) -> (U, K)."""
         x, y, w, h = boxes.unbind(-1)
         cx, cy = x + w / 2, y + h / 2
         area = torch.log(w.clamp(min=1e-4) * h.clamp(min=1e-4))
@@ -190,7 +196,7 @@ class SuperlativeModule(nn.Module):
             [(others * c).sum(-1) for c in (left, 1 - left, above, 1 - above, larger, 1 - larger)], dim=-1
         )  # (U, K, 6)
         if text.dim() == 3:  # a phrase per count: each weight reads its own
-            weights = (text * self.weights.weight).sum(-1) + self.weights.bias  # (U, SUPERLATIVES)
+            weights = WORDS_GAIN * ((text * self.weights.weight).sum(-1) + self.weights.bias)  # (U, SUPERLATIVES)
         else:
             weights = self.weights(text)
         return (counts * weights[:, None, :]).sum(-1)  # (U, K)

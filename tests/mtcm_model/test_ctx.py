@@ -145,7 +145,9 @@ def test_superlative_words_start_as_the_mean_and_find_the_ordinal_among_the_othe
     x = torch.randn(2, 5, 8)
     tok_pad = torch.tensor([[False] * 5, [False, False, False, True, True]])
     mean = torch.stack([x[0].mean(0), x[1, :3].mean(0)])
-    torch.testing.assert_close(SuperlativeModule(8, words=True).phrase(x, tok_pad, mean), mean[:, None].expand(-1, 6, -1))
+    torch.testing.assert_close(
+        SuperlativeModule(8, words=True).phrase(x, tok_pad, mean), mean[:, None].expand(-1, 6, -1)
+    )
     # the mean dilutes "leftmost" among the other words; a learned word attention picks it out
     assert _superlative_top1(words=True) >= 0.9
     assert _superlative_top1(words=False) <= 0.85
