@@ -218,3 +218,11 @@ def test_ctx_config_checks():
         MTCMCtxConfig(d_model=30, n_heads=4)
     assert MTCMCtxConfig.from_dict(MTCMCtxConfig().to_dict()) == MTCMCtxConfig()
     assert DEMO.train_config("mtcm-ctx").negatives == "all"
+
+
+def test_a_config_from_before_the_superlative_words_keeps_the_mean():
+    cfg = _config("mtcm-ctx").to_dict()
+    cfg.pop("superlative_words")  # as config.json files written before the option
+    net = build_model(MTCMCtxConfig.from_dict(cfg))
+    assert net.superlative is not None and net.superlative.word_attn is None
+    assert build_model(_config("mtcm-ctx").replace(superlative_words=True)).superlative.word_attn is not None
