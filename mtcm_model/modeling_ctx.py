@@ -158,9 +158,8 @@ class SuperlativeModule(nn.Module):
     word attention pools from the tokens (as the relationship module reads its landmark; uniform at the
     start, so it begins as the mean): in the mean, "leftmost" and "rightmost" are one token of ten apart,
     and one shared phrase settles on the size words ("the big mug"), which are more common (these weights
-    are scaled by WORDS_GAIN). The location
-    module of MAttNet compares a candidate with the same-category objects around it; here the learned
-    reading of the words stands in for "same category".
+    are scaled by WORDS_GAIN). The location module of MAttNet compares a candidate with the same-category
+    objects around it; here the learned reading of the words stands in for "same category".
     """
 
     def __init__(self, text_dim: int, words: bool = False) -> None:
