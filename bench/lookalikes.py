@@ -3,9 +3,10 @@
 For each instruction with a target not tagged ambiguous, where the model's second likelihood is at least
 ``--ratio`` of its first (the model says "these two fit"), the generator's categories and colours of the two
 candidates, counted by pair, and how many use a relation or an ordinal; then, per kind of phrase, the model's
-top-1 and how often it splits between two candidates on the instructions one object fits. A wider tag: ``--same cup=ball`` merges categories (an instruction counts as
-ambiguous when the generator's matcher, with those categories as one, fits two objects: what a viewer of the
-picture would say when the two are drawn alike); ``--ties ORDINAL,NEAR`` reads ordinals and relations with
+top-1 and how often it splits between two candidates on the instructions one object fits. A wider tag:
+``--same cup=ball`` merges categories (an instruction counts as ambiguous when the generator's matcher, with
+those categories as one, fits two objects: what a viewer of the picture would say when the two are drawn
+alike); ``--ties ORDINAL,NEAR`` reads ordinals and relations with
 those tolerances (`matches(..., ties=True)`; the generator's tag uses 0.5,1.25). The ambiguity ceiling
 (`bench/sets.py`) is then printed against the data's tag and against the wider one. Only synthetic data has
 the categories: measurement only.
@@ -121,9 +122,9 @@ def main() -> None:
     print(f"\nInstructions with a target not tagged ambiguous: n, top-1 and share split (p2 >= {args.ratio} p1)")
     print("| run | " + " | ".join(kinds) + " |")
     print("|---|" + "---|" * len(kinds))
+    share = lambda c, f: pct(c[f] / c["n"]) if c["n"] else "-"
     for run, r in zip(args.runs, results):
         cells = [r["reading"][k] for k in kinds]
-        share = lambda c, f: pct(c[f] / c["n"]) if c["n"] else "-"
         print(
             f"| {run.name} | " + " | ".join(f"{c['n']}, {share(c, 'right')}, {share(c, 'split')}" for c in cells) + " |"
         )

@@ -181,8 +181,8 @@ class SuperlativeModule(nn.Module):
         return torch.einsum("utk,utd->ukd", a, x)
 
     def forward(self, text: torch.Tensor, fit: torch.Tensor, boxes: torch.Tensor, pad: torch.Tensor) -> torch.Tensor:
-        """text (U, D) or (U, SUPERLATIVES, D) from ``phrase``, fit (U, K) in [0, 1], boxes (U, K, 4), pad
-        (U, K) -> (U, K)."""
+        """text from ``phrase`` ((U, D), or with ``words`` (U, SUPERLATIVES, D)), fit (U, K) in [0, 1], boxes
+        (U, K, 4), pad (U, K) -> (U, K)."""
         x, y, w, h = boxes.unbind(-1)
         cx, cy = x + w / 2, y + h / 2
         area = torch.log(w.clamp(min=1e-4) * h.clamp(min=1e-4))
@@ -194,7 +194,7 @@ class SuperlativeModule(nn.Module):
         counts = torch.stack(
             [(others * c).sum(-1) for c in (left, 1 - left, above, 1 - above, larger, 1 - larger)], dim=-1
         )  # (U, K, 6)
-        if text.dim() == 3:  # a phrase per count: each weight reads its own
+        if self.word_attn is not None:  # a phrase per count: each weight reads its own
             weights = WORDS_GAIN * ((text * self.weights.weight).sum(-1) + self.weights.bias)  # (U, SUPERLATIVES)
         else:
             weights = self.weights(text)

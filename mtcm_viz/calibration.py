@@ -222,8 +222,8 @@ def named_source_reliability(named: list[np.ndarray] | None, sources: list[int |
     (at least ``MIN_NAMED_READINGS``, with every reading tied at the cut): the marginal readings, not only
     the cumulative share, which stays high while readings near the cut are mostly wrong (a name's colour
     word said of the object, "the white cup", beside a white shelf). The scan stops where the margin first
-    falls short once the window is full. Returns the Calibration fields; ``named_source_confidence`` None when no confidence
-    qualifies (or no reader)."""
+    falls short once the window is full. Returns the Calibration fields; ``named_source_confidence`` None
+    when no confidence qualifies (or no reader)."""
     out: dict[str, float | None] = {
         "named_source_confidence": None,
         "named_source_precision": None,
