@@ -19,7 +19,8 @@ Recipes: ``sets`` = the preset as it is ("none" in J_list, target-removed copies
 calibration split's NLL where the preset has it); ``noes`` = the same without early stopping; ``before`` =
 without any of the three (the recipe before the candidate sets); ``shared`` = the preset with every seed holding
 out seed 0's calibration split (for ensembles); ``shared-copies`` = ``shared`` with "none" in J_list and
-target-removed copies (0.25); ``finetune`` = ``shared`` with the text encoder fine-tuned; ``embeddings`` =
+target-removed copies (0.25); ``shared-copies-es`` = ``shared-copies`` stopped early on the calibration
+split's NLL (patience 2; ``--epochs`` is then the most it trains); ``finetune`` = ``shared`` with the text encoder fine-tuned; ``embeddings`` =
 ``shared`` on the text encoder's input-embedding table (context-free token features).
 
 Usage: python bench/sets.py DATA --out RUNS --model mtcm-ctx --recipe sets --seeds 0 1 2 [--epochs N]
@@ -48,6 +49,8 @@ RECIPES = {
     "shared": ({"split_seed": 0}, {}),  # the preset, every seed holding out seed 0's calibration split (ensembles)
     "finetune": ({"split_seed": 0}, {"text_finetune": True}),  # "shared" with the sub-word encoder fine-tuned
     "shared-copies": ({"split_seed": 0, "absent_copies": 0.25}, {"list_none": True}),  # "shared" + "none" + copies
+    # "shared-copies" with early stopping: the epoch count chosen on the calibration split's NLL (with --epochs N)
+    "shared-copies-es": ({"split_seed": 0, "absent_copies": 0.25, "patience": 2}, {"list_none": True}),
     "embeddings": ({"split_seed": 0}, {}),  # "shared" on the encoder's input-embedding table (context-free tokens)
 }
 ENCODERS = {"embeddings": {"text_layer": "embeddings"}}  # a recipe's encoder spec, where not the default

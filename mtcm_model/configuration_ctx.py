@@ -57,6 +57,8 @@ class MTCMCtxConfig(InputsConfig):
             raise ValueError(f"d_model ({self.d_model}) must be a multiple of n_heads ({self.n_heads})")
         if not 0 <= self.dropout < 1:
             raise ValueError(f"dropout must be in [0, 1), got {self.dropout}")
+        if self.superlative_words and not self.superlatives:
+            raise ValueError("superlative_words needs superlatives (it sets how the superlative module reads)")
 
     @property
     def backbone_config(self) -> MTCMCtxConfig:

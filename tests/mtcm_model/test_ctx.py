@@ -216,6 +216,8 @@ def test_ctx_config_checks():
         MTCMCtxConfig(neighbours=NEAREST + 1)
     with pytest.raises(ValueError, match="multiple of n_heads"):
         MTCMCtxConfig(d_model=30, n_heads=4)
+    with pytest.raises(ValueError, match="superlative_words needs superlatives"):
+        MTCMCtxConfig(superlatives=False, superlative_words=True)
     assert MTCMCtxConfig.from_dict(MTCMCtxConfig().to_dict()) == MTCMCtxConfig()
     assert DEMO.train_config("mtcm-ctx").negatives == "all"
 
