@@ -1,0 +1,130 @@
+"""Which nonconformity score makes candidate sets say "the words fit two": the relative score the sets use
+(s_j = 1 - p_j / max p) against a logit gap (s_j = logit(max p) - logit(p_j)), on the same likelihoods.
+
+Per run and split: the ambiguity ceiling under each ranking (the highest `ambiguous` precision at recall >= 0.8
+and >= 0.5 over every cut of the instructions ranked by their second candidate's score, the cut chosen with the
+tags: no set rule on that score does better), then the conformal sets at 0.9 / 0.95 / 0.98 under each score,
+the quantile taken from the checkpoint's stored calibration rows (p_target, max p), which come from the
+calibration split carved from training: coverage, mean set size on instructions one object fits, and
+`ambiguous` (the set holds the target and another candidate) precision / recall against the tag. Both scores
+keep the absent test (no candidate when max p < tau); the triage categories' other rules are left out, so the
+`ambiguous` numbers are close to, not equal to, `bench/sets.py`'s. ``--calibration TRAIN_DATA`` also measures
+the run's own calibration split (the quantile then comes from the instructions it is measured on).
+
+Usage: python bench/set_scores.py RUN DATA [DATA ...] [--calibration TRAIN_DATA] [--cache-dir CACHE]
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from pathlib import Path
+
+import numpy as np
+
+COVERAGES = (0.9, 0.95, 0.98)
+EPS = 1e-9
+
+
+def logit(p: np.ndarray) -> np.ndarray:
+    p = np.clip(np.asarray(p, dtype=np.float64), EPS, 1 - EPS)
+    return np.log(p) - np.log1p(-p)
+
+
+def score(kind: str, p: np.ndarray, best: float) -> np.ndarray:
+    """Nonconformity of candidates with likelihoods ``p`` against the best one's."""
+    if kind == "ratio":
+        return 1.0 - np.asarray(p) / max(best, 1e-12)
+    return logit(best) - logit(p)
+
+
+def ceiling(second: np.ndarray, ambiguous: np.ndarray) -> tuple[float, float]:
+    """Best precision at recall >= 0.8 and >= 0.5 with instructions ranked by ``second`` (lower: ambiguous)."""
+    hits = np.cumsum(ambiguous[np.argsort(second, kind="stable")])
+    precision, recall = hits / np.arange(1, len(hits) + 1), hits / ambiguous.sum()
+    return float(precision[recall >= 0.8].max()), float(precision[recall >= 0.5].max())
+
+
+def quantile(scores: np.ndarray, coverage: float) -> float:
+    n = len(scores)
+    k = math.ceil((n + 1) * coverage - 1e-9)
+    return math.inf if k > n else float(np.sort(scores)[k - 1])
+
+
+def calibration_scores(kind: str, present: np.ndarray, tau: float) -> np.ndarray:
+    """The stored (p_target, max p) rows as scores: 0 where the target is the best candidate and passes the
+    absent test, inf (ratio: 1) where the test rejects, else the target's score."""
+    t, m = present[:, 0], present[:, 1]
+    s = np.array([score(kind, np.array([ti]), mi)[0] for ti, mi in zip(t, m)])
+    s[t >= m - 1e-12] = 0.0
+    s[m < tau] = 1.0 if kind == "ratio" else math.inf
+    return s
+
+
+def measure(name: str, samples: list, likelihoods: list, conformal) -> None:
+    tau = conformal.absent_cut() or 0.0
+    present = np.asarray(conformal.present, dtype=np.float64)
+    rows = [(s, np.asarray(p, dtype=np.float64)) for s, p in zip(samples, likelihoods) if s.target is not None]
+    amb = np.array(["ambiguous" in s.tags for s, p in rows if len(p) >= 2])
+    cells = []
+    for kind in ("ratio", "logit gap"):
+        second = np.array([score(kind, np.sort(p)[-2:-1], p.max())[0] for _, p in rows if len(p) >= 2])
+        r80, r50 = ceiling(second, amb)
+        cells.append(f"{100 * r80:.1f} / {100 * r50:.1f}")
+    print(f"| {name} | ceiling | {100 * amb.mean():.1f} % ambiguous | {cells[0]} | {cells[1]} |")
+    for coverage in COVERAGES:
+        cells = []
+        for kind in ("ratio", "logit gap"):
+            q = quantile(calibration_scores(kind, present, tau), coverage)
+            tp = fp = fn = 0
+            covered, single = [], []
+            for s, p in rows:
+                members = (
+                    [] if not len(p) or p.max() < tau else list(np.flatnonzero(score(kind, p, p.max()) <= q + 1e-12))
+                )
+                tagged, called = "ambiguous" in s.tags, s.target in members and len(members) >= 2
+                tp, fp, fn = tp + (called and tagged), fp + (called and not tagged), fn + (tagged and not called)
+                covered.append(s.target in members)
+                if not tagged:
+                    single.append(len(members))
+            precision = f"{100 * tp / (tp + fp):.1f}" if tp + fp else "–"
+            cells.append(
+                f"{100 * np.mean(covered):.1f}, {np.mean(single):.2f}, {precision} / {100 * tp / max(tp + fn, 1):.1f}"
+            )
+        print(f"| {name} | {coverage} | | {cells[0]} | {cells[1]} |")
+
+
+def main() -> None:
+    from mtcm_viz.checkpoint import load_checkpoint
+    from mtcm_viz.inference import calibrate_scores, prepare_inference, split_training_samples
+    from mtcm_viz.inputs import score_all
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("run", type=Path)
+    ap.add_argument("data", type=Path, nargs="*")
+    ap.add_argument("--calibration", type=Path, help="the training data: also measure the run's calibration split")
+    ap.add_argument("--cache-dir", type=Path)
+    args = ap.parse_args()
+    ck = load_checkpoint(args.run)
+    print(
+        "| split | coverage | | ratio: coverage, set size one fits, ambiguous P / R (ceiling: P at R 0.8 / 0.5) "
+        "| logit gap: the same |"
+    )
+    print("|---|---|---|---|---|")
+    if args.calibration is not None:
+        inf = prepare_inference(ck, args.calibration, split="train", cache_dir=args.cache_dir)
+        _, calib = split_training_samples(inf.fs, len(inf.ds.scenes), ck.train_config)
+        sc = calibrate_scores(score_all(inf.model, inf.fs, samples=calib), inf.calibration)
+        measure(
+            f"{args.calibration.name} calibration",
+            [inf.ds.samples[i] for i in calib],
+            sc.likelihood,
+            ck.calibration.sets,
+        )
+    for data in args.data:
+        inf = prepare_inference(ck, data, split="validation", cache_dir=args.cache_dir)
+        measure(data.name, inf.ds.samples, inf.score().likelihood, ck.calibration.sets)
+
+
+if __name__ == "__main__":
+    main()
