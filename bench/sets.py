@@ -186,7 +186,7 @@ def diagnose(run: Path, data: Path, cache: Path | None, coverage: float = 0.9) -
     pool, calib = split_training_samples(inf.fs, len(inf.ds.scenes), ck.train_config)
     rng = np.random.default_rng(0)
     pool = np.sort(rng.choice(pool, size=min(len(pool), len(calib)), replace=False))  # as many as calibration
-    cut = inf.calibration.sets.cut(coverage)
+    conformal = inf.calibration.sets
     out = {}
     for name, idx in (("trained_on", pool), ("calibration", calib)):
         sc = calibrate_scores(score_all(inf.model, inf.fs, samples=idx), inf.calibration)
@@ -194,13 +194,16 @@ def diagnose(run: Path, data: Path, cache: Path | None, coverage: float = 0.9) -
         top1 = np.mean(
             [int(np.argmax(lik)) == s.target for lik, s in zip(sc.likelihood, samples) if s.target is not None]
         )
-        amb = [np.sort(lik)[::-1] for lik, s in zip(sc.likelihood, samples) if "ambiguous" in s.tags and len(lik) > 1]
+        amb_lik = [lik for lik, s in zip(sc.likelihood, samples) if "ambiguous" in s.tags and len(lik) > 1]
+        amb = [np.sort(lik)[::-1] for lik in amb_lik]
+        second = [int(np.argsort(-np.asarray(lik), kind="stable")[1]) for lik in amb_lik]
+        in_set = [k in m for k, m in zip(second, conformal.sets(amb_lik, coverage))]
         out[name] = {
             "instructions": len(idx),
             "top1": float(top1),
             "ambiguous": len(amb),
             "ambiguous_gap": float(np.mean([a[0] - a[1] for a in amb])) if amb else None,
-            "ambiguous_second_in_set": float(np.mean([a[1] >= cut for a in amb])) if amb else None,
+            "ambiguous_second_in_set": float(np.mean(in_set)) if amb else None,
         }
     return out
 
