@@ -6,7 +6,9 @@ and >= 0.5 over every cut of the instructions ranked by their second candidate's
 tags: no set rule on that score does better), then the conformal sets at 0.9 / 0.95 / 0.98 under each score,
 the quantile taken from the checkpoint's stored calibration rows (p_target, max p), which come from the
 calibration split carved from training: coverage, mean set size on instructions one object fits, and
-`ambiguous` (the set holds the target and another candidate) precision / recall against the tag. Both scores
+`ambiguous` (the set holds the target and another candidate) precision / recall against the tag. Last, per
+split, the false alarms at the p2 / p1 cut that keeps 80 % of the ambiguous instructions, by kind of phrase,
+and how decisive the model is on the ambiguous ones (median p2 / p1 per kind). Both scores
 keep the absent test (no candidate when max p < tau); the triage categories' other rules are left out, so the
 `ambiguous` numbers are close to, not equal to, `bench/sets.py`'s. ``--calibration TRAIN_DATA`` also measures
 the run's own calibration split (the quantile then comes from the instructions it is measured on).
@@ -17,6 +19,7 @@ Usage: python bench/set_scores.py RUN DATA [DATA ...] [--calibration TRAIN_DATA]
 from __future__ import annotations
 
 import argparse
+import collections
 import math
 from pathlib import Path
 
@@ -61,7 +64,7 @@ def calibration_scores(kind: str, present: np.ndarray, tau: float) -> np.ndarray
     return s
 
 
-def measure(name: str, samples: list, likelihoods: list, conformal) -> None:
+def measure(name: str, samples: list, likelihoods: list, conformal, notes: list[str]) -> None:
     tau = conformal.absent_cut() or 0.0
     present = np.asarray(conformal.present, dtype=np.float64)
     rows = [(s, np.asarray(p, dtype=np.float64)) for s, p in zip(samples, likelihoods) if s.target is not None]
@@ -72,6 +75,17 @@ def measure(name: str, samples: list, likelihoods: list, conformal) -> None:
         r80, r50 = ceiling(second, amb)
         cells.append(f"{100 * r80:.1f} / {100 * r50:.1f}")
     print(f"| {name} | ceiling | {100 * amb.mean():.1f} % ambiguous | {cells[0]} | {cells[1]} |")
+    kinds = [next((k for k in ("relation", "ordinal") if k in s.tags), "neither") for s, p in rows if len(p) >= 2]
+    ratio = np.array([np.sort(p)[-2] / max(p.max(), 1e-12) for _, p in rows if len(p) >= 2])
+    cut = np.quantile(ratio[amb], 0.2)  # the ratio cut that keeps 80 % of the ambiguous ones
+    false = collections.Counter(k for k, r, a in zip(kinds, ratio, amb) if r >= cut and not a)
+    median = {k: np.median([r for kk, r, a in zip(kinds, ratio, amb) if a and kk == k]) for k in set(kinds)}
+    notes.append(
+        f"{name}: at p2 / p1 >= {cut:.2f} (recall 0.8) {sum(false.values())} false alarms ("
+        + ", ".join(f"{k} {false[k]}" for k in ("ordinal", "relation", "neither"))
+        + "); median p2 / p1 of the ambiguous ones: "
+        + ", ".join(f"{k} {median[k]:.2f}" for k in ("ordinal", "relation", "neither") if k in median)
+    )
     for coverage in COVERAGES:
         cells = []
         for kind in ("ratio", "logit gap"):
@@ -111,19 +125,17 @@ def main() -> None:
         "| logit gap: the same |"
     )
     print("|---|---|---|---|---|")
+    notes = []
     if args.calibration is not None:
         inf = prepare_inference(ck, args.calibration, split="train", cache_dir=args.cache_dir)
         _, calib = split_training_samples(inf.fs, len(inf.ds.scenes), ck.train_config)
         sc = calibrate_scores(score_all(inf.model, inf.fs, samples=calib), inf.calibration)
-        measure(
-            f"{args.calibration.name} calibration",
-            [inf.ds.samples[i] for i in calib],
-            sc.likelihood,
-            ck.calibration.sets,
-        )
+        samples = [inf.ds.samples[i] for i in calib]
+        measure(f"{args.calibration.name} calibration", samples, sc.likelihood, ck.calibration.sets, notes)
     for data in args.data:
         inf = prepare_inference(ck, data, split="validation", cache_dir=args.cache_dir)
-        measure(data.name, inf.ds.samples, inf.score().likelihood, ck.calibration.sets)
+        measure(data.name, inf.ds.samples, inf.score().likelihood, ck.calibration.sets, notes)
+    print("\n" + "\n".join(notes))
 
 
 if __name__ == "__main__":
