@@ -20,8 +20,9 @@ calibration split's NLL where the preset has it); ``noes`` = the same without ea
 without any of the three (the recipe before the candidate sets); ``shared`` = the preset with every seed holding
 out seed 0's calibration split (for ensembles); ``shared-copies`` = ``shared`` with "none" in J_list and
 target-removed copies (0.25); ``shared-copies-es`` = ``shared-copies`` stopped early on the calibration
-split's NLL (patience 2; ``--epochs`` is then the most it trains); ``finetune`` = ``shared`` with the text encoder fine-tuned; ``embeddings`` =
-``shared`` on the text encoder's input-embedding table (context-free token features).
+split's NLL (patience 2; ``--epochs`` is then the most it trains); ``finetune`` = ``shared`` with the text
+encoder fine-tuned; ``embeddings`` = ``shared`` on the text encoder's input-embedding table (context-free token
+features).
 
 Usage: python bench/sets.py DATA --out RUNS --model mtcm-ctx --recipe sets --seeds 0 1 2 [--epochs N]
        [--measure-on OTHER ...] [--json FILE] [--ensemble]
