@@ -3,15 +3,15 @@
 
 Per run and split: the ambiguity ceiling under each ranking (the highest `ambiguous` precision at recall >= 0.8
 and >= 0.5 over every cut of the instructions ranked by their second candidate's score, the cut chosen with the
-tags: no set rule on that score does better), then the conformal sets at 0.9 / 0.95 / 0.98 under each score,
-the quantile taken from the checkpoint's stored calibration rows (p_target, max p), which come from the
-calibration split carved from training: coverage, mean set size on instructions one object fits, and
-`ambiguous` (the set holds the target and another candidate) precision / recall against the tag. Last, per
-split, the false alarms at the p2 / p1 cut that keeps 80 % of the ambiguous instructions, by kind of phrase,
-and how decisive the model is on the ambiguous ones (median p2 / p1 per kind). Both scores
-keep the absent test (no candidate when max p < tau); the triage categories' other rules are left out, so the
-`ambiguous` numbers are close to, not equal to, `bench/sets.py`'s. ``--calibration TRAIN_DATA`` also measures
-the run's own calibration split (the quantile then comes from the instructions it is measured on).
+tags: no set rule on that score does better), then the conformal sets at 0.9 / 0.95 / 0.98 under each score, the
+quantile taken from the checkpoint's stored calibration rows (p_target, max p), which come from the calibration
+split carved from training (the ratio's sets are the checkpoint's own, ``Conformal.sets``): coverage, mean set
+size on instructions one object fits, and `ambiguous` (the set holds the target and another candidate) precision
+/ recall against the tag. Last, per split, the false alarms at the p2 / p1 cut that keeps 80 % of the ambiguous
+instructions, by kind of phrase, and how decisive the model is on the ambiguous ones (median p2 / p1 per kind).
+Both scores keep the absent test (no candidate when max p < tau); the triage categories' other rules are left
+out, so the `ambiguous` numbers are close to, not equal to, `bench/sets.py`'s. ``--calibration TRAIN_DATA`` also
+measures the run's own calibration split (the quantile then comes from the instructions it is measured on).
 
 Usage: python bench/set_scores.py RUN DATA [DATA ...] [--calibration TRAIN_DATA] [--cache-dir CACHE]
 """
@@ -26,76 +26,71 @@ from pathlib import Path
 import numpy as np
 
 COVERAGES = (0.9, 0.95, 0.98)
+KINDS = ("ordinal", "relation", "neither")
 EPS = 1e-9
 
 
-def logit(p: np.ndarray) -> np.ndarray:
-    p = np.clip(np.asarray(p, dtype=np.float64), EPS, 1 - EPS)
-    return np.log(p) - np.log1p(-p)
+def logit_gap(p: np.ndarray, best: np.ndarray | float) -> np.ndarray:
+    """logit(best) - logit(p), elementwise."""
+    p, best = (np.clip(np.asarray(v, dtype=np.float64), EPS, 1 - EPS) for v in (p, best))
+    return np.log(best) - np.log1p(-best) - np.log(p) + np.log1p(-p)
 
 
-def score(kind: str, p: np.ndarray, best: float) -> np.ndarray:
-    """Nonconformity of candidates with likelihoods ``p`` against the best one's."""
-    if kind == "ratio":
-        return 1.0 - np.asarray(p) / max(best, 1e-12)
-    return logit(best) - logit(p)
+def gap_quantile(conformal, coverage: float) -> float:
+    """The set quantile of the logit gap from the stored (p_target, max p) rows, as ``Conformal.quantiles``
+    takes the ratio's: 0 where the target is the best candidate and passes the absent test, inf where the test
+    rejects, else the target's gap; inf (every candidate) where the split is too small for the coverage."""
+    tau = conformal.absent_cut() or 0.0
+    t, m = np.asarray(conformal.present, dtype=np.float64).T
+    s = np.where(m < tau, math.inf, np.where(t >= m - 1e-12, 0.0, logit_gap(t, m)))
+    k = math.ceil((len(s) + 1) * coverage - 1e-9)
+    return math.inf if k > len(s) else float(np.sort(s)[k - 1])
 
 
-def ceiling(second: np.ndarray, ambiguous: np.ndarray) -> tuple[float, float]:
-    """Best precision at recall >= 0.8 and >= 0.5 with instructions ranked by ``second`` (lower: ambiguous)."""
-    hits = np.cumsum(ambiguous[np.argsort(second, kind="stable")])
-    precision, recall = hits / np.arange(1, len(hits) + 1), hits / ambiguous.sum()
-    return float(precision[recall >= 0.8].max()), float(precision[recall >= 0.5].max())
-
-
-def quantile(scores: np.ndarray, coverage: float) -> float:
-    n = len(scores)
-    k = math.ceil((n + 1) * coverage - 1e-9)
-    return math.inf if k > n else float(np.sort(scores)[k - 1])
-
-
-def calibration_scores(kind: str, present: np.ndarray, tau: float) -> np.ndarray:
-    """The stored (p_target, max p) rows as scores: 0 where the target is the best candidate and passes the
-    absent test, inf (ratio: 1) where the test rejects, else the target's score."""
-    t, m = present[:, 0], present[:, 1]
-    s = np.array([score(kind, np.array([ti]), mi)[0] for ti, mi in zip(t, m)])
-    s[t >= m - 1e-12] = 0.0
-    s[m < tau] = 1.0 if kind == "ratio" else math.inf
-    return s
+def gap_sets(likelihoods: list[np.ndarray], conformal, coverage: float) -> list[list[int]]:
+    """The candidates within the gap quantile of the best one, none when the absent test rejects."""
+    q, tau = gap_quantile(conformal, coverage), conformal.absent_cut() or 0.0
+    return [
+        [] if not len(p) or p.max() < tau else [int(k) for k in np.flatnonzero(logit_gap(p, p.max()) <= q + 1e-12)]
+        for p in likelihoods
+    ]
 
 
 def measure(name: str, samples: list, likelihoods: list, conformal, notes: list[str]) -> None:
-    tau = conformal.absent_cut() or 0.0
-    present = np.asarray(conformal.present, dtype=np.float64)
+    from sets import best_precision
+
+    from mtcm_viz.conformal import candidates_of
+
     rows = [(s, np.asarray(p, dtype=np.float64)) for s, p in zip(samples, likelihoods) if s.target is not None]
-    amb = np.array(["ambiguous" in s.tags for s, p in rows if len(p) >= 2])
-    cells = []
-    for kind in ("ratio", "logit gap"):
-        second = np.array([score(kind, np.sort(p)[-2:-1], p.max())[0] for _, p in rows if len(p) >= 2])
-        r80, r50 = ceiling(second, amb)
-        cells.append(f"{100 * r80:.1f} / {100 * r50:.1f}")
+    multi = [(s, np.sort(p)[::-1][:2]) for s, p in rows if len(p) >= 2]  # (p1, p2)
+    amb = np.array(["ambiguous" in s.tags for s, _ in multi])
+    kinds = [next((k for k in ("relation", "ordinal") if k in s.tags), "neither") for s, _ in multi]
+    p1, p2 = np.array([top for _, top in multi]).T
+    ratio = p2 / np.maximum(p1, 1e-12)
+    cells = [
+        f"{100 * a:.1f} / {100 * b:.1f}"
+        for a, b in (best_precision(-ratio, amb), best_precision(logit_gap(p2, p1), amb))
+    ]
     print(f"| {name} | ceiling | {100 * amb.mean():.1f} % ambiguous | {cells[0]} | {cells[1]} |")
-    kinds = [next((k for k in ("relation", "ordinal") if k in s.tags), "neither") for s, p in rows if len(p) >= 2]
-    ratio = np.array([np.sort(p)[-2] / max(p.max(), 1e-12) for _, p in rows if len(p) >= 2])
+
     cut = np.quantile(ratio[amb], 0.2)  # the ratio cut that keeps 80 % of the ambiguous ones
     false = collections.Counter(k for k, r, a in zip(kinds, ratio, amb) if r >= cut and not a)
     median = {k: np.median([r for kk, r, a in zip(kinds, ratio, amb) if a and kk == k]) for k in set(kinds)}
     notes.append(
         f"{name}: at p2 / p1 >= {cut:.2f} (recall 0.8) {sum(false.values())} false alarms ("
-        + ", ".join(f"{k} {false[k]}" for k in ("ordinal", "relation", "neither"))
+        + ", ".join(f"{k} {false[k]}" for k in KINDS)
         + "); median p2 / p1 of the ambiguous ones: "
-        + ", ".join(f"{k} {median[k]:.2f}" for k in ("ordinal", "relation", "neither") if k in median)
+        + ", ".join(f"{k} {median[k]:.2f}" for k in KINDS if k in median)
     )
+
+    liks = [p for _, p in rows]
     for coverage in COVERAGES:
         cells = []
-        for kind in ("ratio", "logit gap"):
-            q = quantile(calibration_scores(kind, present, tau), coverage)
+        ratio_sets = [candidates_of(m) for m in conformal.sets(liks, coverage)]  # the rule the sets use
+        for sets in (ratio_sets, gap_sets(liks, conformal, coverage)):
             tp = fp = fn = 0
             covered, single = [], []
-            for s, p in rows:
-                members = (
-                    [] if not len(p) or p.max() < tau else list(np.flatnonzero(score(kind, p, p.max()) <= q + 1e-12))
-                )
+            for (s, _), members in zip(rows, sets):
                 tagged, called = "ambiguous" in s.tags, s.target in members and len(members) >= 2
                 tp, fp, fn = tp + (called and tagged), fp + (called and not tagged), fn + (tagged and not called)
                 covered.append(s.target in members)

@@ -167,13 +167,16 @@ def ambiguity_ceiling(likelihoods: list, targets: list, tags: list) -> dict:
     y = np.asarray(amb, dtype=bool)
     if not y.any():
         return {"p_at_r80": None, "p_at_r50": None, "share": 0.0}
-    hits = np.cumsum(y[np.argsort(-np.asarray(ratio), kind="stable")])
-    precision, recall = hits / np.arange(1, len(y) + 1), hits / y.sum()
-    return {
-        "p_at_r80": float(precision[recall >= 0.8].max()),
-        "p_at_r50": float(precision[recall >= 0.5].max()),
-        "share": float(y.mean()),
-    }
+    p80, p50 = best_precision(-np.asarray(ratio), y)
+    return {"p_at_r80": p80, "p_at_r50": p50, "share": float(y.mean())}
+
+
+def best_precision(rank: np.ndarray, ambiguous: np.ndarray) -> tuple[float, float]:
+    """The highest precision at recall >= 0.8 and at recall >= 0.5 over every cut of the instructions taken in
+    ascending ``rank`` (the most ambiguous-looking first; ties in their order), against ``ambiguous``."""
+    hits = np.cumsum(ambiguous[np.argsort(rank, kind="stable")])
+    precision, recall = hits / np.arange(1, len(ambiguous) + 1), hits / ambiguous.sum()
+    return float(precision[recall >= 0.8].max()), float(precision[recall >= 0.5].max())
 
 
 def diagnose(run: Path, data: Path, cache: Path | None, coverage: float = 0.9) -> dict:
