@@ -58,6 +58,8 @@ def epoch_line(row: dict) -> str:
         f"epoch {row['epoch']}: loss {row.get('loss', float('nan')):.4f}, validation top-1 {pct('val_top1')}, "
         f"region-wise (γ=1) {pct('val_region_g1')}, source at the target {pct('val_source_acc')}"
     )
+    if row.get("calibration_nll") is not None:  # what early stopping (patience) reads
+        line += f", calibration log-loss {row['calibration_nll']:.4f}"
     # numbers with a folder in their name (MTCM-GAN's discriminator/real_accuracy): "discriminator real accuracy"
     extra = [f"{k.replace('/', ' ').replace('_', ' ')} {pct(k)}" for k in row if "/" in k]
     return "; ".join([line, *extra])

@@ -357,7 +357,11 @@ def train(
             if dist.main:
                 metrics = validate(model, val_fs, val_ds, dist.device)
                 ck = replace(ck, calibration=calibrate(model, fs, calib_idx, dist.device, rule=rule))
-                history.append({"epoch": epoch + 1, **stats.losses, **{f"val_{k}": v for k, v in metrics.items()}})
+                nll = ck.calibration.fit.get("nll_after") if ck.calibration is not None else None
+                cal = {"calibration_nll": nll} if nll is not None else {}  # what early stopping reads
+                history.append(
+                    {"epoch": epoch + 1, **stats.losses, **{f"val_{k}": v for k, v in metrics.items()}, **cal}
+                )
                 log.info("epoch %d: %s", epoch + 1, history[-1])
                 if on_epoch:
                     on_epoch(history[-1])

@@ -60,6 +60,9 @@ def test_train_cli_writes_safetensors_checkpoint(synth_data, cache, tmp_path, mo
     meta = json.loads((out / "config.json").read_text())
     assert meta["model_type"] == model and meta["encoders"]["image_encoder"] == "tiny"
     assert meta["info"]["train_hash"] and len(meta["info"]["history"]) == 2
+    # every epoch's calibration log-loss (what early stopping reads), in its history row and its printed line
+    nlls = [row["calibration_nll"] for row in meta["info"]["history"]]
+    assert all(v > 0 for v in nlls) and all(f"calibration log-loss {v:.4f}" in res.output for v in nlls)
     from rerun.chunk import RrdReader
 
     cols = {c.name for c in RrdReader(tmp_path / "train.rrd").stream().collect().schema()}
