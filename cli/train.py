@@ -76,6 +76,14 @@ def train(
         typer.Option(help="Seed of the calibration split (default: --seed); one for all members of an ensemble."),
     ] = None,
     epochs: Annotated[Optional[int], typer.Option(min=0, help="Epochs (default: the preset's).")] = None,
+    patience: Annotated[
+        Optional[int],
+        typer.Option(
+            min=0,
+            help="Stop once the calibration split's log-loss has not improved for this many epochs, keeping the "
+            "best epoch (0: every epoch; default: the preset's).",
+        ),
+    ] = None,
     gamma: Annotated[Optional[int], typer.Option(min=1, help="Incorrect pairs per correct pair.")] = None,
     negatives: Annotated[
         Optional[Negatives], typer.Option(help="random: gamma random others (paper); all: every other candidate.")
@@ -148,6 +156,7 @@ def train(
                 seed=seed,
                 split_seed=split_seed,
                 epochs=epochs,
+                patience=patience,
                 gamma=gamma,
                 train_fraction=train_fraction,
                 absent_copies=absent_copies,

@@ -39,7 +39,10 @@ def _known(model_type: str) -> str:
 # (both options exist): on the demo data, seed 0, they slowed its training (top-1 after 6 epochs: 73 % without
 # either, 58 % with "none", 51 % with "none" and copies)
 CTX = MTCMCtxConfig(named_source=True, neighbours=3, superlatives=True, superlative_words=True)
-CTX_TRAIN = TrainConfig(lr=5e-4, betas=(0.9, 0.999), batch_size=256, epochs=6, negatives="all")
+# up to 14 epochs, stopped once the calibration split's NLL has not improved for 2 (the best epoch's weights kept):
+# with "none" and copies, at PFN-PIC size, that NLL was still falling at epoch 12-14 on the bins (seed 0) and WRS
+# (seeds 0, 1), where 6 epochs were trained before (bench/RESULTS.md)
+CTX_TRAIN = TrainConfig(lr=5e-4, betas=(0.9, 0.999), batch_size=256, epochs=14, negatives="all", patience=2)
 
 
 def _preset(name: str, mtcm: MTCMConfig, gan: MTCMGANConfig, train: TrainConfig, gan_batch_size: int) -> Preset:

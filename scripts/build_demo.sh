@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # Rebuild the embedded demo checkpoint (mtcm_viz/demo/): MODEL (default mtcm-ctx), demo preset,
 # EPOCHS epochs (default 20: the demo's 80 training images need more passes than the PFN-PIC-sized
-# set), trained on the synthetic benchmark with seed 0; weights stored as float16 to keep the
-# package small. `MODEL=mtcm EPOCHS=25 bash scripts/build_demo.sh` builds the MTCM demo.
+# set), PATIENCE (default 0: every epoch, as the shipped demo was trained), trained on the synthetic
+# benchmark with seed 0; weights stored as float16 to keep the package small.
+# `MODEL=mtcm EPOCHS=25 PATIENCE=3 bash scripts/build_demo.sh` builds the MTCM demo.
 # `mtcm-viz predict` with no --checkpoint / --data uses it on that benchmark's validation split,
 # regenerated on the fly from the parameters recorded in config.json.
 set -euo pipefail
@@ -10,7 +11,7 @@ cd "$(dirname "$0")/.."
 work=${1:-/tmp/mtcm-viz-demo-build}
 rm -rf "$work"
 mtcm-viz dataset synth "$work/data" --seed 0
-mtcm-viz train "$work/data" --model "${MODEL:-mtcm-ctx}" --preset demo --seed 0 --epochs "${EPOCHS:-20}" --out "$work/run"
+mtcm-viz train "$work/data" --model "${MODEL:-mtcm-ctx}" --preset demo --seed 0 --epochs "${EPOCHS:-20}" --patience "${PATIENCE:-0}" --out "$work/run"
 python - "$work/run" <<'PY'
 import json, sys
 from pathlib import Path
