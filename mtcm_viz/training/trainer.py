@@ -421,7 +421,8 @@ def _resume(ck: Checkpoint, model: torch.nn.Module, optimizers: dict, train_hash
             f"{ck.path}: --resume on other training data than the checkpoint's ({saved.info.get('data')}); "
             "its history would mix both: train into another --out"
         )
-    same = lambda a, b: {**a.to_dict(), "epochs": 0} == {**b.to_dict(), "epochs": 0}
+    # when to stop (epochs, patience) may change on resume; what is trained may not
+    same = lambda a, b: {**a.to_dict(), "epochs": 0, "patience": 0} == {**b.to_dict(), "epochs": 0, "patience": 0}
     if (
         saved.model_type != ck.model_type
         or saved.model_config != ck.model_config

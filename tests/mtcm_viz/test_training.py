@@ -171,9 +171,10 @@ def test_same_seed_same_metrics_other_seed_differs(synth_data, cache, tmp_path):
 def test_resume_continues_from_the_saved_epoch(synth_data, cache, tmp_path):
     out = tmp_path / "r"
     _train(synth_data, out, cache)
-    _train(synth_data, out, cache, "--resume", "--epochs", "3")
+    _train(synth_data, out, cache, "--resume", "--epochs", "3", "--patience", "0")  # when to stop may change
     meta = json.loads((out / "config.json").read_text())
     assert meta["info"]["epoch"] == 3 and [h["epoch"] for h in meta["info"]["history"]] == [1, 2, 3]
+    assert meta["train_config"]["patience"] == 0  # the preset's 3 before
 
 
 class _Boom:
