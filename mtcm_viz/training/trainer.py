@@ -221,6 +221,12 @@ def _floats(tensors: dict[str, torch.Tensor]) -> dict[str, float]:
     return dict(zip(tensors, torch.stack([t.float() for t in tensors.values()]).tolist()))
 
 
+def calibration_nll(calibration) -> float | None:
+    """The calibration split's NLL after Platt (``calibration.fit["nll_after"]``), what early stopping reads and
+    every history row records; None without a calibration."""
+    return calibration.fit.get("nll_after") if calibration is not None else None
+
+
 class EarlyStopping:
     """Stop once the calibration split's NLL (``calibration.fit["nll_after"]``) has not improved for ``patience``
     epochs, remembering the best epoch's weights and calibration (``patience`` 0: never stop)."""
@@ -235,7 +241,7 @@ class EarlyStopping:
     def stop(self, epoch: int, calibration, model: torch.nn.Module, dist: Dist) -> bool:
         decision = False
         if self.patience > 0 and dist.main and calibration is not None:
-            nll = calibration.fit.get("nll_after")
+            nll = calibration_nll(calibration)
             if nll is not None and nll < self.best - 1e-5:
                 self.best, self.best_epoch, self.calibration = nll, epoch, calibration
                 self.state = {k: v.detach().clone() for k, v in model.state_dict().items()}
@@ -357,7 +363,7 @@ def train(
             if dist.main:
                 metrics = validate(model, val_fs, val_ds, dist.device)
                 ck = replace(ck, calibration=calibrate(model, fs, calib_idx, dist.device, rule=rule))
-                nll = ck.calibration.fit.get("nll_after") if ck.calibration is not None else None
+                nll = calibration_nll(ck.calibration)
                 cal = {"calibration_nll": nll} if nll is not None else {}  # what early stopping reads
                 history.append(
                     {"epoch": epoch + 1, **stats.losses, **{f"val_{k}": v for k, v in metrics.items()}, **cal}
