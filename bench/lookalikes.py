@@ -36,7 +36,7 @@ def merged(desc, same: dict[str, str]):
 def lookalikes(
     data: Path, run: Path, same: dict[str, str], ratio: float, cache: Path | None, ties: tuple[float, float] | None
 ) -> dict:
-    from sets import ambiguity_ceiling
+    from sets import ambiguity_ceiling, phrase_kind
 
     from mtcm_viz.data.grammar import matches
     from mtcm_viz.data.synth import regenerated
@@ -69,7 +69,7 @@ def lookalikes(
         if s.target is None or "ambiguous" in s.tags or len(p) < 2:
             continue
         top = np.argsort(-p)
-        kind = next((k for k in ("relation", "ordinal") if k in s.tags), "neither")
+        kind = phrase_kind(s.tags)
         split = p[top[1]] >= ratio * p[top[0]]
         r = reading[kind]
         r["n"] += 1

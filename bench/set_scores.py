@@ -26,14 +26,18 @@ from pathlib import Path
 import numpy as np
 
 COVERAGES = (0.9, 0.95, 0.98)
-KINDS = ("ordinal", "relation", "neither")
 EPS = 1e-9
+
+
+def logit(p: np.ndarray | float) -> np.ndarray:
+    """log(p / (1 - p)), elementwise, p clipped to [EPS, 1 - EPS]."""
+    p = np.clip(np.asarray(p, dtype=np.float64), EPS, 1 - EPS)
+    return np.log(p) - np.log1p(-p)
 
 
 def logit_gap(p: np.ndarray, best: np.ndarray | float) -> np.ndarray:
     """logit(best) - logit(p), elementwise."""
-    p, best = (np.clip(np.asarray(v, dtype=np.float64), EPS, 1 - EPS) for v in (p, best))
-    return np.log(best) - np.log1p(-best) - np.log(p) + np.log1p(-p)
+    return logit(best) - logit(p)
 
 
 def gap_quantile(conformal, coverage: float) -> float:
@@ -57,14 +61,14 @@ def gap_sets(likelihoods: list[np.ndarray], conformal, coverage: float) -> list[
 
 
 def measure(name: str, samples: list, likelihoods: list, conformal, notes: list[str]) -> None:
-    from sets import best_precision
+    from sets import PHRASE_KINDS, best_precision, phrase_kind
 
     from mtcm_viz.conformal import candidates_of
 
     rows = [(s, np.asarray(p, dtype=np.float64)) for s, p in zip(samples, likelihoods) if s.target is not None]
     multi = [(s, np.sort(p)[::-1][:2]) for s, p in rows if len(p) >= 2]  # (p1, p2)
     amb = np.array(["ambiguous" in s.tags for s, _ in multi])
-    kinds = [next((k for k in ("relation", "ordinal") if k in s.tags), "neither") for s, _ in multi]
+    kinds = [phrase_kind(s.tags) for s, _ in multi]
     p1, p2 = np.array([top for _, top in multi]).T
     ratio = p2 / np.maximum(p1, 1e-12)
     cells = [
@@ -78,9 +82,9 @@ def measure(name: str, samples: list, likelihoods: list, conformal, notes: list[
     median = {k: np.median([r for kk, r, a in zip(kinds, ratio, amb) if a and kk == k]) for k in set(kinds)}
     notes.append(
         f"{name}: at p2 / p1 >= {cut:.2f} (recall 0.8) {sum(false.values())} false alarms ("
-        + ", ".join(f"{k} {false[k]}" for k in KINDS)
+        + ", ".join(f"{k} {false[k]}" for k in PHRASE_KINDS)
         + "); median p2 / p1 of the ambiguous ones: "
-        + ", ".join(f"{k} {median[k]:.2f}" for k in KINDS if k in median)
+        + ", ".join(f"{k} {median[k]:.2f}" for k in PHRASE_KINDS if k in median)
     )
 
     liks = [p for _, p in rows]

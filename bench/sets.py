@@ -153,6 +153,14 @@ def measure(
     return out
 
 
+PHRASE_KINDS = ("ordinal", "relation", "neither")
+
+
+def phrase_kind(tags) -> str:
+    """An instruction's kind of phrase by its tags: "relation", else "ordinal", else "neither"."""
+    return next((k for k in ("relation", "ordinal") if k in tags), "neither")
+
+
 def ambiguity_ceiling(likelihoods: list, targets: list, tags: list) -> dict:
     """The best any rule on the two highest likelihoods could do: instructions with a target and at least two
     candidates ranked by p2 / p1, and the highest precision (against the tag) at recall >= 0.8 and >= 0.5 over

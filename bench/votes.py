@@ -19,19 +19,13 @@ from pathlib import Path
 
 import numpy as np
 
-KINDS = ("ordinal", "relation", "neither")
-EPS = 1e-9
-
-
-def logit(p: np.ndarray | float) -> np.ndarray:
-    p = np.clip(np.asarray(p, dtype=np.float64), EPS, 1 - EPS)
-    return np.log(p) - np.log1p(-p)
-
 
 def votes(run: Path, data: Path, cache: Path | None) -> dict[str, np.ndarray]:
     """Per kind, one row per instruction: logit of the first / second candidate with the vote, without it,
     calibrated p2 / p1 and whether the first is the target."""
     import torch
+    from set_scores import logit
+    from sets import phrase_kind
 
     from mtcm_viz.inference import calibrate_scores, prepare_inference
 
@@ -51,8 +45,7 @@ def votes(run: Path, data: Path, cache: Path | None) -> dict[str, np.ndarray]:
     for s, p, q, c in zip(inf.ds.samples, with_vote, without, cal):
         if s.target is None or len(p) < 2:
             continue
-        kind = next((k for k in ("relation", "ordinal") if k in s.tags), "neither")
-        kind = f"ambiguous {kind}" if "ambiguous" in s.tags else kind
+        kind = f"ambiguous {phrase_kind(s.tags)}" if "ambiguous" in s.tags else phrase_kind(s.tags)
         i, j = np.argsort(-p)[:2]
         rows.setdefault(kind, []).append(
             (logit(p[i]), logit(p[j]), logit(q[i]), logit(q[j]), c[j] / c[i], i == s.target)
@@ -66,13 +59,15 @@ def main() -> None:
     ap.add_argument("data", type=Path)
     ap.add_argument("--cache-dir", type=Path)
     args = ap.parse_args()
+    from sets import PHRASE_KINDS
+
     rows = votes(args.run, args.data, args.cache_dir)
     print(f"{args.run} on {args.data.name} (medians of raw logits: with the vote / without it)")
     print(
         "| kind | n | top-1 | first | second | first, no vote | second, no vote | vote on the gap | p2 / p1 | >= 0.44 |"
     )
     print("|---|---|---|---|---|---|---|---|---|---|")
-    for kind in [*KINDS, *(f"ambiguous {k}" for k in KINDS)]:
+    for kind in [*PHRASE_KINDS, *(f"ambiguous {k}" for k in PHRASE_KINDS)]:
         r = rows.get(kind)
         if r is None:
             continue
