@@ -35,14 +35,19 @@ def _known(model_type: str) -> str:
     return model_type
 
 
-# not in the paper: the same small setting in both presets. Neither "none" in J_list nor target-removed copies
-# (both options exist): on the demo data, seed 0, they slowed its training (top-1 after 6 epochs: 73 % without
-# either, 58 % with "none", 51 % with "none" and copies)
-CTX = MTCMCtxConfig(named_source=True, neighbours=3, superlatives=True, superlative_words=True)
+# not in the paper: the same small setting in both presets. "None of these" in J_list and a quarter of the
+# instructions also trained as a copy without their target, as MTCM's demo preset: at PFN-PIC size (bins, seed 0,
+# both stopped on the calibration split) the calibration split's NLL 0.0205 against 0.0211 without them, its
+# `ambiguous` ceiling 72.8 against 58.8, and on held-out images absent P / R 84 / 100 against 62 / 70
+# (bench/RESULTS.md); on the demo-sized data (80 images) NLL 0.0722 against 0.0767, top-1 the same. They were left
+# out while the preset trained a fixed 6 epochs: on the demo data they slowed its training (73 % top-1 without)
+CTX = MTCMCtxConfig(named_source=True, neighbours=3, superlatives=True, superlative_words=True, list_none=True)
 # up to 14 epochs, stopped once the calibration split's NLL has not improved for 2 (the best epoch's weights kept):
 # with "none" and copies, at PFN-PIC size, that NLL was still falling at epoch 12-14 on the bins (seed 0) and WRS
 # (seeds 0, 1), where 6 epochs were trained before (bench/RESULTS.md)
-CTX_TRAIN = TrainConfig(lr=5e-4, betas=(0.9, 0.999), batch_size=256, epochs=14, negatives="all", patience=2)
+CTX_TRAIN = TrainConfig(
+    lr=5e-4, betas=(0.9, 0.999), batch_size=256, epochs=14, negatives="all", absent_copies=0.25, patience=2
+)
 
 
 def _preset(name: str, mtcm: MTCMConfig, gan: MTCMGANConfig, train: TrainConfig, gan_batch_size: int) -> Preset:

@@ -28,6 +28,7 @@ def test_ctx_trains_resumes_predicts_and_logs_what_it_attended_to(synth_data, tm
     cli_train(synth_data, out, cache, "--model", "mtcm-ctx", "--resume", epochs=2)
     cfg = json.loads((out / "config.json").read_text())
     assert cfg["model_type"] == "mtcm-ctx" and cfg["info"]["epoch"] == 2
+    assert cfg["train_config"]["absent_copies"] == 0.25 and cfg["model_config"]["list_none"]  # the preset's "none"
 
     res = runner.invoke(
         app, ["evaluate", str(out), str(synth_data), "--cache-dir", str(cache), "--json", str(tmp_path / "e.json")]
