@@ -19,7 +19,8 @@ Recipes: ``sets`` = the preset as it is ("none" in J_list, target-removed copies
 calibration split's NLL where the preset has it); ``noes`` = the same without early stopping; ``before`` =
 without any of the three (the recipe before the candidate sets); ``shared`` = the preset with every seed holding
 out seed 0's calibration split (for ensembles); ``shared-copies`` = ``shared`` with "none" in J_list and
-target-removed copies (0.25); ``shared-copies-es`` = ``shared-copies`` stopped early on the calibration
+target-removed copies (0.25) (the preset of every model now); ``shared-nocopies`` = ``shared`` without
+them (mtcm-ctx's preset before); ``shared-copies-es`` = ``shared-copies`` stopped early on the calibration
 split's NLL (patience 2; ``--epochs`` is then the most it trains); ``finetune`` = ``shared`` with the text
 encoder fine-tuned; ``embeddings`` = ``shared`` on the text encoder's input-embedding table (context-free token
 features).
@@ -45,9 +46,11 @@ import numpy as np
 RECIPES = {
     "sets": ({}, {}),
     "noes": ({"patience": 0}, {}),  # without early stopping
-    "copies": ({"absent_copies": 0.25}, {}),  # with target-removed copies (the preset has none for mtcm-ctx)
+    "copies": ({"absent_copies": 0.25}, {}),  # with target-removed copies (mtcm-ctx's preset had none before)
     "before": ({"absent_copies": 0.0, "patience": 0}, {"list_none": False}),
     "shared": ({"split_seed": 0}, {}),  # the preset, every seed holding out seed 0's calibration split (ensembles)
+    # "shared" without "none" and copies: mtcm-ctx's preset before it had them
+    "shared-nocopies": ({"split_seed": 0, "absent_copies": 0.0}, {"list_none": False}),
     "finetune": ({"split_seed": 0}, {"text_finetune": True}),  # "shared" with the sub-word encoder fine-tuned
     "shared-copies": ({"split_seed": 0, "absent_copies": 0.25}, {"list_none": True}),  # "shared" + "none" + copies
     # "shared-copies" with early stopping: the epoch count chosen on the calibration split's NLL (with --epochs N)

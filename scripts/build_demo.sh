@@ -11,7 +11,11 @@ cd "$(dirname "$0")/.."
 work=${1:-/tmp/mtcm-viz-demo-build}
 rm -rf "$work"
 mtcm-viz dataset synth "$work/data" --seed 0
-mtcm-viz train "$work/data" --model "${MODEL:-mtcm-ctx}" --preset demo --seed 0 --epochs "${EPOCHS:-20}" --patience "${PATIENCE:-0}" --out "$work/run"
+model=${MODEL:-mtcm-ctx}
+recipe=()  # the shipped mtcm-ctx demo was trained before its preset had "none" and target-removed copies
+[ "$model" = mtcm-ctx ] && recipe=(--no-list-none --absent-copies 0)
+mtcm-viz train "$work/data" --model "$model" --preset demo --seed 0 --epochs "${EPOCHS:-20}" --patience "${PATIENCE:-0}" \
+    "${recipe[@]}" --out "$work/run"
 python - "$work/run" <<'PY'
 import json, sys
 from pathlib import Path
