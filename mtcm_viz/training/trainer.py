@@ -276,13 +276,36 @@ def train(
     on_epoch: Callable[[dict[str, Any]], None] | None = None,
 ) -> TrainResult:
     """Train a model on DATA's train split, validate on its validation split, write a checkpoint;
-    ``on_epoch(row)`` gets each epoch's history row (losses, validation numbers) as it ends."""
+    ``on_epoch(row)`` gets each epoch's history row (losses, validation numbers) as it ends. The run folder
+    is locked while it trains, and released however training ends (an error, in a notebook, leaves it
+    free for the next call; a folder created for a run that failed before writing anything is removed)."""
     t_start = time.perf_counter()
     check_device(opts.device)
     model_cfg, train_cfg = resolve_configs(opts)
-    finetune = model_cfg.backbone_config.text_finetune
     check_run_folder(out, resume=opts.resume, overwrite=opts.overwrite)
+    existed = out.exists()
     lock = FolderLock(out, "mtcm-viz train") if int(os.environ.get("RANK", "0")) == 0 else None  # held to the end
+    try:
+        return _train_locked(data, out, opts, model_cfg, train_cfg, t_start, progress, on_epoch)
+    finally:
+        if lock is not None:
+            lock.release()
+            if not existed and not any(out.iterdir()):
+                out.rmdir()
+
+
+def _train_locked(
+    data: Path,
+    out: Path,
+    opts: TrainOptions,
+    model_cfg: ModelConfig,
+    train_cfg: TrainConfig,
+    t_start: float,
+    progress: ProgressFactory | None,
+    on_epoch: Callable[[dict[str, Any]], None] | None,
+) -> TrainResult:
+    """``train``'s body, with the run folder locked."""
+    finetune = model_cfg.backbone_config.text_finetune
     word = opts.encoders.text_encoder == "word"
     if word and finetune:
         raise UserError("--finetune-text needs a sub-word text encoder, not --text-encoder word")
@@ -387,8 +410,6 @@ def train(
         ck = replace(ck, calibration=calibrate(model, fs, calib_idx, dist.device, rule=rule))
         save_checkpoint(ck.with_info(epoch=start_epoch, history=history), model, optimizers)
     teardown_distributed(dist)
-    if lock is not None:
-        lock.release()
     return TrainResult(
         out,
         train_cfg.epochs,
@@ -428,18 +449,26 @@ def _resume(ck: Checkpoint, model: torch.nn.Module, optimizers: dict, train_hash
             "its history would mix both: train into another --out"
         )
     # when to stop (epochs, patience) may change on resume; what is trained may not
-    same = lambda a, b: {**a.to_dict(), "epochs": 0, "patience": 0} == {**b.to_dict(), "epochs": 0, "patience": 0}
-    if (
-        saved.model_type != ck.model_type
-        or saved.model_config != ck.model_config
-        or not same(saved.train_config, ck.train_config)
-    ):
-        raise UserError(f"{ck.path}: --resume with another model / preset / data than the checkpoint's")
+    if saved.model_type != ck.model_type:
+        raise UserError(f"{ck.path}: --resume with another model than the checkpoint's ({saved.model_type})")
+    differ = _differences(saved.model_config.to_dict(), ck.model_config.to_dict())
+    differ += _differences(saved.train_config.to_dict(), ck.train_config.to_dict(), skip=("epochs", "patience"))
+    if differ:
+        raise UserError(
+            f"{ck.path}: --resume with another model / preset / data than the checkpoint's: {'; '.join(differ)}"
+            " (pass the checkpoint's values, e.g. a preset that has changed since)"
+        )
     saved.load_weights(model)
     if (ck.path / OPTIM_FILE).is_file():
         saved.verify(OPTIM_FILE)
         load_optimizers(ck.path, optimizers)
     return int(saved.info.get("epoch", 0)), list(saved.info.get("history", []))
+
+
+def _differences(saved: dict, now: dict, skip: tuple[str, ...] = ()) -> list[str]:
+    """What differs between a checkpoint's config and the one asked for now, a phrase per field."""
+    keys = [k for k in {**saved, **now} if k not in skip and saved.get(k) != now.get(k)]
+    return [f"{k} {saved.get(k)!r} in the checkpoint, {now.get(k)!r} now" for k in keys]
 
 
 __all__ = [

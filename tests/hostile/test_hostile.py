@@ -451,25 +451,16 @@ def test_resume_on_other_data_or_beyond_its_epochs_is_refused(run, synth_data, t
     out, cache = run
     ck = _copy_run(out, tmp_path / "ck")
     meta = json.loads((ck / "config.json").read_text())
-    meta["info"]["train_hash"] = "another data set"
+    saved_hash, meta["info"]["train_hash"] = meta["info"]["train_hash"], "another data set"
     (ck / "config.json").write_text(json.dumps(meta))
-    res = runner.invoke(
-        app,
-        [
-            "train",
-            str(synth_data),
-            "--out",
-            str(ck),
-            "--resume",
-            "--image-encoder",
-            "tiny",
-            "--epochs",
-            "3",
-            "--cache-dir",
-            str(cache),
-        ],
-    )
+    args = ["train", str(synth_data), "--out", str(ck), "--resume", "--image-encoder", "tiny", "--epochs", "3"]
+    res = runner.invoke(app, [*args, "--cache-dir", str(cache)])
     _one_line_error(res, "other training data")
+    # trained with another recipe than the preset now has (a preset changed since): the error names the field
+    meta["info"]["train_hash"], meta["train_config"]["absent_copies"] = saved_hash, 0.5
+    (ck / "config.json").write_text(json.dumps(meta))
+    res = runner.invoke(app, [*args, "--cache-dir", str(cache)])
+    _one_line_error(res, "absent_copies 0.5 in the checkpoint")
 
 
 def test_two_trains_into_one_folder_do_not_both_write(tmp_path):
