@@ -290,7 +290,7 @@ def train(
     finally:
         if lock is not None:
             lock.release()
-            if not existed and not any(out.iterdir()):
+            if not existed and out.is_dir() and not any(out.iterdir()):  # is_dir: a folder removed meanwhile
                 out.rmdir()
 
 
