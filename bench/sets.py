@@ -21,7 +21,8 @@ without any of the three (the recipe before the candidate sets); ``shared`` = th
 out seed 0's calibration split (for ensembles); ``shared-copies`` = ``shared`` with "none" in J_list and
 target-removed copies (0.25) (the preset of every model now); ``shared-nocopies`` = ``shared`` without
 them (mtcm-ctx's preset before); ``shared-copies-es`` = ``shared-copies`` stopped early on the calibration
-split's NLL (patience 2; ``--epochs`` is then the most it trains); ``finetune`` = ``shared`` with the text
+split's NLL (patience 2, the preset's when it was measured; now 3, so ``shared`` stops early too;
+``--epochs`` is then the most it trains); ``finetune`` = ``shared`` with the text
 encoder fine-tuned; ``embeddings`` = ``shared`` on the text encoder's input-embedding table (context-free token
 features).
 

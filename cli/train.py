@@ -185,8 +185,10 @@ def train(
         with progress_bars() as progress:
             res = run_train(data, out, opts, progress=progress, on_epoch=lambda row: typer.echo(epoch_line(row)))
     if res.stopped_early:
+        ended = (
+            f"stopped early at epoch {res.stopped_early}" if res.stopped_early < res.epochs else "last epoch trained"
+        )
         typer.echo(
-            f"stopped early at epoch {res.stopped_early}: the calibration split's NLL was best at epoch "
-            f"{res.best_epoch}, whose weights the checkpoint keeps"
+            f"{ended}: the calibration split's NLL was best at epoch {res.best_epoch}, whose weights the checkpoint keeps"
         )
     typer.echo(f"checkpoint: {out} ({res.steps} steps, {res.seconds:.0f} s)")

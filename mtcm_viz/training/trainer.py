@@ -75,7 +75,8 @@ class TrainResult:
     history: list[dict[str, float]]
     data_seconds: float = 0.0  # time spent building batches (for the speed ratio)
     model_seconds: float = 0.0  # time spent in forward / backward / step
-    stopped_early: int | None = None  # the epoch early stopping stopped at (the checkpoint is its best epoch's)
+    stopped_early: int | None = None  # the epoch training stopped at when the checkpoint holds an earlier, best
+    # epoch (early stopping; also at the last epoch, ``epochs``, when an earlier one was better)
     best_epoch: int | None = None
 
 
@@ -397,15 +398,21 @@ def _train_locked(
                 if curves is not None:
                     curves.log_validation(steps, metrics)
                 save_checkpoint(ck.with_info(epoch=epoch + 1, history=history), model, optimizers)
-            if stopper.stop(epoch + 1, ck.calibration, model, dist):
-                if dist.main:  # the best epoch's weights and calibration, saved as the run's checkpoint
-                    model.load_state_dict(stopper.state)
-                    ck = replace(ck, calibration=stopper.calibration)
-                    info = dict(epoch=stopper.best_epoch, stopped_early=epoch + 1, history=history)
-                    save_checkpoint(ck.with_info(**info), model, optimizers)
-                    log.info("early stop at epoch %d: best calibration NLL at epoch %d", epoch + 1, stopper.best_epoch)
-                stopped_at = epoch + 1
+            last = epoch + 1
+            if stopper.stop(last, ck.calibration, model, dist):
                 break
+        else:
+            last = None if start_epoch == train_cfg.epochs else train_cfg.epochs
+        # the best epoch's weights and calibration as the run's checkpoint: after an early stop, and also when
+        # training reached its last epoch (the cap) with a better epoch before it
+        if last is not None and stopper.best_epoch and stopper.best_epoch < last:
+            if dist.main:
+                model.load_state_dict(stopper.state)
+                ck = replace(ck, calibration=stopper.calibration)
+                info = dict(epoch=stopper.best_epoch, stopped_early=last, history=history)
+                save_checkpoint(ck.with_info(**info), model, optimizers)
+                log.info("stopped at epoch %d: best calibration NLL at epoch %d", last, stopper.best_epoch)
+            stopped_at = last
     if train_cfg.epochs == start_epoch and dist.main:
         ck = replace(ck, calibration=calibrate(model, fs, calib_idx, dist.device, rule=rule))
         save_checkpoint(ck.with_info(epoch=start_epoch, history=history), model, optimizers)
@@ -462,7 +469,8 @@ def _resume(ck: Checkpoint, model: torch.nn.Module, optimizers: dict, train_hash
     if (ck.path / OPTIM_FILE).is_file():
         saved.verify(OPTIM_FILE)
         load_optimizers(ck.path, optimizers)
-    return int(saved.info.get("epoch", 0)), list(saved.info.get("history", []))
+    epoch = int(saved.info.get("epoch", 0))  # an early-stopped run holds its best epoch: later rows are superseded
+    return epoch, [h for h in saved.info.get("history", []) if h.get("epoch", 0) <= epoch]
 
 
 def _differences(saved: dict, now: dict, skip: tuple[str, ...] = ()) -> list[str]:

@@ -89,7 +89,7 @@ def test_train_cli_turns_the_none_recipe_and_early_stopping_on_and_off(synth_dat
     )
     ck = load_checkpoint(tmp_path / "ctx")
     assert ck.train_config.absent_copies == 0 and not ck.model_config.list_none  # mtcm-ctx's preset has both
-    assert ck.train_config.patience == 2  # the preset's early stopping
+    assert ck.train_config.patience == 3  # the preset's early stopping
     cli_train(synth_data, tmp_path / "mtcm", cache, "--absent-copies", "0.5", "--patience", "0", epochs=1)
     ck = load_checkpoint(tmp_path / "mtcm")
     assert ck.train_config.absent_copies == 0.5 and ck.model_config.list_none  # MTCM's demo preset: 0.25, "none"
@@ -298,3 +298,27 @@ def test_a_last_batch_of_one_instruction_joins_the_one_before():
         chunks = epoch_chunks(n, 4)
         assert sum(c.stop - c.start for c in chunks) == n and min(c.stop - c.start for c in chunks) >= 2
         assert batches_per_epoch(n, TrainConfig(batch_size=8, gamma=1), 1) == len(chunks)
+
+
+def test_training_that_reaches_its_last_epoch_keeps_the_best_one(synth_data, cache, tmp_path):
+    from mtcm_viz.features.encoders import EncoderSpec
+    from mtcm_viz.inference import refit_calibration
+    from mtcm_viz.training.trainer import TrainOptions, train
+
+    out = tmp_path / "cap"
+    over = {"epochs": 4, "patience": 9, "lr": 0.003}  # patience 9: it never stops before the cap
+    opts = TrainOptions(train_overrides=over, encoders=EncoderSpec(image_encoder="tiny"), cache_dir=cache)
+    res = train(synth_data, out, opts)
+    nll = [h["calibration_nll"] for h in res.history]
+    best = 1 + nll.index(min(nll))
+    assert best < 4  # this seed's curve turns up at the last epoch (0.195, then 0.196)
+    ck = load_checkpoint(out)
+    assert (res.best_epoch, res.stopped_early) == (best, 4) and ck.info["epoch"] == best
+    assert ck.calibration.fit["nll_after"] == min(nll)  # the best epoch's calibration ...
+    again = refit_calibration([ck], ck.build(), synth_data, cache_dir=cache)
+    assert again.fit["nll_after"] == pytest.approx(min(nll), rel=1e-6)  # ... and its weights, not the last epoch's
+    over = {**over, "epochs": 5, "patience": 0}
+    res = train(
+        synth_data, out, TrainOptions(train_overrides=over, encoders=opts.encoders, cache_dir=cache, resume=True)
+    )
+    assert [h["epoch"] for h in res.history] == [*range(1, best + 1), *range(best + 1, 6)]  # on from the best epoch
