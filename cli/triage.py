@@ -102,9 +102,12 @@ def triage(
 
 
 def _summary(console, say, recording: Path, rep) -> None:
-    """The run, the count per category and the candidate sets' coverage."""
+    """The run, the count per category, the candidate sets' coverage, and whether the data behave like the
+    calibration split."""
     from rich import box
     from rich.table import Table
+
+    from mtcm_viz.shift import coverage_warning, reader_warning
 
     say(f"{recording.name}: {rep.samples} samples, {rep.run.get('model', '?')} on {rep.run.get('split', '?')}")
     t = Table(box=box.SIMPLE_HEAD, pad_edge=False)
@@ -130,6 +133,11 @@ def _summary(console, say, recording: Path, rep) -> None:
             )
     elif cov is not None:
         console.print("candidate sets: the likely candidates (the checkpoint has no conformal calibration)")
+    shift = rep.shift or {}
+    if (shift.get("coverage") or {}).get("short"):
+        say("warning: " + coverage_warning(shift["coverage"]))
+    if (shift.get("source_reader") or {}).get("differs"):
+        say("warning: " + reader_warning(shift["source_reader"]))
 
 
 def _crosstabs(console, rep) -> None:

@@ -18,6 +18,7 @@ from mtcm_viz.errors import UserError
 from mtcm_viz.facets import FACETS
 from mtcm_viz.io import write_text_atomic
 from mtcm_viz.metrics import accuracy, f1
+from mtcm_viz.shift import coverage_check, reader_check
 from mtcm_viz.triage import CATEGORIES, SUSPECT_MARGIN, agreement, candidate_sets, categorize, suspect_margin
 from mtcm_viz.viz.readback import RunRecord, read_run
 from mtcm_viz.viz.schema import REPORT_FIELDS as ROW_FIELDS
@@ -184,6 +185,28 @@ def set_summary(rec: RunRecord) -> dict[str, Any] | None:
     }
 
 
+def shift_checks(rec: RunRecord) -> dict[str, Any]:
+    """Whether the recording's data behave like the calibration split (``mtcm_viz.shift``): ``coverage``, the
+    targets in their sets against the coverage asked for; ``source_reader``, the share of sure source readings
+    against the calibration split's. Each None where the recording cannot tell (no sets, no annotated targets,
+    no calibrated reader)."""
+    with_t = [s for s in rec.samples if s["target"] >= 0 and s["set_size"] >= 0]
+    out: dict[str, Any] = {"coverage": None, "source_reader": None}
+    if with_t and rec.run.get("coverage") and recorded_conformal(rec) is not None:
+        nominal = _recorded_float(rec, "coverage", DEFAULT_COVERAGE)
+        out["coverage"] = coverage_check(sum(bool(s["target_in_set"]) for s in with_t), len(with_t), nominal)
+    cal = rec.calibration
+    if cal is not None and cal.named_source_confidence is not None and cal.named_source_share is not None:
+        readers = [_floats(s["source_reader"]) for s in rec.samples if s["target"] >= 0]
+        readers = [r for r in readers if len(r)]
+        sure = sum(float(r.max()) >= cal.named_source_confidence for r in readers)
+        conformal = recorded_conformal(rec)
+        out["source_reader"] = reader_check(
+            sure, len(readers), cal.named_source_share, len(conformal.scores) if conformal else None
+        )
+    return out
+
+
 def _top_only(rec: RunRecord) -> bool:
     """Whether the sets at the recorded coverage can hold only the most likely candidate: the model's top-1
     on the calibration split already reaches the coverage (q = 0), so no set is ``ambiguous``."""
@@ -276,6 +299,7 @@ class TriageReport:
     facet_crosstab: dict[str, dict[str, int]]  # category -> facet -> samples
     agreement: dict[str, dict[str, Any]]  # "category vs tag T" -> precision, recall, counts
     rows: list[dict[str, Any]]  # one per sample (REPORT_FIELDS)
+    shift: dict[str, Any] | None = None  # whether these data behave like the calibration split (``shift_checks``)
     suspects: list[dict[str, Any]] | None = None  # --suspects N
     suspects_precision: dict[str, Any] | None = None
     selected: dict[str, Any] | None = None  # --category C: its samples
@@ -326,6 +350,7 @@ def report(rec: RunRecord, *, category: str | None = None, n_suspects: int | Non
         run=rec.run,
         samples=n,
         coverage=set_summary(rec),
+        shift=shift_checks(rec),
         categories={c: {"count": cats.get(c, 0), "share": share(cats.get(c, 0))} for c in CATEGORIES},
         tags={t: {"count": c, "share": share(c)} for t, c in sorted(tags.items())},
         crosstab={c: dict(sorted(cross[c].items())) for c in CATEGORIES if c in cross},

@@ -14,6 +14,7 @@ LAYERS = {  # inside mtcm_viz: a module may import only lower layers and its own
     "mtcm_viz.data": 1,
     "mtcm_viz.metrics": 1,
     "mtcm_viz.conformal": 1,
+    "mtcm_viz.shift": 1,
     "mtcm_viz.facets": 1,
     "mtcm_viz.source_names": 1,
     "mtcm_viz.features": 2,

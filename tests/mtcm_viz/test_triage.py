@@ -311,6 +311,29 @@ def test_rethreshold_and_sweep_from_the_recording_match_the_model(two_runs, synt
     )
 
 
+def test_triage_says_when_the_data_are_unlike_the_calibration_split(two_runs, tmp_path):
+    from mtcm_viz.shift import binomial_lower_tail, coverage_check, coverage_warning, reader_check, reader_warning
+
+    assert binomial_lower_tail(0, 10, 0.5) == pytest.approx(1 / 1024)
+    assert binomial_lower_tail(3, 10, 0.5) == pytest.approx(176 / 1024) and binomial_lower_tail(10, 10, 0.5) == 1
+    short = coverage_check(1603, 1849, 0.9)  # 86.7 % of 1849 at 0.9: o13's in bench/RESULTS.md
+    assert short["short"] and "86.7 % of the 1849 samples" in coverage_warning(short)
+    assert not coverage_check(179, 200, 0.9)["short"]  # 89.5 % of 200: within chance
+    assert not coverage_check(1722, 1849, 0.9)["short"]  # above what was asked
+    moved = reader_check(698, 1849, 0.70, 3800)  # 38 % sure against 70 % on the calibration split
+    assert moved["differs"] and "38 % of these instructions, against 70 %" in reader_warning(moved)
+    assert not reader_check(1965, 2801, 0.70, 3800)["differs"]  # 70 % against 70 %
+    assert not reader_check(65_000, 100_000, 0.70, None)["differs"]  # beyond chance, but 5 points: not reported
+    (a, _), _, _ = two_runs
+    res = runner.invoke(app, ["triage", str(a), "--json", str(tmp_path / "t.json")])
+    assert res.exit_code == 0, res.output
+    rep = json.loads((tmp_path / "t.json").read_text())
+    cov = rep["shift"]["coverage"]  # from the recording's own rows
+    assert cov["empirical"] == rep["coverage"]["empirical"] and cov["nominal"] == rep["coverage"]["nominal"]
+    assert ("warning: the target is in its set" in " ".join(res.output.split())) == cov["short"]
+    assert set(rep["shift"]) == {"coverage", "source_reader"}
+
+
 def test_contact_sheet_of_the_most_confident_errors(two_runs, tmp_path):
     from PIL import Image
 

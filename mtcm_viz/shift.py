@@ -1,0 +1,110 @@
+"""Whether a recording's data behave like the calibration split the categories were fitted on.
+
+The candidate sets' coverage and the source reader's cut are fitted on the calibration split carved from
+training. They hold on data like it: other images in the same phrasing, for instance. On instructions phrased
+in words the model never read, they need not hold, and a reviewer should know before trusting the categories.
+Two checks from what a recording stores, with no model and nothing generator-specific:
+
+- **coverage**: among samples with an annotated target, the share whose set holds it, against the coverage
+  asked for. Split conformal guarantees at least that share on exchangeable data. A shortfall beyond what
+  chance allows (one-sided exact binomial p < ``ALPHA``) says these data are not exchangeable with the
+  calibration split.
+- **source reader**: the share of samples with a target whose source reading is sure enough to count
+  (confidence at or above the calibrated cut), against that share on the calibration split. A difference
+  beyond chance (two-proportion z test, p < ``ALPHA``) of at least ``MIN_GAP`` says the words name sources
+  unlike the training data's, or name them far more or less often. Either way, `wrong_source` was not
+  fitted for them.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Final
+
+import numpy as np
+
+ALPHA: Final = 0.001  # how unlikely under "like the calibration split" a result must be to be reported
+MIN_GAP: Final = 0.10  # the least difference in the reader's sure share worth reporting
+
+
+def binomial_lower_tail(k: int, n: int, p: float) -> float:
+    """P(X <= k) for X ~ Binomial(n, p), exact (log space)."""
+    if n <= 0 or k >= n:
+        return 1.0
+    if k < 0:
+        return 0.0
+    if p <= 0.0:
+        return 1.0
+    if p >= 1.0:
+        return 0.0
+    i = np.arange(k + 1)
+    log_c = np.array([math.lgamma(n + 1) - math.lgamma(j + 1) - math.lgamma(n - j + 1) for j in i])
+    terms = log_c + i * math.log(p) + (n - i) * math.log1p(-p)
+    top = terms.max()
+    return float(min(1.0, math.exp(top) * np.exp(terms - top).sum()))
+
+
+def coverage_check(covered: int, n: int, nominal: float) -> dict[str, Any]:
+    """Whether ``covered`` of ``n`` targets in their sets falls short of ``nominal`` beyond chance."""
+    p = binomial_lower_tail(covered, n, nominal)
+    return {
+        "nominal": nominal,
+        "empirical": covered / n if n else None,
+        "n": n,
+        "p_value": p,
+        "short": bool(n and covered / n < nominal and p < ALPHA),
+    }
+
+
+def reader_check(sure: int, n: int, calibration_share: float, calibration_n: int | None) -> dict[str, Any]:
+    """Whether the share of sure source readings, ``sure`` of ``n``, differs from the calibration split's
+    (``calibration_share`` of ``calibration_n`` instructions; None: taken as exact) beyond chance and by at least
+    ``MIN_GAP``."""
+    share = sure / n if n else None
+    out = {"share": share, "calibration_share": calibration_share, "n": n, "p_value": 1.0, "differs": False}
+    if not n:
+        return out
+    if calibration_n:
+        pooled = (sure + calibration_share * calibration_n) / (n + calibration_n)
+        var = pooled * (1 - pooled) * (1 / n + 1 / calibration_n)
+    else:
+        var = calibration_share * (1 - calibration_share) / n
+    z = (
+        abs(share - calibration_share) / math.sqrt(var)
+        if var > 0
+        else (0.0 if share == calibration_share else math.inf)
+    )
+    out["p_value"] = math.erfc(z / math.sqrt(2))  # two-sided
+    out["differs"] = bool(out["p_value"] < ALPHA and abs(share - calibration_share) >= MIN_GAP)
+    return out
+
+
+def coverage_warning(c: dict[str, Any]) -> str:
+    """One line for a coverage shortfall."""
+    return (
+        f"the target is in its set for {100 * c['empirical']:.1f} % of the {c['n']} samples with a target, below "
+        f"the {100 * c['nominal']:.0f} % asked for by more than chance allows (p {c['p_value']:.1g}): these data are "
+        "unlike the calibration split, so the sets, and `ambiguous` and target absent built on them, are not "
+        "guaranteed here"
+    )
+
+
+def reader_warning(r: dict[str, Any]) -> str:
+    """One line for a source reader whose sure share moved."""
+    return (
+        f"the source reader is sure which source the words name for {100 * r['share']:.0f} % of these "
+        f"instructions, against {100 * r['calibration_share']:.0f} % on its calibration split: if they name a "
+        "source as often, they name it in words it was not trained on, and `wrong_source` may not mean what it "
+        "says here"
+    )
+
+
+__all__ = [
+    "ALPHA",
+    "MIN_GAP",
+    "binomial_lower_tail",
+    "coverage_check",
+    "coverage_warning",
+    "reader_check",
+    "reader_warning",
+]
