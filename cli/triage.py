@@ -107,7 +107,7 @@ def _summary(console, say, recording: Path, rep) -> None:
     from rich import box
     from rich.table import Table
 
-    from mtcm_viz.shift import coverage_warning, reader_warning
+    from mtcm_viz.shift import warnings
 
     say(f"{recording.name}: {rep.samples} samples, {rep.run.get('model', '?')} on {rep.run.get('split', '?')}")
     t = Table(box=box.SIMPLE_HEAD, pad_edge=False)
@@ -133,11 +133,10 @@ def _summary(console, say, recording: Path, rep) -> None:
             )
     elif cov is not None:
         console.print("candidate sets: the likely candidates (the checkpoint has no conformal calibration)")
-    shift = rep.shift or {}
-    if (shift.get("coverage") or {}).get("short"):
-        say("warning: " + coverage_warning(shift["coverage"]))
-    if (shift.get("source_reader") or {}).get("differs"):
-        say("warning: " + reader_warning(shift["source_reader"]))
+    for line in warnings(rep.shift or {}):
+        say("warning: " + line)
+    if rep.run.get("only_errors") == "True" and rep.run.get("warnings", "none") != "none":
+        say("warning (from predict, over every sample): " + rep.run["warnings"])
 
 
 def _crosstabs(console, rep) -> None:

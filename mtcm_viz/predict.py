@@ -3,15 +3,19 @@
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import tempfile
 from pathlib import Path
 from typing import Final
+
+import numpy as np
 
 from mtcm_viz.calibration import IDENTITY
 from mtcm_viz.checkpoint import load_checkpoint
 from mtcm_viz.conformal import DEFAULT_COVERAGE, coverage_option
 from mtcm_viz.errors import UserError
 from mtcm_viz.inference import Inference, prepare_inference, resolve_threshold
+from mtcm_viz.shift import data_checks, warnings
 from mtcm_viz.triage import candidate_sets, triage_samples
 from mtcm_viz.viz.predict_log import PredictSummary, log_predictions
 from mtcm_viz.viz.stream import Sink
@@ -82,10 +86,13 @@ def predict(
             props["coverage"] = str(coverage)
             if conformal.present:  # the absent test (older checkpoints: empty when nothing reaches the cut)
                 props["absent_error"] = str(conformal.absent_error)
-        return log_predictions(
+        tri = triage_samples(inf.ds.samples, scores, threshold, sets=sets, **inf.calibration.triage_options())
+        said = tuple(warnings(shift_checks(inf, scores, tri, coverage if conformal else None)))
+        props["warnings"] = " | ".join(said) or "none"
+        summary = log_predictions(
             inf.ds,
             scores,
-            triage_samples(inf.ds.samples, scores, threshold, sets=sets, **inf.calibration.triage_options()),
+            tri,
             sink,
             run=run_properties(inf, threshold=threshold, only_errors=only_errors, **props),
             threshold=threshold,
@@ -93,6 +100,24 @@ def predict(
             calibration=inf.calibration,
             progress=progress,
         )
+        return dataclasses.replace(summary, warnings=said)
+
+
+def shift_checks(inf: Inference, scores, tri: list, coverage: float | None) -> dict:
+    """Whether the split behaves like the calibration split (``mtcm_viz.shift.data_checks``), over every sample
+    with an annotated target: the targets in their sets at ``coverage`` (None: no conformal sets), and the share
+    of confident source readings."""
+    cal = inf.calibration
+    with_t = [i for i, s in enumerate(inf.ds.samples) if s.target is not None]
+    readers = None if scores.named_source is None else [float(np.max(scores.named_source[i])) for i in with_t]
+    return data_checks(
+        [tri[i].target_in_set for i in with_t] if coverage is not None else None,
+        coverage,
+        readers,
+        cal.named_source_confidence,
+        cal.named_source_share,
+        len(cal.sets.scores) if cal.sets is not None else None,
+    )
 
 
 def run_properties(inf: Inference, *, threshold: float, only_errors: bool, **extra: str) -> dict[str, str]:

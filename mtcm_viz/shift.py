@@ -79,6 +79,36 @@ def reader_check(sure: int, n: int, calibration_share: float, calibration_n: int
     return out
 
 
+def data_checks(
+    in_set: list[bool] | None,
+    nominal: float | None,
+    reader_max: list[float] | None,
+    cut: float | None,
+    calibration_share: float | None,
+    calibration_n: int | None,
+) -> dict[str, Any]:
+    """Both checks over the samples with an annotated target: ``in_set`` (whether each one's set holds it; None:
+    no sets) at coverage ``nominal``, and ``reader_max`` (each one's source reading confidence; None: no reader)
+    against the calibrated ``cut`` and the share read that confidently on the calibration split. Each entry is
+    None where it cannot be told."""
+    out: dict[str, Any] = {"coverage": None, "source_reader": None}
+    if in_set and nominal:
+        out["coverage"] = coverage_check(sum(map(bool, in_set)), len(in_set), nominal)
+    if reader_max and cut is not None and calibration_share is not None:
+        sure = sum(c >= cut for c in reader_max)
+        out["source_reader"] = reader_check(sure, len(reader_max), calibration_share, calibration_n)
+    return out
+
+
+def warnings(checks: dict[str, Any]) -> list[str]:
+    """A line per check that failed (``data_checks``)."""
+    cov, reader = checks.get("coverage") or {}, checks.get("source_reader") or {}
+    return [
+        *([coverage_warning(cov)] if cov.get("short") else []),
+        *([reader_warning(reader)] if reader.get("differs") else []),
+    ]
+
+
 def coverage_warning(c: dict[str, Any]) -> str:
     """One line for a coverage shortfall."""
     return (
@@ -105,6 +135,8 @@ __all__ = [
     "binomial_lower_tail",
     "coverage_check",
     "coverage_warning",
+    "data_checks",
     "reader_check",
     "reader_warning",
+    "warnings",
 ]

@@ -18,7 +18,7 @@ from mtcm_viz.errors import UserError
 from mtcm_viz.facets import FACETS
 from mtcm_viz.io import write_text_atomic
 from mtcm_viz.metrics import accuracy, f1
-from mtcm_viz.shift import coverage_check, reader_check
+from mtcm_viz.shift import data_checks
 from mtcm_viz.triage import CATEGORIES, SUSPECT_MARGIN, agreement, candidate_sets, categorize, suspect_margin
 from mtcm_viz.viz.readback import RunRecord, read_run
 from mtcm_viz.viz.schema import REPORT_FIELDS as ROW_FIELDS
@@ -186,25 +186,26 @@ def set_summary(rec: RunRecord) -> dict[str, Any] | None:
 
 
 def shift_checks(rec: RunRecord) -> dict[str, Any]:
-    """Whether the recording's data behave like the calibration split (``mtcm_viz.shift``): ``coverage``, the
-    targets in their sets against the coverage asked for; ``source_reader``, the share of sure source readings
-    against the calibration split's. Each None where the recording cannot tell (no sets, no annotated targets,
-    no calibrated reader)."""
-    with_t = [s for s in rec.samples if s["target"] >= 0 and s["set_size"] >= 0]
-    out: dict[str, Any] = {"coverage": None, "source_reader": None}
-    if with_t and rec.run.get("coverage") and recorded_conformal(rec) is not None:
-        nominal = _recorded_float(rec, "coverage", DEFAULT_COVERAGE)
-        out["coverage"] = coverage_check(sum(bool(s["target_in_set"]) for s in with_t), len(with_t), nominal)
-    cal = rec.calibration
-    if cal is not None and cal.named_source_confidence is not None and cal.named_source_share is not None:
-        readers = [_floats(s["source_reader"]) for s in rec.samples if s["target"] >= 0]
-        readers = [r for r in readers if len(r)]
-        sure = sum(float(r.max()) >= cal.named_source_confidence for r in readers)
-        conformal = recorded_conformal(rec)
-        out["source_reader"] = reader_check(
-            sure, len(readers), cal.named_source_share, len(conformal.scores) if conformal else None
-        )
-    return out
+    """Whether the recording's data behave like the calibration split (``mtcm_viz.shift.data_checks``):
+    ``coverage``, the targets in their sets against the coverage asked for; ``source_reader``, the share of sure
+    source readings against the calibration split's. Each None where the recording cannot tell (no sets, no
+    annotated targets, no calibrated reader, or only the errors recorded: ``predict`` checked all samples then,
+    and its warnings are the run property ``warnings``)."""
+    if rec.run.get("only_errors") == "True":
+        return {"coverage": None, "source_reader": None}
+    with_t = [s for s in rec.samples if s["target"] >= 0]
+    conformal, cal = recorded_conformal(rec), rec.calibration
+    covered = [bool(s["target_in_set"]) for s in with_t if s["set_size"] >= 0]
+    nominal = _recorded_float(rec, "coverage", DEFAULT_COVERAGE) if rec.run.get("coverage") else None
+    readers = [r for r in (_floats(s["source_reader"]) for s in with_t) if len(r)]
+    return data_checks(
+        covered if conformal is not None else None,
+        nominal,
+        [float(r.max()) for r in readers],
+        cal.named_source_confidence if cal else None,
+        cal.named_source_share if cal else None,
+        len(conformal.scores) if conformal else None,
+    )
 
 
 def _top_only(rec: RunRecord) -> bool:

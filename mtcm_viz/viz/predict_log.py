@@ -65,6 +65,7 @@ class PredictSummary:
     metrics: dict[str, float | None]
     categories: dict[str, int]
     sets: dict | None = None  # rule, target_in_set (share of samples with a target), mean_set_size
+    warnings: tuple[str, ...] = ()  # the data unlike the calibration split (``mtcm_viz.shift``), a line each
 
 
 def shown_fields(scores: Scores) -> tuple[str, ...]:
@@ -159,6 +160,7 @@ def log_predictions(
             f"candidate set ({float(cover):.0%} coverage)" if cover else "candidate set (likely ones)",
             fields,
             named_confidence=calibration.named_source_confidence if reads else None,
+            note=UNLIKE_NOTE if run.get("warnings", "none") != "none" else "",
         )
         last_scene = None
         scenes = 0
@@ -301,6 +303,12 @@ def _encoded_image(path: Path) -> tuple[bytes, str]:
     return buf.getvalue(), "image/png"
 
 
+UNLIKE_NOTE: Final = (
+    "\n**These data are unlike the calibration split** (the run property `warnings`; `mtcm-viz triage` says how): "
+    "the candidate sets and the categories may not hold here.\n"
+)
+
+
 class _Columns:
     """Everything a run logs, gathered per entity and sent with one ``send_columns`` each."""
 
@@ -309,8 +317,10 @@ class _Columns:
         set_label: str = "candidate set",
         fields: tuple[str, ...] = schema.FIELDS,
         named_confidence: float | None = None,  # the named-source head's calibrated confidence (None: not read)
+        note: str = "",  # a line under every instruction panel (the data unlike the calibration split)
     ) -> None:
         self.set_label = set_label
+        self.note = note
         self.fields = fields  # the samples table's columns
         self.named_confidence = named_confidence
         self.img_steps: list[int] = []
@@ -408,6 +418,7 @@ class _Columns:
             named = f"{src_name(int(np.argmax(p)))} ({float(np.max(p)):.2f})" if sure else "none confidently"
         self.text.append(
             _markdown(i, s, t, lik, threshold, src_name, attended, attention, named, landmark, vote, self.set_label)
+            + self.note
         )
         row = SampleRow(
             index=i,

@@ -317,3 +317,35 @@ def test_embedded_demo_runs_with_no_arguments(tmp_path, monkeypatch):
     assert len(rows) == len(load_split(tmp_path / "d", "validation").samples)
     top1 = float(res.output.split("top-1 ")[1].split(" %")[0])
     assert top1 > 20  # far above chance (1 in ~18 candidates): the shipped weights are trained
+
+
+def test_predict_says_in_the_recording_when_the_data_are_unlike_the_calibration_split(run, synth_data, tmp_path):
+    import json
+
+    from mtcm_viz.viz.readback import read_run
+
+    out, cache = run
+    plain = tmp_path / "plain.rrd"
+    res = _predict(run, synth_data, plain)
+    assert "warning:" not in res.output and read_run(plain).run["warnings"] == "none"
+    assert not any(
+        "unlike the calibration split" in t["/instruction:TextDocument:text"][0] for t in _table(plain, "/instruction")
+    )
+    moved = tmp_path / "moved"
+    shutil.copytree(out, moved)
+    meta = json.loads((moved / "config.json").read_text())
+    # as if its calibration split had been read with confidence 0.0 (every reading sure) on 5 % of instructions
+    meta["calibration"].update(named_source_confidence=0.0, named_source_share=0.05)
+    (moved / "config.json").write_text(json.dumps(meta))
+    rrd = tmp_path / "moved.rrd"
+    res = cli_predict(moved, synth_data, rrd, cache)
+    said = " ".join(res.output.split())
+    assert (
+        "warning: the source reader is sure which source the words name for 100 % of these instructions, against 5 %"
+        in said
+    )
+    assert "source reader" in read_run(rrd).run["warnings"]
+    texts = [t["/instruction:TextDocument:text"][0] for t in _table(rrd, "/instruction")]
+    assert texts and all("These data are unlike the calibration split" in t for t in texts)
+    res = runner.invoke(app, ["triage", str(rrd)])  # triage re-derives the same check from the recording
+    assert res.exit_code == 0 and "against 5 % on its calibration split" in " ".join(res.output.split())
