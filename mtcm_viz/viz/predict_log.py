@@ -303,9 +303,9 @@ def _encoded_image(path: Path) -> tuple[bytes, str]:
     return buf.getvalue(), "image/png"
 
 
-UNLIKE_NOTE: Final = (
-    "\n**These data are unlike the calibration split** (the run property `warnings`; `mtcm-viz triage` says how): "
-    "the candidate sets and the categories may not hold here.\n"
+UNLIKE_NOTE: Final = (  # above the table: the first thing under the words
+    "**These data are unlike the calibration split** (the run property `warnings`; `mtcm-viz triage` says how): "
+    "the candidate sets and the categories may not hold here.\n\n"
 )
 
 
@@ -417,8 +417,9 @@ class _Columns:
             sure = self.named_confidence is not None and float(np.max(p)) >= self.named_confidence
             named = f"{src_name(int(np.argmax(p)))} ({float(np.max(p)):.2f})" if sure else "none confidently"
         self.text.append(
-            _markdown(i, s, t, lik, threshold, src_name, attended, attention, named, landmark, vote, self.set_label)
-            + self.note
+            _markdown(
+                i, s, t, lik, threshold, src_name, attended, attention, named, landmark, vote, self.set_label, self.note
+            )
         )
         row = SampleRow(
             index=i,
@@ -557,6 +558,7 @@ def _markdown(
     landmark=-1,
     vote=None,
     set_label="candidate set",
+    note="",
 ) -> str:
     likely = [k for k in np.argsort(-lik) if is_likely(t.outcomes[k])]
     gt = "absent from the scene" if s.target is None else f"#{s.target} (source {src_name(s.target_source)})"
@@ -578,4 +580,4 @@ def _markdown(
     ]
     table = "\n".join(f"| {k} | {v} |" for k, v in rows)
     head = f"| sample {i} | scene `{s.scene.scene_id}`, line {s.line} |"  # a header, not an empty row
-    return f"### {md_escape(s.instruction)}\n\n{head}\n|---|---|\n{table}\n"
+    return f"### {md_escape(s.instruction)}\n\n{note}{head}\n|---|---|\n{table}\n"
