@@ -94,6 +94,8 @@ def test_train_cli_turns_the_none_recipe_and_early_stopping_on_and_off(synth_dat
     ck = load_checkpoint(tmp_path / "mtcm")
     assert ck.train_config.absent_copies == 0.5 and ck.model_config.list_none  # MTCM's demo preset: 0.25, "none"
     assert ck.train_config.patience == 0  # and patience 3
+    cli_train(synth_data, tmp_path / "paper", cache, "--preset", "paper", "--list-none", epochs=0)  # no training
+    assert load_checkpoint(tmp_path / "paper").model_config.list_none  # the paper's MTCM has no "none" of its own
     res = runner.invoke(app, ["train", str(synth_data), "--out", str(tmp_path / "x"), "--patience", "-1"])
     assert res.exit_code == 2 and "--patience" in res.output and not (tmp_path / "x").exists()
 
