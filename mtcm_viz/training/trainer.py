@@ -400,6 +400,7 @@ def _train_locked(
                 save_checkpoint(ck.with_info(epoch=epoch + 1, history=history), model, optimizers)
             last = epoch + 1
             if stopper.stop(last, ck.calibration, model, dist):
+                stopped_at = last  # on every rank (the decision is broadcast); the best epoch is the main rank's
                 break
         else:
             last = None if start_epoch == train_cfg.epochs else train_cfg.epochs
