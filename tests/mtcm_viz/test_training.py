@@ -308,19 +308,19 @@ def test_training_that_reaches_its_last_epoch_keeps_the_best_one(synth_data, cac
     from mtcm_viz.training.trainer import TrainOptions, train
 
     out = tmp_path / "cap"
-    over = {"epochs": 4, "patience": 9, "lr": 0.003}  # patience 9: it never stops before the cap
-    opts = TrainOptions(train_overrides=over, encoders=EncoderSpec(image_encoder="tiny"), cache_dir=cache)
-    res = train(synth_data, out, opts)
+    over = {"epochs": 5, "patience": 9, "lr": 0.05}  # patience 9: it never stops before the cap
+    enc = EncoderSpec(image_encoder="tiny")
+    # mtcm-ctx: the same curve at 1 and 2 threads (MTCM's LSTM is not), and at this rate it turns up at the end
+    res = train(synth_data, out, TrainOptions(model="mtcm-ctx", train_overrides=over, encoders=enc, cache_dir=cache))
     nll = [h["calibration_nll"] for h in res.history]
     best = 1 + nll.index(min(nll))
-    assert best < 4  # this seed's curve turns up at the last epoch (0.195, then 0.196)
+    assert best < 5, nll  # (0.2097 at epoch 4, then 0.2113)
     ck = load_checkpoint(out)
-    assert (res.best_epoch, res.stopped_early) == (best, 4) and ck.info["epoch"] == best
+    assert (res.best_epoch, res.stopped_early) == (best, 5) and ck.info["epoch"] == best
     assert ck.calibration.fit["nll_after"] == min(nll)  # the best epoch's calibration ...
     again = refit_calibration([ck], ck.build(), synth_data, cache_dir=cache)
     assert again.fit["nll_after"] == pytest.approx(min(nll), rel=1e-6)  # ... and its weights, not the last epoch's
-    over = {**over, "epochs": 5, "patience": 0}
-    res = train(
-        synth_data, out, TrainOptions(train_overrides=over, encoders=opts.encoders, cache_dir=cache, resume=True)
-    )
-    assert [h["epoch"] for h in res.history] == [*range(1, best + 1), *range(best + 1, 6)]  # on from the best epoch
+    over = {**over, "epochs": 6, "patience": 0}
+    opts = TrainOptions(model="mtcm-ctx", train_overrides=over, encoders=enc, cache_dir=cache, resume=True)
+    res = train(synth_data, out, opts)
+    assert [h["epoch"] for h in res.history] == [*range(1, best + 1), *range(best + 1, 7)]  # on from the best epoch
