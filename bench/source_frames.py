@@ -1,6 +1,7 @@
 """Which source phrases a model reads: per way the generator wrote the source ("upper left", "northwest", ...),
-how often the source the words name is read right, top-1, and the `wrong_source` (coverage 0.9) and `ambiguous`
-(0.98) calls against the tags, as `bench/sets.py` counts them; one more row for instructions that name no source.
+how often the source the words name is read right, how often the reader is sure (at the calibrated cut) and how
+often those sure readings are right, top-1, and the `wrong_source` (coverage 0.9) and `ambiguous` (0.98) calls
+against the tags, as `bench/sets.py` counts them; one more row for instructions that name no source.
 
 The variant of an instruction is the generator's source phrase found first in its text (``BIN_PHRASES``, or
 ``OTHER_BIN_PHRASES`` for ``--phrasing other``), so this needs a bins data set written by `mtcm-viz dataset
@@ -8,7 +9,7 @@ synth`: measurement only, nothing here is used to train, calibrate or triage. ``
 encoder (MiniLM, mean-pooled over the phrase's tokens) which default phrase each ``--phrasing other`` source phrase
 is closest to: whether the words alone could tell a model trained on the default phrasing which box is meant.
 
-Usage: python bench/source_frames.py RUN DATA [DATA ...] [--cache-dir CACHE] [--nearest]
+Usage: python bench/source_frames.py RUN [RUN ...] --data DATA [DATA ...] [--cache-dir CACHE] [--nearest]
 """
 
 from __future__ import annotations
@@ -49,6 +50,7 @@ def source_frames(run: Path, data: Path, cache: Path | None) -> dict[str, collec
     objects = {sc.image_file: sc.objects for sc in regenerated(data, "validation")}
     inf = prepare_inference(run, data, split="validation", cache_dir=cache)
     cal, sc, samples = inf.calibration, inf.score(), inf.ds.samples
+    sure = cal.named_source_confidence if cal.named_source_confidence is not None else np.inf
     rows: dict[str, collections.Counter] = collections.defaultdict(collections.Counter)
     keys = [
         (variant_of(s.instruction, label) or "?") if "source_phrase" in s.tags else "(no source named)" for s in samples
@@ -60,8 +62,11 @@ def source_frames(run: Path, data: Path, cache: Path | None) -> dict[str, collec
             r["one_fits"] += 1
             r["top1"] += int(np.argmax(p)) == s.target
             if named is not None and "source_phrase" in s.tags:
+                right = int(np.argmax(named)) == objects[s.scene.scene_id][s.target].source
                 r["read"] += 1
-                r["read_right"] += int(np.argmax(named)) == objects[s.scene.scene_id][s.target].source
+                r["read_right"] += right
+                r["sure"] += float(np.max(named)) >= sure
+                r["sure_right"] += float(np.max(named)) >= sure and right
     for cat, cov in CATEGORIES.items():
         sets = candidate_sets(sc.likelihood, cal.threshold, cal.sets, cov)
         tri = triage_samples(samples, sc, cal.threshold, sets=sets, **cal.triage_options())
@@ -103,30 +108,32 @@ def nearest_phrases(encoder: str = "minilm") -> list[tuple[str, str, str, float,
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("run", type=Path)
-    ap.add_argument("data", type=Path, nargs="+")
+    ap.add_argument("runs", type=Path, nargs="+")
+    ap.add_argument("--data", type=Path, nargs="+", required=True)
     ap.add_argument("--cache-dir", type=Path)
     ap.add_argument("--nearest", action="store_true", help="which default phrase the encoder puts each other one near")
     args = ap.parse_args()
     pct = lambda a, b: f"{100 * a / b:.1f}" if b else "–"
     print(
-        "| data | source phrase (its top-left form) | n | one fits: source read right % | top-1 % "
-        "| `wrong_source` tagged / called / P / R | `ambiguous` at 0.98 tagged / called / P / R |"
+        "| run | data | source phrase (its top-left form) | n | one fits: source read right % | read sure % (right %) "
+        "| top-1 % | `wrong_source` tagged / called / P / R | `ambiguous` at 0.98 tagged / called / P / R |"
     )
-    print("|---|---|---|---|---|---|---|")
-    for data in args.data:
-        rows = source_frames(args.run, data, args.cache_dir)
-        for key in sorted(rows, key=lambda k: (k.startswith("("), k)):
-            r = rows[key]
-            cells = [
-                f"{r[c + '_tag']} / {r[c + '_called']} / {pct(r[c + '_right'], r[c + '_called'])} / "
-                f"{pct(r[c + '_right'], r[c + '_tag'])}"
-                for c in CATEGORIES
-            ]
-            print(
-                f"| {data.name} | {key} | {r['n']} | {pct(r['read_right'], r['read'])} "
-                f"| {pct(r['top1'], r['one_fits'])} | {cells[0]} | {cells[1]} |"
-            )
+    print("|---|---|---|---|---|---|---|---|---|")
+    for run in args.runs:
+        for data in args.data:
+            rows = source_frames(run, data, args.cache_dir)
+            for key in sorted(rows, key=lambda k: (k.startswith("("), k)):
+                r = rows[key]
+                cells = [
+                    f"{r[c + '_tag']} / {r[c + '_called']} / {pct(r[c + '_right'], r[c + '_called'])} / "
+                    f"{pct(r[c + '_right'], r[c + '_tag'])}"
+                    for c in CATEGORIES
+                ]
+                print(
+                    f"| {run.name} | {data.name} | {key} | {r['n']} | {pct(r['read_right'], r['read'])} "
+                    f"| {pct(r['sure'], r['read'])} ({pct(r['sure_right'], r['sure'])}) "
+                    f"| {pct(r['top1'], r['one_fits'])} | {cells[0]} | {cells[1]} |"
+                )
     if args.nearest:
         rows = nearest_phrases()
         right = sum(b == k for _, b, k, _, _ in rows)
