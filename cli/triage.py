@@ -137,6 +137,18 @@ def _summary(console, say, recording: Path, rep) -> None:
         say("warning: " + line)
     if rep.run.get("only_errors") == "True" and rep.run.get("warnings", "none") != "none":
         say("warning (from predict, over every sample): " + rep.run["warnings"])
+    words = rep.unseen_words
+    if words is not None and words["samples"]:
+        cal = (
+            ""
+            if words["calibration_share"] is None
+            else f"; calibration split {100 * words['calibration_share']:.1f} %"
+        )
+        common = ", ".join(f"{w} ({n})" for w, n in words["most_common"])
+        say(
+            f"words no training instruction uses: in {words['samples']} samples ({100 * words['share']:.1f} %{cal}); "
+            f"most often {common}"
+        )
 
 
 def _crosstabs(console, rep) -> None:
@@ -151,6 +163,8 @@ def _crosstabs(console, rep) -> None:
         for x in grid("\ndataset tag x category (samples; all = samples with the tag)", "tag", [*cats, "all"], rows):
             console.print(x)
     rows = [(f, [str(rep.facet_crosstab[c].get(f, 0)) for c in cats]) for f in [*rep.facets, "(none)"]]
+    if rep.unseen_words is not None:  # not a facet of the words alone: against the checkpoint's training words
+        rows.append(("unseen words", [str(rep.unseen_words["by_category"].get(c, 0)) for c in cats]))
     for x in grid("\nfacet (from the words) x category", "facet", cats, rows):
         console.print(x)
 

@@ -263,6 +263,12 @@ def _info_problem(info: Any, train: TrainConfig) -> str | None:
     history = info.get("history", [])
     if not isinstance(history, list) or not all(isinstance(h, dict) for h in history):
         return "history: expected a list of objects (one per epoch)"
+    words = info.get("training_words")
+    if words is not None and not (isinstance(words, list) and all(isinstance(w, str) for w in words)):
+        return "training_words: expected a list of words (strings)"
+    share = info.get("calibration_unseen_share")
+    if share is not None and not (isinstance(share, (int, float)) and not isinstance(share, bool) and 0 <= share <= 1):
+        return f"calibration_unseen_share: expected a number in [0, 1] or null, got {share!r}"
     for k in ("data", "data_hash", "synth"):
         if k in info and info[k] is not None and not isinstance(info[k], (str, dict)):
             return f"{k}: expected a string or an object, got {type(info[k]).__name__}"

@@ -59,6 +59,15 @@ class Inference:
         types = list(dict.fromkeys(c.model_type for c in self.members))
         return f"ensemble of {len(self.members)} {' / '.join(types)}"
 
+    @property
+    def training_words(self) -> frozenset[str] | None:
+        """The words of the instructions the model trained on (an ensemble's: every member's), None when the
+        checkpoint does not store them (trained before they were stored, or not in English)."""
+        stored = [c.info.get("training_words") for c in (self.members or (self.ck,))]
+        if any(w is None for w in stored):
+            return None
+        return frozenset(w for ws in stored for w in ws)
+
     def score(self, *, calibrated: bool = True) -> Scores:
         """Likelihoods (calibrated by default) and source probabilities of every (instruction, candidate) pair."""
         raw = score_all(self.model, self.fs, device=self.device)

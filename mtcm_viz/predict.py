@@ -19,6 +19,7 @@ from mtcm_viz.shift import data_checks, warnings
 from mtcm_viz.triage import candidate_sets, triage_samples
 from mtcm_viz.viz.predict_log import PredictSummary, log_predictions
 from mtcm_viz.viz.stream import Sink
+from mtcm_viz.wording import LANGS as WORD_LANGS
 
 DEMO_DIR: Final = Path(__file__).parent / "demo"
 
@@ -89,6 +90,11 @@ def predict(
         tri = triage_samples(inf.ds.samples, scores, threshold, sets=sets, **inf.calibration.triage_options())
         said = tuple(warnings(shift_checks(inf, scores, tri, coverage if conformal else None)))
         props["warnings"] = " | ".join(said) or "none"
+        words = inf.training_words if inf.ds.lang in WORD_LANGS else None
+        if words is not None:  # what triage needs to count the unseen words against
+            props["training_words"] = str(len(words))
+            share = inf.ck.info.get("calibration_unseen_share")
+            props["calibration_unseen_share"] = "none" if share is None else str(share)
         summary = log_predictions(
             inf.ds,
             scores,
@@ -98,6 +104,7 @@ def predict(
             threshold=threshold,
             only_errors=only_errors,
             calibration=inf.calibration,
+            training_words=words,
             progress=progress,
         )
         return dataclasses.replace(summary, warnings=said)

@@ -22,6 +22,9 @@ from mtcm_viz.shift import data_checks
 from mtcm_viz.triage import CATEGORIES, SUSPECT_MARGIN, agreement, candidate_sets, categorize, suspect_margin
 from mtcm_viz.viz.readback import RunRecord, read_run
 from mtcm_viz.viz.schema import REPORT_FIELDS as ROW_FIELDS
+from mtcm_viz.wording import unseen_summary
+
+LIST_FIELDS: Final = ("tags", "facets", "unseen_words")  # joined by commas in the report's rows
 
 AGREEMENT: Final = (
     ("ambiguous", "ambiguous"),
@@ -208,6 +211,20 @@ def shift_checks(rec: RunRecord) -> dict[str, Any]:
     )
 
 
+def unseen_word_summary(rec: RunRecord) -> dict[str, Any] | None:
+    """How many samples use a word that no training instruction uses, per category, the words seen most often,
+    and that share on the calibration split (``mtcm_viz.wording``). None when the recording's checkpoint
+    stores no training words."""
+    if "training_words" not in rec.run:
+        return None
+    share = rec.run.get("calibration_unseen_share", "none")
+    try:
+        calibration_share = None if share == "none" else float(share)
+    except ValueError:
+        raise UserError(f"{rec.path}: run property calibration_unseen_share is {share!r}, not a number") from None
+    return unseen_summary([(s["category"], s["unseen_words"]) for s in rec.samples], calibration_share)
+
+
 def _top_only(rec: RunRecord) -> bool:
     """Whether the sets at the recorded coverage can hold only the most likely candidate: the model's top-1
     on the calibration split already reaches the coverage (q = 0), so no set is ``ambiguous``."""
@@ -301,6 +318,7 @@ class TriageReport:
     agreement: dict[str, dict[str, Any]]  # "category vs tag T" -> precision, recall, counts
     rows: list[dict[str, Any]]  # one per sample (REPORT_FIELDS)
     shift: dict[str, Any] | None = None  # whether these data behave like the calibration split (``shift_checks``)
+    unseen_words: dict[str, Any] | None = None  # words no training instruction uses (``unseen_word_summary``)
     suspects: list[dict[str, Any]] | None = None  # --suspects N
     suspects_precision: dict[str, Any] | None = None
     selected: dict[str, Any] | None = None  # --category C: its samples
@@ -352,13 +370,14 @@ def report(rec: RunRecord, *, category: str | None = None, n_suspects: int | Non
         samples=n,
         coverage=set_summary(rec),
         shift=shift_checks(rec),
+        unseen_words=unseen_word_summary(rec),
         categories={c: {"count": cats.get(c, 0), "share": share(cats.get(c, 0))} for c in CATEGORIES},
         tags={t: {"count": c, "share": share(c)} for t, c in sorted(tags.items())},
         crosstab={c: dict(sorted(cross[c].items())) for c in CATEGORIES if c in cross},
         facets={f: {"count": facet_counts.get(f, 0), "share": share(facet_counts.get(f, 0))} for f in FACETS},
         facet_crosstab={c: by_facet[c] for c in CATEGORIES if c in by_facet},
         agreement=agreement_table([s["category"] for s in samples], [tuple(s["tags"]) for s in samples]),
-        rows=[{f: (",".join(s[f]) if f in ("tags", "facets") else s[f]) for f in ROW_FIELDS} for s in samples],
+        rows=[{f: (",".join(s[f]) if f in LIST_FIELDS else s[f]) for f in ROW_FIELDS} for s in samples],
         suspects=None if n_suspects is None else suspects(samples, n_suspects),
         suspects_precision=None if n_suspects is None else suspects_precision(samples),
         selected=selected,

@@ -22,6 +22,7 @@ LAYERS = {  # inside mtcm_viz: a module may import only lower layers and its own
     "mtcm_viz.calibration": 2,
     "mtcm_viz.triage": 3,
     "mtcm_viz.checkpoint": 3,
+    "mtcm_viz.wording": 3,
     "mtcm_viz.viz": 4,
     "mtcm_viz.inference": 4,
     "mtcm_viz.training": 5,

@@ -43,6 +43,8 @@ from mtcm_viz.io import FolderLock
 from mtcm_viz.metrics import accuracy, region_pairs, source_accuracy, top1
 from mtcm_viz.training.pairs import absent_copy_pairs, training_pairs
 from mtcm_viz.viz.curves import TrainingCurves, training_curves
+from mtcm_viz.wording import LANGS as WORD_LANGS
+from mtcm_viz.wording import training_vocabulary
 
 log = logging.getLogger(__name__)
 
@@ -358,6 +360,14 @@ def _train_locked(
         synth=read_manifest(data),
         preset=opts.preset,
         model=model_cfg.model_type,
+        **(
+            training_vocabulary(
+                (train_ds.samples[i].instruction for i in train_idx),
+                [train_ds.samples[i].instruction for i in calib_idx],
+            )
+            if opts.lang in WORD_LANGS
+            else {}
+        ),
     )
     steps, data_s, model_s = 0, 0.0, 0.0
     curves_ctx = (

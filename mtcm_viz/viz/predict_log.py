@@ -34,6 +34,7 @@ from mtcm_viz.viz.curves import whole_timeline
 from mtcm_viz.viz.dataset_view import md_escape
 from mtcm_viz.viz.schema import SampleRow
 from mtcm_viz.viz.stream import Sink, open_stream
+from mtcm_viz.wording import unseen_words
 
 CANDIDATE_CLASSES: Final = [  # the paper's Fig. 5 scheme
     (0, "TP", (0, 255, 0)),  # predicted likely, is the target: bright green
@@ -68,11 +69,14 @@ class PredictSummary:
     warnings: tuple[str, ...] = ()  # the data unlike the calibration split (``mtcm_viz.shift``), a line each
 
 
-def shown_fields(scores: Scores) -> tuple[str, ...]:
+def shown_fields(scores: Scores, words: bool = False) -> tuple[str, ...]:
     """The samples table's fields for these scores: the model-specific ones (mtcm-ctx's attended candidate,
-    its landmark) only when the model produced them."""
-    drop = (schema.CONTEXT_FIELDS if scores.attended is None else ()) + (
-        schema.LANDMARK_FIELDS if scores.landmark is None else ()
+    its landmark) only when the model produced them, the unseen words only when the checkpoint stores its
+    training words (``words``)."""
+    drop = (
+        (schema.CONTEXT_FIELDS if scores.attended is None else ())
+        + (schema.LANDMARK_FIELDS if scores.landmark is None else ())
+        + (() if words else schema.WORDS_FIELDS)
     )
     return tuple(f for fs in schema.SAMPLE_GROUPS.values() for f in fs if f not in drop)
 
@@ -136,16 +140,18 @@ def log_predictions(
     threshold: float = 0.5,
     only_errors: bool = False,
     calibration: Calibration | None = None,
+    training_words: frozenset[str] | None = None,
     progress: Callable[[str, int | None], Callable[[int], None]] | None = None,
 ) -> PredictSummary:
     """Write one recording of a split's predictions; ``run`` and ``calibration`` become its properties.
+    ``training_words`` (the checkpoint's) marks each instruction's words outside them (``mtcm_viz.wording``).
     ``progress(description, total)`` opens a progress bar (``advance(n)``), once the number of samples is known."""
     import rerun as rr
 
     chosen = [i for i, t in enumerate(triage) if not only_errors or t.category in ERROR_CATEGORIES]
     scene_rank = {id(sc): k for k, sc in enumerate(ds.scenes)}
     order = sorted(chosen, key=lambda i: (scene_rank[id(ds.samples[i].scene)], i))  # by scene
-    fields = shown_fields(scores)
+    fields = shown_fields(scores, training_words is not None)
     bp = blueprint()
     with open_stream(
         sink, application_id=schema.APP_ID, recording_id=f"predict-{run['data_hash']}-{run['model']}", blueprint=bp
@@ -161,6 +167,7 @@ def log_predictions(
             fields,
             named_confidence=calibration.named_source_confidence if reads else None,
             note=UNLIKE_NOTE if run.get("warnings", "none") != "none" else "",
+            training_words=training_words,
         )
         last_scene = None
         scenes = 0
@@ -318,8 +325,10 @@ class _Columns:
         fields: tuple[str, ...] = schema.FIELDS,
         named_confidence: float | None = None,  # the named-source head's calibrated confidence (None: not read)
         note: str = "",  # a line under every instruction panel (the data unlike the calibration split)
+        training_words: frozenset[str] | None = None,  # the checkpoint's (None: not stored, nothing marked)
     ) -> None:
         self.set_label = set_label
+        self.training_words = training_words
         self.note = note
         self.fields = fields  # the samples table's columns
         self.named_confidence = named_confidence
@@ -416,9 +425,23 @@ class _Columns:
             p = scores.named_source[i]
             sure = self.named_confidence is not None and float(np.max(p)) >= self.named_confidence
             named = f"{src_name(int(np.argmax(p)))} ({float(np.max(p)):.2f})" if sure else "none confidently"
+        unseen = () if self.training_words is None else unseen_words(s.instruction, self.training_words)
         self.text.append(
             _markdown(
-                i, s, t, lik, threshold, src_name, attended, attention, named, landmark, vote, self.set_label, self.note
+                i,
+                s,
+                t,
+                lik,
+                threshold,
+                src_name,
+                attended,
+                attention,
+                named,
+                landmark,
+                vote,
+                self.set_label,
+                self.note,
+                None if self.training_words is None else unseen,
             )
         )
         row = SampleRow(
@@ -440,6 +463,7 @@ class _Columns:
             landmark=landmark,
             landmark_vote=vote,
             facets=facet_names(facets(s.instruction)),
+            unseen_words=unseen,
             set_size=len(in_set),
             target_in_set=t.target_in_set,
             set_members=",".join(str(k) for k in t.members),
@@ -559,6 +583,7 @@ def _markdown(
     vote=None,
     set_label="candidate set",
     note="",
+    unseen: tuple[str, ...] | None = None,  # words no training instruction uses (None: not known)
 ) -> str:
     likely = [k for k in np.argsort(-lik) if is_likely(t.outcomes[k])]
     gt = "absent from the scene" if s.target is None else f"#{s.target} (source {src_name(s.target_source)})"
@@ -567,6 +592,11 @@ def _markdown(
         ("category", f"**{t.category}**"),
         ("dataset tags", ", ".join(s.tags) or "-"),
         ("facets (from the words)", ", ".join(facet_names(facets(s.instruction))) or "-"),
+        *(
+            [("words not in the training instructions", ", ".join(f"**{w}**" for w in unseen) or "-")]
+            if unseen is not None
+            else []
+        ),
         ("ground truth", gt),
         (set_label, _set_text(t.members, lik)),
         ("likely candidates", pred),

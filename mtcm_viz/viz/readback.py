@@ -89,6 +89,7 @@ def read_run(path: Path | str) -> RunRecord:
                 **{f: getattr(row, f) for f in FIELDS},
                 "tags": list(row.tags),
                 "facets": list(row.facets),
+                "unseen_words": list(row.unseen_words),
             }
         )
     return RunRecord(path, run, summary, samples, _calibration(path, calibration))

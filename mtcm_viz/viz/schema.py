@@ -61,6 +61,8 @@ class SampleRow:
     target_source_index: int = field(default=-1, metadata=_RAW)  # the target's source index (-1: absent)
     source_reader: str = field(default="", metadata=_RAW)  # the source distribution triage read, comma-joined
     facets: tuple[str, ...] = field(default=(), metadata=_REPORT)  # from the words (mtcm_viz.facets), comma-joined
+    unseen_words: tuple[str, ...] = field(default=(), metadata=_REPORT)  # words no training instruction uses
+    # (mtcm_viz.wording), comma-joined; empty also where the checkpoint stores no training words
     attended: int = -1  # mtcm-ctx: the candidate the top candidate attended to most (-1: none, other models)
     attention: float | None = None  # that attention weight
     landmark: int = -1  # mtcm-ctx: the neighbour the relationship module matched best (-1: none, other models)
@@ -76,6 +78,7 @@ class SampleRow:
         d = {f: getattr(self, f) for f in FIELDS}  # not asdict: it deep-copies, 490 rows cost 30 ms
         d["tags"] = ",".join(self.tags)
         d["facets"] = ",".join(self.facets)
+        d["unseen_words"] = ",".join(self.unseen_words)
         return {k: (float("nan") if v is None else v) for k, v in d.items()}
 
     @classmethod
@@ -92,6 +95,7 @@ class SampleRow:
                 raise ValueError(f"field {f} is missing")
         d["tags"] = tuple(t for t in (d["tags"] or "").split(",") if t)
         d["facets"] = tuple(t for t in (d["facets"] or "").split(",") if t)
+        d["unseen_words"] = tuple(t for t in (d["unseen_words"] or "").split(",") if t)
         for f in ("attended", "landmark"):
             if d[f] is None:  # recordings of other models, or written before mtcm-ctx / its relationship module
                 d[f] = -1
@@ -167,6 +171,7 @@ _TYPES: Final = {  # what each field must be in the file (None allowed: missing)
     "predicted_source": (str,),
     "target_source": (str,),
     "facets": (str,),
+    "unseen_words": (str,),
     "likelihoods": (str,),
     "candidate_sources": (str,),
     "target_source_index": (int,),
@@ -190,6 +195,7 @@ def entity_of(field_name: str) -> str:
     return next(f"{SAMPLES}/{g}" for g, fs in SAMPLE_GROUPS.items() if field_name in fs)
 
 
+WORDS_FIELDS: Final = ("unseen_words",)  # logged only where the checkpoint stores its training words
 CONTEXT_FIELDS: Final = ("attended", "attention")  # mtcm-ctx's: logged only by models that produce them
 LANDMARK_FIELDS: Final = ("landmark", "landmark_vote")
 SAMPLE_GROUPS: Final = {  # samples/<group>: the samples tables' column groups, in this order (the viewer
@@ -197,7 +203,7 @@ SAMPLE_GROUPS: Final = {  # samples/<group>: the samples tables' column groups, 
     "sample": ("category", "correct", "instruction", "target", "top_candidate"),
     "scores": ("set_size", "target_in_set", "target_likelihood", "top_fp_likelihood", "top_likelihood"),
     "sources": ("predicted_source", "target_source"),
-    "words": ("facets", "tags"),
+    "words": ("facets", "tags", "unseen_words"),
     "context": (*CONTEXT_FIELDS, *LANDMARK_FIELDS),
     "row": ("index", "scene"),
 }

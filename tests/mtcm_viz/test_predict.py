@@ -310,11 +310,15 @@ def test_embedded_demo_runs_with_no_arguments(tmp_path, monkeypatch):
     from mtcm_viz.checkpoint import load_checkpoint
     from mtcm_viz.data import load_split
     from mtcm_viz.data.synth import generate
+    from mtcm_viz.features.encoders import word_tokens
     from mtcm_viz.predict import demo_checkpoint_path
 
-    synth = load_checkpoint(demo_checkpoint_path()).info["synth"]
-    generate(tmp_path / "d", **synth)
+    info = load_checkpoint(demo_checkpoint_path()).info
+    generate(tmp_path / "d", **info["synth"])
     assert len(rows) == len(load_split(tmp_path / "d", "validation").samples)
+    words = {w for s in load_split(tmp_path / "d", "train").samples for w in word_tokens(s.instruction)}
+    assert set(info["training_words"]) <= words and len(info["training_words"]) > 50  # its training split's
+    assert all(r[_col("unseen_words")] == [""] for r in rows)  # the demo's split is in its training phrasing
     top1 = float(res.output.split("top-1 ")[1].split(" %")[0])
     assert top1 > 20  # far above chance (1 in ~18 candidates): the shipped weights are trained
 
@@ -349,3 +353,65 @@ def test_predict_says_in_the_recording_when_the_data_are_unlike_the_calibration_
     assert texts and all("These data are unlike the calibration split" in t for t in texts)
     res = runner.invoke(app, ["triage", str(rrd)])  # triage re-derives the same check from the recording
     assert res.exit_code == 0 and "against 5 % on its calibration split" in " ".join(res.output.split())
+
+
+def test_predict_and_triage_mark_the_words_no_training_instruction_uses(run, synth_data, tmp_path):
+    import json
+
+    from mtcm_model import TrainConfig
+    from mtcm_viz.calibration import calibration_scenes
+    from mtcm_viz.data import load_split
+    from mtcm_viz.data.synth import generate
+    from mtcm_viz.features.encoders import word_tokens
+    from mtcm_viz.viz.readback import read_run
+
+    out, cache = run
+    info = json.loads((out / "config.json").read_text())["info"]
+    train = load_split(synth_data, "train")
+    cfg = TrainConfig.from_dict(json.loads((out / "config.json").read_text())["train_config"])
+    held = set(calibration_scenes(len(train.scenes), cfg.calibration_fraction, cfg.data_seed).tolist())
+    rank = {id(sc): k for k, sc in enumerate(train.scenes)}
+    fit = [s.instruction for s in train.samples if rank[id(s.scene)] not in held]
+    calib = [s.instruction for s in train.samples if rank[id(s.scene)] in held]
+    assert held and info["training_words"] == sorted({w for t in fit for w in word_tokens(t)})  # not the held-out
+    known = set(info["training_words"])
+    assert info["calibration_unseen_share"] == sum(any(w not in known for w in word_tokens(t)) for t in calib) / len(
+        calib
+    )
+
+    other = tmp_path / "other"  # another grammar: "the northwest crate", "could you get me"
+    generate(other, scenes=1, val_scenes=2, seed=4, phrasing="other")
+    rrd = tmp_path / "other.rrd"
+    cli_predict(out, other, rrd, cache)
+    samples = read_run(rrd).samples
+    expect = [[w for w in dict.fromkeys(word_tokens(s["instruction"])) if w not in known] for s in samples]
+    assert [s["unseen_words"] for s in samples] == expect and sum(map(bool, expect)) > len(samples) / 2
+    texts = [t["/instruction:TextDocument:text"][0] for t in _table(rrd, "/instruction")]
+    k = next(i for i, e in enumerate(expect) if e)
+    assert f"| words not in the training instructions | **{expect[k][0]}**" in texts[k]
+    res = runner.invoke(app, ["triage", str(rrd), "--json", str(tmp_path / "t.json"), "--csv", str(tmp_path / "t.csv")])
+    assert res.exit_code == 0, res.output
+    rep = json.loads((tmp_path / "t.json").read_text())["unseen_words"]
+    assert rep["samples"] == sum(map(bool, expect)) and rep["calibration_share"] == info["calibration_unseen_share"]
+    assert sum(rep["by_category"].values()) == rep["samples"] and rep["most_common"][0][1] >= rep["most_common"][-1][1]
+    said = " ".join(res.output.split())
+    assert f"words no training instruction uses: in {rep['samples']} samples" in said and "unseen words" in said
+    import csv
+
+    rows = [r for r in csv.DictReader((tmp_path / "t.csv").open()) if r["kind"] == "sample"]
+    assert [r["unseen_words"] for r in rows] == [",".join(e) for e in expect]
+
+    older = tmp_path / "older"  # a checkpoint trained before the words were stored: nothing marked, nothing said
+    shutil.copytree(out, older)
+    meta = json.loads((older / "config.json").read_text())
+    del meta["info"]["training_words"], meta["info"]["calibration_unseen_share"]
+    (older / "config.json").write_text(json.dumps(meta))
+    rrd = tmp_path / "older.rrd"
+    cli_predict(older, other, rrd, cache)
+    assert all(not s["unseen_words"] for s in read_run(rrd).samples)
+    assert _col("unseen_words") not in _table(rrd, "/samples/**")[0]
+    assert not any(
+        "words not in the training" in t["/instruction:TextDocument:text"][0] for t in _table(rrd, "/instruction")
+    )
+    res = runner.invoke(app, ["triage", str(rrd)])
+    assert res.exit_code == 0 and "words no training instruction uses" not in res.output

@@ -151,6 +151,7 @@ def test_triage_read_back_equals_what_predict_computed(two_runs, synth_data, tmp
         "top_fp_likelihood",
         "predicted_source",
         "facets",
+        "unseen_words",
         "set_size",
         "target_in_set",
     }
