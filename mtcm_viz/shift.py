@@ -6,9 +6,13 @@ in words the model never read, they need not hold, and a reviewer should know be
 Two checks from what a recording stores, with no model and nothing generator-specific:
 
 - **coverage**: among samples with an annotated target, the share whose set holds it, against the coverage
-  asked for. Split conformal guarantees at least that share on exchangeable data. A shortfall beyond what
-  chance allows (one-sided exact binomial p < ``ALPHA``) says these data are not exchangeable with the
-  calibration split.
+  asked for. Split conformal guarantees at least that share on exchangeable data, on average over calibration
+  splits; for the one calibration split a checkpoint drew, the coverage is itself random, Beta(k, n + 1 - k)
+  with n calibration instructions and k = ceil((n + 1)(1 - alpha)) (Vovk, 2012; Angelopoulos and Bates, 2021,
+  sec. 3.2). So the count of covered targets is beta-binomial under "like the calibration split", and a
+  shortfall beyond what that allows (one-sided, p < ``ALPHA``) says these data are not exchangeable with it.
+  (A binomial test at the nominal share, used before, ignores the calibration split's own chance: with 393
+  calibration instructions it warned on held-out images in the training phrasing.)
 - **source reader**: the share of samples with a target whose source reading is sure enough to count
   (confidence at or above the calibrated cut), against that share on the calibration split. A difference
   beyond chance (two-proportion z test, p < ``ALPHA``) of at least ``MIN_GAP`` says the words name sources
@@ -44,9 +48,36 @@ def binomial_lower_tail(k: int, n: int, p: float) -> float:
     return float(min(1.0, math.exp(top) * np.exp(terms - top).sum()))
 
 
-def coverage_check(covered: int, n: int, nominal: float) -> dict[str, Any]:
-    """Whether ``covered`` of ``n`` targets in their sets falls short of ``nominal`` beyond chance."""
-    p = binomial_lower_tail(covered, n, nominal)
+def beta_binomial_lower_tail(k: int, n: int, a: float, b: float) -> float:
+    """P(X <= k) for X ~ BetaBinomial(n, a, b): X ~ Binomial(n, C) with C ~ Beta(a, b) (log space)."""
+    if n <= 0 or k >= n:
+        return 1.0
+    if k < 0:
+        return 0.0
+    lbeta = lambda x, y: math.lgamma(x) + math.lgamma(y) - math.lgamma(x + y)
+    base = math.lgamma(n + 1) - lbeta(a, b)
+    terms = np.array(
+        [base - math.lgamma(j + 1) - math.lgamma(n - j + 1) + lbeta(j + a, n - j + b) for j in range(k + 1)]
+    )
+    top = terms.max()
+    return float(min(1.0, math.exp(top) * np.exp(terms - top).sum()))
+
+
+def coverage_p_value(covered: int, n: int, nominal: float, calibration_n: int | None) -> float:
+    """How likely ``covered`` of ``n`` or fewer is on data like the calibration split: beta-binomial over the
+    coverage that ``calibration_n`` calibration instructions give (binomial at ``nominal`` where that is not
+    known, or where the quantile is the largest score, which covers at least as often)."""
+    if calibration_n:
+        k = math.ceil((calibration_n + 1) * nominal)
+        if k <= calibration_n:
+            return beta_binomial_lower_tail(covered, n, k, calibration_n + 1 - k)
+    return binomial_lower_tail(covered, n, nominal)
+
+
+def coverage_check(covered: int, n: int, nominal: float, calibration_n: int | None = None) -> dict[str, Any]:
+    """Whether ``covered`` of ``n`` targets in their sets falls short of ``nominal`` beyond chance (the chance of
+    these data and of the ``calibration_n`` calibration instructions the sets were fitted on)."""
+    p = coverage_p_value(covered, n, nominal, calibration_n)
     return {
         "nominal": nominal,
         "empirical": covered / n if n else None,
@@ -93,7 +124,7 @@ def data_checks(
     None where it cannot be told."""
     out: dict[str, Any] = {"coverage": None, "source_reader": None}
     if in_set and nominal:
-        out["coverage"] = coverage_check(sum(map(bool, in_set)), len(in_set), nominal)
+        out["coverage"] = coverage_check(sum(map(bool, in_set)), len(in_set), nominal, calibration_n)
     if reader_max and cut is not None and calibration_share is not None:
         sure = sum(c >= cut for c in reader_max)
         out["source_reader"] = reader_check(sure, len(reader_max), calibration_share, calibration_n)
@@ -132,7 +163,9 @@ def reader_warning(r: dict[str, Any]) -> str:
 __all__ = [
     "ALPHA",
     "MIN_GAP",
+    "beta_binomial_lower_tail",
     "binomial_lower_tail",
+    "coverage_p_value",
     "coverage_check",
     "coverage_warning",
     "data_checks",

@@ -313,14 +313,30 @@ def test_rethreshold_and_sweep_from_the_recording_match_the_model(two_runs, synt
 
 
 def test_triage_says_when_the_data_are_unlike_the_calibration_split(two_runs, tmp_path):
-    from mtcm_viz.shift import binomial_lower_tail, coverage_check, coverage_warning, reader_check, reader_warning
+    from mtcm_viz.shift import (
+        beta_binomial_lower_tail,
+        binomial_lower_tail,
+        coverage_check,
+        coverage_warning,
+        reader_check,
+        reader_warning,
+    )
 
     assert binomial_lower_tail(0, 10, 0.5) == pytest.approx(1 / 1024)
     assert binomial_lower_tail(3, 10, 0.5) == pytest.approx(176 / 1024) and binomial_lower_tail(10, 10, 0.5) == 1
-    short = coverage_check(1603, 1849, 0.9)  # 86.7 % of 1849 at 0.9: o13's in bench/RESULTS.md
+    # Beta(1, 1) is uniform, and so is the count: P(X <= k) = (k + 1) / (n + 1)
+    assert (
+        beta_binomial_lower_tail(3, 10, 1, 1) == pytest.approx(4 / 11) and beta_binomial_lower_tail(10, 10, 1, 1) == 1
+    )
+    # a Beta that narrow is the binomial at its mean
+    assert beta_binomial_lower_tail(850, 1000, 9e6, 1e6) == pytest.approx(binomial_lower_tail(850, 1000, 0.9), rel=0.01)
+    short = coverage_check(1603, 1849, 0.9, 5000)  # 86.7 % of 1849 at 0.9: o13's in bench/RESULTS.md
     assert short["short"] and "86.7 % of the 1849 samples" in coverage_warning(short)
-    assert not coverage_check(179, 200, 0.9)["short"]  # 89.5 % of 200: within chance
-    assert not coverage_check(1722, 1849, 0.9)["short"]  # above what was asked
+    assert not coverage_check(179, 200, 0.9, 5000)["short"]  # 89.5 % of 200: within chance
+    assert not coverage_check(1722, 1849, 0.9, 5000)["short"]  # above what was asked
+    # 87.0 % of 1620 held-out samples in the training phrasing (bench/RESULTS.md): beyond the binomial's chance
+    # at 0.9, not beyond what a calibration split of 393 instructions leaves to chance
+    assert coverage_check(1409, 1620, 0.9)["short"] and not coverage_check(1409, 1620, 0.9, 393)["short"]
     moved = reader_check(698, 1849, 0.70, 3800)  # 38 % sure against 70 % on the calibration split
     assert moved["differs"] and "38 % of these instructions, against 70 %" in reader_warning(moved)
     assert not reader_check(1965, 2801, 0.70, 3800)["differs"]  # 70 % against 70 %
