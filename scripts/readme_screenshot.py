@@ -52,6 +52,7 @@ def main(out: Path) -> None:
             run=props,
             threshold=cal.threshold,
             calibration=cal,
+            training_words=inf.training_words,
         )
         print(f"wrote {out}: sample {first} of the demo split first ({ds.samples[first].instruction!r})")
 

@@ -33,7 +33,7 @@ def main(src: str, dst: str, mode: str) -> None:
     steps = [s["step"] + (k // len(rec.samples)) * 100_000 for k, s in enumerate(rows)]
     cols: dict[str, dict[str, list]] = {}
     for s in rows:
-        row = {**{k: s[k] for k in schema.FIELDS}, "tags": ",".join(s["tags"]), "facets": ",".join(s["facets"])}
+        row = {**{k: s[k] for k in schema.FIELDS}, **{k: ",".join(s[k]) for k in ("tags", "facets", "unseen_words")}}
         for k, v in CHANGES[mode](row).items():
             cols.setdefault(schema.entity_of(k), {}).setdefault(k, []).append(float("nan") if v is None else v)
     for entity, values in cols.items():
