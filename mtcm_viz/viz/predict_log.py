@@ -8,6 +8,7 @@ The entity tree and the sample row are declared in ``viz/schema.py``; samples ar
 from __future__ import annotations
 
 import io
+import re
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Final
@@ -592,11 +593,6 @@ def _markdown(
         ("category", f"**{t.category}**"),
         ("dataset tags", ", ".join(s.tags) or "-"),
         ("facets (from the words)", ", ".join(facet_names(facets(s.instruction))) or "-"),
-        *(
-            [("words not in the training instructions", ", ".join(f"**{w}**" for w in unseen) or "-")]
-            if unseen is not None
-            else []
-        ),
         ("ground truth", gt),
         (set_label, _set_text(t.members, lik)),
         ("likely candidates", pred),
@@ -604,10 +600,24 @@ def _markdown(
         ("top false positive", "-" if t.top_fp_likelihood is None else f"{t.top_fp_likelihood:.3f}"),
         ("predicted source", src_name(t.predicted_source)),
         *([("source the words name", named)] if named else []),
+        *(
+            [("words not in the training instructions", ", ".join(f"**{w}**" for w in unseen) or "-")]
+            if unseen is not None
+            else []
+        ),
         *([("top candidate attended to", f"#{attended} ({attention:.2f})")] if attended >= 0 else []),
         *([("landmark (relationship module)", f"#{landmark} (logit {vote:+.2f})")] if landmark >= 0 else []),
         ("threshold", f"{threshold:g}"),
     ]
     table = "\n".join(f"| {k} | {v} |" for k, v in rows)
     head = f"| sample {i} | scene `{s.scene.scene_id}`, line {s.line} |"  # a header, not an empty row
-    return f"### {md_escape(s.instruction)}\n\n{note}{head}\n|---|---|\n{table}\n"
+    return f"### {marked(md_escape(s.instruction), unseen or ())}\n\n{note}{head}\n|---|---|\n{table}\n"
+
+
+def marked(text: str, words: tuple[str, ...]) -> str:
+    """``text`` (markdown-escaped) with each of ``words`` in italics where it stands as a word (any case): the
+    words no training instruction uses, in place in the panel's heading."""
+    if not words:
+        return text
+    pattern = re.compile(r"(?<![^\W_])(" + "|".join(map(re.escape, words)) + r")(?![^\W_])", re.IGNORECASE)
+    return pattern.sub(r"*\1*", text)

@@ -389,6 +389,8 @@ def test_predict_and_triage_mark_the_words_no_training_instruction_uses(run, syn
     texts = [t["/instruction:TextDocument:text"][0] for t in _table(rrd, "/instruction")]
     k = next(i for i, e in enumerate(expect) if e)
     assert f"| words not in the training instructions | **{expect[k][0]}**" in texts[k]
+    heading = texts[k].splitlines()[0].lower()  # and in italics in place, in the instruction's heading
+    assert heading.startswith("### ") and all(f"*{w}*" in heading for w in expect[k])
     res = runner.invoke(app, ["triage", str(rrd), "--json", str(tmp_path / "t.json"), "--csv", str(tmp_path / "t.csv")])
     assert res.exit_code == 0, res.output
     rep = json.loads((tmp_path / "t.json").read_text())["unseen_words"]
