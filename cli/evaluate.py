@@ -142,6 +142,10 @@ def print_table(res: dict) -> None:
                 f"  empty (target absent) only when the best likelihood < {cs['absent_cut']:.3f}: at most "
                 f"{p(cs['absent_error'])} of instructions with a target (--absent-error)"
             )
+    from mtcm_viz.shift import warnings
+
+    for line in warnings(res.get("shift") or {}):  # as predict and triage say it
+        say("warning: " + line)
     by_tag = res["top1_by_tag"]
 
     if len(by_tag) > 1:

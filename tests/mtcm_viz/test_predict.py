@@ -353,6 +353,12 @@ def test_predict_says_in_the_recording_when_the_data_are_unlike_the_calibration_
     assert texts and all("These data are unlike the calibration split" in t for t in texts)
     res = runner.invoke(app, ["triage", str(rrd)])  # triage re-derives the same check from the recording
     assert res.exit_code == 0 and "against 5 % on its calibration split" in " ".join(res.output.split())
+    e = tmp_path / "e.json"
+    res = runner.invoke(app, ["evaluate", str(moved), str(synth_data), "--cache-dir", str(cache), "--json", str(e)])
+    assert res.exit_code == 0 and "against 5 % on its calibration split" in " ".join(res.output.split())
+    assert json.loads(e.read_text())["shift"]["source_reader"]["differs"]  # evaluate says it too
+    res = runner.invoke(app, ["evaluate", str(out), str(synth_data), "--cache-dir", str(cache)])
+    assert res.exit_code == 0 and "warning:" not in res.output  # the unedited run
 
 
 def test_predict_and_triage_mark_the_words_no_training_instruction_uses(run, synth_data, tmp_path):
