@@ -8,10 +8,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from mtcm_viz.calibration import REGION_GAMMAS, Calibration, pairs_of
+from mtcm_viz.calibration import REGION_GAMMAS, pairs_of
 from mtcm_viz.conformal import DEFAULT_COVERAGE, absent_error_option, candidates_of, coverage_option, coverage_report
 from mtcm_viz.errors import UserError
-from mtcm_viz.inference import Inference, calibrate_scores, prepare_inference, resolve_threshold
+from mtcm_viz.inference import Inference, calibrate_scores, prepare_inference, resolve_threshold, scored_split_checks
 from mtcm_viz.inputs import FeatureSet, Scores, make_batch, pair_batches
 from mtcm_viz.io import write_text_atomic
 from mtcm_viz.metrics import (
@@ -28,7 +28,6 @@ from mtcm_viz.metrics import (
     top1,
     top1_by_tag,
 )
-from mtcm_viz.shift import data_checks
 
 
 def evaluate_scores(
@@ -185,29 +184,13 @@ def evaluate(
         samples=len(ds.samples),
         targets=sum(s.target is not None for s in ds.samples),
     )
-    res["shift"] = _shift(sc, targets, inf.calibration, coverage, absent_error)
+    in_set = (  # the sets ``candidate_sets`` reports on
+        [t in candidates_of(m) for m, t in zip(sets.sets(sc.likelihood, coverage, absent_error), targets)]
+        if sets is not None
+        else None
+    )
+    res["shift"] = scored_split_checks(sc, targets, in_set, coverage if sets is not None else None, inf.calibration)
     res = _no_nan(res)
     if json_out:
         write_text_atomic(json_out, json.dumps(res, indent=2))
     return res
-
-
-def _shift(sc: Scores, targets: list, cal: Calibration, coverage: float, absent_error: float | None) -> dict:
-    """Whether the split behaves like the calibration split (``mtcm_viz.shift.data_checks``), as ``predict`` and
-    ``triage`` check it: over the samples with a target, the targets in their sets at ``coverage`` (the sets
-    ``candidate_sets`` reports on), and the share of sure source readings."""
-    sets = cal.sets
-    with_t = [i for i, t in enumerate(targets) if t is not None]
-    in_set = None
-    if sets is not None:
-        members = sets.sets(sc.likelihood, coverage, absent_error)
-        in_set = [targets[i] in candidates_of(members[i]) for i in with_t]
-    readers = None if sc.named_source is None else [float(np.max(sc.named_source[i])) for i in with_t]
-    return data_checks(
-        in_set,
-        coverage if sets is not None else None,
-        readers,
-        cal.named_source_confidence,
-        cal.named_source_share,
-        len(sets.scores) if sets is not None else None,
-    )

@@ -27,6 +27,7 @@ from mtcm_viz.data.schema import Dataset
 from mtcm_viz.errors import UserError
 from mtcm_viz.inputs import FeatureSet, Scores, build_inputs, score_all
 from mtcm_viz.metrics import source_accuracy
+from mtcm_viz.shift import data_checks
 
 
 @dataclass
@@ -77,6 +78,24 @@ class Inference:
                 f"{self.ck.path}: the model gives non-finite likelihoods (sample {bad} of {self.ds.split}); refused"
             )
         return calibrate_scores(raw, self.calibration) if calibrated else raw
+
+
+def scored_split_checks(
+    sc: Scores, targets: list[int | None], in_set: list[bool] | None, coverage: float | None, cal: Calibration
+) -> dict:
+    """Whether a scored split behaves like the calibration split (``mtcm_viz.shift.data_checks``), over its
+    samples with a target: ``in_set`` (one per sample: whether its set holds the target; None: no sets) at
+    ``coverage``, and the share of sure readings of the named-source head against the calibration split's."""
+    with_t = [i for i, t in enumerate(targets) if t is not None]
+    readers = None if sc.named_source is None else [float(np.max(sc.named_source[i])) for i in with_t]
+    return data_checks(
+        None if in_set is None else [in_set[i] for i in with_t],
+        coverage,
+        readers,
+        cal.named_source_confidence,
+        cal.named_source_share,
+        len(cal.sets.scores) if cal.sets is not None else None,
+    )
 
 
 def calibrate_scores(sc: Scores, cal: Calibration) -> Scores:

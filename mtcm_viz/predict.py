@@ -8,14 +8,12 @@ import tempfile
 from pathlib import Path
 from typing import Final
 
-import numpy as np
-
 from mtcm_viz.calibration import IDENTITY
 from mtcm_viz.checkpoint import load_checkpoint
 from mtcm_viz.conformal import DEFAULT_COVERAGE, coverage_option
 from mtcm_viz.errors import UserError
-from mtcm_viz.inference import Inference, prepare_inference, resolve_threshold
-from mtcm_viz.shift import data_checks, warnings
+from mtcm_viz.inference import Inference, prepare_inference, resolve_threshold, scored_split_checks
+from mtcm_viz.shift import warnings
 from mtcm_viz.triage import candidate_sets, triage_samples
 from mtcm_viz.viz.predict_log import PredictSummary, log_predictions
 from mtcm_viz.viz.stream import Sink
@@ -88,7 +86,11 @@ def predict(
             if conformal.present:  # the absent test (older checkpoints: empty when nothing reaches the cut)
                 props["absent_error"] = str(conformal.absent_error)
         tri = triage_samples(inf.ds.samples, scores, threshold, sets=sets, **inf.calibration.triage_options())
-        said = tuple(warnings(shift_checks(inf, scores, tri, coverage if conformal else None)))
+        in_set = [t.target_in_set for t in tri] if conformal else None
+        targets = [s.target for s in inf.ds.samples]
+        said = tuple(
+            warnings(scored_split_checks(scores, targets, in_set, coverage if conformal else None, inf.calibration))
+        )
         props["warnings"] = " | ".join(said) or "none"
         words = inf.training_words if inf.ds.lang in WORD_LANGS else None
         if words is not None:  # what triage needs to count the unseen words against
@@ -108,23 +110,6 @@ def predict(
             progress=progress,
         )
         return dataclasses.replace(summary, warnings=said)
-
-
-def shift_checks(inf: Inference, scores, tri: list, coverage: float | None) -> dict:
-    """Whether the split behaves like the calibration split (``mtcm_viz.shift.data_checks``), over every sample
-    with an annotated target: the targets in their sets at ``coverage`` (None: no conformal sets), and the share
-    of confident source readings."""
-    cal = inf.calibration
-    with_t = [i for i, s in enumerate(inf.ds.samples) if s.target is not None]
-    readers = None if scores.named_source is None else [float(np.max(scores.named_source[i])) for i in with_t]
-    return data_checks(
-        [tri[i].target_in_set for i in with_t] if coverage is not None else None,
-        coverage,
-        readers,
-        cal.named_source_confidence,
-        cal.named_source_share,
-        len(cal.sets.scores) if cal.sets is not None else None,
-    )
 
 
 def run_properties(inf: Inference, *, threshold: float, only_errors: bool, **extra: str) -> dict[str, str]:
