@@ -232,28 +232,43 @@ def calibration_nll(calibration) -> float | None:
 
 class EarlyStopping:
     """Stop once the calibration split's NLL (``calibration.fit["nll_after"]``) has not improved for ``patience``
-    epochs, remembering the best epoch's weights and calibration (``patience`` 0: never stop)."""
+    epochs, remembering the best epoch's weights, optimiser state and calibration (``patience`` 0: never stop):
+    a run resumed from the best epoch goes on with that epoch's optimiser moments and step count."""
 
     def __init__(self, patience: int) -> None:
         self.patience = patience
         self.best = float("inf")
         self.best_epoch = 0
         self.state: dict | None = None
+        self.optimizers: dict | None = None
         self.calibration = None
 
-    def stop(self, epoch: int, calibration, model: torch.nn.Module, dist: Dist) -> bool:
+    def stop(self, epoch: int, calibration, model: torch.nn.Module, dist: Dist, optimizers: dict | None = None) -> bool:
         decision = False
         if self.patience > 0 and dist.main and calibration is not None:
             nll = calibration_nll(calibration)
             if nll is not None and nll < self.best - 1e-5:
                 self.best, self.best_epoch, self.calibration = nll, epoch, calibration
                 self.state = {k: v.detach().clone() for k, v in model.state_dict().items()}
+                self.optimizers = {n: _on_cpu(o.state_dict()) for n, o in (optimizers or {}).items()}
             decision = self.state is not None and epoch - self.best_epoch >= self.patience
         if self.patience > 0 and dist.world > 1:  # every rank stops with the main one
             flag = [decision]
             torch.distributed.broadcast_object_list(flag, src=0)
             decision = bool(flag[0])
         return decision
+
+
+def _on_cpu(state: Any) -> Any:
+    """A copy of an optimiser's state dict with its tensors on the CPU (loading it puts them back on the
+    parameters' device), so that the best epoch's Adam moments take no accelerator memory."""
+    if torch.is_tensor(state):
+        return state.detach().to("cpu", copy=True)
+    if isinstance(state, dict):
+        return {k: _on_cpu(v) for k, v in state.items()}
+    if isinstance(state, (list, tuple)):
+        return type(state)(_on_cpu(v) for v in state)
+    return copy.deepcopy(state)
 
 
 def validate(model: torch.nn.Module, fs: FeatureSet, ds: Dataset, device: str) -> dict[str, float]:
@@ -409,7 +424,7 @@ def _train_locked(
                     curves.log_validation(steps, metrics)
                 save_checkpoint(ck.with_info(epoch=epoch + 1, history=history), model, optimizers)
             last = epoch + 1
-            if stopper.stop(last, ck.calibration, model, dist):
+            if stopper.stop(last, ck.calibration, model, dist, optimizers):
                 stopped_at = last  # on every rank (the decision is broadcast); the best epoch is the main rank's
                 break
         else:
@@ -419,6 +434,8 @@ def _train_locked(
         if last is not None and stopper.best_epoch and stopper.best_epoch < last:
             if dist.main:
                 model.load_state_dict(stopper.state)
+                for name, opt in optimizers.items():
+                    opt.load_state_dict(stopper.optimizers[name])
                 ck = replace(ck, calibration=stopper.calibration)
                 info = dict(epoch=stopper.best_epoch, stopped_early=last, history=history)
                 save_checkpoint(ck.with_info(**info), model, optimizers)

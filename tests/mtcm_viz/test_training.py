@@ -320,6 +320,11 @@ def test_training_that_reaches_its_last_epoch_keeps_the_best_one(synth_data, cac
     assert ck.calibration.fit["nll_after"] == min(nll)  # the best epoch's calibration ...
     again = refit_calibration([ck], ck.build(), synth_data, cache_dir=cache)
     assert again.fit["nll_after"] == pytest.approx(min(nll), rel=1e-6)  # ... and its weights, not the last epoch's
+    from safetensors.torch import load_file
+
+    optim = load_file(str(out / "optimizer.safetensors"))
+    steps = {float(v) for k, v in optim.items() if k.endswith(".step")}
+    assert steps == {res.steps / 5 * best}, steps  # ... and its optimiser state (Adam's step count), for --resume
     over = {**over, "epochs": 6, "patience": 0}
     opts = TrainOptions(model="mtcm-ctx", train_overrides=over, encoders=enc, cache_dir=cache, resume=True)
     res = train(synth_data, out, opts)
