@@ -46,7 +46,7 @@ def score(lik: np.ndarray, t: int) -> float:
 
 def measure(rows: list, group, coverage: float) -> tuple[int, int, int, int, int]:
     """(called, called and tagged, tagged, target in set, n) over both swaps of the halves."""
-    from mtcm_viz.conformal import conformal_quantile
+    from mtcm_viz.conformal import conformal_quantile, set_members
 
     images = sorted({r[0] for r in rows})
     half = {im: k % 2 for k, im in enumerate(images)}
@@ -58,7 +58,7 @@ def measure(rows: list, group, coverage: float) -> tuple[int, int, int, int, int
             scores = np.sort([score(r[1], r[2]) for r in cal if group(r[3]) == g])
             q[g] = conformal_quantile(scores, coverage)
         for im, lik, t, f, amb in (r for r in rows if half[r[0]] != cal_half):
-            members = np.flatnonzero(lik >= (1.0 - q[group(f)]) * lik.max() - 1e-12)
+            members = set_members(lik, 1.0 - q[group(f)], relative=True)  # the sets' rule, without the absent test
             call = t in members and len(members) >= 2
             called, hit, tagged = called + call, hit + (call and amb), tagged + amb
             covered, n = covered + (t in members), n + 1

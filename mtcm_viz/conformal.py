@@ -307,10 +307,14 @@ def coverage_report(
     conformal: Conformal,
     coverage: float,
     absent_error: float | None = None,
+    members: list[list[int]] | None = None,
 ) -> dict[str, Any]:
     """Empirical coverage and set sizes of a split at ``coverage``; N_acc / T_acc (GREC): the share of absent
-    instructions whose set holds no candidate, of instructions with a target whose set holds one."""
-    sets = [candidates_of(m) for m in conformal.sets(likelihoods, coverage, absent_error)]
+    instructions whose set holds no candidate, of instructions with a target whose set holds one. ``members``:
+    the sets ``conformal.sets`` gives these likelihoods, where the caller has them already."""
+    if members is None:
+        members = conformal.sets(likelihoods, coverage, absent_error)
+    sets = [candidates_of(m) for m in members]
     with_t = [(s, t) for s, t in zip(sets, targets) if t is not None]
     absent = [s for s, t in zip(sets, targets) if t is None]
     mean = lambda xs: float(np.mean(xs)) if len(xs) else None

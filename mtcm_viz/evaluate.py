@@ -158,6 +158,7 @@ def evaluate(
         region_thresholds=inf.calibration.region_thresholds,
     )
     sets = inf.calibration.sets
+    members = sets.sets(sc.likelihood, coverage, absent_error) if sets is not None else None
     p_raw, y = pairs_of(raw.likelihood, targets)
     p_cal, _ = pairs_of(sc.likelihood, targets)
     res.update(
@@ -166,7 +167,7 @@ def evaluate(
         brier=brier(p_cal, y),
         brier_uncalibrated=brier(p_raw, y),
         calibration=_without_scores(inf.calibration.to_dict()),
-        candidate_sets=coverage_report(sc.likelihood, targets, sets, coverage, absent_error)
+        candidate_sets=coverage_report(sc.likelihood, targets, sets, coverage, absent_error, members)
         if sets is not None
         else None,
         top1_by_tag=top1_by_tag(sc.likelihood, targets, [s.tags for s in ds.samples]),
@@ -184,11 +185,7 @@ def evaluate(
         samples=len(ds.samples),
         targets=sum(s.target is not None for s in ds.samples),
     )
-    in_set = (  # the sets ``candidate_sets`` reports on
-        [t in candidates_of(m) for m, t in zip(sets.sets(sc.likelihood, coverage, absent_error), targets)]
-        if sets is not None
-        else None
-    )
+    in_set = None if members is None else [t in candidates_of(m) for m, t in zip(members, targets)]  # as reported
     res["shift"] = scored_split_checks(sc, targets, in_set, coverage if sets is not None else None, inf.calibration)
     res = _no_nan(res)
     if json_out:

@@ -43,9 +43,13 @@ def binomial_lower_tail(k: int, n: int, p: float) -> float:
         return 0.0
     i = np.arange(k + 1)
     log_c = np.array([math.lgamma(n + 1) - math.lgamma(j + 1) - math.lgamma(n - j + 1) for j in i])
-    terms = log_c + i * math.log(p) + (n - i) * math.log1p(-p)
-    top = terms.max()
-    return float(min(1.0, math.exp(top) * np.exp(terms - top).sum()))
+    return _sum_of_exps(log_c + i * math.log(p) + (n - i) * math.log1p(-p))
+
+
+def _sum_of_exps(log_terms: np.ndarray) -> float:
+    """sum(exp(log_terms)), capped at 1, without underflow: a tail probability from its log terms."""
+    top = log_terms.max()
+    return float(min(1.0, math.exp(top) * np.exp(log_terms - top).sum()))
 
 
 def beta_binomial_lower_tail(k: int, n: int, a: float, b: float) -> float:
@@ -56,11 +60,9 @@ def beta_binomial_lower_tail(k: int, n: int, a: float, b: float) -> float:
         return 0.0
     lbeta = lambda x, y: math.lgamma(x) + math.lgamma(y) - math.lgamma(x + y)
     base = math.lgamma(n + 1) - lbeta(a, b)
-    terms = np.array(
-        [base - math.lgamma(j + 1) - math.lgamma(n - j + 1) + lbeta(j + a, n - j + b) for j in range(k + 1)]
+    return _sum_of_exps(
+        np.array([base - math.lgamma(j + 1) - math.lgamma(n - j + 1) + lbeta(j + a, n - j + b) for j in range(k + 1)])
     )
-    top = terms.max()
-    return float(min(1.0, math.exp(top) * np.exp(terms - top).sum()))
 
 
 def coverage_p_value(covered: int, n: int, nominal: float, calibration_n: int | None) -> float:
