@@ -156,6 +156,8 @@ def _predict(checkpoint, data, split, lang, sink, threshold, coverage, limit, on
             f"samples with a target, mean size {res.sets['mean_set_size']:.2f}"
         )
     typer.echo("categories: " + ", ".join(f"{c} {n}" for c, n in res.categories.items() if n))
+    for line in res.notes:
+        typer.echo("note: " + line)
     for line in res.warnings:
         typer.echo("warning: " + line)
 

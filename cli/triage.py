@@ -107,6 +107,7 @@ def _summary(console, say, recording: Path, rep) -> None:
     from rich import box
     from rich.table import Table
 
+    from mtcm_viz.conformal import TOP_ONLY_NOTE
     from mtcm_viz.shift import warnings
 
     say(f"{recording.name}: {rep.samples} samples, {rep.run.get('model', '?')} on {rep.run.get('split', '?')}")
@@ -127,10 +128,7 @@ def _summary(console, say, recording: Path, rep) -> None:
             + (f"; absent test at error {pct(cov['absent_error'])})" if cov.get("absent_error") else ")")
         )
         if cov.get("top_only"):
-            say(
-                "  the model's top-1 on its calibration split reaches this coverage, so each set is the most likely "
-                "candidate alone and none is ambiguous: a higher --coverage (0.95, 0.98) shows the look-alikes"
-            )
+            say("  " + TOP_ONLY_NOTE)
     elif cov is not None:
         console.print("candidate sets: the likely candidates (the checkpoint has no conformal calibration)")
     for line in warnings(rep.shift or {}):

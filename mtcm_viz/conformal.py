@@ -58,6 +58,10 @@ import numpy as np
 from mtcm_viz.errors import UserError
 
 DEFAULT_COVERAGE: Final = 0.9
+TOP_ONLY_NOTE: Final = (  # predict and triage say it where ``Conformal.top_only`` holds
+    "the model's top-1 on its calibration split reaches this coverage, so each set is the most likely "
+    "candidate alone and none is ambiguous: a higher --coverage (0.95, 0.98) shows the look-alikes"
+)
 NONE: Final = -1  # the "none of these" label in a set
 MIN_NONE: Final = 30  # fewer absent instructions than this in the calibration split: use target-removed copies
 RULE: Final = (
@@ -162,6 +166,12 @@ class Conformal:
             q = conformal_quantile(np.asarray(self.scores), coverage)
         qn = conformal_quantile(np.asarray(self.none_scores), coverage) if self.none_scores else None
         return q, qn
+
+    def top_only(self, coverage: float, absent_error: float | None = None) -> bool:
+        """Whether every set at ``coverage`` is at most the most likely candidate: the model's top-1 on the
+        calibration split already reaches the coverage (q = 0), so no set is ``ambiguous``. Only with the absent
+        test (``present``); the earlier rule's sets could still hold several."""
+        return bool(self.present) and self.quantiles(coverage, absent_error)[0] == 0.0
 
     def cut(self, coverage: float, absent_error: float | None = None) -> float:
         """What a candidate other than the most likely one needs to be in the set, 1 - q: that likelihood, or

@@ -10,7 +10,7 @@ from typing import Final
 
 from mtcm_viz.calibration import IDENTITY
 from mtcm_viz.checkpoint import load_checkpoint
-from mtcm_viz.conformal import DEFAULT_COVERAGE, coverage_option
+from mtcm_viz.conformal import DEFAULT_COVERAGE, TOP_ONLY_NOTE, coverage_option
 from mtcm_viz.errors import UserError
 from mtcm_viz.inference import Inference, prepare_inference, resolve_threshold, scored_split_checks
 from mtcm_viz.shift import warnings
@@ -81,8 +81,10 @@ def predict(
         conformal = inf.calibration.sets
         sets = candidate_sets(scores.likelihood, threshold, conformal, coverage)
         props["set_rule"] = "conformal" if conformal else "threshold"
+        top_only = bool(conformal) and conformal.top_only(coverage)
         if conformal:
             props["coverage"] = str(coverage)
+            props["top_only"] = str(top_only)  # every set is the top candidate alone: the label says so
             if conformal.present:  # the absent test (older checkpoints: empty when nothing reaches the cut)
                 props["absent_error"] = str(conformal.absent_error)
         tri = triage_samples(inf.ds.samples, scores, threshold, sets=sets, **inf.calibration.triage_options())
@@ -109,7 +111,7 @@ def predict(
             training_words=words,
             progress=progress,
         )
-        return dataclasses.replace(summary, warnings=said)
+        return dataclasses.replace(summary, warnings=said, notes=(TOP_ONLY_NOTE,) if top_only else ())
 
 
 def run_properties(inf: Inference, *, threshold: float, only_errors: bool, **extra: str) -> dict[str, str]:

@@ -229,10 +229,9 @@ def _top_only(rec: RunRecord) -> bool:
     """Whether the sets at the recorded coverage can hold only the most likely candidate: the model's top-1
     on the calibration split already reaches the coverage (q = 0), so no set is ``ambiguous``."""
     conformal = recorded_conformal(rec)
-    if conformal is None or not conformal.present or not rec.run.get("coverage"):
+    if conformal is None or not rec.run.get("coverage"):
         return False
-    cover = _recorded_float(rec, "coverage", DEFAULT_COVERAGE)
-    return conformal.quantiles(cover, _recorded_absent_error(rec))[0] == 0.0
+    return conformal.top_only(_recorded_float(rec, "coverage", DEFAULT_COVERAGE), _recorded_absent_error(rec))
 
 
 def _recorded_absent_error(rec: RunRecord) -> float | None:

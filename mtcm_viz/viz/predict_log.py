@@ -68,6 +68,7 @@ class PredictSummary:
     categories: dict[str, int]
     sets: dict | None = None  # rule, target_in_set (share of samples with a target), mean_set_size
     warnings: tuple[str, ...] = ()  # the data unlike the calibration split (``mtcm_viz.shift``), a line each
+    notes: tuple[str, ...] = ()  # what the sets can show at this coverage (``conformal.TOP_ONLY_NOTE``)
 
 
 def shown_fields(scores: Scores, words: bool = False) -> tuple[str, ...]:
@@ -162,9 +163,15 @@ def log_predictions(
         rec.log(schema.SOURCES, rr.AnnotationContext(SOURCE_CLASSES), static=True)
         metrics = RunningMetrics()
         cover = run.get("coverage")
+        top_only = run.get("top_only") == "True"  # the model's top-1 reaches the coverage (predict decides)
         reads = calibration is not None and calibration.reads_sources
         cols = _Columns(
-            f"candidate set ({float(cover):.0%} coverage)" if cover else "candidate set (likely ones)",
+            (
+                f"candidate set ({float(cover):.0%}"
+                + (" coverage, top-1 only)" if top_only else " coverage)")  # short: the key column stays narrow
+            )
+            if cover
+            else "candidate set (likely ones)",
             fields,
             named_confidence=calibration.named_source_confidence if reads else None,
             note=UNLIKE_NOTE if run.get("warnings", "none") != "none" else "",

@@ -423,3 +423,28 @@ def test_predict_and_triage_mark_the_words_no_training_instruction_uses(run, syn
     )
     res = runner.invoke(app, ["triage", str(rrd)])
     assert res.exit_code == 0 and "words no training instruction uses" not in res.output
+
+
+def test_predict_says_when_every_set_is_the_top_candidate_alone(run, synth_data, tmp_path):
+    """Where the model's top-1 on its calibration split reaches the coverage, no set can hold a look-alike and the
+    `ambiguous` tab stays empty: predict says why, in its output, the run properties and the instruction panel."""
+    from mtcm_viz.viz.readback import read_run
+
+    out, cache = run
+    sets = prepare_inference(out, synth_data, cache_dir=cache).calibration.sets
+    top = np.mean([t >= m for t, m in sets.present])  # calibration instructions whose target is the top one
+    assert top >= 0.01  # (the tiny test model is weak: a few per cent)
+    for cover, alone in ((round(top / 2, 3), True), (0.9, False)):
+        rrd = tmp_path / f"c{cover}.rrd"
+        res = _predict(run, synth_data, rrd, "--coverage", str(cover))
+        said = " ".join(res.output.split())
+        assert ("note: the model's top-1 on its calibration split reaches this coverage" in said) is alone
+        rec = read_run(rrd)
+        assert rec.run["top_only"] == str(alone)
+        texts = [t["/instruction:TextDocument:text"][0] for t in _table(rrd, "/instruction")]
+        assert texts and all(("coverage, top-1 only)" in t) is alone for t in texts)
+        if alone:
+            assert all(s["set_size"] <= 1 for s in rec.samples)
+            assert not any(s["category"] == "ambiguous" for s in rec.samples)
+        res = runner.invoke(app, ["triage", str(rrd)])  # triage reads the same from the recording
+        assert res.exit_code == 0 and ("most likely candidate alone" in " ".join(res.output.split())) is alone
