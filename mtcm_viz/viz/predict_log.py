@@ -163,15 +163,10 @@ def log_predictions(
         rec.log(schema.SOURCES, rr.AnnotationContext(SOURCE_CLASSES), static=True)
         metrics = RunningMetrics()
         cover = run.get("coverage")
-        top_only = run.get("top_only") == "True"  # the model's top-1 reaches the coverage (predict decides)
+        only = ", top-1 only" if run.get("top_only") == "True" else ""  # short: the key column stays narrow
         reads = calibration is not None and calibration.reads_sources
         cols = _Columns(
-            (
-                f"candidate set ({float(cover):.0%}"
-                + (" coverage, top-1 only)" if top_only else " coverage)")  # short: the key column stays narrow
-            )
-            if cover
-            else "candidate set (likely ones)",
+            f"candidate set ({float(cover):.0%} coverage{only})" if cover else "candidate set (likely ones)",
             fields,
             named_confidence=calibration.named_source_confidence if reads else None,
             note=UNLIKE_NOTE if run.get("warnings", "none") != "none" else "",
