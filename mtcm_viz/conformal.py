@@ -167,6 +167,19 @@ class Conformal:
         qn = conformal_quantile(np.asarray(self.none_scores), coverage) if self.none_scores else None
         return q, qn
 
+    def check_reachable(self, coverage: float, absent_error: float | None = None) -> float:
+        """``coverage`` when the sets can reach it, else a one-line UserError: the absent test empties the sets of
+        up to a share ``absent_error`` of instructions with a target, and an empty set never holds the target, so
+        no coverage above 1 - absent_error is reached (the quantile would take every candidate and still fall
+        short)."""
+        e = self.error_rate(absent_error)
+        if self.present and coverage > 1 - e + 1e-12:
+            raise UserError(
+                f"--coverage {coverage:g} cannot be reached with an absent error of {e:g}: the absent test may empty "
+                f"the sets of {e * 100:g} % of instructions with a target; ask for at most {1 - e:g} or a lower --absent-error"
+            )
+        return coverage
+
     def top_only(self, coverage: float, absent_error: float | None = None) -> bool:
         """Whether every set at ``coverage`` is at most the most likely candidate: the model's top-1 on the
         calibration split already reaches the coverage (q = 0), so no set is ``ambiguous``. Only with the absent
@@ -186,8 +199,9 @@ class Conformal:
     def sets(
         self, likelihoods: list[np.ndarray], coverage: float, absent_error: float | None = None
     ) -> list[list[int]]:
-        """``members`` of each instruction (the quantiles computed once)."""
-        q, qn = self.quantiles(coverage, absent_error)
+        """``members`` of each instruction (the quantiles computed once); a UserError for a coverage the sets
+        cannot reach (``check_reachable``)."""
+        q, qn = self.quantiles(self.check_reachable(coverage, absent_error), absent_error)
         tau = self.absent_cut(absent_error)
         relative = self.score == "ratio"
         return [set_members(lik, 1.0 - q, qn, tau, relative=relative) for lik in likelihoods]

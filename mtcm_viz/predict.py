@@ -63,6 +63,8 @@ def predict(
     given = checkpoint if isinstance(checkpoint, list) else [checkpoint] if checkpoint else []
     cks = [load_checkpoint(c) for c in given] or [load_checkpoint(demo_checkpoint_path())]
     ck = cks[0]
+    if ck.calibration is not None and ck.calibration.sets is not None:  # before any feature is extracted
+        ck.calibration.sets.check_reachable(coverage)
     props = {"embedded_demo": str(not given)}
     if data is None and given:
         saved = ck.info.get("data")

@@ -188,6 +188,39 @@ def set_summary(rec: RunRecord) -> dict[str, Any] | None:
     }
 
 
+ASKS: Final = ("ambiguous",)  # the categories at which a robot asks which object is meant
+
+
+def ask_metrics(rec: RunRecord, tag: str = "ambiguous") -> dict[str, Any] | None:
+    """When the robot would ask, scored as the ambiguity literature scores it (KnowNo, Ren et al. 2023; IntroPlan,
+    Liang et al. 2024; AmbiK 2025) against the data's ``tag`` (the words fit several). ``help_rate``: the share of
+    instructions with a target it asks about (category in ``ASKS``); ``over_ask``: of those the words fit one, the
+    share it asks about; ``over_step``: of those tagged, the share it does not ask about; ``set_size_correct``: the
+    share whose set is what the words fit, the target alone (one fits), the target and at least one other
+    (tagged: the tag does not say which others). None without tags or a sample with a target."""
+    with_t = [s for s in rec.samples if s["target"] >= 0]
+    if not with_t or not any(s["tags"] for s in rec.samples):
+        return None
+    asks = [s["category"] in ASKS for s in with_t]
+    fits_several = [tag in s["tags"] for s in with_t]
+    one = [a for a, f in zip(asks, fits_several) if not f]
+    several = [a for a, f in zip(asks, fits_several) if f]
+    right = [
+        s["target_in_set"] and (s["set_size"] > 1 if f else s["set_size"] == 1) for s, f in zip(with_t, fits_several)
+    ]
+    mean = lambda xs: float(np.mean(xs)) if xs else None
+    return {
+        "tag": tag,
+        "asks_at": list(ASKS),
+        "n": len(with_t),
+        "n_tagged": len(several),
+        "help_rate": mean(asks),
+        "over_ask": mean(one),
+        "over_step": mean([not a for a in several]),
+        "set_size_correct": mean(right),
+    }
+
+
 def shift_checks(rec: RunRecord) -> dict[str, Any]:
     """Whether the recording's data behave like the calibration split (``mtcm_viz.shift.data_checks``):
     ``coverage``, the targets in their sets against the coverage asked for; ``source_reader``, the share of sure
@@ -317,6 +350,7 @@ class TriageReport:
     agreement: dict[str, dict[str, Any]]  # "category vs tag T" -> precision, recall, counts
     rows: list[dict[str, Any]]  # one per sample (REPORT_FIELDS)
     shift: dict[str, Any] | None = None  # whether these data behave like the calibration split (``shift_checks``)
+    asking: dict[str, Any] | None = None  # when the robot would ask, against the tags (``ask_metrics``)
     unseen_words: dict[str, Any] | None = None  # words no training instruction uses (``unseen_word_summary``)
     suspects: list[dict[str, Any]] | None = None  # --suspects N
     suspects_precision: dict[str, Any] | None = None
@@ -369,6 +403,7 @@ def report(rec: RunRecord, *, category: str | None = None, n_suspects: int | Non
         samples=n,
         coverage=set_summary(rec),
         shift=shift_checks(rec),
+        asking=ask_metrics(rec),
         unseen_words=unseen_word_summary(rec),
         categories={c: {"count": cats.get(c, 0), "share": share(cats.get(c, 0))} for c in CATEGORIES},
         tags={t: {"count": c, "share": share(c)} for t, c in sorted(tags.items())},

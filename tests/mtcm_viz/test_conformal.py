@@ -194,3 +194,17 @@ def test_the_score_is_stored_and_older_calibrations_keep_theirs():
     for bad in ({**d, "score": "softmax"}, {**d, "present": []}):
         with pytest.raises(ValueError, match="conformal.score"):
             Conformal.from_dict(bad)
+
+
+def test_a_coverage_above_one_minus_the_absent_error_is_refused():
+    from mtcm_viz.errors import UserError
+
+    conf = fit_conformal(*scenes(np.random.default_rng(0), 300))
+    assert conf.absent_error == ABSENT_ERROR == 0.01
+    liks = scenes(np.random.default_rng(1), 5)[0]
+    assert len(conf.sets(liks, 0.99)) == 5  # the most that the absent test leaves reachable
+    with pytest.raises(UserError, match=r"^--coverage 0.995 cannot be reached with an absent error of 0.01: .*0.99"):
+        conf.sets(liks, 0.995)
+    assert len(conf.sets(liks, 0.995, absent_error=0.005)) == 5  # a lower error makes it reachable
+    with pytest.raises(UserError, match="absent error of 0.005"):
+        conf.check_reachable(0.999, 0.005)

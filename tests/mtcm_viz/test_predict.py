@@ -448,3 +448,32 @@ def test_predict_says_when_every_set_is_the_top_candidate_alone(run, synth_data,
             assert not any(s["category"] == "ambiguous" for s in rec.samples)
         res = runner.invoke(app, ["triage", str(rrd)])  # triage reads the same from the recording
         assert res.exit_code == 0 and ("most likely candidate alone" in " ".join(res.output.split())) is alone
+
+
+def test_a_coverage_the_sets_cannot_reach_is_refused_in_one_line(run, synth_data, tmp_path):
+    """The absent test empties the sets of up to absent_error of instructions with a target: predict and triage
+    refuse a coverage above 1 - absent_error (one line, exit 1, nothing written) instead of giving a smaller one."""
+    out, cache = run
+    rrd = tmp_path / "r.rrd"
+    args = [
+        "predict",
+        "--checkpoint",
+        str(out),
+        "--data",
+        str(synth_data),
+        "--save",
+        str(rrd),
+        "--cache-dir",
+        str(cache),
+    ]
+    res = runner.invoke(app, [*args, "--coverage", "0.995"])
+    assert res.exit_code == 1 and not rrd.exists()
+    assert res.output.strip().splitlines() == [
+        "error: --coverage 0.995 cannot be reached with an absent error of 0.01: the absent test may empty the sets "
+        "of 1 % of instructions with a target; ask for at most 0.99 or a lower --absent-error"
+    ]
+    _predict(run, synth_data, rrd)
+    res = runner.invoke(app, ["triage", str(rrd), "--coverage", "0.995"])
+    assert res.exit_code == 1 and "cannot be reached" in res.output and len(res.output.strip().splitlines()) == 1
+    res = runner.invoke(app, ["triage", str(rrd), "--coverage", "0.995", "--absent-error", "0.004"])
+    assert res.exit_code == 0, res.output

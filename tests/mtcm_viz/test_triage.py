@@ -175,6 +175,16 @@ def test_triage_read_back_equals_what_predict_computed(two_runs, synth_data, tmp
     assert [int(r["set_size"]) for r in by_kind["sample"]] == [r["set_size"] for r in rep["rows"]]
     assert [r["target_in_set"] for r in by_kind["sample"]] == [str(r["target_in_set"]) for r in rep["rows"]]
     assert "facet_crosstab" in by_kind
+    ask, tags = rep["asking"], [s.tags for s in inf.ds.samples]  # KnowNo's help / over-ask / over-step rates
+    rows_t = [(r, "ambiguous" in g) for r, g, s in zip(rep["rows"], tags, inf.ds.samples) if s.target is not None]
+    several = [r for r, f in rows_t if f]
+    one = [r for r, f in rows_t if not f]
+    assert several and one and ask["n"] == len(rows_t) and ask["n_tagged"] == len(several)
+    assert ask["help_rate"] == pytest.approx(np.mean([r["category"] == "ambiguous" for r, _ in rows_t]))
+    assert ask["over_ask"] == pytest.approx(np.mean([r["category"] == "ambiguous" for r in one]))
+    assert ask["over_step"] == pytest.approx(np.mean([r["category"] != "ambiguous" for r in several]))
+    right = [r["target_in_set"] and (r["set_size"] > 1) == f and r["set_size"] >= 1 for r, f in rows_t]
+    assert ask["set_size_correct"] == pytest.approx(np.mean(right))
 
 
 def test_compare_two_runs(two_runs, tmp_path):
