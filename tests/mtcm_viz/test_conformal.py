@@ -126,7 +126,7 @@ def test_the_coverage_report_states_the_absent_test_it_used():
     rng = np.random.default_rng(7)
     conf = fit_conformal(*scenes(rng, 300, absent_share=0.2))
     test_l, test_t = scenes(rng, 300, absent_share=0.2)
-    low, high = (coverage_report(test_l, test_t, conf, 0.9, e) for e in (None, 0.2))
+    low, high = (coverage_report(test_l, test_t, conf, 0.8, e) for e in (None, 0.2))  # 0.8: reachable at 0.2
     assert low["absent_error"] == ABSENT_ERROR and low["absent_cut"] == pytest.approx(conf.absent_cut())
     assert high["absent_error"] == 0.2 and high["absent_cut"] == pytest.approx(conf.absent_cut(0.2))
     assert high["absent_cut"] > low["absent_cut"]

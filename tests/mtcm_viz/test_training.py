@@ -228,7 +228,7 @@ def test_evaluate_states_and_takes_the_absent_test(synth_data, cache, tmp_path):
     cs = json.loads((tmp_path / "e.json").read_text())["candidate_sets"]
     assert res.exit_code == 0 and cs["absent_error"] == 0.01 and f"< {cs['absent_cut']:.3f}" in res.output
     args = ["evaluate", str(out), str(synth_data), "--cache-dir", str(cache), "--absent-error"]
-    res = runner.invoke(app, [*args, "0.3", "--json", str(tmp_path / "f.json")])
+    res = runner.invoke(app, [*args, "0.3", "--coverage", "0.7", "--json", str(tmp_path / "f.json")])  # reachable
     loose = json.loads((tmp_path / "f.json").read_text())["candidate_sets"]
     assert res.exit_code == 0 and loose["absent_error"] == 0.3 and loose["absent_cut"] >= cs["absent_cut"]
     res = runner.invoke(app, [*args, "1.5"])

@@ -280,7 +280,7 @@ def test_rethreshold_and_sweep_from_the_recording_match_the_model(two_runs, synt
         (0.7, None, None),
         (None, 0.95, None),
         (0.3, 0.6, None),
-        (None, None, 0.3),
+        (None, 0.7, 0.3),  # at most 1 - 0.3 is reachable
     ):
         args = [*(["--threshold", str(th)] if th else []), *(["--coverage", str(cover)] if cover else [])]
         args += ["--absent-error", str(err)] if err else []
