@@ -90,14 +90,28 @@ def cli_train(data: Path, out: Path, cache: Path, *extra: str, epochs: int = 2):
     return res
 
 
+def predict_args(checkpoint: Path, data: Path, save: Path | str, cache: Path) -> list[str]:
+    """The arguments of `mtcm-viz predict --save` of a checkpoint on DATA with a feature cache."""
+    return [
+        "predict",
+        "--checkpoint",
+        str(checkpoint),
+        "--data",
+        str(data),
+        "--save",
+        str(save),
+        "--cache-dir",
+        str(cache),
+    ]
+
+
 def cli_predict(checkpoint: Path, data: Path, save: Path, cache: Path, *extra: str):
     """`mtcm-viz predict --save` of a checkpoint on DATA; must succeed."""
     from typer.testing import CliRunner
 
     from cli.main import app
 
-    args = ["predict", "--checkpoint", str(checkpoint), "--data", str(data), "--save", str(save)]
-    res = CliRunner().invoke(app, [*args, "--cache-dir", str(cache), *extra])
+    res = CliRunner().invoke(app, [*predict_args(checkpoint, data, save, cache), *extra])
     assert res.exit_code == 0, res.output
     return res
 

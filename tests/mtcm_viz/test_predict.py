@@ -16,7 +16,7 @@ from cli.main import app
 from mtcm_viz.errors import UserError
 from mtcm_viz.inference import prepare_inference
 from mtcm_viz.triage import ERROR_CATEGORIES, OUTCOMES, outcomes
-from tests.conftest import blueprint_values, cli_predict, cli_train, screenshot
+from tests.conftest import blueprint_values, cli_predict, cli_train, predict_args, screenshot
 
 runner = CliRunner()
 
@@ -181,20 +181,7 @@ def test_sigterm_during_predict(run, synth_data, tmp_path):
 
 def test_bad_outputs_and_inputs(run, synth_data, tmp_path):
     out, cache = run
-    res = runner.invoke(
-        app,
-        [
-            "predict",
-            "--checkpoint",
-            str(out),
-            "--data",
-            str(synth_data),
-            "--save",
-            "/nonexistent/dir/run.rrd",
-            "--cache-dir",
-            str(cache),
-        ],
-    )
+    res = runner.invoke(app, predict_args(out, synth_data, "/nonexistent/dir/run.rrd", cache))
     assert res.exit_code == 1 and "folder /nonexistent/dir does not exist" in res.stderr
     empty = tmp_path / "empty"
     empty.mkdir()
@@ -455,18 +442,7 @@ def test_a_coverage_the_sets_cannot_reach_is_refused_in_one_line(run, synth_data
     refuse a coverage above 1 - absent_error (one line, exit 1, nothing written) instead of giving a smaller one."""
     out, cache = run
     rrd = tmp_path / "r.rrd"
-    args = [
-        "predict",
-        "--checkpoint",
-        str(out),
-        "--data",
-        str(synth_data),
-        "--save",
-        str(rrd),
-        "--cache-dir",
-        str(cache),
-    ]
-    res = runner.invoke(app, [*args, "--coverage", "0.995"])
+    res = runner.invoke(app, [*predict_args(out, synth_data, rrd, cache), "--coverage", "0.995"])
     assert res.exit_code == 1 and not rrd.exists()
     assert res.output.strip().splitlines() == [
         "error: --coverage 0.995 cannot be reached with an absent error of 0.01: the absent test may empty the sets "
