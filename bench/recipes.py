@@ -75,7 +75,7 @@ def study(
     from ceiling import words_ceiling
 
     from mtcm_viz.checkpoint import load_checkpoint
-    from mtcm_viz.conformal import DEFAULT_COVERAGE
+    from mtcm_viz.defaults import DEFAULT_COVERAGE
     from mtcm_viz.evaluate import evaluate
     from mtcm_viz.inference import prepare_inference
     from mtcm_viz.triage import candidate_sets, triage_samples

@@ -8,7 +8,7 @@ from typing import Annotated, Optional
 import typer
 
 from cli.common import check_outputs, fail, user_errors
-from cli.options import CacheOpt, DataArg, Device, DeviceOpt, Lang, LangOpt
+from cli.options import AbsentErrorOpt, CacheOpt, CoverageOpt, DataArg, Device, DeviceOpt, Lang, LangOpt, ThresholdOpt
 
 
 def evaluate(
@@ -26,20 +26,9 @@ def evaluate(
         typer.Option(metavar="G,G,...", help="Comma-separated gamma values (default: the paper's Table I)."),
     ] = None,
     trials: Annotated[int, typer.Option(help="Trials (seeds of negative sampling).")] = 5,
-    threshold: Annotated[
-        Optional[float],
-        typer.Option(help="Likely when likelihood >= threshold (default: the checkpoint's calibrated one, else 0.5)."),
-    ] = None,
-    coverage: Annotated[
-        float, typer.Option(help="Candidate sets hold the target for this share of instructions (conformal).")
-    ] = 0.9,
-    absent_error: Annotated[
-        Optional[float],
-        typer.Option(
-            help="Share of instructions with a target the sets may call target absent (default: the calibrated "
-            "one, 0.01)."
-        ),
-    ] = None,
+    threshold: ThresholdOpt = None,
+    coverage: CoverageOpt = None,
+    absent_error: AbsentErrorOpt = None,
     json_out: Annotated[Optional[Path], typer.Option("--json", help="Write the results as JSON.")] = None,
     lang: LangOpt = Lang.en,
     device: DeviceOpt = Device.cpu,

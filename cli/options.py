@@ -8,6 +8,8 @@ from typing import Annotated, Optional
 
 import typer
 
+from mtcm_viz.defaults import ABSENT_ERROR, DEFAULT_COVERAGE, DEFAULT_THRESHOLD
+
 
 class Lang(str, Enum):
     """Instruction languages of PFN-PIC."""
@@ -40,6 +42,29 @@ TextLayerOpt = Annotated[
     Optional[str], typer.Option(help="contextual (last hidden states, the default) or embeddings (input table).")
 ]
 CacheOpt = Annotated[Optional[Path], typer.Option(help="Feature cache folder (default ~/.cache/mtcm-viz).")]
+ThresholdOpt = Annotated[
+    Optional[float],
+    typer.Option(
+        metavar="P",
+        help=f"Likely when likelihood >= threshold (default: the checkpoint's calibrated one, else {DEFAULT_THRESHOLD}).",
+    ),
+]
+CoverageOpt = Annotated[
+    Optional[float],
+    typer.Option(
+        metavar="P",
+        help="Candidate sets hold the target for this share of instructions (conformal; default: the coverage the "
+        f"checkpoint chose at training, {DEFAULT_COVERAGE} for checkpoints that chose none).",
+    ),
+]
+AbsentErrorOpt = Annotated[
+    Optional[float],
+    typer.Option(
+        metavar="P",
+        help="Share of instructions with a target the sets may call target absent (default: the calibrated one, "
+        f"{ABSENT_ERROR}).",
+    ),
+]
 SkipOpt = Annotated[bool, typer.Option("--skip-invalid", help="Skip malformed lines, report them.")]
 
 

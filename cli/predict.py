@@ -10,7 +10,7 @@ from typing import Annotated, Optional
 import typer
 
 from cli.common import check_outputs, fail, progress_bars, user_errors
-from cli.options import CacheOpt, Device, DeviceOpt, Lang, LangOpt
+from cli.options import CacheOpt, CoverageOpt, Device, DeviceOpt, Lang, LangOpt, ThresholdOpt
 
 
 class Only(str, Enum):
@@ -36,14 +36,8 @@ def predict(
     bind: Annotated[
         str, typer.Option(help="--serve-web listens on this address only; 0.0.0.0 exposes it to the network.")
     ] = "127.0.0.1",
-    threshold: Annotated[
-        Optional[float],
-        typer.Option(help="Likely when likelihood >= threshold (default: the checkpoint's calibrated one, else 0.5)."),
-    ] = None,
-    coverage: Annotated[
-        float,
-        typer.Option(help="Candidate sets hold the target for this share of instructions (conformal calibration)."),
-    ] = 0.9,
+    threshold: ThresholdOpt = None,
+    coverage: CoverageOpt = None,
     limit: Annotated[Optional[int], typer.Option(min=1, help="Only the first N samples.")] = None,
     only: Annotated[Optional[Only], typer.Option(help="errors: log only the samples triage calls errors.")] = None,
     device: DeviceOpt = Device.cpu,

@@ -58,7 +58,9 @@ def epoch_line(row: dict) -> str:
         f"epoch {row['epoch']}: loss {row.get('loss', float('nan')):.4f}, validation top-1 {pct('val_top1')}, "
         f"region-wise (γ=1) {pct('val_region_g1')}, source at the target {pct('val_source_acc')}"
     )
-    if row.get("calibration_nll") is not None:  # what early stopping (patience) reads
+    if row.get("stop_nll") is not None:  # what early stopping (patience) reads, on its own split
+        line += f", early-stopping log-loss {row['stop_nll']:.4f}"
+    elif row.get("calibration_nll") is not None:
         line += f", calibration log-loss {row['calibration_nll']:.4f}"
     # numbers with a folder in their name (MTCM-GAN's discriminator/real_accuracy): "discriminator real accuracy"
     extra = [f"{k.replace('/', ' ').replace('_', ' ')} {pct(k)}" for k in row if "/" in k]
@@ -111,7 +113,8 @@ def train(
         Optional[bool], typer.Option("--spectral-norm/--no-spectral-norm", help="MTCM-GAN: spectral norm in D.")
     ] = None,
     real_label: Annotated[
-        Optional[float], typer.Option(help="MTCM-GAN: J_S's target for real pairs (0.9: one-sided smoothing).")
+        Optional[float],
+        typer.Option(help="MTCM-GAN: J_S's target for real pairs (below 1: one-sided label smoothing)."),
     ] = None,
     g_lr: Annotated[Optional[float], typer.Option(help="MTCM-GAN: G's learning rate (default: D's).")] = None,
     text_lr: Annotated[

@@ -9,6 +9,7 @@ import typer
 
 from cli.common import check_outputs, grid, plain, user_errors
 from mtcm_viz.categories import CATEGORIES
+from mtcm_viz.defaults import ABSENT_ERROR
 
 RecordingArg = Annotated[Path, typer.Argument(metavar="RECORDING", help="A recording written by predict.")]
 JsonOpt = Annotated[Optional[Path], typer.Option("--json", help="Write the report as JSON.")]
@@ -33,7 +34,7 @@ def triage(
         Optional[float],
         typer.Option(
             help="Re-derive the sets with this share of instructions with a target allowed to be called target "
-            "absent (no model; default: the recorded one, 0.01)."
+            f"absent (no model; default: the recorded one, {ABSENT_ERROR})."
         ),
     ] = None,
     with_sweep: Annotated[bool, typer.Option("--sweep", help="Categories and region metrics over thresholds.")] = False,

@@ -24,8 +24,11 @@ class TrainConfig(ConfigMixin):
     split_seed: int | None = None  # the calibration split and the subset from this seed instead (None: seed):
     # models of an ensemble differ in seed and share split_seed, so that none has trained on its calibration split
     calibration_fraction: float = 0.1  # share of training scenes held out to calibrate (0: none)
-    patience: int = 0  # recipe: stop once the calibration split's NLL has not improved for this many epochs and
+    patience: int = 0  # recipe: stop once the early-stopping split's NLL has not improved for this many epochs and
     # keep the best epoch's weights (early stopping against memorised training scenes; 0: every epoch, paper)
+    stop_share: float = 0.5  # with patience: share of the held-out scenes that early stopping reads; the rest
+    # calibrates, so the sets' coverage is measured on scenes the model was not selected on (0: one split does
+    # both, as checkpoints stored before this field)
     absent_copies: float = 0.0  # recipe: share of instructions also trained as a copy without their target
     # (all its pairs incorrect; "none" in J_list), so that any data teaches "none fits" (0: paper)
 
@@ -40,6 +43,11 @@ class TrainConfig(ConfigMixin):
     # the fine-tuned text encoder's learning rate (text_finetune): Table I's 2e-5, whatever ``lr`` the rest has;
     # the demo presets' 5e-4 / 1e-3 on MiniLM wiped out what it knew (mtcm-ctx: 15 % top-1 after 3 epochs)
     text_lr: float = 2e-5
+
+    @property
+    def stops_on_own_split(self) -> bool:
+        """Whether early stopping reads a split of its own (patience and a stop_share), apart from calibration."""
+        return self.patience > 0 and self.stop_share > 0 and self.calibration_fraction > 0
 
     @property
     def data_seed(self) -> int:
@@ -62,6 +70,8 @@ class TrainConfig(ConfigMixin):
             raise ValueError(f"patience must be an integer >= 0, got {self.patience!r}")
         if not isinstance(self.absent_copies, (int, float)) or not 0 <= self.absent_copies <= 1:
             raise ValueError(f"absent_copies must be in [0, 1], got {self.absent_copies!r}")
+        if not isinstance(self.stop_share, (int, float)) or not 0 <= self.stop_share < 1:
+            raise ValueError(f"stop_share must be in [0, 1), got {self.stop_share!r}")
         if not 0 <= self.calibration_fraction < 1:
             raise ValueError(f"calibration_fraction must be in [0, 1), got {self.calibration_fraction}")
 

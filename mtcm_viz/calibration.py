@@ -15,19 +15,19 @@ of best expected region-wise accuracy on the calibration split (``region_thresho
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field, fields, replace
 from typing import Any, Final
 
 import numpy as np
 
-from mtcm_viz.conformal import DEFAULT_COVERAGE, Conformal, fit_conformal
+from mtcm_viz.conformal import Conformal, fit_conformal
+from mtcm_viz.defaults import DEFAULT_COVERAGE, DEFAULT_THRESHOLD
 from mtcm_viz.errors import UserError
 from mtcm_viz.metrics import brier, ece
 
 EPS: Final = 1e-6  # the fit's clip of raw likelihoods
 TINY: Final = 1e-45  # apply's: float32's smallest positive, so that no two raw likelihoods meet (MTCM-GAN's D
 # puts whole scenes below 1e-6; clipped there, they tied and top-1 fell from 59.5 to 40.7 %)
-DEFAULT_THRESHOLD: Final = 0.5  # checkpoints without a calibration
 RELIABLE_SOURCE: Final = 0.9  # source accuracy on the calibration split above which triage reads MLP-S
 # the named-source head's confident readings must match the target's source this often on the calibration
 # split; wrong-source instructions count against it, so 0.8 leaves room for a fifth of those readings
@@ -66,6 +66,17 @@ class Calibration:
     def sets(self) -> Conformal | None:
         """The candidate sets' conformal calibration (None for checkpoints trained before it)."""
         return Conformal.from_dict(self.conformal) if self.conformal else None
+
+    @property
+    def coverage(self) -> float:
+        """The candidate sets' default coverage, as training chose it (DEFAULT_COVERAGE before it did)."""
+        return self.sets.coverage if self.conformal else DEFAULT_COVERAGE
+
+    def with_coverage(self, coverage: float) -> Calibration:
+        """The same calibration whose sets default to ``coverage`` (unchanged without sets)."""
+        if not self.conformal:
+            return self
+        return replace(self, conformal=self.sets.with_coverage(coverage).to_dict())
 
     def apply(self, p: np.ndarray) -> np.ndarray:
         """Calibrated likelihoods of raw ones (same shape)."""
@@ -307,7 +318,7 @@ def fit_calibration(
         fit=fit,
         source_accuracy=source_accuracy,
         region_thresholds={g: t for g, t in region.items() if t is not None},
-        conformal=sets.to_dict(DEFAULT_COVERAGE) if sets is not None else {},
+        conformal=sets.to_dict() if sets is not None else {},
         **readers,
     )
 
@@ -320,10 +331,25 @@ def calibration_scenes(n_scenes: int, fraction: float, seed: int) -> np.ndarray:
     return np.sort(np.random.default_rng([seed, 7]).permutation(n_scenes)[:k])
 
 
-def split_rule(fraction: float, seed: int) -> str:
-    """The calibration split's rule in words (stored with the calibration)."""
+def stopping_scenes(held: np.ndarray, share: float, seed: int) -> np.ndarray:
+    """The held-out scenes that early stopping reads (a seeded ``share`` of ``held``, at least one, never all);
+    empty when ``share`` is 0 or fewer than two scenes are held out (then the calibration split does both)."""
+    if share <= 0 or len(held) < 2:
+        return np.zeros(0, dtype=np.int64)
+    k = min(len(held) - 1, max(1, int(round(share * len(held)))))
+    return np.sort(held[np.random.default_rng([seed, 8]).permutation(len(held))[:k]])
 
-    return (
+
+def split_rule(fraction: float, seed: int, stop_share: float = 0.0) -> str:
+    """The calibration split's rule in words (stored with the calibration); ``stop_share``: the share of the
+    held-out scenes that early stopping read instead (0: none, or the same scenes)."""
+    rule = (
         f"training scenes, seeded: numpy default_rng([{seed}, 7]).permutation(n_scenes)[:round({fraction} * "
         f"n_scenes)] (at least 1); those scenes' instructions are not trained on"
     )
+    if stop_share > 0:
+        rule += (
+            f"; of those k scenes, default_rng([{seed}, 8]).permutation(k)[:round({stop_share} * k)] early-stop "
+            "training and the others calibrate (no scene does both)"
+        )
+    return rule

@@ -225,7 +225,7 @@ def checkpoint_from_json(meta: Any, path: Path, *, where: Path | str) -> Checkpo
         raise UserError(f"{where}: not an mtcm-viz checkpoint config (expected format {FORMAT!r})")
     try:
         cfg = config_class(meta["model_type"]).from_dict(meta["model_config"])
-        train = TrainConfig.from_dict(meta["train_config"])
+        train = TrainConfig.from_dict({"stop_share": 0.0, **meta["train_config"]})  # before it: one split
         spec = EncoderSpec(**meta["encoders"])
         cal = Calibration.from_dict(meta["calibration"]) if meta.get("calibration") is not None else None
     except (KeyError, TypeError, ValueError) as e:

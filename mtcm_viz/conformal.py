@@ -48,6 +48,7 @@ plus "none" scored by independent region-wise likelihoods; the rule itself is th
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from functools import cached_property
@@ -55,9 +56,9 @@ from typing import Any, Final
 
 import numpy as np
 
+from mtcm_viz.defaults import ABSENT_ERROR, COVERAGES, DEFAULT_COVERAGE
 from mtcm_viz.errors import UserError
 
-DEFAULT_COVERAGE: Final = 0.9
 TOP_ONLY_NOTE: Final = (  # predict and triage say it where ``Conformal.top_only`` holds
     "the model's top-1 on its calibration split reaches this coverage, so each set is the most likely "
     "candidate alone and none is ambiguous: a higher --coverage (0.95, 0.98) shows the look-alikes"
@@ -78,7 +79,6 @@ LIKELIHOOD_RULE: Final = (  # calibrations stored before the relative score
 )
 DIGITS: Final = 6  # significant digits of the stored scores
 SCORES: Final = ("ratio", "likelihood")  # a candidate's nonconformity: 1 - p_j / max p (since), 1 - p_j (before)
-ABSENT_ERROR: Final = 0.01  # share of instructions with a target that the absent test may call "target absent"
 
 
 def check_absent_error(e: float) -> float:
@@ -130,6 +130,7 @@ class Conformal:
     present: tuple[tuple[float, float], ...] = ()  # (p_target, max p) of calibration instructions with a target
     absent_error: float = ABSENT_ERROR  # the absent test's error rate on instructions with a target
     score: str = "likelihood"  # "ratio": s_j = 1 - p_j / max p (needs ``present``); "likelihood": 1 - p_j
+    coverage: float = DEFAULT_COVERAGE  # the sets' default coverage, chosen at training (``default_coverage``)
 
     def error_rate(self, absent_error: float | None = None) -> float:
         """The absent test's error rate: ``absent_error`` checked, or the calibrated one."""
@@ -206,7 +207,8 @@ class Conformal:
         relative = self.score == "ratio"
         return [set_members(lik, 1.0 - q, qn, tau, relative=relative) for lik in likelihoods]
 
-    def to_dict(self, coverage: float = DEFAULT_COVERAGE, absent_error: float | None = None) -> dict[str, Any]:
+    def to_dict(self, coverage: float | None = None, absent_error: float | None = None) -> dict[str, Any]:
+        coverage = self.coverage if coverage is None else coverage
         e = self.error_rate(absent_error)
         q, qn = self.quantiles(coverage, e)
         return {
@@ -259,7 +261,26 @@ class Conformal:
         if score not in SCORES or (score == "ratio" and not rows):
             raise ValueError(f"conformal.score must be one of {', '.join(SCORES)} ('ratio' needs present rows)")
         rule = d.get("rule", RULE if score == "ratio" else LIKELIHOOD_RULE)
-        return cls(out["scores"], out["none_scores"], d.get("none_from", ""), rule, rows, e, score)
+        try:
+            coverage = check_coverage(d.get("coverage", DEFAULT_COVERAGE))
+        except ValueError as err:
+            raise ValueError(f"conformal.{err}") from None
+        return cls(out["scores"], out["none_scores"], d.get("none_from", ""), rule, rows, e, score, coverage)
+
+    def with_coverage(self, coverage: float) -> Conformal:
+        """The same scores with another default coverage."""
+        return dataclasses.replace(self, coverage=check_coverage(coverage))
+
+
+def default_coverage(conformal: Conformal | None) -> float:
+    """The coverage a checkpoint's sets default to, chosen on the early-stopping split's scores (``conformal``;
+    the calibration split's when one split does both): the first of COVERAGES that the model's top-1 there does
+    not already reach (at a coverage the top-1 reaches, every set is that candidate alone and none can show a
+    look-alike), else the highest that the absent test lets the sets reach. DEFAULT_COVERAGE without scores."""
+    if conformal is None:
+        return DEFAULT_COVERAGE
+    reachable = [c for c in COVERAGES if c <= 1 - conformal.absent_error + 1e-12] or [DEFAULT_COVERAGE]
+    return next((c for c in reachable if not conformal.top_only(c)), reachable[-1])
 
 
 def set_members(

@@ -9,7 +9,7 @@ import numpy as np
 import torch
 
 from mtcm_viz.calibration import REGION_GAMMAS, pairs_of
-from mtcm_viz.conformal import DEFAULT_COVERAGE, absent_error_option, candidates_of, coverage_option, coverage_report
+from mtcm_viz.conformal import absent_error_option, candidates_of, coverage_option, coverage_report
 from mtcm_viz.errors import UserError
 from mtcm_viz.inference import Inference, calibrate_scores, prepare_inference, resolve_threshold, scored_split_checks
 from mtcm_viz.inputs import FeatureSet, Scores, make_batch, pair_batches
@@ -124,7 +124,7 @@ def evaluate(
     gammas: list[int] | None = None,
     trials: int = 5,
     threshold: float | None = None,
-    coverage: float = DEFAULT_COVERAGE,
+    coverage: float | None = None,
     absent_error: float | None = None,
     device: str = "cpu",
     cache_dir: Path | None = None,
@@ -142,7 +142,7 @@ def evaluate(
         run_dir, data, split=split, lang=lang, device=device, cache_dir=cache_dir, progress=progress
     )
     threshold = resolve_threshold(threshold, inf.calibration)
-    coverage = coverage_option(coverage)
+    coverage = inf.calibration.coverage if coverage is None else coverage_option(coverage)
     absent_error = absent_error_option(absent_error)
     raw = inf.score(calibrated=False)
     sc = calibrate_scores(raw, inf.calibration)

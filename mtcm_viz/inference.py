@@ -18,10 +18,11 @@ from mtcm_viz.calibration import (
     fit_calibration,
     named_source_reliability,
     split_rule,
+    stopping_scenes,
     threshold_option,
 )
 from mtcm_viz.checkpoint import Checkpoint, load_checkpoint
-from mtcm_viz.conformal import MIN_NONE
+from mtcm_viz.conformal import MIN_NONE, default_coverage
 from mtcm_viz.data import load_split
 from mtcm_viz.data.schema import Dataset
 from mtcm_viz.errors import UserError
@@ -205,11 +206,35 @@ def refit_calibration(
         train_fs = loaded[1]
     else:
         train_fs = _inputs(cks, train_ds, train_root, cache_dir=cache_dir, device=device)
-    _, calib = split_training_samples(train_fs, len(train_ds.scenes), ck.train_config)
-    rule = split_rule(ck.train_config.calibration_fraction, ck.train_config.data_seed)
+    split = held_out(train_fs, len(train_ds.scenes), ck.train_config)
+    calib, rule = split.calib, split.rule
+    for other in cks[1:]:  # no member's early-stopping scenes calibrate the ensemble
+        theirs = held_out(train_fs, len(train_ds.scenes), other.train_config)
+        if theirs.stops_apart:
+            calib = np.setdiff1d(calib, theirs.stop)
     if len(cks) > 1:
         rule = f"{rule}, shared by {len(cks)} ensemble members"
-    return calibrate(model, train_fs, calib, device, rule=rule)
+    return held_out_calibrations(model, train_fs, split, device, calib=calib, rule=rule)[1]
+
+
+def held_out_calibrations(
+    model: torch.nn.Module,
+    fs: FeatureSet,
+    split: HeldOut,
+    device: str,
+    *,
+    calib: np.ndarray | None = None,
+    rule: str = "",
+):
+    """(the early-stopping split's NLL, the checkpoint's calibration): Platt and the sets fitted on the
+    calibration split (``calib``: these samples of it), their default coverage chosen on the early-stopping split
+    (``default_coverage``); one split does both when ``split`` has no early-stopping scenes of its own."""
+    rule = rule or split.rule
+    cal = calibrate(model, fs, split.calib if calib is None else calib, device, rule=rule)
+    stop = calibrate(model, fs, split.stop, device, rule=rule) if split.stops_apart else cal
+    if cal is not None:
+        cal = cal.with_coverage(default_coverage(stop.sets if stop is not None else None))
+    return (stop.fit.get("nll_after") if stop is not None else None), cal
 
 
 def _members_training_data(
@@ -281,15 +306,43 @@ def _limit(ds: Dataset, limit: int) -> Dataset:
 # --- the calibration split ------------------------------------------------------------------
 
 
-def split_training_samples(fs: FeatureSet, n_scenes: int, cfg: TrainConfig) -> tuple[np.ndarray, np.ndarray]:
-    """(samples trained on, calibration samples): the calibration scenes' samples are held out, then the
-    ``train_fraction`` subset of the rest is drawn (both seeded)."""
-    held = np.isin(fs.sample_scene, calibration_scenes(n_scenes, cfg.calibration_fraction, cfg.data_seed))
-    pool, calib = np.flatnonzero(~held), np.flatnonzero(held)
+@dataclass(frozen=True)
+class HeldOut:
+    """A training split's samples by use: trained on, read by early stopping, calibrated on (``stop`` is
+    ``calib`` when one split does both: no patience, or fewer than two held-out scenes), and the rule in words."""
+
+    train: np.ndarray
+    stop: np.ndarray
+    calib: np.ndarray
+    rule: str
+
+    @property
+    def stops_apart(self) -> bool:
+        """Whether early stopping read scenes of its own (then none of them calibrates)."""
+        return self.stop is not self.calib
+
+
+def held_out(fs: FeatureSet, n_scenes: int, cfg: TrainConfig) -> HeldOut:
+    """The calibration scenes' samples are held out (with patience, a share ``stop_share`` of those scenes
+    early-stops training and the others calibrate), then the ``train_fraction`` subset of the rest is drawn
+    (all seeded)."""
+    scenes = calibration_scenes(n_scenes, cfg.calibration_fraction, cfg.data_seed)
+    stop_scenes = stopping_scenes(scenes, cfg.stop_share if cfg.stops_on_own_split else 0.0, cfg.data_seed)
+    held = np.isin(fs.sample_scene, scenes)
+    pool = np.flatnonzero(~held)
+    calib = np.flatnonzero(held & ~np.isin(fs.sample_scene, stop_scenes))
+    stop = np.flatnonzero(np.isin(fs.sample_scene, stop_scenes)) if len(stop_scenes) else calib
     if cfg.train_fraction < 1:
         n = max(1, int(round(cfg.train_fraction * len(pool))))
         pool = np.sort(np.random.default_rng(cfg.data_seed).choice(pool, size=n, replace=False))
-    return pool, calib
+    rule = split_rule(cfg.calibration_fraction, cfg.data_seed, cfg.stop_share if len(stop_scenes) else 0.0)
+    return HeldOut(pool, stop, calib, rule)
+
+
+def split_training_samples(fs: FeatureSet, n_scenes: int, cfg: TrainConfig) -> tuple[np.ndarray, np.ndarray]:
+    """(samples trained on, calibration samples) of ``held_out``."""
+    h = held_out(fs, n_scenes, cfg)
+    return h.train, h.calib
 
 
 def calibrate(model: torch.nn.Module, fs: FeatureSet, samples: np.ndarray, device: str, *, rule: str):

@@ -10,7 +10,7 @@ from typing import Final
 
 from mtcm_viz.calibration import IDENTITY
 from mtcm_viz.checkpoint import load_checkpoint
-from mtcm_viz.conformal import DEFAULT_COVERAGE, TOP_ONLY_NOTE, coverage_option
+from mtcm_viz.conformal import TOP_ONLY_NOTE, coverage_option
 from mtcm_viz.errors import UserError
 from mtcm_viz.inference import Inference, prepare_inference, resolve_threshold, scored_split_checks
 from mtcm_viz.shift import warnings
@@ -46,7 +46,7 @@ def predict(
     split: str = "validation",
     lang: str = "en",
     threshold: float | None = None,
-    coverage: float = DEFAULT_COVERAGE,
+    coverage: float | None = None,
     limit: int | None = None,
     only_errors: bool = False,
     device: str = "cpu",
@@ -54,17 +54,18 @@ def predict(
     progress=None,
 ) -> PredictSummary:
     """Score a split (default: the embedded demo on its regenerated split) and log it to ``sink``; candidate
-    sets at ``coverage`` (the checkpoint's conformal calibration; the likely candidates without one). Several
+    sets at ``coverage`` (default: the one the checkpoint chose at training) from the checkpoint's conformal
+    calibration (the likely candidates without one). Several
     checkpoints are scored as a deep ensemble (``prepare_inference``)."""
     if threshold is not None:
         resolve_threshold(threshold, IDENTITY)  # a bad value fails before anything is loaded
-    coverage = coverage_option(coverage)
+    coverage = None if coverage is None else coverage_option(coverage)
 
     given = checkpoint if isinstance(checkpoint, list) else [checkpoint] if checkpoint else []
     cks = [load_checkpoint(c) for c in given] or [load_checkpoint(demo_checkpoint_path())]
     ck = cks[0]
     if ck.calibration is not None and ck.calibration.sets is not None:  # before any feature is extracted
-        ck.calibration.sets.check_reachable(coverage)
+        ck.calibration.sets.check_reachable(ck.calibration.coverage if coverage is None else coverage)
     props = {"embedded_demo": str(not given)}
     if data is None and given:
         saved = ck.info.get("data")
@@ -81,6 +82,7 @@ def predict(
         if data is None:
             props["dataset_note"] = "synthetic demo split, generated on the fly"
         conformal = inf.calibration.sets
+        coverage = inf.calibration.coverage if coverage is None else coverage
         sets = candidate_sets(scores.likelihood, threshold, conformal, coverage)
         props["set_rule"] = "conformal" if conformal else "threshold"
         top_only = bool(conformal) and conformal.top_only(coverage)

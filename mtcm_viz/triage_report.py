@@ -12,8 +12,9 @@ from typing import Any, Final
 
 import numpy as np
 
-from mtcm_viz.calibration import DEFAULT_THRESHOLD, threshold_option
-from mtcm_viz.conformal import DEFAULT_COVERAGE, Conformal, absent_error_option, coverage_option
+from mtcm_viz.calibration import threshold_option
+from mtcm_viz.conformal import Conformal, absent_error_option, coverage_option
+from mtcm_viz.defaults import DEFAULT_COVERAGE, DEFAULT_THRESHOLD
 from mtcm_viz.errors import UserError
 from mtcm_viz.facets import FACETS
 from mtcm_viz.io import write_text_atomic

@@ -15,7 +15,7 @@ import sys
 from pathlib import Path
 
 from mtcm_viz.checkpoint import load_checkpoint
-from mtcm_viz.conformal import DEFAULT_COVERAGE
+from mtcm_viz.defaults import DEFAULT_COVERAGE
 from mtcm_viz.inference import prepare_inference
 from mtcm_viz.predict import demo_checkpoint_path, demo_data, run_properties
 from mtcm_viz.triage import candidate_sets, triage_samples

@@ -10,6 +10,7 @@ PACKAGES = ("cli", "mtcm_viz", "mtcm_model")
 LAYERS = {  # inside mtcm_viz: a module may import only lower layers and its own package
     "mtcm_viz.errors": 0,
     "mtcm_viz.categories": 0,
+    "mtcm_viz.defaults": 0,
     "mtcm_viz.io": 1,
     "mtcm_viz.data": 1,
     "mtcm_viz.metrics": 1,

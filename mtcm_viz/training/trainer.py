@@ -15,13 +15,12 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, Final
 
 import numpy as np
 import torch
 
 from mtcm_model import PRESETS, ModelConfig, TrainConfig, build_model
-from mtcm_viz.calibration import split_rule
 from mtcm_viz.checkpoint import (
     CONFIG_FILE,
     MODEL_FILE,
@@ -37,7 +36,7 @@ from mtcm_viz.data.synth import read_manifest
 from mtcm_viz.errors import UserError
 from mtcm_viz.features.cache import ProgressFactory
 from mtcm_viz.features.encoders import EncoderSpec, build_vocab, load_text_encoder
-from mtcm_viz.inference import calibrate, check_device, check_scene_sizes, split_training_samples
+from mtcm_viz.inference import check_device, check_scene_sizes, held_out, held_out_calibrations
 from mtcm_viz.inputs import FeatureSet, build_inputs, make_batch, score_all
 from mtcm_viz.io import FolderLock
 from mtcm_viz.metrics import accuracy, region_pairs, source_accuracy, top1
@@ -224,16 +223,20 @@ def _floats(tensors: dict[str, torch.Tensor]) -> dict[str, float]:
     return dict(zip(tensors, torch.stack([t.float() for t in tensors.values()]).tolist()))
 
 
+NLL_KEY: Final = {True: "stop_nll", False: "calibration_nll"}  # a history row's early-stopping log-loss: on its
+# own split (stop_share), or on the calibration split where one split does both
+
+
 def calibration_nll(calibration) -> float | None:
-    """The calibration split's NLL after Platt (``calibration.fit["nll_after"]``), what early stopping reads and
-    every history row records; None without a calibration."""
+    """A split's NLL after Platt (``calibration.fit["nll_after"]``): what early stopping reads (on its own
+    split) and every history row records; None without a calibration."""
     return calibration.fit.get("nll_after") if calibration is not None else None
 
 
 class EarlyStopping:
-    """Stop once the calibration split's NLL (``calibration.fit["nll_after"]``) has not improved for ``patience``
-    epochs, remembering the best epoch's weights, optimiser state and calibration (``patience`` 0: never stop):
-    a run resumed from the best epoch goes on with that epoch's optimiser moments and step count."""
+    """Stop once the early-stopping split's NLL has not improved for ``patience`` epochs, remembering the best
+    epoch's weights, optimiser state and calibration (``patience`` 0: never stop): a run resumed from the best
+    epoch goes on with that epoch's optimiser moments and step count."""
 
     def __init__(self, patience: int) -> None:
         self.patience = patience
@@ -243,11 +246,20 @@ class EarlyStopping:
         self.optimizers: dict | None = None
         self.calibration = None
 
-    def stop(self, epoch: int, calibration, model: torch.nn.Module, dist: Dist, optimizers: dict | None = None) -> bool:
+    def stop(
+        self,
+        epoch: int,
+        nll: float | None,
+        calibration,
+        model: torch.nn.Module,
+        dist: Dist,
+        optimizers: dict | None = None,
+    ) -> bool:
+        """Whether to stop after ``epoch``, whose early-stopping NLL is ``nll`` (None: not measured) and whose
+        checkpoint holds ``calibration``."""
         decision = False
-        if self.patience > 0 and dist.main and calibration is not None:
-            nll = calibration_nll(calibration)
-            if nll is not None and nll < self.best - 1e-5:
+        if self.patience > 0 and dist.main and nll is not None:
+            if nll < self.best - 1e-5:
                 self.best, self.best_epoch, self.calibration = nll, epoch, calibration
                 self.state = {k: v.detach().clone() for k, v in model.state_dict().items()}
                 self.optimizers = {n: _on_cpu(o.state_dict()) for n, o in (optimizers or {}).items()}
@@ -361,8 +373,8 @@ def _train_locked(
             model, find_unused_parameters=model.ddp_find_unused_parameters
         )
 
-    train_idx, calib_idx = split_training_samples(fs, len(train_ds.scenes), train_cfg)
-    rule = split_rule(train_cfg.calibration_fraction, train_cfg.data_seed)
+    split = held_out(fs, len(train_ds.scenes), train_cfg)
+    train_idx, calib_idx = split.train, split.calib
     ck = ck.with_info(
         seed=train_cfg.seed,
         train_hash=train_ds.content_hash,
@@ -370,6 +382,7 @@ def _train_locked(
         data=str(data),
         train_samples=int(len(train_idx)),
         calibration_samples=int(len(calib_idx)),
+        stopping_samples=int(len(split.stop)) if split.stops_apart else 0,
         world_size=dist.world,
         lang=opts.lang,
         synth=read_manifest(data),
@@ -411,9 +424,9 @@ def _train_locked(
             steps, data_s, model_s = steps + stats.steps, data_s + stats.data_seconds, model_s + stats.model_seconds
             if dist.main:
                 metrics = validate(model, val_fs, val_ds, dist.device)
-                ck = replace(ck, calibration=calibrate(model, fs, calib_idx, dist.device, rule=rule))
-                nll = calibration_nll(ck.calibration)
-                cal = {"calibration_nll": nll} if nll is not None else {}  # what early stopping reads
+                nll, calibration = held_out_calibrations(model, fs, split, dist.device)
+                ck = replace(ck, calibration=calibration)
+                cal = {NLL_KEY[split.stops_apart]: nll} if nll is not None else {}  # what early stopping reads
                 history.append(
                     {"epoch": epoch + 1, **stats.losses, **{f"val_{k}": v for k, v in metrics.items()}, **cal}
                 )
@@ -424,7 +437,7 @@ def _train_locked(
                     curves.log_validation(steps, metrics)
                 save_checkpoint(ck.with_info(epoch=epoch + 1, history=history), model, optimizers)
             last = epoch + 1
-            if stopper.stop(last, ck.calibration, model, dist, optimizers):
+            if stopper.stop(last, nll if dist.main else None, ck.calibration, model, dist, optimizers):
                 stopped_at = last  # on every rank (the decision is broadcast); the best epoch is the main rank's
                 break
         else:
@@ -439,10 +452,10 @@ def _train_locked(
                 ck = replace(ck, calibration=stopper.calibration)
                 info = dict(epoch=stopper.best_epoch, stopped_early=last, history=history)
                 save_checkpoint(ck.with_info(**info), model, optimizers)
-                log.info("stopped at epoch %d: best calibration NLL at epoch %d", last, stopper.best_epoch)
+                log.info("stopped at epoch %d: best early-stopping NLL at epoch %d", last, stopper.best_epoch)
             stopped_at = last
     if train_cfg.epochs == start_epoch and dist.main:
-        ck = replace(ck, calibration=calibrate(model, fs, calib_idx, dist.device, rule=rule))
+        ck = replace(ck, calibration=held_out_calibrations(model, fs, split, dist.device)[1])
         save_checkpoint(ck.with_info(epoch=start_epoch, history=history), model, optimizers)
     teardown_distributed(dist)
     return TrainResult(

@@ -41,6 +41,7 @@ def test_demo_config_v1_migrates(tmp_path):
         gan_lr=5e-4,
         gan_betas=(0.5, 0.9),
         negatives="random",
+        stop_share=0.0,  # stored before early stopping had scenes of its own
     )
     net = build_model(expect_model)
     save_file({k: v.contiguous() for k, v in net.state_dict().items()}, str(run / "model.safetensors"))

@@ -208,3 +208,28 @@ def test_a_coverage_above_one_minus_the_absent_error_is_refused():
     assert len(conf.sets(liks, 0.995, absent_error=0.005)) == 5  # a lower error makes it reachable
     with pytest.raises(UserError, match="absent error of 0.005"):
         conf.check_reachable(0.999, 0.005)
+
+
+def test_the_default_coverage_is_the_first_one_the_top1_does_not_reach():
+    from mtcm_viz.calibration import Calibration
+    from mtcm_viz.conformal import default_coverage
+
+    def conformal(hits: int, n: int = 100, e: float = 0.01) -> Conformal:  # top-1 right on `hits` of n
+        rows = tuple([(0.9, 0.9)] * hits + [(0.4, 0.8)] * (n - hits))
+        return Conformal(tuple(sorted(1 - t / m for t, m in rows)), present=rows, absent_error=e, score="ratio")
+
+    assert default_coverage(conformal(60)) == 0.9  # a weak model: its sets already hold several at 0.9
+    assert default_coverage(conformal(93)) == 0.95  # its top-1 alone reaches 0.9: every set would be one candidate
+    assert conformal(93).top_only(0.9) and not conformal(93).top_only(0.95)
+    assert default_coverage(conformal(97)) == 0.98
+    assert default_coverage(conformal(99)) == 0.98  # reaches all of them: the highest
+    assert default_coverage(conformal(97, e=0.04)) == 0.95  # 0.98 is out of reach with an absent error of 0.04
+    assert default_coverage(None) == 0.9
+    # stored with the checkpoint's calibration, read back as the sets' default; older calibrations: 0.9
+    cal = Calibration(conformal=conformal(60).to_dict()).with_coverage(0.95)
+    again = Calibration.from_dict(cal.to_dict())
+    assert again.coverage == 0.95 and again.sets.coverage == 0.95 and again.conformal["coverage"] == 0.95
+    old = {k: v for k, v in cal.conformal.items() if k != "coverage"}
+    assert Calibration(conformal=old).coverage == 0.9
+    with pytest.raises(ValueError, match="conformal.coverage"):
+        Conformal.from_dict({**cal.conformal, "coverage": 1.5})

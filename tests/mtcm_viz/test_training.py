@@ -111,12 +111,12 @@ def test_early_stopping_keeps_the_best_calibration_epoch():
     for epoch, nll in enumerate([0.5, 0.4, 0.45, 0.41], start=1):
         with torch.no_grad():
             model.weight.fill_(epoch)
-        decisions.append(stop.stop(epoch, Calibration(fit={"nll_after": nll}), model, one))
+        decisions.append(stop.stop(epoch, nll, Calibration(fit={"nll_after": nll}), model, one))
     assert decisions == [False, False, False, True]  # two epochs without a better NLL than epoch 2's
     assert stop.best_epoch == 2 and float(stop.state["weight"][0, 0]) == 2.0
     assert stop.calibration.fit["nll_after"] == 0.4
     never = EarlyStopping(0)
-    assert not any(never.stop(e, Calibration(fit={"nll_after": 1.0 * e}), model, one) for e in range(1, 6))
+    assert not any(never.stop(e, 1.0 * e, Calibration(), model, one) for e in range(1, 6))
 
 
 def test_target_removed_copies_are_instructions_of_their_own(synth_data, cache):
@@ -329,3 +329,46 @@ def test_training_that_reaches_its_last_epoch_keeps_the_best_one(synth_data, cac
     opts = TrainOptions(model="mtcm-ctx", train_overrides=over, encoders=enc, cache_dir=cache, resume=True)
     res = train(synth_data, out, opts)
     assert [h["epoch"] for h in res.history] == [*range(1, best + 1), *range(best + 1, 7)]  # on from the best epoch
+
+
+def test_early_stopping_and_calibration_read_scenes_of_their_own(synth_data, cache, tmp_path):
+    import numpy as np
+
+    from mtcm_viz.data import load_split
+    from mtcm_viz.features.encoders import EncoderSpec
+    from mtcm_viz.inference import held_out, prepare_inference, refit_calibration
+    from mtcm_viz.training.trainer import TrainOptions, train
+
+    out = tmp_path / "apart"
+    over = {"epochs": 3, "patience": 2, "calibration_fraction": 0.5}  # 3 of the 6 scenes held out
+    opts = TrainOptions(model="mtcm", train_overrides=over, encoders=EncoderSpec(image_encoder="tiny"), cache_dir=cache)
+    res = train(synth_data, out, opts)
+    ck = load_checkpoint(out)
+    inf = prepare_inference(ck, synth_data, split="train", cache_dir=cache)
+    split = held_out(inf.fs, len(load_split(synth_data, "train").scenes), ck.train_config)
+    scenes = lambda idx: set(inf.fs.sample_scene[idx].tolist())
+    assert split.stops_apart and scenes(split.stop) and scenes(split.calib)
+    assert not scenes(split.stop) & scenes(split.calib)  # no scene both selects the model and calibrates it
+    assert not (scenes(split.stop) | scenes(split.calib)) & scenes(split.train)  # and none of them is trained on
+    assert (ck.info["stopping_samples"], ck.info["calibration_samples"]) == (len(split.stop), len(split.calib))
+    assert "early-stop" in ck.calibration.rule
+    assert all("stop_nll" in h and "calibration_nll" not in h for h in res.history)
+    # the stored calibration is the calibration split's (refit there from the weights), not the early-stopping one's
+    again = refit_calibration([ck], ck.build(), synth_data, cache_dir=cache)
+    assert again.fit["nll_after"] == pytest.approx(ck.calibration.fit["nll_after"], rel=1e-6)
+    assert again.fit["samples"] == len(split.calib) and np.isfinite(again.fit["nll_after"])
+    assert ck.info["history"][ck.info["epoch"] - 1]["stop_nll"] == min(h["stop_nll"] for h in res.history)
+
+
+def test_a_checkpoint_stored_before_the_early_stopping_split_keeps_one_split():
+    from mtcm_viz.checkpoint import checkpoint_from_json
+    from mtcm_viz.predict import demo_checkpoint_path
+
+    meta = json.loads((demo_checkpoint_path() / "config.json").read_text())
+    assert "stop_share" not in meta["train_config"]  # the shipped demo predates it
+    meta["train_config"]["patience"] = 3
+    ck = checkpoint_from_json(meta, demo_checkpoint_path(), where="config.json")
+    assert ck.train_config.stop_share == 0.0 and not ck.train_config.stops_on_own_split  # it was calibrated that way
+    from mtcm_model import TrainConfig
+
+    assert TrainConfig(patience=3).stops_on_own_split and not TrainConfig().stops_on_own_split  # new runs split

@@ -1,0 +1,14 @@
+"""The defaults a user meets, defined once: the library's modules and the CLI read them from here.
+
+A checkpoint trained by this version stores its own (the candidate sets' coverage chosen on its early-stopping
+split, the calibrated threshold, the absent test's error rate); these apply where a checkpoint has none.
+"""
+
+from __future__ import annotations
+
+from typing import Final
+
+DEFAULT_COVERAGE: Final = 0.9  # the candidate sets' coverage where a checkpoint chose none (calibrated before)
+COVERAGES: Final = (0.9, 0.95, 0.98)  # the default coverages training chooses from (``conformal.default_coverage``)
+ABSENT_ERROR: Final = 0.01  # share of instructions with a target that the absent test may call "target absent"
+DEFAULT_THRESHOLD: Final = 0.5  # "likely" threshold of checkpoints without a calibration
