@@ -82,8 +82,8 @@ def train(
         Optional[int],
         typer.Option(
             min=0,
-            help="Stop once the calibration split's log-loss has not improved for this many epochs, keeping the "
-            "best epoch (0: every epoch; default: the preset's).",
+            help="Stop once the early-stopping split's log-loss (half of the held-out scenes) has not improved for "
+            "this many epochs, keeping the best epoch (0: every epoch; default: the preset's).",
         ),
     ] = None,
     gamma: Annotated[Optional[int], typer.Option(min=1, help="Incorrect pairs per correct pair.")] = None,
@@ -192,6 +192,7 @@ def train(
             f"stopped early at epoch {res.stopped_early}" if res.stopped_early < res.epochs else "last epoch trained"
         )
         typer.echo(
-            f"{ended}: the calibration split's NLL was best at epoch {res.best_epoch}, whose weights the checkpoint keeps"
+            f"{ended}: the early-stopping split's NLL was best at epoch {res.best_epoch}, whose weights the checkpoint "
+            "keeps"
         )
     typer.echo(f"checkpoint: {out} ({res.steps} steps, {res.seconds:.0f} s)")

@@ -8,10 +8,11 @@ from typing import Final
 CATEGORIES: Final = (
     "correct",
     "ambiguous",
+    "unsure",
     "none_likely",
     "wrong_source",
     "misclassified",
     "correct_reject",
     "false_accept",
 )
-ERROR_CATEGORIES: Final = ("ambiguous", "none_likely", "wrong_source", "misclassified", "false_accept")
+ERROR_CATEGORIES: Final = ("ambiguous", "unsure", "none_likely", "wrong_source", "misclassified", "false_accept")

@@ -85,3 +85,18 @@ def facets(text: str) -> dict[str, str | bool]:
 def facet_names(f: dict[str, str | bool]) -> tuple[str, ...]:
     """The facets that hold, in FACETS order (``source`` / ``destination`` when a position is named)."""
     return tuple(k for k in FACETS if f[k])
+
+
+TELLING: Final = ("size", "ordinal", "relation", "negation")  # facets written to single out one of look-alikes
+
+
+def telling_facet(text: str, source_a: int, source_b: int) -> str | None:
+    """What in the words can tell two candidates apart, in sources ``source_a`` and ``source_b``: a size word, an
+    ordinal or comparative, a relation to a landmark, a negation, or a named source where the two lie in
+    different sources; None when the words use none of these (then what they say, a kind and a colour, can fit
+    both alike: the words fit several)."""
+    f = facets(text)
+    told = next((k for k in TELLING if f[k]), None)
+    if told is None and f["source"] and source_a != source_b:
+        told = "source"
+    return told

@@ -16,12 +16,19 @@ Samples whose target is in the scene:
                         fits them. Only with ``read_sources``: predict sets it when that reader was
                         reliable on the calibration split.
 2. ``correct``       -- the set is the target alone.
-3. ``ambiguous``     -- the set holds the target and at least one other candidate: the words fit
-                        several. When the source reader is read and sure, only members in the source the
-                        words name count (a look-alike in another bin does not fit "from the left box").
-4. ``none_likely``   -- the set holds no candidate: the model says nothing fits (target absent, or
+3. ``ambiguous``     -- the set holds the target and at least one other candidate, and nothing in the
+                        words tells the target from the most likely other one (``facets.telling_facet``: no
+                        size word, ordinal, relation or negation, and no named source that only one of them
+                        lies in): the words fit several. When the source reader is read and sure, only
+                        members in the source the words name count (a look-alike in another bin does not
+                        fit "from the left box").
+4. ``unsure``        -- the same set, but the words use something that tells the two apart (``told_by``:
+                        "size", "ordinal", "relation", "negation" or "source"): they single out one
+                        candidate, and the model could not tell which. Without the words (``words`` None)
+                        such a set is ``ambiguous``.
+5. ``none_likely``   -- the set holds no candidate: the model says nothing fits (target absent, or
                         the words do not describe the target: the paper's "green ball" that is yellow).
-5. ``misclassified`` -- the set holds other candidates, not the target.
+6. ``misclassified`` -- the set holds other candidates, not the target.
 
 Samples whose target is absent from the scene:
 - ``correct_reject`` -- the set holds no candidate;
@@ -37,6 +44,7 @@ import numpy as np
 
 from mtcm_viz.categories import CATEGORIES, ERROR_CATEGORIES
 from mtcm_viz.conformal import Conformal, candidates_of, set_members
+from mtcm_viz.facets import telling_facet
 
 __all__ = ["CATEGORIES", "ERROR_CATEGORIES"]  # re-exported: the names live in mtcm_viz.categories
 
@@ -68,6 +76,7 @@ class SampleTriage:
     top1_correct: bool | None
     members: list[int]  # the candidate set (candidate indices, then NONE when "none of these" is in it)
     target_in_set: bool  # the annotated answer is in the set: the target; for an absent target, no candidate
+    told_by: str | None = None  # ``unsure``: what in the words tells the target from its closest rival
 
     @property
     def set_candidates(self) -> list[int]:
@@ -95,9 +104,10 @@ def categorize(
     members: list[int] | None = None,
     read_sources: bool = True,
     source_confidence: float | None = None,
+    words: str | None = None,
 ) -> SampleTriage:
-    """The category of one sample from its candidate set ``members`` (default: the likely candidates; see
-    the module docstring for the priority order)."""
+    """The category of one sample from its candidate set ``members`` (default: the likely candidates) and its
+    instruction's ``words`` (see the module docstring for the priority order)."""
     lik = np.asarray(likelihood, dtype=np.float64)
     members = set_members(lik, threshold) if members is None else list(members)
     in_set = candidates_of(members)
@@ -112,14 +122,19 @@ def categorize(
     named = named_source if named_source is not None else source_probs[top] if source_probs is not None else None
     sure = SOURCE_CONFIDENCE if source_confidence is None else source_confidence  # None: not calibrated
     reads = read_sources and named is not None and float(np.max(named)) >= sure
-    fitting = in_set
+    fitting, told = in_set, None
     if reads:  # look-alikes in other sources do not fit words that name a source
         named_k = int(np.argmax(named))
         fitting = [k for k in in_set if candidate_sources[k] == named_k]
     if reads and not any(candidate_sources[k] == named_k for k in in_set or [top]):
         cat = "wrong_source"
     elif target in in_set:
-        cat = "correct" if not [k for k in fitting if k != target] else "ambiguous"
+        rivals = [k for k in fitting if k != target]
+        cat = "correct" if not rivals else "ambiguous"
+        if rivals and words is not None:
+            rival = max(rivals, key=lambda k: lik[k])
+            told = telling_facet(words, int(candidate_sources[target]), int(candidate_sources[rival]))
+            cat = "unsure" if told else cat
     elif not in_set:
         cat = "none_likely"
     else:
@@ -134,6 +149,7 @@ def categorize(
         bool(top == target),
         members,
         target in in_set,
+        told if cat == "unsure" else None,
     )
 
 
@@ -174,6 +190,7 @@ def triage_samples(
             members=None if sets is None else sets[i],
             read_sources=read_sources,
             source_confidence=source_confidence,
+            words=s.instruction,
         )
         for i, s in enumerate(samples)
     ]

@@ -130,6 +130,7 @@ def retriage(
             candidate_sources=[int(x) for x in s["candidate_sources"].split(",")],
             named_source=reader if len(reader) else None,
             members=members,
+            words=s["instruction"],
             **opts,
         )
         out.append(
@@ -189,7 +190,7 @@ def set_summary(rec: RunRecord) -> dict[str, Any] | None:
     }
 
 
-ASKS: Final = ("ambiguous",)  # the categories at which a robot asks which object is meant
+ASKS: Final = ("ambiguous", "unsure")  # the categories at which a robot asks which object is meant
 
 
 def ask_metrics(rec: RunRecord, tag: str = "ambiguous") -> dict[str, Any] | None:

@@ -30,6 +30,7 @@ LAYERS = {  # inside mtcm_viz: a module may import only lower layers and its own
     "mtcm_viz.evaluate": 5,
     "mtcm_viz.triage_report": 5,
     "mtcm_viz.predict": 5,
+    "mtcm_viz.audit": 6,
 }
 
 

@@ -592,7 +592,7 @@ def _markdown(
     gt = "absent from the scene" if s.target is None else f"#{s.target} (source {src_name(s.target_source)})"
     pred = ", ".join(f"#{k} ({lik[k]:.2f})" for k in likely) or "none likely"
     rows = [
-        ("category", f"**{t.category}**"),
+        ("category", f"**{t.category}**" + (f" (the words' {t.told_by} should tell them apart)" if t.told_by else "")),
         ("dataset tags", ", ".join(s.tags) or "-"),
         ("facets (from the words)", ", ".join(facet_names(facets(s.instruction))) or "-"),
         ("ground truth", gt),

@@ -67,6 +67,7 @@ def test_recording_content(run, synth_data, tmp_path):
     assert {r[_col("category")][0] for r in samples} <= {
         "correct",
         "ambiguous",
+        "unsure",
         "none_likely",
         "wrong_source",
         "misclassified",

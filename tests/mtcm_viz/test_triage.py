@@ -180,9 +180,10 @@ def test_triage_read_back_equals_what_predict_computed(two_runs, synth_data, tmp
     several = [r for r, f in rows_t if f]
     one = [r for r, f in rows_t if not f]
     assert several and one and ask["n"] == len(rows_t) and ask["n_tagged"] == len(several)
-    assert ask["help_rate"] == pytest.approx(np.mean([r["category"] == "ambiguous" for r, _ in rows_t]))
-    assert ask["over_ask"] == pytest.approx(np.mean([r["category"] == "ambiguous" for r in one]))
-    assert ask["over_step"] == pytest.approx(np.mean([r["category"] != "ambiguous" for r in several]))
+    asks = ("ambiguous", "unsure")  # the robot asks at a set of several, whether the words' or the model's
+    assert ask["help_rate"] == pytest.approx(np.mean([r["category"] in asks for r, _ in rows_t]))
+    assert ask["over_ask"] == pytest.approx(np.mean([r["category"] in asks for r in one]))
+    assert ask["over_step"] == pytest.approx(np.mean([r["category"] not in asks for r in several]))
     right = [r["target_in_set"] and (r["set_size"] > 1) == f and r["set_size"] >= 1 for r, f in rows_t]
     assert ask["set_size_correct"] == pytest.approx(np.mean(right))
 
@@ -385,3 +386,28 @@ def test_contact_sheet_of_the_most_confident_errors(two_runs, tmp_path):
         assert marked(PREFERRED_COLOUR) == (s["top_candidate"] != s["target"])
     res = runner.invoke(app, ["triage", str(a), "--sheet", str(tmp_path / "x.png"), "--category", "nonsense"])
     assert res.exit_code == 1 and not (tmp_path / "x.png").exists()
+
+
+def test_a_set_of_several_is_ambiguous_only_when_nothing_in_the_words_tells_them_apart():
+    from mtcm_viz.facets import telling_facet
+
+    lik, members = np.array([0.8, 0.7, 0.1, 0.05]), [0, 1]  # the target #0 and #1 (both in source 0) in the set
+
+    def triage(words, sources=SRC):
+        t = categorize(lik, 0, 0.5, candidate_sources=sources, members=members, words=words)
+        return t.category, t.told_by
+
+    assert triage("bring me the red cup") == ("ambiguous", None)  # a kind and a colour: both can fit
+    assert triage("bring me the red cup from the left box") == ("ambiguous", None)  # both lie in that box
+    assert triage("bring me the red cup from the left box", [0, 1, 1, 2]) == ("unsure", "source")  # only one does
+    assert triage("bring me the big red cup") == ("unsure", "size")  # written to single one out
+    assert triage("the leftmost red cup") == ("unsure", "ordinal")
+    assert triage("the red cup next to the bottle") == ("unsure", "relation")
+    assert triage("the cup that is not red") == ("unsure", "negation")
+    assert triage(None) == ("ambiguous", None)  # without the words: the set alone
+    assert categorize(lik, 0, 0.5, candidate_sources=SRC, members=[0], words="the big cup").category == "correct"
+    assert categorize(lik, 2, 0.5, candidate_sources=SRC, members=[0, 1], words="the big cup").category == (
+        "misclassified"  # the target is not in the set: the words' facets do not matter
+    )
+    assert telling_facet("pick the white bottle in the lower right box", 3, 3) is None
+    assert telling_facet("pick the white bottle in the lower right box", 3, 1) == "source"
