@@ -180,3 +180,33 @@ def view(
             ds = view_split(data, save, split=split, lang=lang.value, skip_invalid=skip_invalid, progress=progress)
         _report_skipped(ds)
     typer.echo(f"wrote {len(ds.samples)} samples to {save}; open it with: mtcm-viz open {save}")
+
+
+@app.command()
+def fix(
+    data: DataArg,
+    reviewed: Annotated[
+        Path, typer.Argument(metavar="REVIEWED.csv", help="audit's suspects.csv with the action column filled.")
+    ],
+    out: Annotated[Path, typer.Option(help="Folder for the fixed data set (new or empty; never DATA).")],
+    lang: LangOpt = Lang.en,
+) -> None:
+    """Write a data set with the reviewed drops and relabels applied.
+
+    Reads the action column of `mtcm-viz audit`'s suspects.csv (keep, drop, or relabel: the instruction goes to
+    the suggested candidate; empty: keep) and writes a new PFN-PIC-layout folder: the train split with those
+    changes, every other file copied, the images hard-linked where the file system allows. DATA is never edited.
+
+    Examples:
+
+    \b
+      mtcm-viz dataset fix DATA audit/suspects.csv --out DATA-fixed
+    """
+    from mtcm_viz.audit import fix_dataset
+
+    with user_errors():
+        rep = fix_dataset(data, reviewed, out, lang=lang.value)
+    typer.echo(
+        f"wrote {rep.out}: {rep.dropped} dropped, {rep.relabelled} relabelled, {rep.kept} kept as reviewed "
+        f"({rep.rows} reviewed rows; every other instruction as it was)"
+    )

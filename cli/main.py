@@ -22,6 +22,7 @@ COMMANDS: Final = {
     "open": ("cli.predict", "open_", "Open a recording in the viewer, at a chosen sample."),
     "triage": ("cli.triage", "triage", "Error categories of a recording, without the model."),
     "compare": ("cli.triage", "compare", "Two recordings of one split side by side."),
+    "audit": ("cli.audit", "audit", "Find the label errors of a training split, out of sample."),
     "dataset": ("cli.dataset", "app", "Synthesise, summarise and view data sets."),
     "features": ("cli.features", "app", "Compute and cache encoder features."),
 }

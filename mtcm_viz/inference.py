@@ -321,6 +321,16 @@ class HeldOut:
         """Whether early stopping read scenes of its own (then none of them calibrates)."""
         return self.stop is not self.calib
 
+    def without(self, scenes: np.ndarray, sample_scene: np.ndarray) -> HeldOut:
+        """The same split with the samples of these scenes in no part (an audit's held-out fold)."""
+        if not len(scenes):
+            return self
+        gone = np.isin(sample_scene, scenes)
+        keep = lambda idx: idx[~gone[idx]]
+        calib = keep(self.calib)
+        rule = f"{self.rule}; {len(scenes)} scenes left out of all of it (an audit's held-out fold)"
+        return HeldOut(keep(self.train), keep(self.stop) if self.stops_apart else calib, calib, rule)
+
 
 def held_out(fs: FeatureSet, n_scenes: int, cfg: TrainConfig) -> HeldOut:
     """The calibration scenes' samples are held out (with patience, a share ``stop_share`` of those scenes

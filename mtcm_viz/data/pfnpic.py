@@ -193,6 +193,8 @@ def _parse_line(
             samples.append(Sample(scene, text_, k, cand_src[k], dests[k], tag))
     for text_, tag in _parse_unmatched(rec.get("unmatched_instructions")):
         samples.append(Sample(scene, text_, None, None, None, tuple(dict.fromkeys(("absent", *tag)))))
+    if not samples:  # an object may be a candidate only ("instructions": []), an image needs one instruction
+        raise _LineError("no instruction: every objects[].instructions is empty and none is unmatched")
     return scene, samples, img_hash
 
 
@@ -291,8 +293,6 @@ def _parse_instructions(raw: Any, where: str) -> list[str]:
         raise _LineError(f"{where}: missing")
     if not isinstance(raw, list):
         raise _LineError(f"{where}: expected a list of strings, got {_kind(raw)}")
-    if not raw:
-        raise _LineError(f"{where}: empty list")
     for k, t in enumerate(raw):
         if not isinstance(t, str):
             raise _LineError(f"{where}[{k}]: expected a string, got {_kind(t)}")

@@ -63,6 +63,7 @@ class TrainOptions:
     rrd: Path | None = None  # training curves recording
     lang: str = "en"
     cache_dir: Path | None = None
+    exclude_scenes: tuple[int, ...] = ()  # training-split scenes (by index) neither trained nor calibrated on
 
 
 @dataclass
@@ -373,7 +374,7 @@ def _train_locked(
             model, find_unused_parameters=model.ddp_find_unused_parameters
         )
 
-    split = held_out(fs, len(train_ds.scenes), train_cfg)
+    split = held_out(fs, len(train_ds.scenes), train_cfg).without(np.asarray(opts.exclude_scenes), fs.sample_scene)
     train_idx, calib_idx = split.train, split.calib
     ck = ck.with_info(
         seed=train_cfg.seed,
@@ -383,6 +384,7 @@ def _train_locked(
         train_samples=int(len(train_idx)),
         calibration_samples=int(len(calib_idx)),
         stopping_samples=int(len(split.stop)) if split.stops_apart else 0,
+        **({"excluded_scenes": len(opts.exclude_scenes)} if opts.exclude_scenes else {}),
         world_size=dist.world,
         lang=opts.lang,
         synth=read_manifest(data),

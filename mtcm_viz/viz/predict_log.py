@@ -83,7 +83,7 @@ def shown_fields(scores: Scores, words: bool = False) -> tuple[str, ...]:
     return tuple(f for fs in schema.SAMPLE_GROUPS.values() for f in fs if f not in drop)
 
 
-def blueprint():
+def blueprint(extra_tabs: tuple[str, ...] = ()):
     """The default layout: the scene and the instruction with the plots beside them, and below, across the
     whole width, the samples table and one table per error category (columns grouped as
     ``schema.SAMPLE_GROUPS``: what a reviewer reads first on the left)."""
@@ -123,7 +123,7 @@ def blueprint():
                 ),
                 column_shares=[3, 2],
             ),
-            rrb.Tabs(table("samples"), *(table(c, c) for c in (*ERROR_CATEGORIES, "suspects"))),
+            rrb.Tabs(table("samples"), *(table(c, c) for c in (*ERROR_CATEGORIES, "suspects", *extra_tabs))),
             row_shares=[5, 3],
         ),
         rrb.BlueprintPanel(state="collapsed"),
@@ -144,8 +144,11 @@ def log_predictions(
     calibration: Calibration | None = None,
     training_words: frozenset[str] | None = None,
     progress: Callable[[str, int | None], Callable[[int], None]] | None = None,
+    tabs: dict[str, dict[int, str]] | None = None,
 ) -> PredictSummary:
     """Write one recording of a split's predictions; ``run`` and ``calibration`` become its properties.
+    ``tabs``: more tables after the categories' (name -> {sample index: the line its tab shows}), as ``audit``'s
+    one per kind.
     ``training_words`` (the checkpoint's) marks each instruction's words outside them (``mtcm_viz.wording``).
     ``progress(description, total)`` opens a progress bar (``advance(n)``), once the number of samples is known."""
     import rerun as rr
@@ -154,7 +157,7 @@ def log_predictions(
     scene_rank = {id(sc): k for k, sc in enumerate(ds.scenes)}
     order = sorted(chosen, key=lambda i: (scene_rank[id(ds.samples[i].scene)], i))  # by scene
     fields = shown_fields(scores, training_words is not None)
-    bp = blueprint()
+    bp = blueprint(tuple(tabs or ()))
     with open_stream(
         sink, application_id=schema.APP_ID, recording_id=f"predict-{run['data_hash']}-{run['model']}", blueprint=bp
     ) as rec:
@@ -182,6 +185,11 @@ def log_predictions(
                 last_scene = s.scene.scene_id
                 scenes += 1
             cols.add(step, i, s, t, scores, threshold)
+            for name, lines in (tabs or {}).items():
+                if i in lines:
+                    steps, texts = cols.triage.setdefault(name, ([], []))
+                    steps.append(step)
+                    texts.append(lines[i])
             metrics.add(
                 has_target=s.target is not None,
                 top1_correct=t.top1_correct,

@@ -56,9 +56,9 @@ CASES = {
         [{"image_file": "1.png", "objects": [obj(1, 1, 4, 4, "ok", 5)]}],
         r":1: objects\[0\]\.instructions\[1\]: expected a string, got a number",
     ),
-    "empty_instructions": (
+    "empty_instructions": (  # an object may be a candidate only, but an image needs an instruction
         [{"image_file": "1.png", "objects": [obj(1, 1, 4, 4)]}],
-        r":1: objects\[0\]\.instructions: empty list",
+        r":1: no instruction: every objects\[\]\.instructions is empty",
     ),
     "missing_image": (
         [{"image_file": "9.png", "objects": [obj(1, 1, 4, 4, "a")]}],

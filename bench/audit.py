@@ -1,0 +1,83 @@
+"""How well ``mtcm-viz audit`` finds moved labels: precision at K (K = the instructions the data's ``label_noise``
+tag marks, moved to another object of their image by ``dataset synth --label-noise``) and recall within the top
+2K, from an audit's suspects.csv; with ``--time``, the audit's minutes against one ``train`` of the same preset,
+run side by side here. The tags only measure.
+
+Usage: python bench/audit.py DATA AUDIT_DIR [--train-out RUN --epochs N] [--json FILE --label NAME]
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import time
+from pathlib import Path
+
+
+def score(data: Path, suspects: Path) -> dict:
+    """Precision at K and recall within 2K of the suspects ranking against the label_noise tags."""
+    from mtcm_viz.data import load_split
+
+    ds = load_split(data, "train")
+    moved = {(s.scene.scene_id, s.instruction, s.target) for s in ds.samples if "label_noise" in s.tags}
+    with open(suspects, encoding="utf-8") as f:
+        rows = list(csv.DictReader(f))
+    hit = [(r["scene"], r["instruction"], int(r["annotated"])) in moved for r in rows]
+    k = len(moved)
+    kinds = {}
+    for r, h in zip(rows[:k], hit[:k]):
+        kinds.setdefault(r["kind"], [0, 0])
+        kinds[r["kind"]][0] += 1
+        kinds[r["kind"]][1] += h
+    return {
+        "instructions": len(rows),
+        "moved": k,
+        "precision_at_k": sum(hit[:k]) / k if k else None,
+        "recall_at_2k": sum(hit[: 2 * k]) / k if k else None,
+        "top_k_kinds": {kd: {"n": n, "moved": m} for kd, (n, m) in kinds.items()},
+    }
+
+
+def main() -> None:
+    from categories import write_json
+
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("data", type=Path)
+    ap.add_argument("audit", type=Path)
+    ap.add_argument("--audit-minutes", type=float, help="the audit's wall time (its last line says it)")
+    ap.add_argument("--train-out", type=Path, help="time one train of the same preset into this folder")
+    ap.add_argument("--model", default="mtcm")
+    ap.add_argument("--epochs", type=int)
+    ap.add_argument("--image-encoder", default="efficientnet-lite0")
+    ap.add_argument("--json", type=Path)
+    ap.add_argument("--label", default="run")
+    args = ap.parse_args()
+    res = score(args.data, args.audit / "suspects.csv")
+    if args.train_out:
+        from mtcm_viz.features.encoders import EncoderSpec
+        from mtcm_viz.training.trainer import TrainOptions, train
+
+        over = {"epochs": args.epochs} if args.epochs else {}
+        t = time.perf_counter()
+        enc = EncoderSpec(image_encoder=args.image_encoder)
+        train(
+            args.data,
+            args.train_out,
+            TrainOptions(model=args.model, train_overrides=over, encoders=enc, overwrite=True),
+        )
+        res["train_minutes"] = (time.perf_counter() - t) / 60
+    if args.audit_minutes is not None:
+        res["audit_minutes"] = args.audit_minutes
+        if "train_minutes" in res:
+            res["audit_over_train"] = args.audit_minutes / res["train_minutes"]
+    print(
+        f"{res['moved']} moved of {res['instructions']}: precision at K {res['precision_at_k']:.3f}, recall within 2K "
+        f"{res['recall_at_2k']:.3f}; top-K kinds {res['top_k_kinds']}"
+        + (f"; audit / train {res['audit_over_train']:.2f}" if "audit_over_train" in res else "")
+    )
+    if args.json:
+        write_json(args.json, args.label, res)
+
+
+if __name__ == "__main__":
+    main()
