@@ -32,7 +32,8 @@ def extract(
 
     \b
       mtcm-viz features extract DATA
-      mtcm-viz features extract DATA --text-encoder bert-large-uncased --image-encoder vgg16
+      mtcm-viz features extract DATA --text-encoder bert-large-uncased \\
+        --image-encoder vgg16
     """
     from mtcm_viz.features.cache import extract_splits
     from mtcm_viz.inference import check_device

@@ -39,7 +39,27 @@ def build_command(name: str):
         one.command(name)(obj)
         cmd = typer.main.get_command(one)
     cmd.name = name
+    readable_metavars(cmd)
     return cmd
+
+
+def readable_metavars(cmd) -> None:
+    """Options without a metavar of their own show one a person reads (N, X, PATH, TEXT) instead of typer's
+    type placeholders (``<int range>``, ``<list[Path]>``); choices keep their list of values."""
+    from pathlib import Path
+    from typing import get_args
+
+    for sub in getattr(cmd, "commands", {}).values():
+        readable_metavars(sub)
+    for p in cmd.params:
+        desc = getattr(p, "type_descriptor", None)
+        if type(p).__name__ == "TyperArgument" and p.metavar is not None:  # DATA, RECORDING: no "<path>" after
+            p.display_type_rich = lambda ctx: None
+            continue
+        if type(p).__name__ != "TyperOption" or desc is None or p.is_flag or p.metavar is not None or desc.is_choice:
+            continue
+        inner = get_args(desc.annotation)[0] if desc.is_list and get_args(desc.annotation) else desc.annotation
+        p.metavar = {int: "N", float: "X", str: "TEXT", Path: "PATH"}.get(inner, "PATH" if desc.is_path else "TEXT")
 
 
 class LazyCommands(TyperGroup):

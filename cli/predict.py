@@ -54,7 +54,8 @@ def predict(
       mtcm-viz predict --save run.rrd
       mtcm-viz predict --checkpoint runs/ctx --data DATA --save run.rrd
       mtcm-viz predict --checkpoint runs/ctx --data DATA --serve-web
-      mtcm-viz predict --checkpoint runs/s0 --checkpoint runs/s1 --data DATA --save ensemble.rrd
+      mtcm-viz predict --checkpoint runs/s0 --checkpoint runs/s1 --data DATA \\
+        --save ensemble.rrd
     """
     import tempfile
 

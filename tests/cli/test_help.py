@@ -44,3 +44,17 @@ def test_train_choices_are_the_registrys():
         assert "<" + "|".join(values) + ">" in res.output
     res = CliRunner().invoke(app, ["train", "x", "--out", "y", "--model", "nope"])
     assert res.exit_code == 2 and "mtcm-ctx" in res.output
+
+
+def test_help_shows_metavars_a_person_reads_and_fits_80_columns():
+    import re
+
+    runner = CliRunner()
+    names = [[n] for n in COMMANDS if n not in ("dataset", "features")]
+    names += [["dataset", n] for n in ("synth", "stats", "view", "fix")] + [["features", "extract"]]
+    for name in names:
+        res = runner.invoke(app, [*name, "--help"], env={"COLUMNS": "80"}, terminal_width=80)
+        assert res.exit_code == 0, (name, res.output)
+        placeholders = [m for m in re.findall(r"<[^<>|]+>", res.output) if m not in ("<errors>",)]
+        assert not placeholders, (name, placeholders)  # no <int range>, <list[Path]>, <float>, <path>
+        assert max(len(line) for line in res.output.splitlines()) <= 80, name
