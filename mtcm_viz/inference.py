@@ -29,6 +29,7 @@ from mtcm_viz.errors import UserError
 from mtcm_viz.inputs import FeatureSet, Scores, build_inputs, score_all
 from mtcm_viz.metrics import source_accuracy
 from mtcm_viz.shift import data_checks
+from mtcm_viz.wording import words
 
 
 @dataclass
@@ -68,7 +69,7 @@ class Inference:
         stored = [c.info.get("training_words") for c in (self.members or (self.ck,))]
         if any(w is None for w in stored):
             return None
-        return frozenset(w for ws in stored for w in ws)
+        return frozenset(x for ws in stored for w in ws for x in words(w))  # stored before words(): normalised
 
     def score(self, *, calibrated: bool = True) -> Scores:
         """Likelihoods (calibrated by default) and source probabilities of every (instruction, candidate) pair."""

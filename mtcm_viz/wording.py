@@ -7,12 +7,15 @@ like). ``predict`` marks every instruction's unseen words in the instruction pan
 ``triage`` counts them per category. A reviewer sees which calls rest on words the model never read: a source
 named as "the northwest crate" by a model trained on "upper left box", a typo, a word of another domain.
 
-Words are ``word_tokens`` (lower-case letter and digit runs), so "top-left" is "top" and "left". English
-only: other languages' words are not split by spaces, and nothing is stored for them.
+Words are compared in the form an uncased sub-word encoder reads them (BERT's and MiniLM's basic tokenizer):
+Unicode-normalised (NFKC), lower case, accents stripped, then ``word_tokens`` (letter and digit runs, so
+punctuation goes and "top-left" is "top" and "left"). "Café", "CAFE" and "cafe," are one word. English only:
+other languages' words are not split by spaces, and nothing is stored for them.
 """
 
 from __future__ import annotations
 
+import unicodedata
 from collections import Counter
 from typing import Iterable, Sequence
 
@@ -22,14 +25,21 @@ LANGS = ("en",)  # where a word is what ``word_tokens`` splits out
 MOST_COMMON = 10  # how many unseen words triage lists
 
 
+def words(text: str) -> list[str]:
+    """``text``'s words as an uncased encoder reads them: NFKC, lower case, accents stripped, letter runs."""
+    decomposed = unicodedata.normalize("NFD", unicodedata.normalize("NFKC", text).lower())
+    return word_tokens("".join(c for c in decomposed if unicodedata.category(c) != "Mn"))
+
+
 def known_words(texts: Iterable[str]) -> list[str]:
     """The words of ``texts``, sorted, once each (what a checkpoint stores)."""
-    return sorted({w for t in texts for w in word_tokens(t)})
+    return sorted({w for t in texts for w in words(t)})
 
 
 def unseen_words(text: str, known: frozenset[str]) -> tuple[str, ...]:
-    """The words of ``text`` outside ``known``, in the order they first appear, once each."""
-    return tuple(dict.fromkeys(w for w in word_tokens(text) if w not in known))
+    """The words of ``text`` outside ``known`` (both in ``words``' form), in the order they first appear, once
+    each."""
+    return tuple(dict.fromkeys(w for w in words(text) if w not in known))
 
 
 def unseen_share(texts: Sequence[str], known: frozenset[str]) -> float | None:
