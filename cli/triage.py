@@ -11,6 +11,8 @@ from cli.common import check_outputs, grid, plain, user_errors
 from mtcm_viz.categories import CATEGORIES
 from mtcm_viz.defaults import ABSENT_ERROR
 
+CATEGORY_LIMIT = 10  # --category lists this many samples by default: one screen
+
 RecordingArg = Annotated[Path, typer.Argument(metavar="RECORDING", help="A recording written by predict.")]
 JsonOpt = Annotated[Optional[Path], typer.Option("--json", help="Write the report as JSON.")]
 
@@ -46,6 +48,7 @@ def triage(
         Optional[int],
         typer.Option("--suspects", min=1, help="List the N samples whose label the model most disputes."),
     ] = None,
+    limit: Annotated[int, typer.Option(min=1, help="--category: list at most N samples.")] = CATEGORY_LIMIT,
 ) -> None:
     """Error categories of a recording, without the model.
 
@@ -88,6 +91,9 @@ def triage(
         with user_errors():
             tiles = contact_sheet(recording, sheet, category=category, n=n)
         say(f"wrote {sheet} ({tiles} tiles)")
+    if rep.selected is not None:  # the category's samples, not the whole report again
+        _selected(say, recording, rep, limit)
+        return
     _summary(console, say, recording, rep)
     _crosstabs(console, rep)
     _agreement(console, say, rep)
@@ -95,11 +101,26 @@ def triage(
         _sweep(console, rep)
     if rep.suspects is not None:
         _suspects(console, say, rep)
-    if rep.selected is not None:
-        sel = rep.selected["samples"]
-        console.print(f"[bold]{category}[/bold]: {len(sel)} samples (step on the `sample` timeline, instruction)")
-        for s in sel:
-            say(f"  {s['step']:>5}  {s['instruction']}")
+
+
+def _selected(say, recording: Path, rep, limit: int) -> None:
+    """--category C: each of its samples, step, instruction and set (ids and likelihoods), ``limit`` at most."""
+    import shutil
+    import textwrap
+
+    from mtcm_viz.triage_report import set_text
+
+    sel, cat = rep.selected["samples"], rep.selected["category"]
+    width = min(shutil.get_terminal_size((80, 24)).columns, 100)
+    say(f"{recording.name}: {cat}, {len(sel)} of {rep.samples} samples (step, instruction, set, target)")
+    for s in sel[:limit]:
+        target = "absent" if s["target"] < 0 else f"#{s['target']}"
+        for k, line in enumerate(textwrap.wrap(s["instruction"], width - 8) or [""]):
+            say(f"{s['step']:>6}  {line}" if k == 0 else f"{'':>6}  {line}")
+        members = textwrap.shorten(f"set {set_text(s['set'])}; target {target}", width - 8, placeholder=" ...")
+        say(f"{'':>6}  {members}")
+    if len(sel) > limit:
+        say(f"... {len(sel) - limit} more (--limit {len(sel)} lists them all; --csv writes every sample)")
 
 
 def _summary(console, say, recording: Path, rep) -> None:

@@ -394,7 +394,13 @@ def report(rec: RunRecord, *, category: str | None = None, n_suspects: int | Non
         selected = {
             "category": category,
             "samples": [
-                {"step": s["step"], "index": s["index"], "instruction": s["instruction"]}
+                {
+                    "step": s["step"],
+                    "index": s["index"],
+                    "instruction": s["instruction"],
+                    "target": s["target"],
+                    "set": set_of(s),
+                }
                 for s in samples
                 if s["category"] == category
             ],
@@ -479,6 +485,22 @@ def compare(a: RunRecord, b: RunRecord) -> dict[str, Any]:
         "fixed": fixed,
         "broken": broken,
     }
+
+
+def set_of(s: dict) -> list[list]:
+    """A recorded sample's set, most likely first: [[candidate, likelihood], ...], candidate -1 for "none of
+    these"."""
+    lik = [float(x) for x in str(s.get("likelihoods", "")).split(",") if x]
+    members = [int(k) for k in str(s.get("set_members", "")).split(",") if k.strip()]
+    out = [[k, round(lik[k], 6)] for k in members if 0 <= k < len(lik)]
+    out.sort(key=lambda m: -m[1])
+    return out + ([[-1, None]] if -1 in members else [])
+
+
+def set_text(members: list[list]) -> str:
+    """``#3 0.62, #7 0.31`` (``none`` for "none of these"; ``empty``)."""
+    text = ", ".join("none" if k < 0 else f"#{k} {p:.2f}" for k, p in members)
+    return text or "empty"
 
 
 def _pair(sa: dict, sb: dict) -> dict:

@@ -411,3 +411,31 @@ def test_a_set_of_several_is_ambiguous_only_when_nothing_in_the_words_tells_them
     )
     assert telling_facet("pick the white bottle in the lower right box", 3, 3) is None
     assert telling_facet("pick the white bottle in the lower right box", 3, 1) == "source"
+
+
+def test_triage_category_lists_its_samples_with_their_sets_on_one_screen(two_runs):
+    import re
+
+    from mtcm_viz.viz.readback import read_run
+
+    (a, _), _, _ = two_runs
+    rec = read_run(a)
+    cat = max({s["category"] for s in rec.samples}, key=lambda c: sum(s["category"] == c for s in rec.samples))
+    mine = [s for s in rec.samples if s["category"] == cat]
+    assert len(mine) > 3
+    res = runner.invoke(app, ["triage", str(a), "--category", cat, "--limit", "3"], env={"COLUMNS": "80"})
+    assert res.exit_code == 0, res.output
+    lines = res.output.splitlines()
+    assert "count" not in res.output and "dataset tag x category" not in res.output  # not the report again
+    assert lines[0].endswith(f"{cat}, {len(mine)} of {len(rec.samples)} samples (step, instruction, set, target)")
+    sets = [ln for ln in lines if ln.strip().startswith("set ")]
+    assert len(sets) == 3 and f"... {len(mine) - 3} more" in lines[-1]
+    for s, line in zip(mine, sets):  # the members with their likelihoods, most likely first
+        lik = [float(x) for x in s["likelihoods"].split(",")]
+        members = sorted((int(k) for k in s["set_members"].split(",") if int(k) >= 0), key=lambda k: -lik[k])
+        shown = [(int(k), float(p)) for k, p in re.findall(r"#(\d+) (\d\.\d\d)", line)]
+        assert [k for k, _ in shown] == members[: len(shown)] and shown
+        assert all(abs(p - lik[k]) <= 0.005 for k, p in shown)
+    assert max(len(ln) for ln in lines) <= 80
+    res = runner.invoke(app, ["triage", str(a), "--category", cat])
+    assert sum(ln.strip().startswith("set ") for ln in res.output.splitlines()) == min(len(mine), 10)
