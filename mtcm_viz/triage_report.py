@@ -419,31 +419,27 @@ def report(rec: RunRecord, *, category: str | None = None, n_suspects: int | Non
         facets={f: {"count": facet_counts.get(f, 0), "share": share(facet_counts.get(f, 0))} for f in FACETS},
         facet_crosstab={c: by_facet[c] for c in CATEGORIES if c in by_facet},
         agreement=agreement_table([s["category"] for s in samples], [tuple(s["tags"]) for s in samples]),
-        rows=[{f: (",".join(s[f]) if f in LIST_FIELDS else s[f]) for f in ROW_FIELDS} for s in samples],
+        rows=[
+            {**{f: (",".join(s[f]) if f in LIST_FIELDS else s[f]) for f in ROW_FIELDS}, "set_members": set_cell(s)}
+            for s in samples
+        ],
         suspects=None if n_suspects is None else suspects(samples, n_suspects),
         suspects_precision=None if n_suspects is None else suspects_precision(samples),
         selected=selected,
     )
 
 
+CSV_FIELDS: Final = (*ROW_FIELDS, "set_members")
+
+
 def to_csv(rep: TriageReport) -> str:
-    """The report's numbers as one CSV: summary rows (kind=category/tag/crosstab) then sample rows."""
+    """One row per sample (``CSV_FIELDS``, one set of columns with one type each); the summaries (categories,
+    tags, cross tables) are in the JSON report."""
     buf = io.StringIO()
-    cols = ["kind", "name", "tag", "count", "share", *ROW_FIELDS]
-    w = csv.DictWriter(buf, fieldnames=cols)
+    w = csv.DictWriter(buf, fieldnames=list(CSV_FIELDS), lineterminator="\n")
     w.writeheader()
-    for c, v in rep.categories.items():
-        w.writerow({"kind": "category", "name": c, "count": v["count"], "share": f"{v['share']:.6f}"})
-    for t, v in rep.tags.items():
-        w.writerow({"kind": "tag", "name": t, "count": v["count"], "share": f"{v['share']:.6f}"})
-    for c, row in rep.crosstab.items():
-        for t, k in row.items():
-            w.writerow({"kind": "crosstab", "name": c, "tag": t, "count": k})
-    for c, row in rep.facet_crosstab.items():
-        for f, k in row.items():
-            w.writerow({"kind": "facet_crosstab", "name": c, "tag": f, "count": k})
     for r in rep.rows:
-        w.writerow({"kind": "sample", **r})
+        w.writerow(r)
     return buf.getvalue()
 
 
@@ -495,6 +491,12 @@ def set_of(s: dict) -> list[list]:
     out = [[k, round(lik[k], 6)] for k in members if 0 <= k < len(lik)]
     out.sort(key=lambda m: -m[1])
     return out + ([[-1, None]] if -1 in members else [])
+
+
+def set_cell(s: dict) -> str:
+    """A recorded sample's set as one CSV cell, most likely first: ``3:0.6200 7:0.3100`` (``none`` for "none of
+    these"; empty for an empty set)."""
+    return " ".join("none" if k < 0 else f"{k}:{p:.4f}" for k, p in set_of(s))
 
 
 def set_text(members: list[list]) -> str:

@@ -154,6 +154,7 @@ def test_triage_read_back_equals_what_predict_computed(two_runs, synth_data, tmp
         "unseen_words",
         "set_size",
         "target_in_set",
+        "set_members",
     }
     with_t = [(r, s) for r, s in zip(rep["rows"], inf.ds.samples) if s.target is not None]
     assert rep["coverage"]["nominal"] == 0.9 and rep["coverage"]["rule"] == "conformal"
@@ -163,18 +164,19 @@ def test_triage_read_back_equals_what_predict_computed(two_runs, synth_data, tmp
     assert [r["facets"] for r in rep["rows"]] == [",".join(facet_names(facets(s.instruction))) for s in inf.ds.samples]
     assert sum(sum(row.values()) for row in rep["facet_crosstab"].values()) >= len(tri)
     rows = list(csv.DictReader(io.StringIO((tmp_path / "t.csv").read_text())))
-    by_kind = {}
-    for r in rows:
-        by_kind.setdefault(r["kind"], []).append(r)
-    assert len(by_kind["sample"]) == len(tri)
-    assert {r["name"]: int(r["count"]) for r in by_kind["category"]} == {
-        c: v["count"] for c, v in rep["categories"].items()
-    }
-    assert [r["category"] for r in by_kind["sample"]] == [t.category for t in tri]
-    assert [r["facets"] for r in by_kind["sample"]] == [r["facets"] for r in rep["rows"]]
-    assert [int(r["set_size"]) for r in by_kind["sample"]] == [r["set_size"] for r in rep["rows"]]
-    assert [r["target_in_set"] for r in by_kind["sample"]] == [str(r["target_in_set"]) for r in rep["rows"]]
-    assert "facet_crosstab" in by_kind
+    assert len(rows) == len(tri) and "kind" not in rows[0]  # one row per sample, one kind of row
+    assert [r["category"] for r in rows] == [t.category for t in tri]
+    assert [r["facets"] for r in rows] == [r["facets"] for r in rep["rows"]]
+    assert [int(r["set_size"]) for r in rows] == [r["set_size"] for r in rep["rows"]]
+    assert [r["target_in_set"] for r in rows] == [str(r["target_in_set"]) for r in rep["rows"]]
+    for r, t, lik in zip(rows, tri, sc.likelihood):  # the set: its members' ids and likelihoods
+        cells = [c for c in r["set_members"].split() if c != "none"]
+        assert sorted(int(c.split(":")[0]) for c in cells) == sorted(t.set_candidates)
+        assert all(abs(float(c.split(":")[1]) - lik[int(c.split(":")[0])]) < 1e-4 for c in cells)
+        assert ("none" in r["set_members"].split()) == (-1 in t.members)
+    for col in ("index", "set_size"):  # one type per column, as a spreadsheet or read_csv reads it
+        assert all(r[col].isdigit() for r in rows)
+    assert all(r["target_likelihood"] == "" or float(r["target_likelihood"]) >= 0 for r in rows)
     ask, tags = rep["asking"], [s.tags for s in inf.ds.samples]  # KnowNo's help / over-ask / over-step rates
     rows_t = [(r, "ambiguous" in g) for r, g, s in zip(rep["rows"], tags, inf.ds.samples) if s.target is not None]
     several = [r for r, f in rows_t if f]
