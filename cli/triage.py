@@ -242,15 +242,23 @@ def compare(
     a: Annotated[Path, typer.Argument(metavar="A", help="Recording A (written by predict).")],
     b: Annotated[Path, typer.Argument(metavar="B", help="Recording B, on the same split.")],
     json_out: JsonOpt = None,
+    from_: Annotated[
+        Optional[str], typer.Option("--from", metavar="CATEGORY", help="List the samples that left this category of A.")
+    ] = None,
+    to: Annotated[
+        Optional[str], typer.Option(metavar="CATEGORY", help="List the samples that reached this category of B.")
+    ] = None,
 ) -> None:
     """Two recordings of one split side by side.
 
-    Categories of A and B, and the samples B fixed or broke.
+    Categories of A and B, how many samples moved from each category to each other (the transitions
+    matrix), and the samples B fixed or broke; --from / --to list the samples behind one cell.
 
     Examples:
 
     \b
       mtcm-viz compare mtcm.rrd gan.rrd
+      mtcm-viz compare mtcm.rrd gan.rrd --from ambiguous --to correct
       mtcm-viz compare mtcm.rrd gan.rrd --json cmp.json
     """
     from rich import box
@@ -261,7 +269,7 @@ def compare(
 
     check_outputs([a, b], json=json_out)
     with user_errors():
-        cmp = compare_recordings(a, b, json_out=json_out)
+        cmp = compare_recordings(a, b, json_out=json_out, moved=(from_, to))
     console = Console()
     say = lambda text: console.print(plain(text), markup=False, highlight=False)  # text from the recording
     if json_out is not None:
@@ -273,6 +281,16 @@ def compare(
     for c, v in cmp["categories"].items():
         t.add_row(c, str(v["a"]), str(v["b"]), f"{v['b'] - v['a']:+d}")
     console.print(t)
+    used = [c for c, v in cmp["categories"].items() if v["a"] or v["b"]]
+    cells = [(c, [str(cmp["transitions"][c][d]) for d in used]) for c in used]
+    for x in grid("\ntransitions (samples; rows: category in A, columns: in B)", "A \\ B", used, cells):
+        console.print(x)
+    if from_ is not None or to is not None:
+        rows = cmp["moved"]
+        say(f"{from_ or 'any'} -> {to or 'any'}: {len(rows)} samples (step in B, A -> B, instruction)")
+        for r in rows:
+            say(f"  step {r['step_b']:>4}  {r['category_a']} -> {r['category_b']}  {r['instruction']}")
+        return
     for name in ("fixed", "broken"):
         rows = cmp[name]
         console.print(f"[bold]{name}[/bold] ({len(rows)}): " + ("" if rows else "none"))

@@ -64,9 +64,20 @@ def triage_recording(
     return rep
 
 
-def compare_recordings(a: Path, b: Path, *, json_out: Path | None = None) -> dict[str, Any]:
-    """Two predict recordings of the same split compared (see ``compare``), also written as JSON when asked."""
+def compare_recordings(
+    a: Path, b: Path, *, json_out: Path | None = None, moved: tuple[str | None, str | None] = (None, None)
+) -> dict[str, Any]:
+    """Two predict recordings of the same split compared (see ``compare``), also written as JSON when asked;
+    ``moved`` = (from, to): only the moved samples from that category of A (None: any) to that one of B."""
+    for name, c in zip(("--from", "--to"), moved):
+        if c is not None and c not in CATEGORIES:
+            raise UserError(f"{name}: unknown category {c!r} (choose from {', '.join(CATEGORIES)})")
     cmp = compare(read_run(a), read_run(b))
+    cmp["moved"] = [
+        r
+        for r in cmp["moved"]
+        if (moved[0] is None or r["category_a"] == moved[0]) and (moved[1] is None or r["category_b"] == moved[1])
+    ]
     if json_out:
         write_text_atomic(json_out, json.dumps(cmp, indent=2, ensure_ascii=False))
     return cmp
@@ -473,6 +484,7 @@ def compare(a: RunRecord, b: RunRecord) -> dict[str, Any]:
     fixed = [_pair(ia[i], ib[i]) for i in sorted(ia) if not ok(ia[i]) and ok(ib[i])]
     broken = [_pair(ia[i], ib[i]) for i in sorted(ia) if ok(ia[i]) and not ok(ib[i])]
     ca, cb = Counter(s["category"] for s in a.samples), Counter(s["category"] for s in b.samples)
+    moves = Counter((ia[i]["category"], ib[i]["category"]) for i in ia)
     return {
         "a": {"recording": str(a.path), "model": a.run.get("model"), "checkpoint": a.run.get("checkpoint")},
         "b": {"recording": str(b.path), "model": b.run.get("model"), "checkpoint": b.run.get("checkpoint")},
@@ -480,6 +492,9 @@ def compare(a: RunRecord, b: RunRecord) -> dict[str, Any]:
         "categories": {c: {"a": ca.get(c, 0), "b": cb.get(c, 0)} for c in CATEGORIES},
         "fixed": fixed,
         "broken": broken,
+        # samples per (category in A, category in B): how many moved from each to each (the diagonal stayed)
+        "transitions": {c: {d: moves.get((c, d), 0) for d in CATEGORIES} for c in CATEGORIES},
+        "moved": [_pair(ia[i], ib[i]) for i in sorted(ia) if ia[i]["category"] != ib[i]["category"]],
     }
 
 

@@ -204,6 +204,19 @@ def test_compare_two_runs(two_runs, tmp_path):
     assert [r["index"] for r in cmp["fixed"]] == expect_fixed
     assert [r["index"] for r in cmp["broken"]] == expect_broken
     assert sum(v["a"] for v in cmp["categories"].values()) == len(ra.samples)
+    # the transitions matrix: samples per (category in A, category in B), in the JSON and the terminal
+    pairs = [(s["category"], t["category"]) for s, t in zip(ra.samples, rb.samples)]
+    for c, row in cmp["transitions"].items():
+        for d, n in row.items():
+            assert n == pairs.count((c, d)), (c, d)
+    assert "transitions (samples; rows: category in A, columns: in B)" in res.output
+    (c, d), n = max(((p, pairs.count(p)) for p in set(pairs) if p[0] != p[1]), key=lambda x: x[1])
+    res = runner.invoke(app, ["compare", str(a), str(b), "--from", c, "--to", d])
+    assert res.exit_code == 0, res.output
+    assert f"{c} -> {d}: {n} samples" in res.output and res.output.count(f"  {c} -> {d}  ") == n
+    assert "fixed (" not in res.output  # the cell's samples, not the lists again
+    res = runner.invoke(app, ["compare", str(a), str(b), "--from", "nonsense"])
+    assert res.exit_code == 1 and "--from: unknown category 'nonsense'" in res.output
 
 
 def test_compare_refuses_different_data(two_runs, tmp_path, synth_data):
