@@ -153,6 +153,8 @@ def _summary(console, say, recording: Path, rep) -> None:
             say("  " + TOP_ONLY_NOTE)
     elif cov is not None:
         console.print("candidate sets: the likely candidates (the checkpoint has no conformal calibration)")
+    if rep.model_warning:
+        say("warning: " + rep.model_warning)
     for line in warnings(rep.shift or {}):
         say("warning: " + line)
     if rep.run.get("only_errors") == "True" and rep.run.get("warnings", "none") != "none":

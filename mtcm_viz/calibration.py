@@ -21,7 +21,7 @@ from typing import Any, Final
 import numpy as np
 
 from mtcm_viz.conformal import Conformal, fit_conformal
-from mtcm_viz.defaults import DEFAULT_COVERAGE, DEFAULT_THRESHOLD
+from mtcm_viz.defaults import DEFAULT_COVERAGE, DEFAULT_THRESHOLD, WEAK_TOP1
 from mtcm_viz.errors import UserError
 from mtcm_viz.metrics import brier, ece
 
@@ -353,3 +353,21 @@ def split_rule(fraction: float, seed: int, stop_share: float = 0.0) -> str:
             "training and the others calibrate (no scene does both)"
         )
     return rule
+
+
+def calibration_top1(cal: Calibration | None) -> float | None:
+    """The share of calibration instructions with a target whose target is the most likely candidate (None for a
+    calibration without per-instruction rows)."""
+    rows = cal.sets.present if cal is not None and cal.conformal else ()
+    return sum(t >= m - 1e-12 for t, m in rows) / len(rows) if rows else None
+
+
+def weak_model_warning(cal: Calibration | None) -> str | None:
+    """One line when the model is too weak for the categories to mean what they say, with the figure."""
+    top = calibration_top1(cal)
+    if top is None or top >= WEAK_TOP1:
+        return None
+    return (
+        f"the model's top-1 on its calibration split is {100 * top:.0f} %, below {100 * WEAK_TOP1:.0f} %: its sets "
+        "hold its own doubt, so ambiguous, unsure and wrong_source say more about the model than about the words"
+    )

@@ -14,3 +14,5 @@ ABSENT_ERROR: Final = 0.01  # share of instructions with a target that the absen
 DEFAULT_THRESHOLD: Final = 0.5  # "likely" threshold of checkpoints without a calibration
 AUDIT_FOLDS: Final = 5  # `audit`: folds of the training images
 AUDIT_TOP: Final = 200  # `audit`: suspects in its recording
+WEAK_TOP1: Final = 0.5  # below this top-1 on its calibration split, predict and triage warn: the sets are the model's
+# doubt (the categories' measured precision, README, is of models right on 62-95 % of their calibration split)

@@ -8,7 +8,7 @@ import tempfile
 from pathlib import Path
 from typing import Final
 
-from mtcm_viz.calibration import IDENTITY
+from mtcm_viz.calibration import IDENTITY, weak_model_warning
 from mtcm_viz.checkpoint import load_checkpoint
 from mtcm_viz.conformal import TOP_ONLY_NOTE, coverage_option
 from mtcm_viz.errors import UserError
@@ -94,9 +94,12 @@ def predict(
         tri = triage_samples(inf.ds.samples, scores, threshold, sets=sets, **inf.calibration.triage_options())
         in_set = [t.target_in_set for t in tri] if conformal else None
         targets = [s.target for s in inf.ds.samples]
+        weak = weak_model_warning(inf.calibration)
         said = tuple(
             warnings(scored_split_checks(scores, targets, in_set, coverage if conformal else None, inf.calibration))
         )
+        if weak:  # triage reads it back from the recording's calibration
+            props["model_warning"] = weak
         props["warnings"] = " | ".join(said) or "none"
         words = inf.training_words if inf.ds.lang in WORD_LANGS else None
         if words is not None:  # what triage needs to count the unseen words against
@@ -115,7 +118,9 @@ def predict(
             training_words=words,
             progress=progress,
         )
-        return dataclasses.replace(summary, warnings=said, notes=(TOP_ONLY_NOTE,) if top_only else ())
+        return dataclasses.replace(
+            summary, warnings=(weak,) * bool(weak) + said, notes=(TOP_ONLY_NOTE,) if top_only else ()
+        )
 
 
 def run_properties(inf: Inference, *, threshold: float, only_errors: bool, **extra: str) -> dict[str, str]:

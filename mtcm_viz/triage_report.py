@@ -12,7 +12,7 @@ from typing import Any, Final
 
 import numpy as np
 
-from mtcm_viz.calibration import threshold_option
+from mtcm_viz.calibration import threshold_option, weak_model_warning
 from mtcm_viz.conformal import Conformal, absent_error_option, coverage_option
 from mtcm_viz.defaults import DEFAULT_COVERAGE, DEFAULT_THRESHOLD
 from mtcm_viz.errors import UserError
@@ -363,6 +363,7 @@ class TriageReport:
     agreement: dict[str, dict[str, Any]]  # "category vs tag T" -> precision, recall, counts
     rows: list[dict[str, Any]]  # one per sample (REPORT_FIELDS)
     shift: dict[str, Any] | None = None  # whether these data behave like the calibration split (``shift_checks``)
+    model_warning: str | None = None  # the model too weak for the categories (``calibration.weak_model_warning``)
     asking: dict[str, Any] | None = None  # when the robot would ask, against the tags (``ask_metrics``)
     unseen_words: dict[str, Any] | None = None  # words no training instruction uses (``unseen_word_summary``)
     suspects: list[dict[str, Any]] | None = None  # --suspects N
@@ -422,6 +423,7 @@ def report(rec: RunRecord, *, category: str | None = None, n_suspects: int | Non
         samples=n,
         coverage=set_summary(rec),
         shift=shift_checks(rec),
+        model_warning=weak_model_warning(rec.calibration),
         asking=ask_metrics(rec),
         unseen_words=unseen_word_summary(rec),
         categories={c: {"count": cats.get(c, 0), "share": share(cats.get(c, 0))} for c in CATEGORIES},

@@ -14,7 +14,7 @@ from typer.testing import CliRunner
 from cli.main import app
 from mtcm_viz.conformal import NONE
 from mtcm_viz.triage import agreement, candidate_sets, categorize, triage_samples
-from tests.conftest import cli_predict, cli_train
+from tests.conftest import cli_predict, cli_train, predict_args
 
 runner = CliRunner()
 SRC = [0, 0, 1, 2]  # candidate sources
@@ -454,3 +454,23 @@ def test_triage_category_lists_its_samples_with_their_sets_on_one_screen(two_run
     assert max(len(ln) for ln in lines) <= 80
     res = runner.invoke(app, ["triage", str(a), "--category", cat])
     assert sum(ln.strip().startswith("set ") for ln in res.output.splitlines()) == min(len(mine), 10)
+
+
+def test_a_model_too_weak_for_the_categories_is_said_in_one_line(two_runs, synth_data):
+    from mtcm_viz.calibration import calibration_top1, weak_model_warning
+    from mtcm_viz.checkpoint import load_checkpoint
+    from mtcm_viz.predict import demo_checkpoint_path
+    from mtcm_viz.viz.readback import read_run
+
+    (a, _), root, cache = two_runs
+    rec = read_run(a)
+    top = calibration_top1(rec.calibration)
+    assert top is not None and top < 0.5  # the tiny test model
+    res = runner.invoke(app, ["triage", str(a)])
+    line = f"warning: the model's top-1 on its calibration split is {100 * top:.0f} %, below 50 %"
+    assert res.exit_code == 0 and line in res.output
+    assert sum(line in ln for ln in res.output.splitlines()) == 1
+    res = runner.invoke(app, [*predict_args(root / "run1", synth_data, root / "again.rrd", cache)])
+    assert res.exit_code == 0 and line in res.output
+    demo = load_checkpoint(demo_checkpoint_path()).calibration
+    assert calibration_top1(demo) > 0.5 and weak_model_warning(demo) is None  # a model the categories suit
