@@ -153,8 +153,9 @@ def _summary(console, say, recording: Path, rep) -> None:
             say("  " + TOP_ONLY_NOTE)
     elif cov is not None:
         console.print("candidate sets: the likely candidates (the checkpoint has no conformal calibration)")
-    if rep.model_warning:
-        say("warning: " + rep.model_warning)
+    for line in (rep.run.get("overlap_warning"), rep.model_warning):
+        if line:
+            say("warning: " + line)
     for line in warnings(rep.shift or {}):
         say("warning: " + line)
     if rep.run.get("only_errors") == "True" and rep.run.get("warnings", "none") != "none":

@@ -24,7 +24,7 @@ from mtcm_viz.calibration import (
 from mtcm_viz.checkpoint import Checkpoint, load_checkpoint
 from mtcm_viz.conformal import MIN_NONE, default_coverage
 from mtcm_viz.data import load_split
-from mtcm_viz.data.schema import Dataset
+from mtcm_viz.data.schema import IMAGE_KEY, Dataset
 from mtcm_viz.errors import UserError
 from mtcm_viz.inputs import FeatureSet, Scores, build_inputs, score_all
 from mtcm_viz.metrics import source_accuracy
@@ -70,6 +70,22 @@ class Inference:
         if any(w is None for w in stored):
             return None
         return frozenset(x for ws in stored for w in ws for x in words(w))  # stored before words(): normalised
+
+    def overlap_warning(self) -> str | None:
+        """One line when images of this split are, by content, images the checkpoint(s) trained on (None: none,
+        or a checkpoint that did not store its training images)."""
+        stored = [c.info.get("training_images") for c in (self.members or (self.ck,))]
+        if any(not isinstance(w, list) for w in stored):
+            return None
+        seen = {h for ws in stored for h in ws}
+        mine = {sc.image_hash[:IMAGE_KEY] for sc in self.ds.scenes if sc.image_hash}
+        shared = len(mine & seen)
+        if not shared:
+            return None
+        return (
+            f"{shared} of the {len(mine)} images of this {self.ds.split} split are images the checkpoint trained on "
+            "(by content): its numbers on them are not held out"
+        )
 
     def score(self, *, calibrated: bool = True) -> Scores:
         """Likelihoods (calibrated by default) and source probabilities of every (instruction, candidate) pair."""

@@ -33,6 +33,7 @@ def demo_data(ck_info: dict):
     from mtcm_viz.data.synth import generate
 
     synth = ck_info.get("synth") or {"scenes": 80, "val_scenes": 10, "seed": 0, "layout": "bins"}
+    synth = {"streams": "after", **synth}  # recorded before the splits drew apart: one stream
     with tempfile.TemporaryDirectory(prefix="mtcm-viz-demo-") as tmp:
         generate(tmp, **synth)
         yield Path(tmp)
@@ -100,6 +101,9 @@ def predict(
         )
         if weak:  # triage reads it back from the recording's calibration
             props["model_warning"] = weak
+        overlap = inf.overlap_warning()
+        if overlap:  # triage reads it back from the run properties
+            props["overlap_warning"] = overlap
         props["warnings"] = " | ".join(said) or "none"
         words = inf.training_words if inf.ds.lang in WORD_LANGS else None
         if words is not None:  # what triage needs to count the unseen words against
@@ -118,9 +122,8 @@ def predict(
             training_words=words,
             progress=progress,
         )
-        return dataclasses.replace(
-            summary, warnings=(weak,) * bool(weak) + said, notes=(TOP_ONLY_NOTE,) if top_only else ()
-        )
+        first = tuple(w for w in (overlap, weak) if w)
+        return dataclasses.replace(summary, warnings=first + said, notes=(TOP_ONLY_NOTE,) if top_only else ())
 
 
 def run_properties(inf: Inference, *, threshold: float, only_errors: bool, **extra: str) -> dict[str, str]:

@@ -105,6 +105,7 @@ def load_split(
             continue
         for s in scene_samples:
             s.line = lineno
+        scene.image_hash = img_hash
         digest.update(img_hash.encode())
         scenes.append(scene)
         samples.extend(scene_samples)

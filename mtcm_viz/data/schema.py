@@ -44,6 +44,9 @@ class Source:
     box: Box
 
 
+IMAGE_KEY = 16  # hex digits of an image's sha256 a checkpoint stores per training image (overlap checks)
+
+
 @dataclass
 class Scene:
     """One image with its candidate objects and its source candidates."""
@@ -56,6 +59,7 @@ class Scene:
     candidate_sources: list[int]  # index into `sources` for each candidate
     sources: list[Source]
     destinations: list[str | None] = field(default_factory=list)
+    image_hash: str = ""  # sha256 of the image file's bytes (the loader's; what tells two splits share an image)
 
     @property
     def n_candidates(self) -> int:

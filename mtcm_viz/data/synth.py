@@ -60,6 +60,7 @@ class SynthScene:
     png: bytes
 
 
+STREAMS: Final = ("apart", "after")  # how the splits draw their scenes (``iter_scenes``)
 LABEL_NOISE_TAG: Final = "label_noise"  # the instruction was moved to another object of its image
 
 
@@ -72,6 +73,7 @@ def generate(
     layout: str = "bins",
     label_noise: float = 0.0,
     phrasing: str = "default",
+    streams: str = "apart",
 ) -> dict[str, int]:
     """Write ``en.train.jsonl``, ``en.validation.jsonl`` and ``image_file/`` under ``out``.
 
@@ -79,7 +81,8 @@ def generate(
     of its image, tagged ``label_noise``: annotation errors for the suspects ranking to find.
     Objects keep at least one instruction of their own. P = 0 writes the same bytes as before.
     ``phrasing`` "other": the same meanings in source phrases, verbs and relation words the default grammar
-    never writes (a check on phrasing nobody designed on).
+    never writes (a check on phrasing nobody designed on). ``streams``: ``iter_scenes``' (each split its own
+    seed stream; "after" regenerates data sets written before).
     """
     if phrasing not in PHRASINGS:
         raise ValueError(f"phrasing must be one of {PHRASINGS}, got {phrasing!r}")
@@ -112,7 +115,10 @@ def generate(
         lines: dict[str, list[str]] = {"train": [], "validation": []}
         noise = random.Random(f"{seed}-label-noise")
         moved = 0
-        for split, sc in iter_scenes(scenes=scenes, val_scenes=val_scenes, seed=seed, layout=layout, phrasing=phrasing):
+        splits = iter_scenes(
+            scenes=scenes, val_scenes=val_scenes, seed=seed, layout=layout, phrasing=phrasing, streams=streams
+        )
+        for split, sc in splits:
             if label_noise > 0:
                 moved += _move_labels(sc, noise, label_noise)
             (out / "image_file" / sc.image_file).write_bytes(sc.png)
@@ -128,6 +134,7 @@ def generate(
             "layout": layout,
             **({"label_noise": label_noise, "moved_instructions": moved} if label_noise > 0 else {}),
             **({"phrasing": phrasing} if phrasing != "default" else {}),
+            "streams": streams,
         }
         (out / MANIFEST).write_text(json.dumps(manifest, indent=1) + "\n", encoding="utf-8")
     except BaseException:  # Ctrl-C, a kill (SIGTERM in the CLI), a full disk: no partial folder left
@@ -160,11 +167,21 @@ def _move_labels(sc: SynthScene, rng: random.Random, p: float) -> int:
     return len(moves)
 
 
-def iter_scenes(*, scenes: int, val_scenes: int, seed: int, layout: str, phrasing: str = "default"):
-    """(split, SynthScene) in file order: what ``generate`` writes, with the generator's own descriptions."""
+def iter_scenes(
+    *, scenes: int, val_scenes: int, seed: int, layout: str, phrasing: str = "default", streams: str = "apart"
+):
+    """(split, SynthScene) in file order: what ``generate`` writes, with the generator's own descriptions.
+    ``streams`` "apart": each split draws from a seed stream of its own, so that no size ever puts one image in
+    two splits (a validation image of 80 training scenes is not the 81st training image of 1,060); "after"
+    (data sets written before, and the shipped demo): the validation scenes follow the training ones in one
+    stream."""
+    if streams not in STREAMS:
+        raise ValueError(f"streams must be one of {', '.join(STREAMS)}, got {streams!r}")
     rng = random.Random(seed)
     n = 0
     for split, count in (("train", scenes), ("validation", val_scenes)):
+        if split == "validation" and streams == "apart":
+            rng = random.Random(f"{seed}-validation")
         for _ in range(count):
             n += 1
             yield split, make_scene(random.Random(rng.getrandbits(64)), f"{n}.png", layout, phrasing)
@@ -183,8 +200,10 @@ def read_manifest(root: Path) -> dict | None:
     """The generator parameters of a synthetic benchmark folder (None for other data sets)."""
     try:
         m = json.loads((Path(root) / MANIFEST).read_text(encoding="utf-8"))
-        return {k: m[k] for k in ("scenes", "val_scenes", "seed", "layout")} | (
-            {"phrasing": m["phrasing"]} if "phrasing" in m else {}
+        return (
+            {k: m[k] for k in ("scenes", "val_scenes", "seed", "layout")}
+            | ({"phrasing": m["phrasing"]} if "phrasing" in m else {})
+            | {"streams": m.get("streams", "after")}  # written before the split streams: one stream
         )
     except (OSError, ValueError, KeyError, TypeError):
         return None

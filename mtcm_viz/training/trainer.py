@@ -31,7 +31,7 @@ from mtcm_viz.checkpoint import (
     save_checkpoint,
 )
 from mtcm_viz.data import load_split
-from mtcm_viz.data.schema import Dataset
+from mtcm_viz.data.schema import IMAGE_KEY, Dataset
 from mtcm_viz.data.synth import read_manifest
 from mtcm_viz.errors import UserError
 from mtcm_viz.features.cache import ProgressFactory
@@ -388,6 +388,10 @@ def _train_locked(
         world_size=dist.world,
         lang=opts.lang,
         synth=read_manifest(data),
+        training_images=sorted(
+            {sc.image_hash[:IMAGE_KEY] for k, sc in enumerate(train_ds.scenes) if k not in set(opts.exclude_scenes)}
+            - {""}
+        ),
         preset=opts.preset,
         model=model_cfg.model_type,
         **(

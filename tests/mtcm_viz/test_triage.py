@@ -468,9 +468,44 @@ def test_a_model_too_weak_for_the_categories_is_said_in_one_line(two_runs, synth
     assert top is not None and top < 0.5  # the tiny test model
     res = runner.invoke(app, ["triage", str(a)])
     line = f"warning: the model's top-1 on its calibration split is {100 * top:.0f} %, below 50 %"
-    assert res.exit_code == 0 and line in res.output
-    assert sum(line in ln for ln in res.output.splitlines()) == 1
+    assert res.exit_code == 0 and " ".join(res.output.split()).count(line) == 1
     res = runner.invoke(app, [*predict_args(root / "run1", synth_data, root / "again.rrd", cache)])
     assert res.exit_code == 0 and line in res.output
     demo = load_checkpoint(demo_checkpoint_path()).calibration
     assert calibration_top1(demo) > 0.5 and weak_model_warning(demo) is None  # a model the categories suit
+
+
+def test_synthetic_sizes_never_put_one_image_in_two_splits(tmp_path):
+    from mtcm_viz.data.synth import generate
+
+    small, large = tmp_path / "small", tmp_path / "large"
+    generate(small, scenes=4, val_scenes=2, seed=7)
+    generate(large, scenes=7, val_scenes=3, seed=7)
+
+    def images(root, split):
+        lines = [json.loads(x) for x in (root / f"en.{split}.jsonl").read_text().splitlines()]
+        return {(root / "image_file" / ln["image_file"]).read_bytes() for ln in lines}
+
+    assert not images(small, "validation") & images(large, "train")  # before: the 5th and 6th training images
+    assert not images(large, "validation") & images(small, "train")
+    assert images(small, "train") <= images(large, "train")  # one size's split is the other's, shorter
+    assert images(small, "validation") <= images(large, "validation")
+
+
+def test_predict_warns_when_the_split_holds_images_the_checkpoint_trained_on(two_runs, synth_data, tmp_path):
+    import shutil
+
+    _, root, cache = two_runs
+    mixed = tmp_path / "mixed"
+    shutil.copytree(synth_data, mixed)
+    train = (mixed / "en.train.jsonl").read_text().splitlines()
+    val = (mixed / "en.validation.jsonl").read_text().splitlines()
+    (mixed / "en.validation.jsonl").write_text("\n".join(val + train[:2]) + "\n")  # two training images
+    rrd = tmp_path / "mixed.rrd"
+    res = runner.invoke(app, predict_args(root / "run1", mixed, rrd, cache))
+    line = f"2 of the {len(val) + 2} images of this validation split are images the checkpoint trained on"
+    assert res.exit_code == 0 and line in res.output, res.output
+    res = runner.invoke(app, ["triage", str(rrd)])
+    assert res.exit_code == 0 and line in " ".join(res.output.split())  # (the console wraps it)
+    res = runner.invoke(app, predict_args(root / "run1", synth_data, tmp_path / "clean.rrd", cache))
+    assert "images the checkpoint trained on" not in res.output
