@@ -162,3 +162,19 @@ def cell(text: object) -> str:
     from rich.markup import escape
 
     return escape(plain(text))
+
+
+def echo_fit(text: str) -> None:
+    """``typer.echo`` of one line wrapped to the terminal's width (``COLUMNS`` where set), continuations indented
+    by two spaces; words (paths, numbers) are never split."""
+    import shutil
+    import textwrap
+
+    import typer
+
+    width = shutil.get_terminal_size((100, 24)).columns
+    typer.echo(
+        textwrap.fill(
+            text, width=max(width, 40), subsequent_indent="  ", break_long_words=False, break_on_hyphens=False
+        )
+    )

@@ -9,6 +9,7 @@ import typer
 
 from cli.common import check_outputs, fail, user_errors
 from cli.options import AbsentErrorOpt, CacheOpt, CoverageOpt, DataArg, Device, DeviceOpt, Lang, LangOpt, ThresholdOpt
+from mtcm_viz.defaults import REGION_TRIALS
 
 
 def evaluate(
@@ -25,7 +26,7 @@ def evaluate(
         Optional[str],
         typer.Option(metavar="G,G,...", help="Comma-separated gamma values (default: the paper's Table I)."),
     ] = None,
-    trials: Annotated[int, typer.Option(help="Trials (seeds of negative sampling).")] = 5,
+    trials: Annotated[int, typer.Option(help="Trials (seeds of negative sampling).")] = REGION_TRIALS,
     threshold: ThresholdOpt = None,
     coverage: CoverageOpt = None,
     absent_error: AbsentErrorOpt = None,

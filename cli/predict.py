@@ -9,7 +9,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from cli.common import check_outputs, fail, progress_bars, user_errors
+from cli.common import check_outputs, echo_fit, fail, progress_bars, user_errors
 from cli.options import CacheOpt, CoverageOpt, Device, DeviceOpt, Lang, LangOpt, ThresholdOpt
 
 
@@ -141,20 +141,20 @@ def _predict(checkpoint, data, split, lang, sink, threshold, coverage, limit, on
             )
     m = res.metrics
     pct = lambda v: "-" if v is None else f"{100 * v:.1f} %"
-    typer.echo(
+    echo_fit(
         f"{res.logged} samples over {res.scenes} scenes: top-1 {pct(m['top1'])}, region-wise "
         f"(all pairs) {pct(m['region_accuracy'])}, source at the top candidate {pct(m['source_accuracy'])}"
     )
     if res.sets:
-        typer.echo(
+        echo_fit(
             f"candidate sets ({res.sets['rule']}): the target is in its set for {pct(res.sets['target_in_set'])} of "
             f"samples with a target, mean size {res.sets['mean_set_size']:.2f}"
         )
-    typer.echo("categories: " + ", ".join(f"{c} {n}" for c, n in res.categories.items() if n))
+    echo_fit("categories: " + ", ".join(f"{c} {n}" for c, n in res.categories.items() if n))
     for line in res.notes:
-        typer.echo("note: " + line)
+        echo_fit("note: " + line)
     for line in res.warnings:
-        typer.echo("warning: " + line)
+        echo_fit("warning: " + line)
 
 
 def open_(

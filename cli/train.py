@@ -8,7 +8,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from cli.common import check_outputs, progress_bars, user_errors
+from cli.common import check_outputs, echo_fit, progress_bars, user_errors
 from cli.options import (
     CacheOpt,
     DataArg,
@@ -56,7 +56,7 @@ def epoch_line(row: dict) -> str:
     pct = lambda k: "-" if row.get(k) is None or row[k] != row[k] else f"{100 * row[k]:.1f} %"
     line = (
         f"epoch {row['epoch']}: loss {row.get('loss', float('nan')):.4f}, validation top-1 {pct('val_top1')}, "
-        f"region-wise (γ=1) {pct('val_region_g1')}, source at the target {pct('val_source_acc')}"
+        f"region-wise (γ=1, calibrated) {pct('val_region_g1')}, source at the target {pct('val_source_acc')}"
     )
     if row.get("stop_nll") is not None:  # what early stopping (patience) reads, on its own split
         line += f", early-stopping log-loss {row['stop_nll']:.4f}"
@@ -186,13 +186,13 @@ def train(
             cache_dir=cache_dir,
         )
         with progress_bars() as progress:
-            res = run_train(data, out, opts, progress=progress, on_epoch=lambda row: typer.echo(epoch_line(row)))
+            res = run_train(data, out, opts, progress=progress, on_epoch=lambda row: echo_fit(epoch_line(row)))
     if res.stopped_early:
         ended = (
             f"stopped early at epoch {res.stopped_early}" if res.stopped_early < res.epochs else "last epoch trained"
         )
-        typer.echo(
+        echo_fit(
             f"{ended}: the early-stopping split's NLL was best at epoch {res.best_epoch}, whose weights the checkpoint "
             "keeps"
         )
-    typer.echo(f"checkpoint: {out} ({res.steps} steps, {res.seconds:.0f} s)")
+    echo_fit(f"checkpoint: {out} ({res.steps} steps, {res.seconds:.0f} s)")

@@ -16,3 +16,4 @@ AUDIT_FOLDS: Final = 5  # `audit`: folds of the training images
 AUDIT_TOP: Final = 200  # `audit`: suspects in its recording
 WEAK_TOP1: Final = 0.5  # below this top-1 on its calibration split, predict and triage warn: the sets are the model's
 # doubt (the categories' measured precision, README, is of models right on 62-95 % of their calibration split)
+REGION_TRIALS: Final = 5  # draws of the region-wise protocol's incorrect pairs (`evaluate --trials`, the epoch line)

@@ -10,6 +10,7 @@ import torch
 
 from mtcm_viz.calibration import REGION_GAMMAS, pairs_of
 from mtcm_viz.conformal import absent_error_option, candidates_of, coverage_option, coverage_report
+from mtcm_viz.defaults import REGION_TRIALS
 from mtcm_viz.errors import UserError
 from mtcm_viz.inference import Inference, calibrate_scores, prepare_inference, resolve_threshold, scored_split_checks
 from mtcm_viz.inputs import FeatureSet, Scores, make_batch, pair_batches
@@ -22,7 +23,7 @@ from mtcm_viz.metrics import (
     f1,
     frechet_distance,
     mean_std,
-    region_pairs,
+    region_draws,
     roc_auc,
     source_accuracy,
     top1,
@@ -63,8 +64,7 @@ def evaluate_scores(
     for g in gammas:
         own = (region_thresholds or {}).get(str(g))
         accs, owns, f1s, aucs = [], [], [], []
-        for trial in range(trials):
-            scores, labels = region_pairs(sc.likelihood, targets, g, np.random.default_rng([trial, g]))
+        for scores, labels in region_draws(sc.likelihood, targets, g, trials):
             accs.append(accuracy(scores, labels, threshold))
             if own is not None:
                 owns.append(accuracy(scores, labels, own))
@@ -122,7 +122,7 @@ def evaluate(
     split: str = "validation",
     lang: str = "en",
     gammas: list[int] | None = None,
-    trials: int = 5,
+    trials: int = REGION_TRIALS,
     threshold: float | None = None,
     coverage: float | None = None,
     absent_error: float | None = None,

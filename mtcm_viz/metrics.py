@@ -32,6 +32,12 @@ def region_pairs(
     return np.asarray(scores, dtype=np.float64), np.asarray(labels, dtype=np.int64)
 
 
+def region_draws(likelihoods: list[np.ndarray], targets: list[int | None], gamma: int, trials: int):
+    """The region-wise protocol's pairs, one (scores, labels) per trial, trial k drawn with seed [k, gamma]:
+    ``evaluate`` and the training epoch line read the same draws, so one checkpoint has one figure."""
+    return [region_pairs(likelihoods, targets, gamma, np.random.default_rng([k, gamma])) for k in range(trials)]
+
+
 def accuracy(scores: np.ndarray, labels: np.ndarray, threshold: float = 0.5) -> float:
     """E_r: share of pairs whose likelihood lies on the right side of the threshold."""
     return float(np.mean((scores >= threshold).astype(np.int64) == labels)) if len(labels) else float("nan")

@@ -21,6 +21,7 @@ import numpy as np
 import torch
 
 from mtcm_model import PRESETS, ModelConfig, TrainConfig, build_model
+from mtcm_viz.calibration import IDENTITY
 from mtcm_viz.checkpoint import (
     CONFIG_FILE,
     MODEL_FILE,
@@ -33,13 +34,14 @@ from mtcm_viz.checkpoint import (
 from mtcm_viz.data import load_split
 from mtcm_viz.data.schema import IMAGE_KEY, Dataset
 from mtcm_viz.data.synth import read_manifest
+from mtcm_viz.defaults import REGION_TRIALS
 from mtcm_viz.errors import UserError
 from mtcm_viz.features.cache import ProgressFactory
 from mtcm_viz.features.encoders import EncoderSpec, build_vocab, load_text_encoder
 from mtcm_viz.inference import check_device, check_scene_sizes, held_out, held_out_calibrations
 from mtcm_viz.inputs import FeatureSet, build_inputs, make_batch, score_all
 from mtcm_viz.io import FolderLock
-from mtcm_viz.metrics import accuracy, region_pairs, source_accuracy, top1
+from mtcm_viz.metrics import accuracy, region_draws, source_accuracy, top1
 from mtcm_viz.training.pairs import absent_copy_pairs, training_pairs
 from mtcm_viz.viz.curves import TrainingCurves, training_curves
 from mtcm_viz.wording import LANGS as WORD_LANGS
@@ -284,14 +286,18 @@ def _on_cpu(state: Any) -> Any:
     return copy.deepcopy(state)
 
 
-def validate(model: torch.nn.Module, fs: FeatureSet, ds: Dataset, device: str) -> dict[str, float]:
-    """Validation numbers logged during training: top-1, region-wise (gamma = 1), source accuracy."""
+def validate(model: torch.nn.Module, fs: FeatureSet, ds: Dataset, device: str, calibration=None) -> dict[str, float]:
+    """Validation numbers logged during training: top-1, region-wise at gamma = 1 as ``evaluate`` reports it for
+    this epoch's checkpoint (its calibrated likelihoods at its calibrated threshold, the mean over the same
+    ``REGION_TRIALS`` draws), source accuracy."""
     sc = score_all(model, fs, device=device)
     targets = [s.target for s in ds.samples]
-    scores, labels = region_pairs(sc.likelihood, targets, 1, np.random.default_rng(0))
+    cal = calibration or IDENTITY
+    liks = [cal.apply(lik) for lik in sc.likelihood]
+    draws = region_draws(liks, targets, 1, REGION_TRIALS)
     return {
         "top1": top1(sc.likelihood, targets),
-        "region_g1": accuracy(scores, labels),
+        "region_g1": float(np.mean([accuracy(s, y, cal.threshold) for s, y in draws])),
         "source_acc": source_accuracy(sc.source, targets, [s.target_source for s in ds.samples]),
     }
 
@@ -429,8 +435,8 @@ def _train_locked(
             )
             steps, data_s, model_s = steps + stats.steps, data_s + stats.data_seconds, model_s + stats.model_seconds
             if dist.main:
-                metrics = validate(model, val_fs, val_ds, dist.device)
                 nll, calibration = held_out_calibrations(model, fs, split, dist.device)
+                metrics = validate(model, val_fs, val_ds, dist.device, calibration)
                 ck = replace(ck, calibration=calibration)
                 cal = {NLL_KEY[split.stops_apart]: nll} if nll is not None else {}  # what early stopping reads
                 history.append(

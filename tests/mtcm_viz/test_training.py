@@ -372,3 +372,32 @@ def test_a_checkpoint_stored_before_the_early_stopping_split_keeps_one_split():
     from mtcm_model import TrainConfig
 
     assert TrainConfig(patience=3).stops_on_own_split and not TrainConfig().stops_on_own_split  # new runs split
+
+
+def test_the_epoch_line_and_evaluate_give_one_region_wise_figure(synth_data, cache, tmp_path):
+    out = tmp_path / "one"
+    res = _train(synth_data, out, cache, "--patience", "0")  # the checkpoint is the last epoch's
+    meta = json.loads((out / "config.json").read_text())
+    last = meta["info"]["history"][-1]["val_region_g1"]
+    assert f"region-wise (γ=1, calibrated) {100 * last:.1f} %" in " ".join(res.output.split())
+    ev = evaluate(out, synth_data, cache_dir=cache)
+    assert ev["region"]["1"]["mean"] == pytest.approx(last, abs=1e-9)  # same likelihoods, threshold and draws
+
+
+def test_train_predict_evaluate_and_the_sweep_fit_80_columns(synth_data, cache, tmp_path):
+    from tests.conftest import predict_args
+
+    out, rrd, wide = tmp_path / "r", tmp_path / "r.rrd", {"COLUMNS": "80"}
+    args = ["train", str(synth_data), "--out", str(out), "--image-encoder", "tiny", "--epochs", "2"]
+    runs = [
+        [*args, "--cache-dir", str(cache), "--patience", "1"],
+        predict_args(out, synth_data, rrd, cache),
+        ["evaluate", str(out), str(synth_data), "--cache-dir", str(cache)],
+        ["triage", str(rrd), "--sweep"],
+    ]
+    for cmd in runs:
+        res = runner.invoke(app, cmd, env=wide)
+        assert res.exit_code == 0, res.output
+        path = lambda ln: max([len(w) for w in ln.split() if "/" in w] or [0])  # a path is one word, never split
+        long = [ln for ln in res.output.splitlines() if len(ln) > 80 and (not path(ln) or len(ln) - path(ln) > 80)]
+        assert not long, (cmd[0], long)
