@@ -16,11 +16,8 @@ import argparse
 import json
 import os
 import re
-import sys
 import tempfile
 from pathlib import Path
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 CUT = re.compile(r" and put it| to the | into the ")
 

@@ -7,11 +7,8 @@ Usage: python bench/gan_before_after.py DATA [--epochs 5] [--seeds 0] [--cache-d
 from __future__ import annotations
 
 import argparse
-import sys
 import tempfile
 from pathlib import Path
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 # both on the plain pair (the demo preset's D also sees o_I * o_V since bench/gan_stability.py chose it)
 RECIPES = {

@@ -13,11 +13,8 @@ from __future__ import annotations
 import argparse
 import shutil
 import statistics
-import sys
 import tempfile
 from pathlib import Path
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
 def one_epoch(data: Path, run: Path, model: str, cache: Path | None) -> float:

@@ -9,14 +9,9 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
 from table2 import cell, complete, train_run  # noqa: E402
 
 PLAIN = {"d_fusion": "concat"}  # the demo preset's D before this study chose its product fusion

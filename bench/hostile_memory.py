@@ -19,8 +19,9 @@ import sys
 import tempfile
 from pathlib import Path
 
+from mtcm_viz.io import CONFIG_FILE
+
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
 
 def cli(*args: str) -> list[str]:
@@ -66,9 +67,9 @@ def main() -> None:
 
     def config(field: str, value):
         def change(d: Path) -> None:
-            meta = json.loads((d / "config.json").read_text())
+            meta = json.loads((d / CONFIG_FILE).read_text())
             meta["model_config"][field] = value
-            (d / "config.json").write_text(json.dumps(meta))
+            (d / CONFIG_FILE).write_text(json.dumps(meta))
 
         return change
 

@@ -18,12 +18,9 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
-
-sys.path.insert(0, str(Path(__file__).parent))
 
 MODELS = ("classic", "mtcm", "mtcm-gan", "mtcm-ctx")
 TAGS = ("colour", "size", "pattern", "source_phrase", "relation", "ordinal", "misspelled", "wrong_source")

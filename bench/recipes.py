@@ -13,11 +13,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).parent))
+from mtcm_viz.io import CONFIG_FILE
 
 RECIPES = {  # name -> (train config overrides, architecture overrides); demo sizes throughout
     "default": ({}, {}),  # what a plain `mtcm-viz train DATA --out RUN --model M` trains
@@ -84,7 +83,7 @@ def study(
     train_over, arch = RECIPES[name]
     run = out / f"{model}-{name}-s{seed}"
     t = time.perf_counter()
-    saved = load_checkpoint(run) if (run / "config.json").is_file() else None
+    saved = load_checkpoint(run) if (run / CONFIG_FILE).is_file() else None
     # a run stopped mid-training keeps its last finished epoch's checkpoint: continue it, never measure it
     unfinished = (
         saved is not None

@@ -44,6 +44,8 @@ from pathlib import Path
 
 import numpy as np
 
+from mtcm_viz.io import CONFIG_FILE
+
 RECIPES = {
     "sets": ({}, {}),
     "noes": ({"patience": 0}, {}),  # without early stopping
@@ -86,7 +88,7 @@ def train_run(
 def stopped_short(run: Path) -> bool:
     """The run's checkpoint holds fewer epochs than its train config asks (a job stopped mid-way; early
     stopping keeps the epoch count it reached, so it is not "short")."""
-    c = json.loads((run / "config.json").read_text())
+    c = json.loads((run / CONFIG_FILE).read_text())
     info, epochs = c.get("info", {}), c["train_config"]["epochs"]
     return int(info.get("epoch", epochs)) < epochs and not info.get("stopped_early")
 
@@ -255,8 +257,8 @@ def main() -> None:
     rows = []
     for seed in args.seeds:
         run = args.out / f"{args.model}-{args.recipe}-s{seed}"
-        again = args.resume and (run / "config.json").is_file() and stopped_short(run)
-        if again or not (run / "config.json").is_file():
+        again = args.resume and (run / CONFIG_FILE).is_file() and stopped_short(run)
+        if again or not (run / CONFIG_FILE).is_file():
             train_run(
                 args.data,
                 run,

@@ -20,6 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
+from mtcm_viz.io import CONFIG_FILE
+
 SHARES = {"one split": 0.0, "split": 0.5}
 
 
@@ -30,7 +32,7 @@ def train_pair(data: Path, out: Path, model: str, seed: int, cache: Path | None)
     runs = {}
     for name, share in SHARES.items():
         run = out / f"{model}-s{seed}-stop{share}"
-        if not (run / "config.json").is_file():
+        if not (run / CONFIG_FILE).is_file():
             over = {"stop_share": share, "seed": seed}
             train(data, run, TrainOptions(model=model, train_overrides=over, cache_dir=cache, overwrite=True))
         runs[name] = run

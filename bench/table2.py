@@ -14,13 +14,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from mtcm_viz.io import CONFIG_FILE
 
 VARIANTS = {  # name -> model, architecture overrides
     "MTCM": ("mtcm", {}),
@@ -48,7 +46,7 @@ def run_name(variant: str, fraction: float, seed: int) -> str:
 
 def complete(run: Path, epochs: int) -> bool:
     try:
-        info = json.loads((run / "config.json").read_text())["info"]
+        info = json.loads((run / CONFIG_FILE).read_text())["info"]
     except (OSError, ValueError, KeyError):
         return False
     return info.get("epoch") == epochs

@@ -25,6 +25,7 @@ from mtcm_model.configuration_gan import D_FUSIONS
 from mtcm_model.configuration_train import NEGATIVES
 from mtcm_model.presets import PRESETS
 from mtcm_model.registry import MODEL_TYPES
+from mtcm_viz.io import CONFIG_FILE
 
 
 def choices(name: str, values) -> type[Enum]:
@@ -45,7 +46,7 @@ def on_disk(out: Path) -> str:
     import json
 
     try:
-        epoch = json.loads((out / "config.json").read_text(encoding="utf-8"))["info"]["epoch"]
+        epoch = json.loads((out / CONFIG_FILE).read_text(encoding="utf-8"))["info"]["epoch"]
     except (OSError, ValueError, KeyError, TypeError):
         return f"no checkpoint in {out}"
     return f"{out} holds the complete checkpoint of epoch {epoch} (continue with --resume)"

@@ -48,7 +48,7 @@ from mtcm_viz.defaults import AUDIT_FOLDS, AUDIT_TOP
 from mtcm_viz.errors import UserError
 from mtcm_viz.inference import prepare_inference
 from mtcm_viz.inputs import score_all
-from mtcm_viz.io import write_text_atomic
+from mtcm_viz.io import CONFIG_FILE, write_text_atomic
 from mtcm_viz.training.trainer import TrainOptions, train
 
 KINDS: Final = ("other_object", "no_fit", "wrong_source", "duplicate", "ok")
@@ -241,7 +241,7 @@ def audit(
         else:
             t = time.perf_counter()
             excluded = tuple(int(k) for k in np.flatnonzero(fold_of == f))
-            going_on = resume and (fold_dir / "config.json").is_file()
+            going_on = resume and (fold_dir / CONFIG_FILE).is_file()
             fold_opts = dataclasses.replace(
                 opts, exclude_scenes=excluded, resume=going_on, overwrite=not going_on, rrd=None
             )

@@ -17,7 +17,7 @@ import numpy as np
 from mtcm_viz.checkpoint import load_checkpoint
 from mtcm_viz.data import load_split
 from mtcm_viz.inference import refit_calibration, split_training_samples
-from mtcm_viz.io import write_text_atomic
+from mtcm_viz.io import CONFIG_FILE, write_text_atomic
 from mtcm_viz.predict import demo_checkpoint_path, demo_data
 from mtcm_viz.wording import training_vocabulary
 
@@ -34,7 +34,7 @@ def main() -> None:
         words = training_vocabulary(
             (ds.samples[i].instruction for i in fit), [ds.samples[i].instruction for i in calib]
         )
-    config = Path(path) / "config.json"
+    config = Path(path) / CONFIG_FILE
     meta = json.loads(config.read_text())
     meta["calibration"] = cal.to_dict()
     meta["info"].update(words)
