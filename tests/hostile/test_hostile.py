@@ -396,9 +396,16 @@ def test_markup_and_escape_sequences_from_a_recording_reach_the_terminal_inert(r
     good, bad = tmp_path / "good.rrd", tmp_path / "terminal.rrd"
     cli_predict(out, synth_data, good, cache)
     _rewrite_samples(good, bad, "terminal")
-    res = runner.invoke(app, ["triage", str(bad), "--category", "correct"])
+    from collections import Counter
+
+    from mtcm_viz.viz.readback import read_run
+
+    res = runner.invoke(app, ["triage", str(bad)])
     assert res.exit_code == 0, res.output
     assert "\x1b" not in res.stdout and "[/bold]" in res.stdout  # the tag printed as text, no escape sequence
+    most = Counter(s["category"] for s in read_run(bad).samples).most_common(1)[0][0]
+    res = runner.invoke(app, ["triage", str(bad), "--category", most])  # the instructions themselves
+    assert res.exit_code == 0 and "\x1b" not in res.stdout and "[2J" in res.stdout
 
 
 @pytest.mark.parametrize(

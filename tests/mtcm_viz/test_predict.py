@@ -287,6 +287,11 @@ def test_open_puts_the_viewer_at_the_first_error(run, synth_data, tmp_path, monk
         xvfb.wait(timeout=10)
 
 
+def _data_warnings(output: str) -> list[str]:
+    """The warning lines about the data (the tiny test models also get the weak-model one)."""
+    return [ln for ln in output.splitlines() if ln.startswith("warning:") and "calibration split is" not in ln]
+
+
 def test_embedded_demo_runs_with_no_arguments(tmp_path, monkeypatch):
     """The Quickstart's main job: the shipped checkpoint on the demo split, real offline encoders."""
     monkeypatch.setenv("MTCM_VIZ_CACHE", str(tmp_path / "cache"))
@@ -319,7 +324,7 @@ def test_predict_says_in_the_recording_when_the_data_are_unlike_the_calibration_
     out, cache = run
     plain = tmp_path / "plain.rrd"
     res = _predict(run, synth_data, plain)
-    assert "warning:" not in res.output and read_run(plain).run["warnings"] == "none"
+    assert not _data_warnings(res.output) and read_run(plain).run["warnings"] == "none"
     assert not any(
         "unlike the calibration split" in t["/instruction:TextDocument:text"][0] for t in _table(plain, "/instruction")
     )
@@ -346,7 +351,7 @@ def test_predict_says_in_the_recording_when_the_data_are_unlike_the_calibration_
     assert res.exit_code == 0 and "against 5 % on its calibration split" in " ".join(res.output.split())
     assert json.loads(e.read_text())["shift"]["source_reader"]["differs"]  # evaluate says it too
     res = runner.invoke(app, ["evaluate", str(out), str(synth_data), "--cache-dir", str(cache)])
-    assert res.exit_code == 0 and "warning:" not in res.output  # the unedited run
+    assert res.exit_code == 0 and not _data_warnings(res.output)  # the unedited run
 
 
 def test_predict_and_triage_mark_the_words_no_training_instruction_uses(run, synth_data, tmp_path):
@@ -394,7 +399,7 @@ def test_predict_and_triage_mark_the_words_no_training_instruction_uses(run, syn
     assert f"words no training instruction uses: in {rep['samples']} samples" in said and "unseen words" in said
     import csv
 
-    rows = [r for r in csv.DictReader((tmp_path / "t.csv").open()) if r["kind"] == "sample"]
+    rows = list(csv.DictReader((tmp_path / "t.csv").open()))  # one row per sample
     assert [r["unseen_words"] for r in rows] == [",".join(e) for e in expect]
 
     older = tmp_path / "older"  # a checkpoint trained before the words were stored: nothing marked, nothing said
