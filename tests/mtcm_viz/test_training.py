@@ -62,7 +62,8 @@ def test_train_cli_writes_safetensors_checkpoint(synth_data, cache, tmp_path, mo
     assert meta["info"]["train_hash"] and len(meta["info"]["history"]) == 2
     # every epoch's calibration log-loss (what early stopping reads), in its history row and its printed line
     nlls = [row["calibration_nll"] for row in meta["info"]["history"]]
-    assert all(v > 0 for v in nlls) and all(f"calibration log-loss {v:.4f}" in res.output for v in nlls)
+    flat = " ".join(res.output.split())  # the lines wrap to the terminal
+    assert all(v > 0 for v in nlls) and all(f"calibration log-loss {v:.4f}" in flat for v in nlls)
     from rerun.chunk import RrdReader
 
     cols = {c.name for c in RrdReader(tmp_path / "train.rrd").stream().collect().schema()}
@@ -73,7 +74,7 @@ def test_train_cli_writes_safetensors_checkpoint(synth_data, cache, tmp_path, mo
         return
     # D's real / fake accuracy: in the curves, in every epoch's line and history row, and G's Frechet distance
     assert any("real_accuracy" in c for c in gan_cols) and any("fake_accuracy" in c for c in gan_cols)
-    assert res.output.count("discriminator real accuracy") == 2 and "discriminator fake accuracy" in res.output
+    assert flat.count("discriminator real accuracy") == 2 and "discriminator fake accuracy" in flat
     for row in meta["info"]["history"]:
         assert 0 <= row["discriminator/real_accuracy"] <= 1 and 0 <= row["discriminator/fake_accuracy"] <= 1
     res = runner.invoke(
