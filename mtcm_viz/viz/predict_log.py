@@ -413,7 +413,7 @@ class _Columns:
         if scores.attended is not None:
             attended = int(scores.attended[i][t.top_candidate])
             attention = float(scores.attention[i][t.top_candidate])
-            label = f"#{t.top_candidate} attends to #{attended} ({attention:.2f})"
+            label = f"-> #{attended} {attention:.2f}"  # the top candidate attends to #attended (short: close boxes)
             self._line(schema.CONTEXT, sc, t.top_candidate, attended if attended >= 0 else None, label)
         landmark, vote = -1, None
         if scores.landmark is not None:
@@ -462,17 +462,17 @@ class _Columns:
             category=t.category,
             tags=tuple(s.tags),
             target=-1 if s.target is None else s.target,
-            target_likelihood=t.target_likelihood,
-            top_likelihood=float(lik[t.top_candidate]),
-            top_fp_likelihood=t.top_fp_likelihood,
+            target_likelihood=_read(t.target_likelihood),
+            top_likelihood=_read(float(lik[t.top_candidate])),
+            top_fp_likelihood=_read(t.top_fp_likelihood),
             top_candidate=t.top_candidate,
             correct=t.category in ("correct", "correct_reject"),
             predicted_source=src_name(t.predicted_source),
             target_source=src_name(s.target_source),
             attended=attended,
-            attention=attention,
+            attention=_read(attention),
             landmark=landmark,
-            landmark_vote=vote,
+            landmark_vote=_read(vote),
             facets=facet_names(facets(s.instruction)),
             unseen_words=unseen,
             set_size=len(in_set),
@@ -558,6 +558,14 @@ class _Columns:
             rec.send_columns(f"{schema.METRICS}/{k}", indexes=seq(steps), columns=rr.Scalars.columns(scalars=vals))
 
 
+READ_DIGITS = 3  # decimals of the numbers a person reads in the tables (the likelihoods column keeps 6 digits)
+
+
+def _read(v: float | None) -> float | None:
+    """A number as the tables show it: rounded to READ_DIGITS decimals."""
+    return None if v is None else round(float(v), READ_DIGITS)
+
+
 def _centre(box) -> tuple[float, float]:
     x, y, w, h = box.as_xywh()
     return x + w / 2, y + h / 2
@@ -573,11 +581,12 @@ def _set_text(members: list[int], lik) -> str:
 
 
 def candidate_label(k: int, outcome: int, likelihood: float, in_set: bool) -> str:
-    """A candidate box's label: ``#k OUTCOME likelihood`` (+ " in set"); a TN outside the set, which the model
-    rules out, only ``#k`` (crowded bins stay legible; its likelihood is in the tables)."""
+    """A candidate box's label, short so that close boxes stay legible: ``#k 0.85`` and " ✔" for the set's
+    members (the outcome is the box's colour and thickness); a TN outside the set, which the model rules out,
+    only ``#k`` (its likelihood is in the tables)."""
     if OUTCOMES[outcome] == "TN" and not in_set:
         return f"#{k}"
-    return f"#{k} {OUTCOMES[outcome]} {likelihood:.2f}{' in set' if in_set else ''}"
+    return f"#{k} {likelihood:.2f}{' ✔' if in_set else ''}"
 
 
 def _markdown(

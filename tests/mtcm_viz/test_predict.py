@@ -75,7 +75,7 @@ def test_recording_content(run, synth_data, tmp_path):
         "false_accept",
     }
     np.testing.assert_allclose(
-        [r[_col("top_likelihood")][0] for r in samples], [float(np.max(l)) for l in sc.likelihood], rtol=1e-5
+        [r[_col("top_likelihood")][0] for r in samples], [float(np.max(l)) for l in sc.likelihood], atol=5e-4
     )
     from mtcm_viz.triage import candidate_sets
 
@@ -84,10 +84,10 @@ def test_recording_content(run, synth_data, tmp_path):
     assert cal.sets is not None  # trained with candidate sets
     for r, m, lik in zip(rows, sets, sc.likelihood):  # every set member's label says so
         labels = r["/scene/candidates:Boxes2D:labels"]
-        assert [k for k, lab in enumerate(labels) if lab.endswith("in set")] == [k for k in m if k >= 0]
+        assert [k for k, lab in enumerate(labels) if lab.endswith(" ✔")] == [k for k in m if k >= 0]
         for k, (lab, o) in enumerate(zip(labels, r["/scene/candidates:Boxes2D:class_ids"])):
             ruled_out = OUTCOMES[o] == "TN" and k not in m  # only its index: crowded bins stay legible
-            assert lab == f"#{k}" if ruled_out else lab.startswith(f"#{k} {OUTCOMES[o]} ")
+            assert lab == f"#{k}" if ruled_out else lab.startswith(f"#{k} 0.") or lab.startswith(f"#{k} 1.")
     assert [r[_col("set_size")][0] for r in samples] == [len([k for k in m if k >= 0]) for m in sets]
     expect_in = [
         (s.target in m) if s.target is not None else not [k for k in m if k >= 0] for s, m in zip(inf.ds.samples, sets)
