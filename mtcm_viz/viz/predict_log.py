@@ -472,7 +472,7 @@ class _Columns:
             attended=attended,
             attention=_read(attention),
             landmark=landmark,
-            landmark_vote=_read(vote),
+            landmark_vote=vote,
             facets=facet_names(facets(s.instruction)),
             unseen_words=unseen,
             set_size=len(in_set),

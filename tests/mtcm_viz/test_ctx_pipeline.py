@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pytest
 from typer.testing import CliRunner
 
 from cli.main import app
@@ -48,7 +49,7 @@ def test_ctx_trains_resumes_predicts_and_logs_what_it_attended_to(synth_data, tm
     for row in rec.samples:  # the top candidate's most-attended other candidate, as the model computed it
         i, top = row["index"], row["top_candidate"]
         assert row["attended"] == int(sc.attended[i][top]) != top
-        assert row["attention"] == np.float32(sc.attention[i][top])
+        assert row["attention"] == pytest.approx(float(sc.attention[i][top]), abs=5e-4)  # shown to 3 decimals
         # the neighbour the relationship module matched, and what it added to the top candidate's logit
         assert row["landmark"] == int(sc.landmark[i][top]) != top and row["landmark"] >= 0
         assert row["landmark_vote"] == np.float32(sc.landmark_vote[i][top] - np.median(sc.landmark_vote[i]))
