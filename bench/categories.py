@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import subprocess
 import sys
@@ -86,18 +87,22 @@ def line(m: dict) -> str:
     )
 
 
-def write_json(path: Path, label: str, payload: dict) -> None:
-    """Add ``payload`` under ``label`` to the JSON file ``path`` (with the command, commit, machine and date)."""
+def run_meta() -> dict[str, str]:
+    """What a bench result says about its run: the command, the commit, the machine and the date."""
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
-    meta = {
+    return {
         "command": " ".join(["python", *sys.argv]),
         "commit": commit,
-        "machine": f"{platform.machine()}, {__import__('os').cpu_count()} cores",
+        "machine": f"{platform.machine()}, {os.cpu_count()} cores",
         "date": time.strftime("%Y-%m-%d"),
     }
+
+
+def write_json(path: Path, label: str, payload: dict) -> None:
+    """Add ``payload`` under ``label`` to the JSON file ``path`` (with ``run_meta``)."""
     path.parent.mkdir(parents=True, exist_ok=True)
     kept = json.loads(path.read_text()) if path.is_file() else {}
-    kept[label] = {**meta, **payload}
+    kept[label] = {**run_meta(), **payload}
     path.write_text(json.dumps(kept, indent=2) + "\n")
 
 

@@ -12,9 +12,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
-import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -92,14 +89,9 @@ def main() -> None:
                 )
         print(f"seed {seed}: {time.perf_counter() - t0:.0f} s")
     if args.json:
-        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
-        res = {
-            "command": " ".join(["python", *sys.argv]),
-            "commit": commit,
-            "machine": f"{platform.machine()}, {__import__('os').cpu_count()} cores",
-            "date": time.strftime("%Y-%m-%d"),
-            "rows": rows,
-        }
+        from categories import run_meta  # bench/, the script's own folder
+
+        res = {**run_meta(), "rows": rows}
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(res, indent=2) + "\n")
 

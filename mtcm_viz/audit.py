@@ -32,7 +32,8 @@ import csv
 import dataclasses
 import io
 import json
-import re
+import os
+import shutil
 import time
 from collections import defaultdict
 from collections.abc import Callable
@@ -50,6 +51,7 @@ from mtcm_viz.inference import prepare_inference
 from mtcm_viz.inputs import score_all
 from mtcm_viz.io import CONFIG_FILE, write_text_atomic
 from mtcm_viz.training.trainer import TrainOptions, train
+from mtcm_viz.wording import words
 
 KINDS: Final = ("other_object", "no_fit", "wrong_source", "duplicate", "ok")
 
@@ -85,6 +87,7 @@ class AuditResult:
     fold_seconds: list[float]
     resumed: int = 0  # folds read back from a previous run
     preds: list[dict[str, Any]] = dataclasses.field(default_factory=list)  # each fold's held-out predictions
+    ds: Dataset | None = None  # the train split audited
 
 
 def scene_folds(n_scenes: int, k: int, seed: int) -> np.ndarray:
@@ -108,8 +111,9 @@ def check_folds(ds: Dataset, k: int) -> None:
 
 
 def normalised(text: str) -> str:
-    """Words as the duplicate test compares them: lower case, punctuation and repeated spaces dropped."""
-    return " ".join(re.sub(r"[^\w\s]", " ", text.lower()).split())
+    """Words as the duplicate test compares them: as an uncased encoder reads them (``wording.words``: case,
+    punctuation and accents dropped)."""
+    return " ".join(words(text))
 
 
 def _fold_predictions(fold_dir: Path, data: Path, samples: np.ndarray, cache_dir: Path | None) -> dict[str, Any]:
@@ -131,7 +135,7 @@ def _fold_predictions(fold_dir: Path, data: Path, samples: np.ndarray, cache_dir
     }
 
 
-def _kind(p: np.ndarray, a: int, dup: bool, pred: dict[str, Any], k: int, named: list | None, src: int) -> str:
+def _kind(p: np.ndarray, a: int, b: int, dup: bool, pred: dict[str, Any], k: int, named: list | None, src: int) -> str:
     if dup:
         return "duplicate"
     cut = pred["absent_cut"]
@@ -142,7 +146,7 @@ def _kind(p: np.ndarray, a: int, dup: bool, pred: dict[str, Any], k: int, named:
         sure = pred["source_confidence"]
         if sure is not None and float(reading.max()) >= sure and int(reading.argmax()) != src:
             return "wrong_source"
-    if len(p) > 1 and float(np.delete(p, a).max()) > float(p[a]):
+    if b != a and p[b] > p[a]:  # b: the most likely other candidate
         return "other_object"
     return "ok"
 
@@ -153,7 +157,7 @@ def suspect_rows(ds: Dataset, folds: np.ndarray, preds: list[dict[str, Any]]) ->
     for s in ds.samples:
         if s.target is not None:
             texts[(s.scene.scene_id, normalised(s.instruction))].add(s.target)
-    rank = {id(sc): k for k, sc in enumerate(ds.scenes)}
+    scene_of = _sample_scenes(ds)
     rows = []
     for f, pred in enumerate(preds):
         named = pred.get("named_source")
@@ -173,13 +177,13 @@ def suspect_rows(ds: Dataset, folds: np.ndarray, preds: list[dict[str, Any]]) ->
                     "suggested": b,
                     "p_annotated": round(float(p[a]), 4),
                     "p_suggested": round(float(p[b]), 4),
-                    "kind": _kind(p, a, dup, pred, k, named, int(s.target_source)),
+                    "kind": _kind(p, a, b, dup, pred, k, named, int(s.target_source)),
                     "score": round(1.0 - float(p[a]) / max(float(p[a]), float(p[b]), 1e-12), 4),
                     "fold": f,
                     "line": s.line,
                     "action": "",
                     "_sample": i,
-                    "_scene": rank[id(s.scene)],
+                    "_scene": scene_of[i],
                 }
             )
     assert all(folds[r["_scene"]] == r["fold"] for r in rows)
@@ -198,10 +202,15 @@ def write_suspects(path: Path, rows: list[dict[str, Any]]) -> Path:
     return write_text_atomic(path, buf.getvalue())
 
 
+def _inside(out: Path, data: Path) -> bool:
+    """Whether ``out`` is the folder ``data`` or lies inside it (links resolved)."""
+    return out.resolve() == data.resolve() or data.resolve() in out.resolve().parents
+
+
 def check_out(out: Path, data: Path, resume: bool) -> None:
     """Refuse an --out that holds an audit unless resuming, and one inside DATA."""
     out, data = Path(out), Path(data)
-    if out.resolve() == data.resolve() or data.resolve() in out.resolve().parents:
+    if _inside(out, data):
         raise UserError(f"--out {out}: inside the data set {data}; choose a folder outside it")
     if out.exists() and not out.is_dir():
         raise UserError(f"--out {out}: exists and is not a folder")
@@ -255,7 +264,7 @@ def audit(
             on_fold(f + 1, folds, time.perf_counter() - t0, float(np.mean(spent)) * left if spent else None)
     rows = suspect_rows(ds, fold_of, preds)
     write_suspects(out / SUSPECTS, rows)
-    return AuditResult(out, rows, folds, time.perf_counter() - t0, spent, resumed, preds)
+    return AuditResult(out, rows, folds, time.perf_counter() - t0, spent, resumed, preds, ds)
 
 
 def _sample_scenes(ds: Dataset) -> list[int]:
@@ -306,13 +315,12 @@ def _reviewed(path: Path) -> list[tuple[int, dict[str, str]]]:
         action = (row.get("action") or "").strip().lower()
         if action not in ACTIONS:
             raise UserError(f"{path}: row {n}: action {row['action']!r} is not one of keep, drop, relabel (or empty)")
-        if action in ("drop", "relabel"):
-            for key in ("annotated", "suggested") if action == "relabel" else ("annotated",):
-                if not (row.get(key) or "").strip().isdigit():
-                    raise UserError(f"{path}: row {n}: {key} {row.get(key)!r} is not a candidate number")
-            out.append((n, {**row, "action": action}))
-        elif action == "keep":
-            out.append((n, {**row, "action": action}))
+        if not action:  # not reviewed: kept as it is, not counted
+            continue
+        for key in {"drop": ("annotated",), "relabel": ("annotated", "suggested")}.get(action, ()):
+            if not (row.get(key) or "").strip().isdigit():
+                raise UserError(f"{path}: row {n}: {key} {row.get(key)!r} is not a candidate number")
+        out.append((n, {**row, "action": action}))
     return out
 
 
@@ -320,11 +328,8 @@ def fix_dataset(data: Path, reviewed: Path, out: Path, *, lang: str = "en") -> F
     """A new PFN-PIC-layout folder OUT: DATA with the reviewer's drops and relabels applied to its train split
     (the other files copied, the images hard-linked where the file system allows, else copied; DATA is never
     written). Written beside OUT and renamed into place when complete. Tags stay as they were."""
-    import os
-    import shutil
-
     data, out = Path(data), Path(out)
-    if out.resolve() == data.resolve() or data.resolve() in out.resolve().parents:
+    if _inside(out, data):
         raise UserError(f"--out {out}: is or lies inside {data}; the fixed data set goes to a folder of its own")
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
         raise UserError(f"--out {out}: exists and is not an empty folder")
@@ -390,9 +395,6 @@ def _move(objs: list[dict[str, Any]], a: int, text: str, b: int | None) -> None:
 def _link_or_copy(src: str, dst: str) -> str:
     """Images hard-linked (they are never rewritten), falling back to a copy; every other file copied, so that
     editing the new data set's files never edits DATA's."""
-    import os
-    import shutil
-
     if "image_file" in Path(src).parts:
         try:
             os.link(src, dst)
@@ -410,13 +412,12 @@ def audit_recording(
     truth and the candidate the fold model prefers, the instruction), each with its own fold model's likelihoods
     and threshold, and one table per kind (its rows say the score, annotated and suggested). Written atomically;
     ``mtcm-viz triage`` reads it."""
-    from mtcm_viz.data.schema import Dataset as DS
     from mtcm_viz.inputs import Scores
     from mtcm_viz.triage import categorize
     from mtcm_viz.viz.predict_log import log_predictions
     from mtcm_viz.viz.stream import Sink
 
-    ds = load_split(data, "train")
+    ds = res.ds if res.ds is not None else load_split(data, "train")
     by_sample = {}
     for pred in res.preds:
         named = pred.get("named_source")
@@ -424,8 +425,7 @@ def audit_recording(
             by_sample[i] = (pred, np.asarray(pred["likelihood"][k], dtype=np.float32), named[k] if named else None)
     chosen = [r for r in res.rows if r["kind"] != "ok"][:top] or res.rows[:top]
     samples = [ds.samples[r["_sample"]] for r in chosen]
-    keep = {id(s.scene) for s in samples}
-    sub = DS(ds.root, ds.split, ds.lang, [sc for sc in ds.scenes if id(sc) in keep], samples, [], ds.content_hash)
+    sub = ds.subset(samples, ds.content_hash)
     liks = [by_sample[r["_sample"]][1] for r in chosen]
     named = [by_sample[r["_sample"]][2] for r in chosen]
     has_named = all(n is not None for n in named)

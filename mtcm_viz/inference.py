@@ -251,7 +251,13 @@ def held_out_calibrations(
     stop = calibrate(model, fs, split.stop, device, rule=rule) if split.stops_apart else cal
     if cal is not None:
         cal = cal.with_coverage(default_coverage(stop.sets if stop is not None else None))
-    return (stop.fit.get("nll_after") if stop is not None else None), cal
+    return calibration_nll(stop), cal
+
+
+def calibration_nll(calibration) -> float | None:
+    """A split's NLL after Platt (``calibration.fit["nll_after"]``): what early stopping reads (on its own
+    split) and every history row records; None without a calibration."""
+    return calibration.fit.get("nll_after") if calibration is not None else None
 
 
 def _members_training_data(
@@ -314,10 +320,7 @@ def _limit(ds: Dataset, limit: int) -> Dataset:
     """The first ``limit`` samples (and the scenes they use)."""
     if limit < 1:
         raise UserError(f"--limit must be >= 1, got {limit}")
-    samples = ds.samples[:limit]
-    keep = {id(s.scene) for s in samples}
-    scenes = [sc for sc in ds.scenes if id(sc) in keep]
-    return Dataset(ds.root, ds.split, ds.lang, scenes, samples, ds.skipped, f"{ds.content_hash}-first{limit}")
+    return ds.subset(ds.samples[:limit], f"{ds.content_hash}-first{limit}")
 
 
 # --- the calibration split ------------------------------------------------------------------

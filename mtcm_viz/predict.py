@@ -93,18 +93,8 @@ def predict(
             if conformal.present:  # the absent test (older checkpoints: empty when nothing reaches the cut)
                 props["absent_error"] = str(conformal.absent_error)
         tri = triage_samples(inf.ds.samples, scores, threshold, sets=sets, **inf.calibration.triage_options())
-        in_set = [t.target_in_set for t in tri] if conformal else None
-        targets = [s.target for s in inf.ds.samples]
-        weak = weak_model_warning(inf.calibration)
-        said = tuple(
-            warnings(scored_split_checks(scores, targets, in_set, coverage if conformal else None, inf.calibration))
-        )
-        if weak:  # triage reads it back from the recording's calibration
-            props["model_warning"] = weak
-        overlap = inf.overlap_warning()
-        if overlap:  # triage reads it back from the run properties
-            props["overlap_warning"] = overlap
-        props["warnings"] = " | ".join(said) or "none"
+        carried, said = _warnings(inf, scores, tri, coverage)
+        props.update(carried)
         words = inf.training_words if inf.ds.lang in WORD_LANGS else None
         if words is not None:  # what triage needs to count the unseen words against
             props["training_words"] = str(len(words))
@@ -122,8 +112,22 @@ def predict(
             training_words=words,
             progress=progress,
         )
-        first = tuple(w for w in (overlap, weak) if w)
-        return dataclasses.replace(summary, warnings=first + said, notes=(TOP_ONLY_NOTE,) if top_only else ())
+        return dataclasses.replace(summary, warnings=said, notes=(TOP_ONLY_NOTE,) if top_only else ())
+
+
+def _warnings(inf: Inference, scores, tri: list, coverage: float) -> tuple[dict[str, str], tuple[str, ...]]:
+    """(the run properties that carry them, predict's warning lines): the split holds images the checkpoint
+    trained on, the model is too weak for the categories, the data are unlike the calibration split."""
+    conformal = inf.calibration.sets
+    in_set = [t.target_in_set for t in tri] if conformal else None
+    targets = [s.target for s in inf.ds.samples]
+    checks = scored_split_checks(scores, targets, in_set, coverage if conformal else None, inf.calibration)
+    unlike = tuple(warnings(checks))
+    weak, overlap = weak_model_warning(inf.calibration), inf.overlap_warning()
+    props = {"model_warning": weak, "overlap_warning": overlap}  # triage prints them (the first from the calibration)
+    props = {k: v for k, v in props.items() if v}
+    props["warnings"] = " | ".join(unlike) or "none"
+    return props, tuple(w for w in (overlap, weak) if w) + unlike
 
 
 def run_properties(inf: Inference, *, threshold: float, only_errors: bool, **extra: str) -> dict[str, str]:

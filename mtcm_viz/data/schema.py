@@ -96,6 +96,12 @@ class Dataset:
     content_hash: str = ""
     truncated: int = 0  # instructions cut to MAX_INSTRUCTION_CHARS at load time
 
+    def subset(self, samples: list[Sample], content_hash: str) -> Dataset:
+        """These samples of the split and the scenes they use, in the split's order, under ``content_hash``."""
+        keep = {id(s.scene) for s in samples}
+        scenes = [sc for sc in self.scenes if id(sc) in keep]
+        return Dataset(self.root, self.split, self.lang, scenes, samples, self.skipped, content_hash)
+
 
 def x_rel(boxes: list[Box], width: float, height: float) -> np.ndarray:
     """Relational features [x/W, y/H, w/W, h/H, wh/(WH)] for a list of boxes, shape (N, 5)."""

@@ -98,15 +98,7 @@ def generate(
             f"(about {MAX_SCENES // 150:,} s and {MAX_SCENES * 6 // 1000:,} MB; PFN-PIC has 1,180)"
         )
     final = Path(out)
-    if final.exists() and not final.is_dir():
-        raise UserError(f"{final}: exists and is not a folder")
-    ours = {"en.train.jsonl", "en.validation.jsonl", "image_file", MANIFEST}  # what a rerun may replace
-    held = sorted(p.name for p in final.iterdir()) if final.is_dir() else []
-    if held and (read_manifest(final) is None or set(held) - ours):
-        raise UserError(
-            f"{final}: holds files not written by dataset synth ({', '.join(held[:3])}{', ...' if len(held) > 3 else ''}); "
-            "choose an empty or new folder"
-        )
+    _check_target(final)
     # written into a fresh folder beside the target and swapped in when complete: a kill leaves no partial data set
     out = final.with_name(f".{final.name}.{os.getpid()}.partial")
     shutil.rmtree(out, ignore_errors=True)
@@ -146,6 +138,19 @@ def generate(
     out.rename(final)
     shutil.rmtree(old, ignore_errors=True)
     return counts
+
+
+def _check_target(final: Path) -> None:
+    """A one-line error unless ``final`` is new, empty, or a benchmark ``generate`` wrote (a rerun replaces it)."""
+    if final.exists() and not final.is_dir():
+        raise UserError(f"{final}: exists and is not a folder")
+    ours = {"en.train.jsonl", "en.validation.jsonl", "image_file", MANIFEST}  # what a rerun may replace
+    held = sorted(p.name for p in final.iterdir()) if final.is_dir() else []
+    if held and (read_manifest(final) is None or set(held) - ours):
+        raise UserError(
+            f"{final}: holds files not written by dataset synth ({', '.join(held[:3])}{', ...' if len(held) > 3 else ''}); "
+            "choose an empty or new folder"
+        )
 
 
 def _move_labels(sc: SynthScene, rng: random.Random, p: float) -> int:

@@ -230,10 +230,10 @@ NLL_KEY: Final = {True: "stop_nll", False: "calibration_nll"}  # a history row's
 # own split (stop_share), or on the calibration split where one split does both
 
 
-def calibration_nll(calibration) -> float | None:
-    """A split's NLL after Platt (``calibration.fit["nll_after"]``): what early stopping reads (on its own
-    split) and every history row records; None without a calibration."""
-    return calibration.fit.get("nll_after") if calibration is not None else None
+def training_images(ds: Dataset, excluded: tuple[int, ...] = ()) -> list[str]:
+    """The hashes (IMAGE_KEY hex digits) of the images trained on: the split's scenes but ``excluded``."""
+    out = set(excluded)
+    return sorted({sc.image_hash[:IMAGE_KEY] for k, sc in enumerate(ds.scenes) if k not in out and sc.image_hash})
 
 
 class EarlyStopping:
@@ -394,10 +394,7 @@ def _train_locked(
         world_size=dist.world,
         lang=opts.lang,
         synth=read_manifest(data),
-        training_images=sorted(
-            {sc.image_hash[:IMAGE_KEY] for k, sc in enumerate(train_ds.scenes) if k not in set(opts.exclude_scenes)}
-            - {""}
-        ),
+        training_images=training_images(train_ds, opts.exclude_scenes),
         preset=opts.preset,
         model=model_cfg.model_type,
         **(

@@ -185,11 +185,6 @@ def log_predictions(
                 last_scene = s.scene.scene_id
                 scenes += 1
             cols.add(step, i, s, t, scores, threshold)
-            for name, lines in (tabs or {}).items():
-                if i in lines:
-                    steps, texts = cols.triage.setdefault(name, ([], []))
-                    steps.append(step)
-                    texts.append(lines[i])
             metrics.add(
                 has_target=s.target is not None,
                 top1_correct=t.top1_correct,
@@ -200,6 +195,7 @@ def log_predictions(
             cols.metrics(step, metrics.values())
             if advance:
                 advance(1)
+        cols.triage.update(tab_entries(order, tabs or {}))
         cols.send(rr, rec)
         counts = {c: sum(1 for i in order if triage[i].category == c) for c in CATEGORIES}
         log_plots(rec, counts, [scores.likelihood[i] for i in order], [ds.samples[i].target for i in order], threshold)
@@ -227,6 +223,15 @@ def log_predictions(
             ),
         )
     return PredictSummary(sink.save, len(order), scenes, metrics.values(), counts, sets)
+
+
+def tab_entries(order: list[int], tabs: dict[str, dict[int, str]]) -> dict[str, tuple[list[int], list[str]]]:
+    """``log_predictions``' extra tabs as the categories' are kept: name -> (steps, lines), the steps of the
+    samples in ``order`` that the tab names."""
+    return {
+        name: ([step for step, i in enumerate(order) if i in lines], [lines[i] for i in order if i in lines])
+        for name, lines in tabs.items()
+    }
 
 
 def calibration_properties(cal: Calibration) -> dict[str, str | float]:
