@@ -51,6 +51,7 @@ SOURCE_CLASSES: Final = [
 ]
 LIKELY_RADIUS: Final = -3.0  # UI points: predicted-positive boxes thick
 UNLIKELY_RADIUS: Final = -1.0  # predicted-negative boxes thin (the viewer has no dotted lines)
+SOURCE_NAME_RADIUS: Final = -2.0  # UI points: the dot above a source's name, at the middle of its top edge
 LINE_STYLES: Final = {  # entity -> (colour, radius in UI points)
     schema.CONTEXT: ((255, 0, 255), -2.0),  # magenta: the candidate attended to most
     schema.LANDMARK: ((255, 160, 0), -3.0),  # orange: the landmark the relationship module matched
@@ -354,6 +355,7 @@ class _Columns:
         self.steps: list[int] = []
         self.cand: dict[str, list] = {k: [] for k in ("centers", "half_sizes", "class_ids", "radii", "labels", "n")}
         self.src: dict[str, list] = {k: [] for k in ("centers", "half_sizes", "class_ids", "radii", "labels", "n")}
+        self.src_names: dict[str, list] = {k: [] for k in ("positions", "class_ids", "labels", "n")}
         # mtcm-ctx's lines from the top candidate: to the candidate it attended to, to the landmark it matched
         self.lines: dict[str, dict[str, list]] = {e: {"strips": [], "labels": [], "n": []} for e in LINE_STYLES}
         self.text: list[str] = []
@@ -385,81 +387,36 @@ class _Columns:
         into["n"].append(len(xywh))
 
     def add(self, step: int, i: int, s: Sample, t: SampleTriage, scores: Scores, threshold: float) -> None:
+        """One sample: its marks on the scene, its instruction panel, its table row and its triage entries."""
         sc = s.scene
         lik = scores.likelihood[i]
-        in_set = set(t.set_candidates)
         self.steps.append(step)
-        self._boxes(
-            self.cand,
-            np.array([b.as_xywh() for b in sc.candidates], dtype=np.float32),
-            t.outcomes,
-            [LIKELY_RADIUS if is_likely(o) else UNLIKELY_RADIUS for o in t.outcomes],
-            [candidate_label(k, o, v, k in in_set) for k, (o, v) in enumerate(zip(t.outcomes, lik))],
-        )
-        src_probs = scores.source[i][t.top_candidate] if scores.source[i] is not None else None
-        src_ids = [
-            (1 if k == t.predicted_source else 0) + (2 if k == s.target_source else 0) for k in range(len(sc.sources))
-        ]
-        self._boxes(
-            self.src,
-            np.array([x.box.as_xywh() for x in sc.sources], dtype=np.float32),
-            src_ids,
-            [-2.0 if c else -0.5 for c in src_ids],
-            [
-                f"{x.name} {src_probs[k]:.2f}" if src_probs is not None and k < len(src_probs) else x.name
-                for k, x in enumerate(sc.sources)
-            ],
-        )
+        self._candidates(s, t, lik)
+        self._sources(s, t, scores.source[i][t.top_candidate] if scores.source[i] is not None else None)
+        attended, attention = self._attention(i, s, t, scores)
+        landmark, vote = self._landmark(i, s, t, scores)
 
         def src_name(k):
             return sc.sources[k].name if k is not None and k < len(sc.sources) else "-"
 
-        attended, attention = -1, None
-        if scores.attended is not None:
-            attended = int(scores.attended[i][t.top_candidate])
-            attention = float(scores.attention[i][t.top_candidate])
-            label = f"-> #{attended} {attention:.2f}"  # the top candidate attends to #attended (short: close boxes)
-            self._line(schema.CONTEXT, sc, t.top_candidate, attended if attended >= 0 else None, label)
-        landmark, vote = -1, None
-        if scores.landmark is not None:
-            landmark = int(scores.landmark[i][t.top_candidate])
-            votes = scores.landmark_vote[i]  # above the scene's median candidate: what singles the top one out
-            vote = float(votes[t.top_candidate] - np.median(votes)) if landmark >= 0 else None
-            drawn = landmark >= 0 and vote >= schema.LANDMARK_MIN_VOTE
-            label = f"landmark #{landmark} ({vote:+.1f})" if drawn else ""
-            self._line(schema.LANDMARK, sc, t.top_candidate, landmark if drawn else None, label)
-
-        reader = (
-            scores.named_source[i]
-            if scores.named_source is not None
-            else scores.source[i][t.top_candidate]
-            if scores.source[i] is not None
-            else None
-        )
-        named = ""
-        if scores.named_source is not None:  # what triage reads: only a confident reading of a reliable head
-            p = scores.named_source[i]
-            sure = self.named_confidence is not None and float(np.max(p)) >= self.named_confidence
-            named = f"{src_name(int(np.argmax(p)))} ({float(np.max(p)):.2f})" if sure else "none confidently"
         unseen = () if self.training_words is None else unseen_words(s.instruction, self.training_words)
-        self.text.append(
-            _markdown(
-                i,
-                s,
-                t,
-                lik,
-                threshold,
-                src_name,
-                attended,
-                attention,
-                named,
-                landmark,
-                vote,
-                self.set_label,
-                self.note,
-                None if self.training_words is None else unseen,
-            )
+        panel = _markdown(
+            i,
+            s,
+            t,
+            lik,
+            threshold,
+            src_name,
+            attended,
+            attention,
+            self._named_source(scores.named_source[i] if scores.named_source is not None else None, src_name),
+            landmark,
+            vote,
+            self.set_label,
+            self.note,
+            None if self.training_words is None else unseen,
         )
+        self.text.append(panel)
         row = SampleRow(
             index=i,
             scene=sc.scene_id,
@@ -480,29 +437,89 @@ class _Columns:
             landmark_vote=vote,
             facets=facet_names(facets(s.instruction)),
             unseen_words=unseen,
-            set_size=len(in_set),
+            set_size=len(set(t.set_candidates)),
             target_in_set=t.target_in_set,
             set_members=",".join(str(k) for k in t.members),
             likelihoods=",".join(f"{v:.6g}" for v in lik),
             candidate_sources=",".join(str(int(c)) for c in sc.candidate_sources),
             target_source_index=-1 if s.target_source is None else int(s.target_source),
-            source_reader=",".join(f"{v:.6g}" for v in reader) if reader is not None else "",
+            source_reader=_joined(_source_reader(i, t, scores)),
         )
         for k, v in row.to_values().items():
             if k in self.fields or k in schema.RAW_FIELDS:
                 self.values.setdefault(k, []).append(v)
+        self._triage_entries(step, i, s, t, float(lik[t.top_candidate]))
+
+    def _candidates(self, s: Sample, t: SampleTriage, lik) -> None:
+        """The candidate boxes: the outcome's colour, thick where predicted likely, a short label."""
+        in_set = set(t.set_candidates)
+        self._boxes(
+            self.cand,
+            np.array([b.as_xywh() for b in s.scene.candidates], dtype=np.float32),
+            t.outcomes,
+            [LIKELY_RADIUS if is_likely(o) else UNLIKELY_RADIUS for o in t.outcomes],
+            [candidate_label(k, o, v, k in in_set) for k, (o, v) in enumerate(zip(t.outcomes, lik))],
+        )
+
+    def _sources(self, s: Sample, t: SampleTriage, src_probs) -> None:
+        """The source boxes, coloured predicted / ground truth, and the names of those two with the top
+        candidate's source probability, on a point at the middle of the box's top edge (a box's own label sits
+        under it, on the candidates of the source below; the other sources' names stay off the picture)."""
+        sources = s.scene.sources
+        ids = [(1 if k == t.predicted_source else 0) + (2 if k == s.target_source else 0) for k in range(len(sources))]
+        xywh = np.array([x.box.as_xywh() for x in sources], dtype=np.float32).reshape(-1, 4)
+        self._boxes(self.src, xywh, ids, [-2.0 if c else -0.5 for c in ids], [""] * len(sources))
+        named = [k for k, c in enumerate(ids) if c]
+        has = lambda k: src_probs is not None and k < len(src_probs)
+        names = self.src_names
+        names["positions"].append(np.stack([xywh[named, 0] + xywh[named, 2] / 2, xywh[named, 1]], axis=1))
+        names["class_ids"].append(np.asarray([ids[k] for k in named], dtype=np.uint16))
+        names["labels"].extend(f"{sources[k].name} {src_probs[k]:.2f}" if has(k) else sources[k].name for k in named)
+        names["n"].append(len(named))
+
+    def _attention(self, i: int, s: Sample, t: SampleTriage, scores: Scores) -> tuple[int, float | None]:
+        """mtcm-ctx: the line from the top candidate to the one it attended to most (unlabelled: the panel and
+        the table give the weight; a label at the line's middle covers the boxes' own)."""
+        if scores.attended is None:
+            return -1, None
+        attended = int(scores.attended[i][t.top_candidate])
+        self._line(schema.CONTEXT, s.scene, t.top_candidate, attended if attended >= 0 else None)
+        return attended, float(scores.attention[i][t.top_candidate])
+
+    def _landmark(self, i: int, s: Sample, t: SampleTriage, scores: Scores) -> tuple[int, float | None]:
+        """mtcm-ctx: the line to the landmark its relationship module matched, where the match added at least
+        LANDMARK_MIN_VOTE over the scene's median candidate."""
+        if scores.landmark is None:
+            return -1, None
+        landmark = int(scores.landmark[i][t.top_candidate])
+        votes = scores.landmark_vote[i]  # above the scene's median candidate: what singles the top one out
+        vote = float(votes[t.top_candidate] - np.median(votes)) if landmark >= 0 else None
+        drawn = landmark >= 0 and vote >= schema.LANDMARK_MIN_VOTE
+        label = f"landmark #{landmark} ({vote:+.1f})" if drawn else ""
+        self._line(schema.LANDMARK, s.scene, t.top_candidate, landmark if drawn else None, label)
+        return landmark, vote
+
+    def _named_source(self, p, src_name) -> str:
+        """What triage reads of the source the words name: only a confident reading of a reliable head."""
+        if p is None:
+            return ""
+        sure = self.named_confidence is not None and float(np.max(p)) >= self.named_confidence
+        return f"{src_name(int(np.argmax(p)))} ({float(np.max(p)):.2f})" if sure else "none confidently"
+
+    def _triage_entries(self, step: int, i: int, s: Sample, t: SampleTriage, top: float) -> None:
+        """The sample's line in its category's tab, and in `suspects` where the model confidently prefers
+        another candidate than the annotated one (a label to check)."""
         steps, texts = self.triage.setdefault(t.category, ([], []))
         steps.append(step)
         texts.append(f"sample {i}: {s.instruction}")
-        margin = suspect_margin(s.target, t.target_likelihood, t.top_candidate, float(lik[t.top_candidate]))
-        if margin is not None:
-            if margin >= SUSPECT_MARGIN:  # the model confidently prefers another candidate: a label to check
-                steps, texts = self.triage.setdefault("suspects", ([], []))
-                steps.append(step)
-                texts.append(
-                    f"sample {i}: annotated #{s.target} ({t.target_likelihood:.2f}) but prefers #{t.top_candidate} "
-                    f"({float(lik[t.top_candidate]):.2f}): {s.instruction}"
-                )
+        margin = suspect_margin(s.target, t.target_likelihood, t.top_candidate, top)
+        if margin is not None and margin >= SUSPECT_MARGIN:
+            steps, texts = self.triage.setdefault("suspects", ([], []))
+            steps.append(step)
+            texts.append(
+                f"sample {i}: annotated #{s.target} ({t.target_likelihood:.2f}) but prefers #{t.top_candidate} "
+                f"({top:.2f}): {s.instruction}"
+            )
 
     def metrics(self, step: int, values: dict[str, float | None]) -> None:
         for k, v in values.items():
@@ -533,6 +550,17 @@ class _Columns:
                     labels=d["labels"],
                 ).partition(d["n"]),
             )
+        names = self.src_names
+        rec.send_columns(
+            schema.SOURCE_NAMES,
+            indexes=seq(self.steps),
+            columns=rr.Points2D.columns(
+                positions=np.concatenate(names["positions"]),
+                class_ids=np.concatenate(names["class_ids"]),
+                radii=np.full(sum(names["n"]), SOURCE_NAME_RADIUS, dtype=np.float32),
+                labels=names["labels"],
+            ).partition(names["n"]),
+        )
         for entity, d in self.lines.items():
             if not d["strips"]:
                 continue
@@ -569,6 +597,18 @@ READ_DIGITS = 3  # decimals of the numbers a person reads in the tables (the lik
 def _read(v: float | None) -> float | None:
     """A number as the tables show it: rounded to READ_DIGITS decimals."""
     return None if v is None else round(float(v), READ_DIGITS)
+
+
+def _source_reader(i: int, t: SampleTriage, scores: Scores):
+    """The source probabilities triage reads: the named-source head's where the model has one, else the top
+    candidate's source head's (None: no source head)."""
+    if scores.named_source is not None:
+        return scores.named_source[i]
+    return scores.source[i][t.top_candidate] if scores.source[i] is not None else None
+
+
+def _joined(values) -> str:
+    return "" if values is None else ",".join(f"{v:.6g}" for v in values)
 
 
 def _centre(box) -> tuple[float, float]:

@@ -21,6 +21,8 @@ LANDMARK: Final = "scene/landmark"  # mtcm-ctx: a line from the top candidate to
 # than to the scene's median candidate's
 LANDMARK_MIN_VOTE: Final = 2.0  # PFN-PIC-sized calibration split: 95 % of relation instructions, 6.5 % of others
 SOURCES: Final = "scene/sources"  # source boxes; class ids other=0 predicted=1 ground truth=2 both=3
+SOURCE_NAMES: Final = "scene/sources/names"  # the predicted and the ground-truth source: a point at the box's
+# top edge labelled "name p" (p: the top candidate's source probability); class ids as SOURCES'
 INSTRUCTION: Final = "instruction"  # markdown: text, ground truth, prediction, likelihoods, category
 SAMPLES: Final = "samples"  # one SampleRow per step (AnyValues, for the dataframe view)
 SAMPLES_RAW: Final = "samples_raw"  # the row's raw fields (per-candidate lists for re-triage), kept out of the table

@@ -55,6 +55,7 @@ def test_ctx_trains_resumes_predicts_and_logs_what_it_attended_to(synth_data, tm
         assert row["landmark_vote"] == np.float32(sc.landmark_vote[i][top] - np.median(sc.landmark_vote[i]))
     lines = [r for r in _table(rrd, "/scene/context") if r.get("/scene/context:LineStrips2D:strips")]
     assert len(lines) == len(rec.samples)
+    assert all(not any(r.get("/scene/context:LineStrips2D:labels") or []) for r in lines)  # off the boxes' labels
     first = rec.samples[0]
     boxes = [b.as_xywh() for b in inf.ds.samples[first["index"]].scene.candidates]
     centre = lambda k: [boxes[k][0] + boxes[k][2] / 2, boxes[k][1] + boxes[k][3] / 2]

@@ -89,6 +89,20 @@ def test_recording_content(run, synth_data, tmp_path):
             ruled_out = OUTCOMES[o] == "TN" and k not in m  # only its index: crowded bins stay legible
             assert lab == f"#{k}" if ruled_out else lab.startswith(f"#{k} 0.") or lab.startswith(f"#{k} 1.")
     assert [r[_col("set_size")][0] for r in samples] == [len([k for k in m if k >= 0]) for m in sets]
+    # the predicted and the ground-truth source are named at the middle of their box's top edge, where no
+    # candidate's label (under its box) lands; the boxes themselves carry no label, the other sources no name
+    names = _table(path, "/scene/sources/names")
+    assert len(names) == len(samples)
+    for r, row, s in zip(names, samples, inf.ds.samples):
+        shown = {row[_col("predicted_source")][0], row[_col("target_source")][0]} - {"-"}
+        labels = r["/scene/sources/names:Points2D:labels"]
+        assert sorted(lab.split()[0] for lab in labels) == sorted(shown)
+        boxes = {x.name: x.box.as_xywh() for x in s.scene.sources}
+        for lab, pos in zip(labels, r["/scene/sources/names:Points2D:positions"]):
+            x, y, w, h = boxes[lab.split()[0]]
+            np.testing.assert_allclose(pos, [x + w / 2, y], rtol=1e-5)
+    box_labels = [r.get("/scene/sources:Boxes2D:labels") or [] for r in _table(path, "/scene/sources")]
+    assert box_labels and all(lab == "" for labs in box_labels for lab in labs)
     expect_in = [
         (s.target in m) if s.target is not None else not [k for k in m if k >= 0] for s, m in zip(inf.ds.samples, sets)
     ]
