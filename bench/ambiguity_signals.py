@@ -16,16 +16,12 @@ separates nothing. The tags only measure; every signal is computed without them.
   average makes the sets: ``members_tie``, the share of members whose own p2 / p1 reaches the cut (shared by all:
   the words', Depeweg et al. 2018), and ``members_agree``, whether all members have the same most likely one.
 
-Usage: python bench/ambiguity_signals.py DATA RUN [RUN ...] [--coverage 0.9] [--passes 16] [--json OUT --label NAME]
+Usage: python -m bench ambiguity_signals DATA RUN [RUN ...] [--coverage 0.9] [--passes 16] [--json OUT --label NAME]
 bench/results/ambiguity_signals.json holds one entry per label; bench/RESULTS.md says what they show.
 """
 
 from __future__ import annotations
 
-import argparse
-import json
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -141,19 +137,29 @@ def signals(data: Path, runs: list[Path], coverage: float, passes: int, cache: P
     }
 
 
+def report(entry: dict) -> list[str]:
+    """RESULTS.md's table of one stored result: a row per signal."""
+    from bench.report import table
+
+    rows = [[k, v, entry["mean_tagged"][k], entry["mean_other"][k]] for k, v in entry["auc"].items()]
+    head = [
+        f"Coverage {entry['coverage']}: {entry['sets_of_two_or_more']} sets of two or more, "
+        f"{entry['of_them_tagged']} of them tagged ambiguous.",
+        "",
+    ]
+    return head + table(["signal", "AUC", "mean, tagged", "mean, other"], rows)
+
+
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    from bench.harness import parser, write_json
+
+    ap = parser(__doc__)
     ap.add_argument("data", type=Path)
     ap.add_argument("runs", type=Path, nargs="+")
     ap.add_argument("--coverage", type=float, default=0.9)
     ap.add_argument("--passes", type=int, default=16)
-    ap.add_argument("--cache-dir", type=Path)
-    ap.add_argument("--json", type=Path, help="add the result to this file under --label (one file, every run)")
-    ap.add_argument("--label", default="run")
     args = ap.parse_args()
     res = signals(args.data, args.runs, args.coverage, args.passes, args.cache_dir)
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
-    res = {"command": " ".join(["python", *sys.argv]), "commit": commit, **res}
     print(
         f"coverage {res['coverage']} (cut {res['cut']:.3f}): {res['sets_of_two_or_more']} sets of two or more, "
         f"{res['of_them_tagged']} of them tagged ambiguous ({res['tagged_ambiguous']} tagged in all)"
@@ -163,10 +169,7 @@ def main() -> None:
         print(f"{k:14s} {v:6.3f} {res['mean_tagged'][k]:7.3f} {res['mean_other'][k]:7.3f}")
     print("the others' tags:", ", ".join(f"{t} {n}" for t, n in res["other_by_tag"].items()))
     if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        kept = json.loads(args.json.read_text()) if args.json.is_file() else {}
-        kept[args.label] = res
-        args.json.write_text(json.dumps(kept, indent=2) + "\n")
+        write_json(args.json, args.label, res)
 
 
 if __name__ == "__main__":

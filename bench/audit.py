@@ -3,7 +3,7 @@ tag marks, moved to another object of their image by ``dataset synth --label-noi
 2K, from an audit's suspects.csv; with ``--time``, the audit's minutes against one ``train`` of the same preset,
 run side by side here. The tags only measure.
 
-Usage: python bench/audit.py DATA AUDIT_DIR [--train-out RUN --epochs N] [--json FILE --label NAME]
+Usage: python -m bench audit DATA AUDIT_DIR [--train-out RUN --epochs N] [--json FILE --label NAME]
 """
 
 from __future__ import annotations
@@ -38,8 +38,19 @@ def score(data: Path, suspects: Path) -> dict:
     }
 
 
+def report(entry: dict) -> list[str]:
+    """RESULTS.md's table of one stored result."""
+    from bench.report import table
+
+    kinds = ", ".join(f"{k} {n}" for k, n in entry.get("top_k_kinds", {}).items())
+    row = [entry["instructions"], entry["moved"], entry["precision_at_k"], entry["recall_at_2k"]]
+    row += [entry.get("audit_minutes"), entry.get("audit_over_train"), kinds]
+    cols = ["instructions", "moved", "precision at K", "recall within 2K", "audit minutes", "audit / train"]
+    return table([*cols, "kinds in the top K"], [row])
+
+
 def main() -> None:
-    from categories import write_json
+    from bench.harness import write_json
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("data", type=Path)

@@ -7,7 +7,7 @@
 - training: time building batches / time in forward + backward + step (dominated by the model
   when well below 1)
 
-Usage: python bench/bench_features.py [--batch 64]
+Usage: python -m bench bench_features [--batch 64]
 """
 
 from __future__ import annotations

@@ -5,7 +5,7 @@
 - `mtcm-viz --help` / `python -c "import typer"`, 15 interleaved runs each    target <= 1.3
 - the embedded demo `predict --save` with a cold feature cache, seconds     target < 60
 
-Usage: python bench/bench_predict.py
+Usage: python -m bench bench_predict
 """
 
 from __future__ import annotations

@@ -3,18 +3,11 @@ recall of ``ambiguous``, ``wrong_source`` and the absent categories against the 
 ``unsure`` and how many tagged-ambiguous instructions it holds, coverage against the nominal, mean set size on
 plain instructions, top-1 on plain and relation instructions, and KnowNo's asking rates. The tags only measure.
 
-Usage: python bench/categories.py DATA RUN [RUN ...] [--coverage C] [--json FILE --label NAME]
+Usage: python -m bench categories DATA RUN [RUN ...] [--coverage C] [--json FILE --label NAME]
 """
 
 from __future__ import annotations
 
-import argparse
-import json
-import os
-import platform
-import subprocess
-import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -87,33 +80,45 @@ def line(m: dict) -> str:
     )
 
 
-def run_meta() -> dict[str, str]:
-    """What a bench result says about its run: the command, the commit, the machine and the date."""
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
-    return {
-        "command": " ".join(["python", *sys.argv]),
-        "commit": commit,
-        "machine": f"{platform.machine()}, {os.cpu_count()} cores",
-        "date": time.strftime("%Y-%m-%d"),
-    }
+def report(entry: dict) -> list[str]:
+    """RESULTS.md's table of one stored result: a row per run."""
+    from bench.report import table
+
+    pr = lambda d: f"{cell(d['precision'])} / {cell(d['recall'])}"
+    cols = ["run", "coverage (stored / got)", "top-1 (plain / relation)", "`ambiguous` P / R", "`unsure` (tagged)"]
+    cols += ["absent P / R", "`wrong_source` P / R", "set size, plain", "help / over-ask / over-step"]
+    rows = []
+    for m in entry["rows"]:
+        a = m["asking"]
+        rows.append(
+            [
+                Path(m["run"]).name,
+                f"{cell(m['stored_coverage'])} / {cell(m['empirical_coverage'])}",
+                f"{cell(m['top1'])} ({cell(m['top1_plain'])} / {cell(m['top1_relation'])})",
+                pr(m["ambiguous"]),
+                f"{m['unsure']['n']} ({m['unsure']['tagged_ambiguous']})",
+                pr(m["absent"]),
+                pr(m["wrong_source"]),
+                m["mean_set_size_plain"],
+                f"{cell(a['help_rate'])} / {cell(a['over_ask'])} / {cell(a['over_step'])}",
+            ]
+        )
+    return table(cols, rows)
 
 
-def write_json(path: Path, label: str, payload: dict) -> None:
-    """Add ``payload`` under ``label`` to the JSON file ``path`` (with ``run_meta``)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    kept = json.loads(path.read_text()) if path.is_file() else {}
-    kept[label] = {**run_meta(), **payload}
-    path.write_text(json.dumps(kept, indent=2) + "\n")
+def cell(v) -> str:
+    from bench.report import cell as c
+
+    return c(v)
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    from bench.harness import parser, write_json
+
+    ap = parser(__doc__)
     ap.add_argument("data", type=Path)
     ap.add_argument("runs", type=Path, nargs="+")
     ap.add_argument("--coverage", type=float)
-    ap.add_argument("--cache-dir", type=Path)
-    ap.add_argument("--json", type=Path)
-    ap.add_argument("--label", default="run")
     args = ap.parse_args()
     rows = []
     for run in args.runs:

@@ -9,7 +9,7 @@ objects at nearly the same x are both "the leftmost"); ``--strict`` reads ordina
 as the generator settled them (the reading of tags written before the tie-aware tag).
 Only synthetic data has these descriptions: this lives in bench/, never at train or predict time.
 
-Usage: python bench/ceiling.py DATA [--split validation] [--strict]   (DATA written by `mtcm-viz dataset synth`)
+Usage: python -m bench ceiling DATA [--split validation] [--strict]   (DATA written by `mtcm-viz dataset synth`)
 """
 
 from __future__ import annotations

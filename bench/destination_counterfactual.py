@@ -6,7 +6,7 @@ coverage at 0.9 and the share of empty sets of those instructions, before and af
 A diagnosis only: the cut follows this repository's generator grammar (" and put it", " to the ", " into the ")
 and its tags; nothing at train or predict time does this.
 
-Usage: python bench/destination_counterfactual.py DATA RUN [RUN ...] [--cache-dir DIR]
+Usage: python -m bench destination_counterfactual DATA RUN [RUN ...] [--cache-dir DIR]
 (several RUNs: one deep ensemble)
 """
 
@@ -44,7 +44,7 @@ def cut_copy(data: Path, out: Path) -> int:
 
 
 def main() -> None:
-    from sets import measure
+    from bench.sets import measure
 
     ap = argparse.ArgumentParser()
     ap.add_argument("data", type=Path)

@@ -8,7 +8,7 @@ best case for any group rule (calibrated on the very distribution it is measured
 here does not win calibrated on the training split either. `ambiguous` = the set holds the target and another
 candidate (triage's other rules left out); the tags (the generator's) only measure.
 
-Usage: python bench/facet_cuts.py RECORDING [RECORDING ...]
+Usage: python -m bench facet_cuts RECORDING [RECORDING ...]
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """MTCM-GAN with G and D over every pair of a step and Table I's D ("before") against the adversarial terms on
 64 pairs a step and the demo preset's small D ("after"): validation top-1 and region-wise gamma = 1 after N epochs.
 
-Usage: python bench/gan_before_after.py DATA [--epochs 5] [--seeds 0] [--cache-dir DIR] [--work DIR]
+Usage: python -m bench gan_before_after DATA [--epochs 5] [--seeds 0] [--cache-dir DIR] [--work DIR]
 """
 
 from __future__ import annotations

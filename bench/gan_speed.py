@@ -5,7 +5,7 @@ training split of DATA (features cached first, so extraction is not timed), and 
 loop time (forward, backward and optimiser steps plus batch building; validation and calibration excluded)
 and the ratio MTCM-GAN / MTCM. Target: at most 1.5.
 
-Usage: python bench/gan_speed.py DATA [--rounds 3] [--cache-dir DIR] [--work DIR]
+Usage: python -m bench gan_speed DATA [--rounds 3] [--cache-dir DIR] [--work DIR]
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """MTCM-GAN's stabilisers, chosen on the calibration split only: top-1 and region-wise gamma = 1 on the
 calibration split carved from training (never the validation split), mean +- sample std over training seeds.
 
-Usage: python bench/gan_stability.py DATA --out RUNS [--seeds 0 1 2] [--epochs 10] [--fraction 0.1]
+Usage: python -m bench gan_stability DATA --out RUNS [--seeds 0 1 2] [--epochs 10] [--fraction 0.1]
        [--variants mtcm demo sn smooth ttur all dfusion dfusion-ttur dfusion-detach] [--cache-dir DIR] [--json OUT.json]
 """
 
@@ -12,7 +12,8 @@ import json
 from pathlib import Path
 
 import numpy as np
-from table2 import cell, complete, train_run  # noqa: E402
+
+from bench.table2 import cell, complete, train_run  # noqa: E402
 
 PLAIN = {"d_fusion": "concat"}  # the demo preset's D before this study chose its product fusion
 VARIANTS = {  # name -> model, architecture overrides, training overrides

@@ -5,7 +5,7 @@ normal data (baseline), a config claiming lstm_hidden 10^9 / 15,000, a sparse 4 
 model.safetensors, one image with 2,000 objects (`predict --limit 5`), a 50 MB instruction
 (`dataset stats`); with a 1-epoch mtcm-ctx checkpoint, a config claiming n_layers 10^6 and one image with
 10,000 objects; `dataset synth --scenes 10^7`. Prints the exit code, the first line of stderr and the peak RSS of each child
-(ru_maxrss of the waited-for process). Usage: python bench/hostile_memory.py [--work DIR]
+(ru_maxrss of the waited-for process). Usage: python -m bench hostile_memory [--work DIR]
 """
 
 from __future__ import annotations

@@ -11,7 +11,7 @@ those tolerances (`matches(..., ties=True)`; the generator's tag uses 0.5,1.25).
 (`bench/sets.py`) is then printed against the data's tag and against the wider one. Only synthetic data has
 the categories: measurement only.
 
-Usage: python bench/lookalikes.py DATA RUN [RUN ...] [--same cup=ball] [--ties 0.5,1.25] [--ratio 0.7]
+Usage: python -m bench lookalikes DATA RUN [RUN ...] [--same cup=ball] [--ties 0.5,1.25] [--ratio 0.7]
        [--cache-dir CACHE]
 """
 
@@ -36,8 +36,7 @@ def merged(desc, same: dict[str, str]):
 def lookalikes(
     data: Path, run: Path, same: dict[str, str], ratio: float, cache: Path | None, ties: tuple[float, float] | None
 ) -> dict:
-    from sets import ambiguity_ceiling, phrase_kind
-
+    from bench.sets import ambiguity_ceiling, phrase_kind
     from mtcm_viz.data.grammar import matches
     from mtcm_viz.data.synth import regenerated
     from mtcm_viz.inference import prepare_inference

@@ -5,7 +5,7 @@ gamma = 1 at the calibrated (best-F1) threshold and at the calibration split's g
 over the seeds. Each model's preset defaults (demo) except ``--epochs``. Nothing is tuned on the
 validation split: thresholds and calibration come from the calibration split carved from training.
 
-Usage: python bench/models.py DATA --out bench/out/models [--seeds 0 1 2] [--model mtcm-ctx ...]
+Usage: python -m bench models DATA --out bench/out/models [--seeds 0 1 2] [--model mtcm-ctx ...]
        [--epochs M=N ...] [--measure-on OTHER_DATA]
 ``--measure-on``: measure the runs trained on DATA on another benchmark's validation split (say one
 generated with another seed: images no design decision has seen), writing models-OTHER.json.
@@ -63,7 +63,7 @@ def table(rows: list[dict]) -> str:
 
 
 def main() -> None:
-    from recipes import study
+    from bench.recipes import study
 
     ap = argparse.ArgumentParser()
     ap.add_argument("data", type=Path)

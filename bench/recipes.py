@@ -6,7 +6,7 @@ calibrated threshold, ECE before / after calibration, and triage against the dat
 Nothing is tuned on the validation split: thresholds and calibration come from the calibration
 split carved from training.
 
-Usage: python bench/recipes.py DATA --out bench/out/recipes [--epochs 10] [--recipe NAME ...]
+Usage: python -m bench recipes DATA --out bench/out/recipes [--epochs 10] [--recipe NAME ...]
 """
 
 from __future__ import annotations
@@ -71,8 +71,7 @@ def study(
 ) -> dict | None:
     """Train one recipe on ``data`` (unless its run folder exists) and measure it on the validation
     split of ``measure_on`` (default: ``data``'s); with ``measure_on``, None when there is no finished run."""
-    from ceiling import words_ceiling
-
+    from bench.ceiling import words_ceiling
     from mtcm_viz.checkpoint import load_checkpoint
     from mtcm_viz.defaults import DEFAULT_COVERAGE
     from mtcm_viz.evaluate import evaluate

@@ -3,7 +3,7 @@
 Every (instruction, candidate) pair is a point; 15 equal-width bins of the likelihood; each bin's
 share of targets against its mean likelihood. A calibrated model lies on the diagonal.
 
-Usage: python bench/reliability.py RUN DATA --out docs/reliability.png [--split validation]
+Usage: python -m bench reliability RUN DATA --out docs/reliability.png [--split validation]
 """
 
 from __future__ import annotations

@@ -2,7 +2,7 @@
 at full and reduced training size, mean +- sample std over training seeds, on the synthetic
 benchmark. Also writes one predict recording per model for the triage agreement numbers.
 
-Usage: python bench/results.py [--out bench/out] [--seeds 0 1 2] [--epochs 15]
+Usage: python -m bench results [--out bench/out] [--seeds 0 1 2] [--epochs 15]
 Writes OUT/results.json and prints markdown tables. Takes about half an hour on 2 CPU cores.
 The benchmark (seed 7) is neither the demo's data (seed 0) nor the data used to choose the demo
 preset (seed 123); nothing here is tuned on the validation split it reports.

@@ -13,7 +13,7 @@ Both scores keep the absent test (no candidate when max p < tau); the triage cat
 out, so the `ambiguous` numbers are close to, not equal to, `bench/sets.py`'s. ``--calibration TRAIN_DATA`` also
 measures the run's own calibration split (the quantile then comes from the instructions it is measured on).
 
-Usage: python bench/set_scores.py RUN DATA [DATA ...] [--calibration TRAIN_DATA] [--cache-dir CACHE]
+Usage: python -m bench set_scores RUN DATA [DATA ...] [--calibration TRAIN_DATA] [--cache-dir CACHE]
 """
 
 from __future__ import annotations
@@ -61,8 +61,7 @@ def gap_sets(likelihoods: list[np.ndarray], conformal, coverage: float) -> list[
 
 
 def measure(name: str, samples: list, likelihoods: list, conformal, notes: list[str]) -> None:
-    from sets import PHRASE_KINDS, best_precision, phrase_kind
-
+    from bench.sets import PHRASE_KINDS, best_precision, phrase_kind
     from mtcm_viz.conformal import candidates_of
 
     rows = [(s, np.asarray(p, dtype=np.float64)) for s, p in zip(samples, likelihoods) if s.target is not None]

@@ -26,7 +26,7 @@ split's NLL (patience 2, the preset's when it was measured; now 3, so ``shared``
 encoder fine-tuned; ``embeddings`` = ``shared`` on the text encoder's input-embedding table (context-free token
 features).
 
-Usage: python bench/sets.py DATA --out RUNS --model mtcm-ctx --recipe sets --seeds 0 1 2 [--epochs N]
+Usage: python -m bench sets DATA --out RUNS --model mtcm-ctx --recipe sets --seeds 0 1 2 [--epochs N]
        [--measure-on OTHER ...] [--json FILE] [--ensemble]
 ``--ensemble`` (with ``--recipe shared``) also measures the seeds' runs as one deep ensemble, calibrated on the
 calibration split they all held out (row recipe ``shared+ensemble``); ``--pair-with MODEL`` measures each seed's
@@ -76,7 +76,7 @@ def train_run(
     cache: Path | None,
     resume: bool = False,
 ):
-    from recipes import train_recipe
+    from bench.recipes import train_recipe
 
     train_over, arch = RECIPES[recipe]
     if model == "mtcm-gan":

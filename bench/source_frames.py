@@ -9,7 +9,7 @@ synth`: measurement only, nothing here is used to train, calibrate or triage. ``
 encoder (MiniLM, mean-pooled over the phrase's tokens) which default phrase each ``--phrasing other`` source phrase
 is closest to: whether the words alone could tell a model trained on the default phrasing which box is meant.
 
-Usage: python bench/source_frames.py RUN [RUN ...] --data DATA [DATA ...] [--cache-dir CACHE] [--nearest]
+Usage: python -m bench source_frames RUN [RUN ...] --data DATA [DATA ...] [--cache-dir CACHE] [--nearest]
 """
 
 from __future__ import annotations

@@ -5,7 +5,7 @@ read half of the held-out scenes (``stop_share`` 0.5, the default), trained side
 Also the default coverage each run stored (``conformal.default_coverage``) and the categories at it. The
 validation split only measures; it chooses nothing.
 
-Usage: python bench/split_coverage.py DATA --out RUNS [--model mtcm-ctx] [--seeds 0 1] [--json FILE]
+Usage: python -m bench split_coverage DATA --out RUNS [--model mtcm-ctx] [--seeds 0 1] [--json FILE]
 """
 
 from __future__ import annotations
@@ -64,6 +64,22 @@ def measure(run: Path, data: Path, cache: Path | None) -> dict:
     return out
 
 
+def report(entry: dict) -> list[str]:
+    """RESULTS.md's table of one stored result: a row per run and coverage."""
+    from bench.report import cell, table
+
+    rows = []
+    for r in entry["rows"]:
+        for c, rep in r["at"].items():
+            amb = rep["agreement"].get("ambiguous vs tag ambiguous", {})
+            rows.append(
+                [r["seed"], r["kind"], r["epoch"], r["top1"], c, rep["empirical_coverage"], rep["mean_set_size"]]
+                + [rep["mean_set_size_plain"], f"{cell(amb.get('precision'))} / {cell(amb.get('recall'))}"]
+            )
+    cols = ["seed", "split", "epoch kept", "top-1", "nominal", "coverage", "mean set size", "set size, plain"]
+    return table([*cols, "`ambiguous` P / R"], rows)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("data", type=Path)
@@ -89,7 +105,7 @@ def main() -> None:
                 )
         print(f"seed {seed}: {time.perf_counter() - t0:.0f} s")
     if args.json:
-        from categories import run_meta  # bench/, the script's own folder
+        from bench.harness import run_meta
 
         res = {**run_meta(), "rows": rows}
         args.json.parent.mkdir(parents=True, exist_ok=True)

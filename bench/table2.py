@@ -2,9 +2,9 @@
 F1 and AUC at gamma = 1, 2, 4, 5, 10 (mean +- sample std over training seeds), the same epochs for every model,
 on the whole training set and on a share of it (``--fractions 1 0.1``), and G's Frechet distance.
 
-Usage: python bench/table2.py DATA --out RUNS [--seeds 0 1 2] [--epochs 10] [--fractions 1 0.1]
+Usage: python -m bench table2 DATA --out RUNS [--seeds 0 1 2] [--epochs 10] [--fractions 1 0.1]
        [--gammas 1 2 4 5 10] [--cache-dir DIR] [--json OUT.json]
-       python bench/table2.py --table A.json [B.json ...]        # the markdown table of written results
+       python -m bench table2 --table A.json [B.json ...]        # the markdown table of written results
 Each model is its demo preset with early stopping off (``patience`` 0) so that all train the same epochs; nothing
 is tuned on the validation split it reports (thresholds come from the calibration split carved from training).
 Run folders that hold a complete checkpoint are measured again, not retrained.
@@ -65,7 +65,7 @@ def train_run(
     cache: Path | None,
 ) -> None:
     """One demo-preset training with early stopping off (every model the same epochs)."""
-    from recipes import train_recipe
+    from bench.recipes import train_recipe
 
     over = {"patience": 0, "train_fraction": fraction, **train}
     res = train_recipe(data, run, model, over, arch, seed=seed, epochs=epochs, cache=cache, overwrite=True)

@@ -5,7 +5,7 @@ the words naming the source (the facet ``source``, from the words alone) holding
 Reads `mtcm-viz predict --save` recordings of checkpoints that store their training words (``--coverage``
 re-triages, as `triage --coverage` does). The tags (the generator's) only measure.
 
-Usage: python bench/unseen_words.py RECORDING [RECORDING ...] [--coverage 0.98]
+Usage: python -m bench unseen_words RECORDING [RECORDING ...] [--coverage 0.98]
 """
 
 from __future__ import annotations

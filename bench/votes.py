@@ -9,7 +9,7 @@ the wrs32 cut that keeps 80 % of the ambiguous instructions). A model that reads
 attention layers gives the second look-alike a low logit without the vote. The tags are the generator's and
 only measure.
 
-Usage: python bench/votes.py RUN DATA [--cache-dir CACHE]
+Usage: python -m bench votes RUN DATA [--cache-dir CACHE]
 """
 
 from __future__ import annotations
@@ -24,9 +24,9 @@ def votes(run: Path, data: Path, cache: Path | None) -> dict[str, np.ndarray]:
     """Per kind, one row per instruction: logit of the first / second candidate with the vote, without it,
     calibrated p2 / p1 and whether the first is the target."""
     import torch
-    from set_scores import logit
-    from sets import phrase_kind
 
+    from bench.set_scores import logit
+    from bench.sets import phrase_kind
     from mtcm_viz.inference import calibrate_scores, prepare_inference
 
     inf = prepare_inference(run, data, split="validation", cache_dir=cache)
@@ -59,7 +59,7 @@ def main() -> None:
     ap.add_argument("data", type=Path)
     ap.add_argument("--cache-dir", type=Path)
     args = ap.parse_args()
-    from sets import PHRASE_KINDS
+    from bench.sets import PHRASE_KINDS
 
     rows = votes(args.run, args.data, args.cache_dir)
     print(f"{args.run} on {args.data.name} (medians of raw logits: with the vote / without it)")

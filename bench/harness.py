@@ -1,0 +1,74 @@
+"""What every benchmark shares: one argument convention, training and timing through the library's public API,
+and one JSON writer, so that each result in ``bench/results/NAME.json`` says how it was made.
+
+A benchmark is a module ``bench/NAME.py`` with a docstring (its first paragraph is what ``python -m bench``
+lists and what ``bench/RESULTS.md`` says it measures) and a ``main()``. Run it as ``python -m bench NAME ARGS``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+RESULTS = Path(__file__).resolve().parent / "results"  # one NAME.json per benchmark
+
+
+def run_meta() -> dict[str, str]:
+    """What a result says about its run: the command, the commit, the machine and the date."""
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
+    name = Path(sys.argv[0]).stem if sys.argv and sys.argv[0] else "bench"
+    return {
+        "command": " ".join(["python", "-m", "bench", name, *sys.argv[1:]]),
+        "commit": commit,
+        "machine": f"{platform.machine()}, {os.cpu_count()} cores",
+        "date": time.strftime("%Y-%m-%d"),
+    }
+
+
+def write_json(path: Path, label: str, payload: dict) -> None:
+    """Add ``payload`` under ``label`` to the result file ``path`` (with ``run_meta``); other labels stay."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    kept = json.loads(path.read_text()) if path.is_file() else {}
+    kept[label] = {**run_meta(), **payload}
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(kept, indent=2) + "\n")
+    tmp.replace(path)
+
+
+def parser(doc: str | None) -> argparse.ArgumentParser:
+    """The benchmark's parser: its docstring's first line as description, and the options every benchmark takes
+    (``--cache-dir``, ``--json``, ``--label``)."""
+    ap = argparse.ArgumentParser(description=(doc or "").strip().split("\n")[0])
+    ap.add_argument("--cache-dir", type=Path, help="the features cache (default: MTCM_VIZ_CACHE or the user's)")
+    ap.add_argument("--json", type=Path, help="add the result to this file under --label (bench/results/NAME.json)")
+    ap.add_argument("--label", default="run", help="the result's name inside the JSON file")
+    return ap
+
+
+def train_run(data: Path, out: Path, **options) -> tuple[Path, float]:
+    """Train into ``out`` with ``mtcm_viz``'s ``TrainOptions(**options)`` unless a checkpoint is already there;
+    the run folder and the minutes it took (0 when it was there)."""
+    from mtcm_viz.io import CONFIG_FILE
+    from mtcm_viz.training.trainer import TrainOptions, train
+
+    if (out / CONFIG_FILE).is_file():
+        return out, 0.0
+    t = time.perf_counter()
+    train(data, out, TrainOptions(**options))
+    return out, (time.perf_counter() - t) / 60
+
+
+def timed(fn, *args, repeats: int = 1, **kwargs) -> tuple[object, float]:
+    """``fn(*args, **kwargs)``'s result and its best wall time in seconds over ``repeats`` calls."""
+    best, res = float("inf"), None
+    for _ in range(repeats):
+        t = time.perf_counter()
+        res = fn(*args, **kwargs)
+        best = min(best, time.perf_counter() - t)
+    return res, best
