@@ -142,8 +142,8 @@ class RelationModule(nn.Module):
 SUPERLATIVES: Final = 6  # fitting others to the left, right, above, below; larger, smaller
 # with ``words``, the six weights are scaled by this, so that under Adam they move this much faster: at 1 they stayed
 # under 1 after the preset's 6 epochs on WRS (ordinals 70 % top-1, 79 % split between two look-alikes; at 5: 79 %
-# and 49 %; one seed, held-out images, bench/RESULTS.md); at 20 the calibration split's sets grew and relations lost
-# 17 points of top-1 (one seed, bench/RESULTS.md)
+# and 49 %; one seed, held-out images, bench/RESULTS.md as of 91453fd); at 20 the calibration split's sets grew and relations lost
+# 17 points of top-1 (one seed, bench/RESULTS.md as of 91453fd)
 WORDS_GAIN: Final = 5.0
 
 

@@ -39,7 +39,7 @@ def _known(model_type: str) -> str:
 # instructions also trained as a copy without their target, as MTCM's demo preset: at PFN-PIC size (bins, seed 0,
 # both stopped on the calibration split) the calibration split's NLL 0.0205 against 0.0211 without them, its
 # `ambiguous` ceiling 72.8 against 58.8, and on held-out images absent P / R 84 / 100 against 62 / 70
-# (bench/RESULTS.md); on the demo-sized data (80 images) NLL 0.0722 against 0.0767, top-1 the same. They were left
+# (bench/RESULTS.md as of 91453fd); on the demo-sized data (80 images) NLL 0.0722 against 0.0767, top-1 the same. They were left
 # out while the preset trained a fixed 6 epochs: on the demo data they slowed its training (73 % top-1 without)
 CTX = MTCMCtxConfig(named_source=True, neighbours=3, superlatives=True, superlative_words=True, list_none=True)
 # up to 14 epochs, stopped once the calibration split's NLL has not improved for 3 (the best epoch's weights kept):
@@ -47,7 +47,7 @@ CTX = MTCMCtxConfig(named_source=True, neighbours=3, superlatives=True, superlat
 # (seeds 0, 1), where 6 epochs were trained before. Patience 3, not 2: the curve has flat pairs of epochs before a
 # drop. With 2 the bins run (seed 0) missed stopping at epoch 11 by 0.00004 (it would have kept epoch 9, NLL 0.0229,
 # instead of 12, 0.0205), and on the demo-sized data it stopped at 13 with 0.0722 where epoch 14 has 0.0696
-# (bench/RESULTS.md)
+# (bench/RESULTS.md as of 91453fd)
 CTX_TRAIN = TrainConfig(
     lr=5e-4, betas=(0.9, 0.999), batch_size=256, epochs=14, negatives="all", absent_copies=0.25, patience=3
 )
