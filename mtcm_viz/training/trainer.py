@@ -341,48 +341,97 @@ def _train_locked(
     progress: ProgressFactory | None,
     on_epoch: Callable[[dict[str, Any]], None] | None,
 ) -> TrainResult:
-    """``train``'s body, with the run folder locked."""
-    finetune = model_cfg.backbone_config.text_finetune
+    """``train``'s body, with the run folder locked: the inputs, the model, the held-out split, the epochs."""
     word = opts.encoders.text_encoder == "word"
-    if word and finetune:
+    if word and model_cfg.backbone_config.text_finetune:
         raise UserError("--finetune-text needs a sub-word text encoder, not --text-encoder word")
     dist = setup_distributed(opts.device)
     progress = progress if dist.main else None
-    if not dist.main:  # rank 0 extracts features first; the others then read them from the cache
-        dist.barrier()
-    train_ds = load_split(data, "train", lang=opts.lang)
-    val_ds = load_split(data, "validation", lang=opts.lang)
-    for ds in (train_ds, val_ds):  # before any feature is extracted
-        check_scene_sizes(ds, model_cfg)
-    vocab = build_vocab([s.instruction for s in train_ds.samples]) if word else None
-    inputs = dict(vocab=vocab, finetune=finetune, cache_dir=opts.cache_dir, device=dist.device, progress=progress)
-    fs, dims = build_inputs(train_ds, opts.encoders, **inputs)
-    val_fs, _ = build_inputs(val_ds, opts.encoders, source_context=fs.source_context, **inputs)
-    if dist.main:
-        dist.barrier()
-
+    train_ds, val_ds, vocab, fs, val_fs, dims = _load_inputs(data, opts, model_cfg, dist, progress)
     model_cfg = dims.configure(model_cfg.replace(text_layer=opts.encoders.text_layer))
-    torch.manual_seed(train_cfg.seed)
-    model = build_model(model_cfg)
-    if finetune:  # a private copy: the cached encoder stays pristine
-        model.attach_text_encoder(copy.deepcopy(load_text_encoder(opts.encoders.text_encoder)[1]).train())
-    model = model.to(dist.device)
-    optimizers = model.configure_optimizers(train_cfg)
+    model, forward, optimizers = _build(opts, model_cfg, train_cfg, dist)
     ck = Checkpoint(out, model_cfg, train_cfg, opts.preset, opts.encoders, fs.source_context, vocab)
     start_epoch, history = _resume(ck, model, optimizers, train_ds.content_hash) if opts.resume else (0, [])
     if start_epoch > train_cfg.epochs:
         raise UserError(
             f"{out}: holds epoch {start_epoch}, beyond --epochs {train_cfg.epochs}: nothing to train (raise --epochs)"
         )
+    split = held_out(fs, len(train_ds.scenes), train_cfg).without(np.asarray(opts.exclude_scenes), fs.sample_scene)
+    ck = ck.with_info(**_run_info(data, opts, train_cfg, model_cfg, train_ds, val_ds, split, dist))
+    loop = _Loop(model, forward, optimizers, fs, val_fs, val_ds, split, dist, train_cfg, ck, history)
+    curves_ctx = (
+        training_curves(opts.rrd, model_type=model_cfg.model_type, preset=opts.preset)
+        if opts.rrd and dist.main
+        else contextlib.nullcontext(None)
+    )
+    with curves_ctx as curves:
+        stopper, stopped_at = _epochs(loop, start_epoch, curves, progress, on_epoch)
+    if train_cfg.epochs == start_epoch and dist.main:  # nothing left to train: calibrate what is there
+        loop.ck = replace(loop.ck, calibration=held_out_calibrations(model, fs, split, dist.device)[1])
+        save_checkpoint(loop.ck.with_info(epoch=start_epoch, history=history), model, optimizers)
+    teardown_distributed(dist)
+    return TrainResult(
+        out,
+        train_cfg.epochs,
+        loop.steps,
+        time.perf_counter() - t_start,
+        history,
+        loop.data_s,
+        loop.model_s,
+        stopped_early=stopped_at,
+        best_epoch=stopper.best_epoch if stopped_at else None,
+    )
+
+
+def _load_inputs(data: Path, opts: TrainOptions, model_cfg: ModelConfig, dist: Dist, progress):
+    """Both splits and their features (rank 0 extracts them first; the other ranks then read the cache): the
+    train and validation datasets, the word vocabulary (``--text-encoder word``), both feature sets, the dims."""
+    if not dist.main:
+        dist.barrier()
+    train_ds = load_split(data, "train", lang=opts.lang)
+    val_ds = load_split(data, "validation", lang=opts.lang)
+    for ds in (train_ds, val_ds):  # before any feature is extracted
+        check_scene_sizes(ds, model_cfg)
+    word = opts.encoders.text_encoder == "word"
+    vocab = build_vocab([s.instruction for s in train_ds.samples]) if word else None
+    finetune = model_cfg.backbone_config.text_finetune
+    inputs = dict(vocab=vocab, finetune=finetune, cache_dir=opts.cache_dir, device=dist.device, progress=progress)
+    fs, dims = build_inputs(train_ds, opts.encoders, **inputs)
+    val_fs, _ = build_inputs(val_ds, opts.encoders, source_context=fs.source_context, **inputs)
+    if dist.main:
+        dist.barrier()
+    return train_ds, val_ds, vocab, fs, val_fs, dims
+
+
+def _build(opts: TrainOptions, model_cfg: ModelConfig, train_cfg: TrainConfig, dist: Dist):
+    """The seeded model on its device (with a private copy of the text encoder when it is fine-tuned), what
+    the steps call (DDP's wrapper with several processes) and its optimisers."""
+    torch.manual_seed(train_cfg.seed)
+    model = build_model(model_cfg)
+    if model_cfg.backbone_config.text_finetune:  # a private copy: the cached encoder stays pristine
+        model.attach_text_encoder(copy.deepcopy(load_text_encoder(opts.encoders.text_encoder)[1]).train())
+    model = model.to(dist.device)
+    optimizers = model.configure_optimizers(train_cfg)
     forward = model
     if dist.world > 1:
         forward = torch.nn.parallel.DistributedDataParallel(
             model, find_unused_parameters=model.ddp_find_unused_parameters
         )
+    return model, forward, optimizers
 
-    split = held_out(fs, len(train_ds.scenes), train_cfg).without(np.asarray(opts.exclude_scenes), fs.sample_scene)
+
+def _run_info(data, opts: TrainOptions, train_cfg, model_cfg, train_ds, val_ds, split, dist: Dist) -> dict:
+    """What the checkpoint records about its run: seed, data hashes, the held-out split's sizes, the training
+    images and words (for the overlap and unseen-words checks), the world size."""
     train_idx, calib_idx = split.train, split.calib
-    ck = ck.with_info(
+    words = (
+        training_vocabulary(
+            (train_ds.samples[i].instruction for i in train_idx), [train_ds.samples[i].instruction for i in calib_idx]
+        )
+        if opts.lang in WORD_LANGS
+        else {}
+    )
+    return dict(
         seed=train_cfg.seed,
         train_hash=train_ds.content_hash,
         validation_hash=val_ds.content_hash,
@@ -397,87 +446,103 @@ def _train_locked(
         training_images=training_images(train_ds, opts.exclude_scenes),
         preset=opts.preset,
         model=model_cfg.model_type,
-        **(
-            training_vocabulary(
-                (train_ds.samples[i].instruction for i in train_idx),
-                [train_ds.samples[i].instruction for i in calib_idx],
-            )
-            if opts.lang in WORD_LANGS
-            else {}
-        ),
+        **words,
     )
-    steps, data_s, model_s = 0, 0.0, 0.0
-    curves_ctx = (
-        training_curves(opts.rrd, model_type=model_cfg.model_type, preset=opts.preset)
-        if opts.rrd and dist.main
-        else contextlib.nullcontext(None)
-    )
-    with curves_ctx as curves:
-        n_steps = (train_cfg.epochs - start_epoch) * batches_per_epoch(len(train_idx), train_cfg, dist.world)
-        advance = progress("training", n_steps) if progress else None
-        stopper, stopped_at = EarlyStopping(train_cfg.patience), None
-        for epoch in range(start_epoch, train_cfg.epochs):
-            stats = train_one_epoch(
-                model,
-                forward,
-                optimizers,
-                fs,
-                train_idx,
-                cfg=train_cfg,
-                epoch=epoch,
-                dist=dist,
-                curves=curves,
-                first_step=steps,
-                advance=advance,
-            )
-            steps, data_s, model_s = steps + stats.steps, data_s + stats.data_seconds, model_s + stats.model_seconds
-            if dist.main:
-                nll, calibration = held_out_calibrations(model, fs, split, dist.device)
-                metrics = validate(model, val_fs, val_ds, dist.device, calibration)
-                ck = replace(ck, calibration=calibration)
-                cal = {NLL_KEY[split.stops_apart]: nll} if nll is not None else {}  # what early stopping reads
-                history.append(
-                    {"epoch": epoch + 1, **stats.losses, **{f"val_{k}": v for k, v in metrics.items()}, **cal}
-                )
-                log.info("epoch %d: %s", epoch + 1, history[-1])
-                if on_epoch:
-                    on_epoch(history[-1])
-                if curves is not None:
-                    curves.log_validation(steps, metrics)
-                save_checkpoint(ck.with_info(epoch=epoch + 1, history=history), model, optimizers)
-            last = epoch + 1
-            if stopper.stop(last, nll if dist.main else None, ck.calibration, model, dist, optimizers):
-                stopped_at = last  # on every rank (the decision is broadcast); the best epoch is the main rank's
-                break
-        else:
-            last = None if start_epoch == train_cfg.epochs else train_cfg.epochs
-        # the best epoch's weights and calibration as the run's checkpoint: after an early stop, and also when
-        # training reached its last epoch (the cap) with a better epoch before it
-        if last is not None and stopper.best_epoch and stopper.best_epoch < last:
-            if dist.main:
-                model.load_state_dict(stopper.state)
-                for name, opt in optimizers.items():
-                    opt.load_state_dict(stopper.optimizers[name])
-                ck = replace(ck, calibration=stopper.calibration)
-                info = dict(epoch=stopper.best_epoch, stopped_early=last, history=history)
-                save_checkpoint(ck.with_info(**info), model, optimizers)
-                log.info("stopped at epoch %d: best early-stopping NLL at epoch %d", last, stopper.best_epoch)
-            stopped_at = last
-    if train_cfg.epochs == start_epoch and dist.main:
-        ck = replace(ck, calibration=held_out_calibrations(model, fs, split, dist.device)[1])
-        save_checkpoint(ck.with_info(epoch=start_epoch, history=history), model, optimizers)
-    teardown_distributed(dist)
-    return TrainResult(
-        out,
-        train_cfg.epochs,
-        steps,
-        time.perf_counter() - t_start,
-        history,
-        data_s,
-        model_s,
-        stopped_early=stopped_at,
-        best_epoch=stopper.best_epoch if stopped_at else None,
-    )
+
+
+@dataclass
+class _Loop:
+    """What the epochs share: the model and its optimisers, both feature sets, the held-out split, the
+    checkpoint being written and its history, and the running step and time counts."""
+
+    model: torch.nn.Module
+    forward: torch.nn.Module
+    optimizers: dict
+    fs: FeatureSet
+    val_fs: FeatureSet
+    val_ds: Dataset
+    split: Any  # inference.HeldOut
+    dist: Dist
+    cfg: TrainConfig
+    ck: Checkpoint
+    history: list
+    steps: int = 0
+    data_s: float = 0.0
+    model_s: float = 0.0
+
+
+def _epochs(loop: _Loop, start_epoch: int, curves, progress, on_epoch) -> tuple[EarlyStopping, int | None]:
+    """The epochs from ``start_epoch``, each ended by ``_end_epoch``, until the last or an early stop; then the
+    best epoch's weights and calibration become the checkpoint (``_keep_best``). The stopper, and the epoch
+    after which training stopped before its last (None: it ran them all)."""
+    cfg, dist = loop.cfg, loop.dist
+    n_steps = (cfg.epochs - start_epoch) * batches_per_epoch(len(loop.split.train), cfg, dist.world)
+    advance = progress("training", n_steps) if progress else None
+    stopper, stopped_at, nll = EarlyStopping(cfg.patience), None, None
+    for epoch in range(start_epoch, cfg.epochs):
+        stats = train_one_epoch(
+            loop.model,
+            loop.forward,
+            loop.optimizers,
+            loop.fs,
+            loop.split.train,
+            cfg=cfg,
+            epoch=epoch,
+            dist=dist,
+            curves=curves,
+            first_step=loop.steps,
+            advance=advance,
+        )
+        loop.steps, loop.data_s, loop.model_s = (
+            loop.steps + stats.steps,
+            loop.data_s + stats.data_seconds,
+            loop.model_s + stats.model_seconds,
+        )
+        if dist.main:
+            nll = _end_epoch(loop, epoch, stats, curves, on_epoch)
+        last = epoch + 1
+        if stopper.stop(last, nll if dist.main else None, loop.ck.calibration, loop.model, dist, loop.optimizers):
+            stopped_at = last  # on every rank (the decision is broadcast); the best epoch is the main rank's
+            break
+    else:
+        last = None if start_epoch == cfg.epochs else cfg.epochs
+    # the best epoch's weights and calibration as the run's checkpoint: after an early stop, and also when
+    # training reached its last epoch (the cap) with a better epoch before it
+    if last is not None and stopper.best_epoch and stopper.best_epoch < last:
+        if dist.main:
+            _keep_best(loop, stopper, last)
+        stopped_at = last
+    return stopper, stopped_at
+
+
+def _end_epoch(loop: _Loop, epoch: int, stats: EpochStats, curves, on_epoch) -> float | None:
+    """After an epoch (main rank): calibrate on the held-out split, validate, log the history row, write the
+    checkpoint. The early-stopping NLL (None: no early-stopping split)."""
+    model, dist = loop.model, loop.dist
+    nll, calibration = held_out_calibrations(model, loop.fs, loop.split, dist.device)
+    metrics = validate(model, loop.val_fs, loop.val_ds, dist.device, calibration)
+    loop.ck = replace(loop.ck, calibration=calibration)
+    cal = {NLL_KEY[loop.split.stops_apart]: nll} if nll is not None else {}  # what early stopping reads
+    loop.history.append({"epoch": epoch + 1, **stats.losses, **{f"val_{k}": v for k, v in metrics.items()}, **cal})
+    log.info("epoch %d: %s", epoch + 1, loop.history[-1])
+    if on_epoch:
+        on_epoch(loop.history[-1])
+    if curves is not None:
+        curves.log_validation(loop.steps, metrics)
+    save_checkpoint(loop.ck.with_info(epoch=epoch + 1, history=loop.history), model, loop.optimizers)
+    return nll
+
+
+def _keep_best(loop: _Loop, stopper: EarlyStopping, last: int) -> None:
+    """The best epoch's weights, optimiser state and calibration back in the model, written as the checkpoint
+    (``stopped_early`` records the epoch training got to)."""
+    loop.model.load_state_dict(stopper.state)
+    for name, opt in loop.optimizers.items():
+        opt.load_state_dict(stopper.optimizers[name])
+    loop.ck = replace(loop.ck, calibration=stopper.calibration)
+    info = dict(epoch=stopper.best_epoch, stopped_early=last, history=loop.history)
+    save_checkpoint(loop.ck.with_info(**info), loop.model, loop.optimizers)
+    log.info("stopped at epoch %d: best early-stopping NLL at epoch %d", last, stopper.best_epoch)
 
 
 def check_run_folder(out: Path, *, resume: bool, overwrite: bool) -> None:
