@@ -1,4 +1,4 @@
-"""The README's results: the paper's ablation (top-1) and MTCM vs MTCM-GAN (region-wise, F1, AUC),
+"""The paper's ablation (top-1) and MTCM vs MTCM-GAN (region-wise, F1, AUC),
 at full and reduced training size, mean +- sample std over training seeds, on the synthetic
 benchmark. Also writes one predict recording per model for the triage agreement numbers.
 
@@ -84,7 +84,17 @@ def main() -> None:
     data, cache = out / "data", out / "cache"
     if not (data / "en.train.jsonl").is_file():
         generate(data, scenes=args.scenes, val_scenes=20, seed=7)
-    results: dict = {"config": vars(args) | {"out": str(out)}, "ablation": {}, "region": {}}
+    results: dict = {"config": vars(args) | {"out": str(out)}}
+    results["ablation"] = _ablation(data, out, cache, args)
+    results["region"] = _region(data, out, cache, args)
+    results["triage_agreement"] = triage_agreement(data, out, cache, args.seeds)
+    (out / "results.json").write_text(json.dumps(results, indent=2))
+    print_tables(results)
+
+
+def _ablation(data, out, cache, args) -> dict:
+    """The paper's ablation: each variant's top-1 and training seconds over the seeds."""
+    res: dict = {}
     for name, model, text, src in ABLATION:
         runs = [
             run_one(
@@ -101,11 +111,18 @@ def main() -> None:
             )
             for s in args.seeds
         ]
-        results["ablation"][name] = {
+        res[name] = {
             "top1": agg([r["top1"] for r in runs]),
             "seconds": agg([r["train_seconds"] for r in runs]),
         }
-        print(name, results["ablation"][name], flush=True)
+        print(name, res[name], flush=True)
+    return res
+
+
+def _region(data, out, cache, args) -> dict:
+    """MTCM against MTCM-GAN per training share: top-1, source accuracy, absent rejection, and region-wise, F1
+    and AUC per gamma, over the seeds."""
+    res: dict = {}
     for frac in args.fractions:
         for name, model, cond in REGION:
             if model == "mtcm" and frac == 1.0:
@@ -136,11 +153,9 @@ def main() -> None:
             }
             for key in ("region", "f1", "auc"):
                 entry[key] = {str(g): agg([r[key][str(g)]["mean"] for r in runs]) for g in GAMMAS}
-            results["region"].setdefault(str(frac), {})[name] = entry
+            res.setdefault(str(frac), {})[name] = entry
             print(frac, name, {k: entry["region"][k]["mean"] for k in entry["region"]}, flush=True)
-    results["triage_agreement"] = triage_agreement(data, out, cache, args.seeds)
-    (out / "results.json").write_text(json.dumps(results, indent=2))
-    print_tables(results)
+    return res
 
 
 def triage_agreement(data, out, cache, seeds):

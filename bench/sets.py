@@ -254,44 +254,7 @@ def main() -> None:
         print(table(rows))
         print(ceiling_table(rows))
         return
-    rows = []
-    for seed in args.seeds:
-        run = args.out / f"{args.model}-{args.recipe}-s{seed}"
-        again = args.resume and (run / CONFIG_FILE).is_file() and stopped_short(run)
-        if again or not (run / CONFIG_FILE).is_file():
-            train_run(
-                args.data,
-                run,
-                model=args.model,
-                recipe=args.recipe,
-                seed=seed,
-                epochs=args.epochs,
-                cache=args.cache_dir,
-                resume=again,
-            )
-        if args.train_only:
-            continue
-        row = {"model": args.model, "recipe": args.recipe, "seed": seed, "run": str(run), "measured": []}
-        for data in [args.data, *args.measure_on]:
-            row["measured"].append(measure(run, data, args.cache_dir, refit=args.refit))
-        if not args.no_diagnosis:
-            row["diagnosis"] = diagnose(run, args.data, args.cache_dir)
-        rows.append(row)
-        print(json.dumps(summary(row), indent=1))
-    if args.ensemble and not args.train_only:
-        runs = [args.out / f"{args.model}-{args.recipe}-s{seed}" for seed in args.seeds]
-        row = {"model": args.model, "recipe": f"{args.recipe}+ensemble", "seed": None, "run": [str(r) for r in runs]}
-        row["measured"] = [measure(runs, data, args.cache_dir) for data in [args.data, *args.measure_on]]
-        rows.append(row)
-        print(json.dumps(summary(row), indent=1))
-    if args.pair_with and not args.train_only:
-        for seed in args.seeds:
-            runs = [args.out / f"{m}-{args.recipe}-s{seed}" for m in (args.model, args.pair_with)]
-            row = {"model": f"{args.model} + {args.pair_with}", "recipe": f"{args.recipe}+ensemble", "seed": seed}
-            row["run"] = [str(r) for r in runs]
-            row["measured"] = [measure(runs, data, args.cache_dir) for data in [args.data, *args.measure_on]]
-            rows.append(row)
-            print(json.dumps(summary(row), indent=1))
+    rows = _per_seed(args) + _ensembles(args)
     if args.json and rows:
         args.json.write_text(json.dumps(rows, indent=1))
     if rows:
@@ -435,6 +398,56 @@ def summary(row: dict) -> dict:
             },
         }
     return out
+
+
+def _per_seed(args) -> list[dict]:
+    """Each seed's run, trained where it is missing (or stopped short, with --resume), measured on every data
+    set, with the diagnosis."""
+    rows: list[dict] = []
+    for seed in args.seeds:
+        run = args.out / f"{args.model}-{args.recipe}-s{seed}"
+        again = args.resume and (run / CONFIG_FILE).is_file() and stopped_short(run)
+        if again or not (run / CONFIG_FILE).is_file():
+            train_run(
+                args.data,
+                run,
+                model=args.model,
+                recipe=args.recipe,
+                seed=seed,
+                epochs=args.epochs,
+                cache=args.cache_dir,
+                resume=again,
+            )
+        if args.train_only:
+            continue
+        row = {"model": args.model, "recipe": args.recipe, "seed": seed, "run": str(run), "measured": []}
+        for data in [args.data, *args.measure_on]:
+            row["measured"].append(measure(run, data, args.cache_dir, refit=args.refit))
+        if not args.no_diagnosis:
+            row["diagnosis"] = diagnose(run, args.data, args.cache_dir)
+        rows.append(row)
+        print(json.dumps(summary(row), indent=1))
+    return rows
+
+
+def _ensembles(args) -> list[dict]:
+    """The seeds' runs as one ensemble (--ensemble), and each seed's run with --pair-with's of the same seed."""
+    rows: list[dict] = []
+    if args.ensemble and not args.train_only:
+        runs = [args.out / f"{args.model}-{args.recipe}-s{seed}" for seed in args.seeds]
+        row = {"model": args.model, "recipe": f"{args.recipe}+ensemble", "seed": None, "run": [str(r) for r in runs]}
+        row["measured"] = [measure(runs, data, args.cache_dir) for data in [args.data, *args.measure_on]]
+        rows.append(row)
+        print(json.dumps(summary(row), indent=1))
+    if args.pair_with and not args.train_only:
+        for seed in args.seeds:
+            runs = [args.out / f"{m}-{args.recipe}-s{seed}" for m in (args.model, args.pair_with)]
+            row = {"model": f"{args.model} + {args.pair_with}", "recipe": f"{args.recipe}+ensemble", "seed": seed}
+            row["run"] = [str(r) for r in runs]
+            row["measured"] = [measure(runs, data, args.cache_dir) for data in [args.data, *args.measure_on]]
+            rows.append(row)
+            print(json.dumps(summary(row), indent=1))
+    return rows
 
 
 if __name__ == "__main__":

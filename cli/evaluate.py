@@ -74,11 +74,8 @@ def evaluate(
 
 def print_table(res: dict) -> None:
     """The results as the paper's Table II shape, on stdout."""
-    from rich import box
     from rich.console import Console
-    from rich.table import Table
 
-    g = list(res["region"])
     console = Console()
     say = lambda text: console.print(text, markup=False, highlight=False)  # wrapped to the terminal
     console.print(
@@ -87,20 +84,7 @@ def print_table(res: dict) -> None:
         markup=False,
         highlight=False,
     )
-    pct = lambda d: "-" if d["mean"] is None else f"{100 * d['mean']:.1f} ± {100 * d['std']:.1f}"
-    own = res["region_gamma_threshold"]  # the calibration chose a threshold per gamma
-    t = Table(box=box.SIMPLE_HEAD, pad_edge=False, title="region-wise, the paper's Table II (%, mean ± std)")
-    t.add_column("γ", justify="right")
-    t.add_column("region-wise", justify="right")
-    if own:
-        t.add_column("at γ's thr.", justify="right")
-        t.add_column("γ's thr.", justify="right")
-    t.add_column("F1", justify="right")
-    t.add_column("ROC AUC", justify="right")
-    for x in g:
-        at = [pct(own[x]) if x in own else "-", f"{own[x]['threshold']:.3f}" if x in own else "-"] if own else []
-        t.add_row(str(x), pct(res["region"][x]), *at, pct(res["f1"][x]), pct(res["auc"][x]))
-    console.print(t)
+    console.print(_region_table(res))
     extra = (
         f"source accuracy at the target (MLP-S, the paper's) {100 * res['source_accuracy']:.1f} %"
         if res["source_accuracy"] is not None
@@ -120,7 +104,41 @@ def print_table(res: dict) -> None:
         say(f"generator: Fréchet distance between real and generated (o_I, o_V) pairs {res['frechet_distance']:.2f}")
     if res.get("top1_similarity") is not None:
         say(f"top-1 by similarity matching cos(o_I, o_V): {100 * res['top1_similarity']:.1f} %")
-    cs = res.get("candidate_sets")
+    _candidate_sets(res.get("candidate_sets"), say)
+    from mtcm_viz.shift import warnings
+
+    for line in warnings(res.get("shift") or {}):  # as predict and triage say it
+        say("warning: " + line)
+    by_tag = res["top1_by_tag"]
+
+    if len(by_tag) > 1:
+        say("top-1 by tag: " + ", ".join(f"{t} {100 * v['top1']:.1f} % ({v['n']})" for t, v in by_tag.items()))
+
+
+def _region_table(res: dict):
+    """Region-wise accuracy, F1 and ROC AUC per γ (mean ± std over the draws), and at each γ's own threshold
+    where the calibration chose one."""
+    from rich import box
+    from rich.table import Table
+
+    pct = lambda d: "-" if d["mean"] is None else f"{100 * d['mean']:.1f} ± {100 * d['std']:.1f}"
+    own = res["region_gamma_threshold"]  # the calibration chose a threshold per gamma
+    t = Table(box=box.SIMPLE_HEAD, pad_edge=False, title="region-wise, the paper's Table II (%, mean ± std)")
+    t.add_column("γ", justify="right")
+    t.add_column("region-wise", justify="right")
+    if own:
+        t.add_column("at γ's thr.", justify="right")
+        t.add_column("γ's thr.", justify="right")
+    t.add_column("F1", justify="right")
+    t.add_column("ROC AUC", justify="right")
+    for x in res["region"]:
+        at = [pct(own[x]) if x in own else "-", f"{own[x]['threshold']:.3f}" if x in own else "-"] if own else []
+        t.add_row(str(x), pct(res["region"][x]), *at, pct(res["f1"][x]), pct(res["auc"][x]))
+    return t
+
+
+def _candidate_sets(cs: dict | None, say) -> None:
+    """The candidate sets' lines: coverage got against asked, size, empty sets, and the absent test's cut."""
     if cs is not None:
         p = lambda v: "-" if v is None else f"{100 * v:.1f} %"
         say(
@@ -132,11 +150,3 @@ def print_table(res: dict) -> None:
                 f"  empty (target absent) only when the best likelihood < {cs['absent_cut']:.3f}: at most "
                 f"{p(cs['absent_error'])} of instructions with a target (--absent-error)"
             )
-    from mtcm_viz.shift import warnings
-
-    for line in warnings(res.get("shift") or {}):  # as predict and triage say it
-        say("warning: " + line)
-    by_tag = res["top1_by_tag"]
-
-    if len(by_tag) > 1:
-        say("top-1 by tag: " + ", ".join(f"{t} {100 * v['top1']:.1f} % ({v['n']})" for t, v in by_tag.items()))

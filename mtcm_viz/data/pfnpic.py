@@ -163,6 +163,22 @@ def _parse_line(
         sources = bin_sources(width, height)
         explicit_sources = False
 
+    boxes, cand_src, dests, per_obj = _parse_objects(objects, sources, explicit_sources, width, height)
+    scene = Scene(image_file, root / "image_file" / image_file, width, height, boxes, cand_src, sources, dests)
+    samples: list[Sample] = []
+    for k, (instructions, tags) in enumerate(per_obj):
+        for text_, tag in zip(instructions, tags):
+            samples.append(Sample(scene, text_, k, cand_src[k], dests[k], tag))
+    for text_, tag in _parse_unmatched(rec.get("unmatched_instructions")):
+        samples.append(Sample(scene, text_, None, None, None, tuple(dict.fromkeys(("absent", *tag)))))
+    if not samples:  # an object may be a candidate only ("instructions": []), an image needs one instruction
+        raise _LineError("no instruction: every objects[].instructions is empty and none is unmatched")
+    return scene, samples, img_hash
+
+
+def _parse_objects(objects: list, sources, explicit_sources: bool, width: int, height: int):
+    """The line's candidates: their boxes, the source each lies in (given, the nearest named source, or the
+    bin its centre is in), their destinations, and each one's instructions with their tags."""
     boxes: list[Box] = []
     cand_src: list[int] = []
     dests: list[str | None] = []
@@ -186,17 +202,7 @@ def _parse_line(
         instructions = _parse_instructions(obj.get("instructions"), f"{where}.instructions")
         tags = _parse_tags(obj.get("instruction_tags"), len(instructions), where)
         per_obj.append((instructions, tags))
-
-    scene = Scene(image_file, root / "image_file" / image_file, width, height, boxes, cand_src, sources, dests)
-    samples: list[Sample] = []
-    for k, (instructions, tags) in enumerate(per_obj):
-        for text_, tag in zip(instructions, tags):
-            samples.append(Sample(scene, text_, k, cand_src[k], dests[k], tag))
-    for text_, tag in _parse_unmatched(rec.get("unmatched_instructions")):
-        samples.append(Sample(scene, text_, None, None, None, tuple(dict.fromkeys(("absent", *tag)))))
-    if not samples:  # an object may be a candidate only ("instructions": []), an image needs one instruction
-        raise _LineError("no instruction: every objects[].instructions is empty and none is unmatched")
-    return scene, samples, img_hash
+    return boxes, cand_src, dests, per_obj
 
 
 def _check_image(root: Path, image_file: str, cache: dict[str, tuple[int, int, str]]) -> tuple[int, int, str]:

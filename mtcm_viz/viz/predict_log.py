@@ -165,53 +165,22 @@ def log_predictions(
         rec.send_recording_name(f"{run['model']} on {Path(run['dataset']).name}/{run['split']}")
         rec.log(schema.CANDIDATES, rr.AnnotationContext(CANDIDATE_CLASSES), static=True)
         rec.log(schema.SOURCES, rr.AnnotationContext(SOURCE_CLASSES), static=True)
-        metrics = RunningMetrics()
-        cover = run.get("coverage")
-        only = ", top-1 only" if run.get("top_only") == "True" else ""  # short: the key column stays narrow
-        reads = calibration is not None and calibration.reads_sources
-        cols = _Columns(
-            f"candidate set ({float(cover):.0%} coverage{only})" if cover else "candidate set (likely ones)",
-            fields,
-            named_confidence=calibration.named_source_confidence if reads else None,
-            note=UNLIKE_NOTE if run.get("warnings", "none") != "none" else "",
-            training_words=training_words,
-        )
-        last_scene = None
-        scenes = 0
-        advance = progress("logging", len(order)) if progress else None
-        for step, i in enumerate(order):
-            s, t = ds.samples[i], triage[i]
-            if s.scene.scene_id != last_scene:
-                cols.image(step, s.scene.image_path)
-                last_scene = s.scene.scene_id
-                scenes += 1
-            cols.add(step, i, s, t, scores, threshold)
-            metrics.add(
-                has_target=s.target is not None,
-                top1_correct=t.top1_correct,
-                outcomes=t.outcomes,
-                predicted_source=t.predicted_source,
-                target_source=s.target_source,
-            )
-            cols.metrics(step, metrics.values())
-            if advance:
-                advance(1)
+        cols = _columns_for(run, fields, calibration, training_words)
+        metrics, scenes = _log_samples(cols, ds, scores, triage, order, threshold, progress)
         cols.triage.update(tab_entries(order, tabs or {}))
         cols.send(rr, rec)
         counts = {c: sum(1 for i in order if triage[i].category == c) for c in CATEGORIES}
         log_plots(rec, counts, [scores.likelihood[i] for i in order], [ds.samples[i].target for i in order], threshold)
-        summary = {k: (v if v is not None else float("nan")) for k, v in metrics.values().items()}
         with_t = [triage[i] for i in order if ds.samples[i].target is not None]
         sets = {
             "rule": run.get("set_rule", "threshold"),
             "target_in_set": float(np.mean([t.target_in_set for t in with_t])) if with_t else float("nan"),
             "mean_set_size": float(np.mean([len(t.set_candidates) for t in with_t])) if with_t else float("nan"),
         }
-        start = start_step(cols.triage)
-        rec.send_property(schema.RUN_PROPERTY, rr.AnyValues(**run, start_sample=str(start)))
+        rec.send_property(schema.RUN_PROPERTY, rr.AnyValues(**run, start_sample=str(start_step(cols.triage))))
         if calibration is not None:
             rec.send_property(schema.CALIBRATION_PROPERTY, rr.AnyValues(**calibration_properties(calibration)))
-
+        summary = {k: (v if v is not None else float("nan")) for k, v in metrics.values().items()}
         rec.send_property(
             schema.SUMMARY_PROPERTY,
             rr.AnyValues(
@@ -224,6 +193,82 @@ def log_predictions(
             ),
         )
     return PredictSummary(sink.save, len(order), scenes, metrics.values(), counts, sets)
+
+
+def _columns_for(run: dict, fields: tuple[str, ...], calibration: Calibration | None, training_words) -> "_Columns":
+    """The run's column gatherer: the set's label in the instruction panel (its coverage), the source reader's
+    confidence where the calibration reads sources, the note on data unlike the calibration split."""
+    cover = run.get("coverage")
+    only = ", top-1 only" if run.get("top_only") == "True" else ""  # short: the key column stays narrow
+    reads = calibration is not None and calibration.reads_sources
+    return _Columns(
+        f"candidate set ({float(cover):.0%} coverage{only})" if cover else "candidate set (likely ones)",
+        fields,
+        named_confidence=calibration.named_source_confidence if reads else None,
+        note=UNLIKE_NOTE if run.get("warnings", "none") != "none" else "",
+        training_words=training_words,
+    )
+
+
+def _log_samples(cols: "_Columns", ds: Dataset, scores: Scores, triage, order, threshold, progress):
+    """Every sample of ``order`` into ``cols`` (a scene's image at its first sample) with the running metrics
+    after it; the metrics and the number of scenes."""
+    metrics = RunningMetrics()
+    last_scene, scenes = None, 0
+    advance = progress("logging", len(order)) if progress else None
+    for step, i in enumerate(order):
+        s, t = ds.samples[i], triage[i]
+        if s.scene.scene_id != last_scene:
+            cols.image(step, s.scene.image_path)
+            last_scene = s.scene.scene_id
+            scenes += 1
+        cols.add(step, i, s, t, scores, threshold)
+        metrics.add(
+            has_target=s.target is not None,
+            top1_correct=t.top1_correct,
+            outcomes=t.outcomes,
+            predicted_source=t.predicted_source,
+            target_source=s.target_source,
+        )
+        cols.metrics(step, metrics.values())
+        if advance:
+            advance(1)
+    return metrics, scenes
+
+
+def _sample_row(i: int, s: Sample, t: SampleTriage, scores: Scores, src_name, attention, landmark, unseen) -> SampleRow:
+    """The sample's table row: what a reviewer reads (rounded), and the raw fields triage reads back."""
+    sc, lik = s.scene, scores.likelihood[i]
+    attended, attention = attention
+    landmark, vote = landmark
+    return SampleRow(
+        index=i,
+        scene=sc.scene_id,
+        instruction=s.instruction,
+        category=t.category,
+        tags=tuple(s.tags),
+        target=-1 if s.target is None else s.target,
+        target_likelihood=_read(t.target_likelihood),
+        top_likelihood=_read(float(lik[t.top_candidate])),
+        top_fp_likelihood=_read(t.top_fp_likelihood),
+        top_candidate=t.top_candidate,
+        correct=t.category in ("correct", "correct_reject"),
+        predicted_source=src_name(t.predicted_source),
+        target_source=src_name(s.target_source),
+        attended=attended,
+        attention=_read(attention),
+        landmark=landmark,
+        landmark_vote=vote,
+        facets=facet_names(facets(s.instruction)),
+        unseen_words=unseen,
+        set_size=len(set(t.set_candidates)),
+        target_in_set=t.target_in_set,
+        set_members=",".join(str(k) for k in t.members),
+        likelihoods=",".join(f"{v:.6g}" for v in lik),
+        candidate_sources=",".join(str(int(c)) for c in sc.candidate_sources),
+        target_source_index=-1 if s.target_source is None else int(s.target_source),
+        source_reader=_joined(_source_reader(i, t, scores)),
+    )
 
 
 def tab_entries(order: list[int], tabs: dict[str, dict[int, str]]) -> dict[str, tuple[list[int], list[str]]]:
@@ -400,51 +445,25 @@ class _Columns:
             return sc.sources[k].name if k is not None and k < len(sc.sources) else "-"
 
         unseen = () if self.training_words is None else unseen_words(s.instruction, self.training_words)
-        panel = _markdown(
-            i,
-            s,
-            t,
-            lik,
-            threshold,
-            src_name,
-            attended,
-            attention,
-            self._named_source(scores.named_source[i] if scores.named_source is not None else None, src_name),
-            landmark,
-            vote,
-            self.set_label,
-            self.note,
-            None if self.training_words is None else unseen,
+        self.text.append(
+            _markdown(
+                i,
+                s,
+                t,
+                lik,
+                threshold,
+                src_name,
+                attended,
+                attention,
+                self._named_source(scores.named_source[i] if scores.named_source is not None else None, src_name),
+                landmark,
+                vote,
+                self.set_label,
+                self.note,
+                None if self.training_words is None else unseen,
+            )
         )
-        self.text.append(panel)
-        row = SampleRow(
-            index=i,
-            scene=sc.scene_id,
-            instruction=s.instruction,
-            category=t.category,
-            tags=tuple(s.tags),
-            target=-1 if s.target is None else s.target,
-            target_likelihood=_read(t.target_likelihood),
-            top_likelihood=_read(float(lik[t.top_candidate])),
-            top_fp_likelihood=_read(t.top_fp_likelihood),
-            top_candidate=t.top_candidate,
-            correct=t.category in ("correct", "correct_reject"),
-            predicted_source=src_name(t.predicted_source),
-            target_source=src_name(s.target_source),
-            attended=attended,
-            attention=_read(attention),
-            landmark=landmark,
-            landmark_vote=vote,
-            facets=facet_names(facets(s.instruction)),
-            unseen_words=unseen,
-            set_size=len(set(t.set_candidates)),
-            target_in_set=t.target_in_set,
-            set_members=",".join(str(k) for k in t.members),
-            likelihoods=",".join(f"{v:.6g}" for v in lik),
-            candidate_sources=",".join(str(int(c)) for c in sc.candidate_sources),
-            target_source_index=-1 if s.target_source is None else int(s.target_source),
-            source_reader=_joined(_source_reader(i, t, scores)),
-        )
+        row = _sample_row(i, s, t, scores, src_name, (attended, attention), (landmark, vote), unseen)
         for k, v in row.to_values().items():
             if k in self.fields or k in schema.RAW_FIELDS:
                 self.values.setdefault(k, []).append(v)

@@ -60,6 +60,13 @@ def read_run(path: Path | str) -> RunRecord:
     calibration = props.get(schema.CALIBRATION_PROPERTY, {})
     if not summary:
         raise UserError(f"{path}: incomplete recording (the run summary, written last, is missing: truncated?)")
+    samples = _samples(path, rows, category, col)
+    return RunRecord(path, run, summary, samples, _calibration(path, calibration))
+
+
+def _samples(path: Path, rows: list[dict], category: str, col) -> list[dict[str, Any]]:
+    """The recording's sample rows as dicts with their step, each checked: its fields, a known category, and
+    no sample index logged twice."""
     samples = []
     seen: dict[int, int] = {}  # sample index -> step
     for r in rows:
@@ -92,7 +99,7 @@ def read_run(path: Path | str) -> RunRecord:
                 "unseen_words": list(row.unseen_words),
             }
         )
-    return RunRecord(path, run, summary, samples, _calibration(path, calibration))
+    return samples
 
 
 def _not_predict(path: Path, names: set[str]) -> str:
