@@ -10,7 +10,7 @@ separates nothing. The tags only measure; every signal is computed without them.
   in which the second stays in the set (p2 / p1 at least the set's cut); aleatoric, "every pass sees a tie";
 - ``mc_flip``: the share of passes whose most likely candidate is another than the deterministic one;
 - ``removed``: the second's likelihood when the first is taken out of the scene (mtcm-ctx reads the others);
-- ``words_tie``: no facet the words carry (size, ordinal, a named source, a relation; ``mtcm_viz.facets``
+- ``words_tie``: no facet the words carry (size, ordinal, a named source, a relation; ``mtcm_viz.words.facets``
   English word lists) tells the two apart in the scene (``words_tie``): the words' side, no model at all;
 - with several RUNs (trained with one ``--split-seed``), a deep ensemble (Lakshminarayanan et al. 2017) whose
   average makes the sets: ``members_tie``, the share of members whose own p2 / p1 reaches the cut (shared by all:
@@ -64,10 +64,10 @@ def _passes(model, fs, candidates, passes: int) -> list[list[np.ndarray]]:
 
 
 def words_tie(text: str, boxes: list, sources: list[int], a: int, b: int) -> float:
-    """1.0 when no facet the words carry (``mtcm_viz.facets``: plain English word lists) tells a from b, else 0.0:
+    """1.0 when no facet the words carry (``mtcm_viz.words.facets``: plain English word lists) tells a from b, else 0.0:
     a size word and boxes whose areas differ by 1.4 times or more; an ordinal and boxes apart by more than half
     a width (or height); a named source and members in different sources; any relation to a landmark."""
-    from mtcm_viz.facets import facets
+    from mtcm_viz.words.facets import facets
 
     f = facets(text)
     ba, bb = boxes[a], boxes[b]
@@ -83,8 +83,8 @@ def words_tie(text: str, boxes: list, sources: list[int], a: int, b: int) -> flo
 
 
 def signals(data: Path, runs: list[Path], coverage: float, passes: int, cache: Path | None) -> dict:
-    from mtcm_viz.conformal import candidates_of
     from mtcm_viz.inference import prepare_inference
+    from mtcm_viz.reliability.conformal import candidates_of
 
     inf = prepare_inference(runs if len(runs) > 1 else runs[0], data, cache_dir=cache)
     cal, fs, samples = inf.calibration, inf.fs, inf.ds.samples

@@ -17,9 +17,9 @@ HARD = ("ambiguous", "relation", "ordinal")  # "plain" instructions: none of the
 
 def measure(run: Path, data: Path, cache: Path | None = None, coverage: float | None = None) -> dict:
     """One run's categories on ``data``'s validation split (the generator's tags only measure)."""
-    from mtcm_viz.conformal import candidates_of, coverage_report
     from mtcm_viz.inference import prepare_inference
-    from mtcm_viz.triage import agreement, candidate_sets, triage_samples
+    from mtcm_viz.reliability.conformal import candidates_of, coverage_report
+    from mtcm_viz.triage.samples import agreement, candidate_sets, triage_samples
 
     inf = prepare_inference(run, data, cache_dir=cache)
     cal, sc, ds = inf.calibration, inf.score(), inf.ds
@@ -82,7 +82,7 @@ def line(m: dict) -> str:
 
 def report(entry: dict) -> list[str]:
     """RESULTS.md's table of one stored result: a row per run."""
-    from bench.report import table
+    from bench.report import cell, table
 
     pr = lambda d: f"{cell(d['precision'])} / {cell(d['recall'])}"
     cols = ["run", "coverage (stored / got)", "top-1 (plain / relation)", "`ambiguous` P / R", "`unsure` (tagged)"]
@@ -104,12 +104,6 @@ def report(entry: dict) -> list[str]:
             ]
         )
     return table(cols, rows)
-
-
-def cell(v) -> str:
-    from bench.report import cell as c
-
-    return c(v)
 
 
 def main() -> None:

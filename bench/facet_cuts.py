@@ -46,7 +46,7 @@ def score(lik: np.ndarray, t: int) -> float:
 
 def measure(rows: list, group, coverage: float) -> tuple[int, int, int, int, int]:
     """(called, called and tagged, tagged, target in set, n) over both swaps of the halves."""
-    from mtcm_viz.conformal import conformal_quantile, set_members
+    from mtcm_viz.reliability.conformal import conformal_quantile, set_members
 
     images = sorted({r[0] for r in rows})
     half = {im: k % 2 for k, im in enumerate(images)}

@@ -76,8 +76,8 @@ def study(
     from mtcm_viz.defaults import DEFAULT_COVERAGE
     from mtcm_viz.evaluate import evaluate
     from mtcm_viz.inference import prepare_inference
-    from mtcm_viz.triage import candidate_sets, triage_samples
-    from mtcm_viz.triage_report import agreement_table
+    from mtcm_viz.triage.samples import candidate_sets, triage_samples
+    from mtcm_viz.triage.summaries import agreement_table
 
     train_over, arch = RECIPES[name]
     run = out / f"{model}-{name}-s{seed}"

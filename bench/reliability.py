@@ -49,9 +49,9 @@ def draw(before: list[dict], after: list[dict], title: str, ece_before: float, e
 
 
 def main() -> None:
-    from mtcm_viz.calibration import pairs_of
     from mtcm_viz.inference import calibrate_scores, prepare_inference
     from mtcm_viz.metrics import ece, reliability
+    from mtcm_viz.reliability.calibration import pairs_of
 
     ap = argparse.ArgumentParser()
     ap.add_argument("run", type=Path)

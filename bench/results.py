@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mtcm_viz.calibration import REGION_GAMMAS
+from mtcm_viz.reliability.calibration import REGION_GAMMAS
 
 ABLATION = [  # name, model, text encoder, source head  (paper Table "Ablation study of the MTCM")
     ("Classic", "classic", "word", False),
@@ -161,7 +161,7 @@ def _region(data, out, cache, args) -> dict:
 def triage_agreement(data, out, cache, seeds):
     """Precision / recall of triage categories against the benchmark's tags, per model, over seeds."""
     from mtcm_viz.predict import predict
-    from mtcm_viz.triage_report import report
+    from mtcm_viz.triage.report import report
     from mtcm_viz.viz.readback import read_run
     from mtcm_viz.viz.stream import Sink
 

@@ -62,7 +62,7 @@ def gap_sets(likelihoods: list[np.ndarray], conformal, coverage: float) -> list[
 
 def measure(name: str, samples: list, likelihoods: list, conformal, notes: list[str]) -> None:
     from bench.sets import PHRASE_KINDS, best_precision, phrase_kind
-    from mtcm_viz.conformal import candidates_of
+    from mtcm_viz.reliability.conformal import candidates_of
 
     rows = [(s, np.asarray(p, dtype=np.float64)) for s, p in zip(samples, likelihoods) if s.target is not None]
     multi = [(s, np.sort(p)[::-1][:2]) for s, p in rows if len(p) >= 2]  # (p1, p2)

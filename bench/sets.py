@@ -99,11 +99,11 @@ def measure(
     """The sets, categories and accuracies of ``run`` (several: a deep ensemble) on ``data``'s ``split``;
     ``refit``: the calibration fitted anew with this version's rules (as it is for runs calibrated before the
     absent test, and for ensembles)."""
-    from mtcm_viz.conformal import candidates_of, coverage_report
     from mtcm_viz.evaluate import evaluate_scores
     from mtcm_viz.inference import prepare_inference, refit_calibration
-    from mtcm_viz.triage import candidate_sets, triage_samples
-    from mtcm_viz.triage_report import agreement_table
+    from mtcm_viz.reliability.conformal import candidates_of, coverage_report
+    from mtcm_viz.triage.samples import candidate_sets, triage_samples
+    from mtcm_viz.triage.summaries import agreement_table
 
     inf = prepare_inference(run, data, split=split, cache_dir=cache)
     if not inf.members and inf.calibration.sets is not None and (refit or not inf.calibration.sets.present):

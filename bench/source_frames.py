@@ -41,7 +41,7 @@ def variant_of(text: str, label: dict[str, str]) -> str | None:
 def source_frames(run: Path, data: Path, cache: Path | None) -> dict[str, collections.Counter]:
     from mtcm_viz.data.synth import read_manifest, regenerated
     from mtcm_viz.inference import prepare_inference
-    from mtcm_viz.triage import candidate_sets, triage_samples
+    from mtcm_viz.triage.samples import candidate_sets, triage_samples
 
     params = read_manifest(data)
     if params is None or params["layout"] != "bins":

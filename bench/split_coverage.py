@@ -38,10 +38,10 @@ def train_pair(data: Path, out: Path, model: str, seed: int, cache: Path | None)
 
 def measure(run: Path, data: Path, cache: Path | None) -> dict:
     """Coverage at 0.9 and at the stored default, set sizes, and the categories' agreement with the tags."""
-    from mtcm_viz.conformal import candidates_of, coverage_report
     from mtcm_viz.inference import prepare_inference
-    from mtcm_viz.triage import candidate_sets, triage_samples
-    from mtcm_viz.triage_report import agreement_table
+    from mtcm_viz.reliability.conformal import candidates_of, coverage_report
+    from mtcm_viz.triage.samples import candidate_sets, triage_samples
+    from mtcm_viz.triage.summaries import agreement_table
 
     inf = prepare_inference(run, data, cache_dir=cache)
     cal, sc, ds = inf.calibration, inf.score(), inf.ds

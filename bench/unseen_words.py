@@ -17,7 +17,7 @@ TAGGED = ("wrong_source", "ambiguous")  # categories whose tag has the same name
 
 
 def rows_of(path: Path, coverage: float | None) -> list[dict]:
-    from mtcm_viz.triage_report import triage_recording
+    from mtcm_viz.triage.report import triage_recording
 
     rep = triage_recording(path, coverage=coverage)
     if rep.unseen_words is None:
@@ -41,8 +41,8 @@ def main() -> None:
     ap.add_argument("recordings", type=Path, nargs="+")
     ap.add_argument("--coverage", type=float, default=None, help="re-triage at this coverage")
     args = ap.parse_args()
-    from mtcm_viz.facets import facets
     from mtcm_viz.features.encoders import word_tokens
+    from mtcm_viz.words.facets import facets
 
     pct = lambda a, b: f"{100 * a / b:.1f}" if b else "–"
     print("| recording | samples | with an unseen word % | in the source words % | per category: with / all |")

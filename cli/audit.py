@@ -45,9 +45,9 @@ def audit(
       mtcm-viz dataset fix DATA audit/suspects.csv --out DATA-fixed
     """
     from cli.options import encoder_spec
-    from mtcm_viz.audit import RECORDING, SUSPECTS, audit_recording
-    from mtcm_viz.audit import audit as run_audit
     from mtcm_viz.training.trainer import TrainOptions
+    from mtcm_viz.triage.audit import RECORDING, SUSPECTS, audit_recording
+    from mtcm_viz.triage.audit import audit as run_audit
 
     with user_errors():
         opts = TrainOptions(

@@ -202,7 +202,7 @@ def fix(
     \b
       mtcm-viz dataset fix DATA audit/suspects.csv --out DATA-fixed
     """
-    from mtcm_viz.audit import fix_dataset
+    from mtcm_viz.triage.audit import fix_dataset
 
     with user_errors():
         rep = fix_dataset(data, reviewed, out, lang=lang.value)

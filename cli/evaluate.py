@@ -105,7 +105,7 @@ def print_table(res: dict) -> None:
     if res.get("top1_similarity") is not None:
         say(f"top-1 by similarity matching cos(o_I, o_V): {100 * res['top1_similarity']:.1f} %")
     _candidate_sets(res.get("candidate_sets"), say)
-    from mtcm_viz.shift import warnings
+    from mtcm_viz.reliability.shift import warnings
 
     for line in warnings(res.get("shift") or {}):  # as predict and triage say it
         say("warning: " + line)

@@ -8,8 +8,8 @@ from typing import Annotated, Optional
 import typer
 
 from cli.common import check_outputs, grid, plain, user_errors
-from mtcm_viz.categories import CATEGORIES
 from mtcm_viz.defaults import ABSENT_ERROR
+from mtcm_viz.triage.categories import CATEGORIES
 
 CATEGORY_LIMIT = 10  # --category lists this many samples by default: one screen
 
@@ -65,7 +65,7 @@ def triage(
     """
     from rich.console import Console
 
-    from mtcm_viz.triage_report import triage_recording
+    from mtcm_viz.triage.report import triage_recording
 
     check_outputs([recording], json=json_out, csv=csv_out, sheet=sheet)
     with user_errors():
@@ -108,7 +108,7 @@ def _selected(say, recording: Path, rep, limit: int) -> None:
     import shutil
     import textwrap
 
-    from mtcm_viz.triage_report import set_text
+    from mtcm_viz.triage.report import set_text
 
     sel, cat = rep.selected["samples"], rep.selected["category"]
     width = min(shutil.get_terminal_size((80, 24)).columns, 100)
@@ -129,8 +129,8 @@ def _summary(console, say, recording: Path, rep) -> None:
     from rich import box
     from rich.table import Table
 
-    from mtcm_viz.conformal import TOP_ONLY_NOTE
-    from mtcm_viz.shift import warnings
+    from mtcm_viz.reliability.conformal import TOP_ONLY_NOTE
+    from mtcm_viz.reliability.shift import warnings
 
     say(f"{recording.name}: {rep.samples} samples, {rep.run.get('model', '?')} on {rep.run.get('split', '?')}")
     t = Table(box=box.SIMPLE_HEAD, pad_edge=False)
@@ -268,7 +268,7 @@ def compare(
     from rich.console import Console
     from rich.table import Table
 
-    from mtcm_viz.triage_report import compare_recordings
+    from mtcm_viz.triage.compare import compare_recordings
 
     check_outputs([a, b], json=json_out)
     with user_errors():

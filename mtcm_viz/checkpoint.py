@@ -20,10 +20,10 @@ from typing import Any, Final
 import torch
 
 from mtcm_model import ModelConfig, TrainConfig, build_model, config_class
-from mtcm_viz.calibration import Calibration
 from mtcm_viz.errors import UserError
 from mtcm_viz.features.encoders import EncoderSpec
 from mtcm_viz.io import CONFIG_FILE, MODEL_FILE, OPTIM_FILE, atomic_path, write_text_atomic
+from mtcm_viz.reliability.calibration import Calibration
 
 log = logging.getLogger(__name__)
 FORMAT: Final = "mtcm-viz-checkpoint/2"

@@ -8,8 +8,6 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from mtcm_viz.calibration import REGION_GAMMAS, pairs_of
-from mtcm_viz.conformal import absent_error_option, candidates_of, coverage_option, coverage_report
 from mtcm_viz.defaults import REGION_TRIALS
 from mtcm_viz.errors import UserError
 from mtcm_viz.inference import Inference, calibrate_scores, prepare_inference, resolve_threshold, scored_split_checks
@@ -29,6 +27,8 @@ from mtcm_viz.metrics import (
     top1,
     top1_by_tag,
 )
+from mtcm_viz.reliability.calibration import REGION_GAMMAS, pairs_of
+from mtcm_viz.reliability.conformal import absent_error_option, candidates_of, coverage_option, coverage_report
 
 
 def evaluate_scores(

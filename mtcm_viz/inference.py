@@ -11,7 +11,13 @@ import torch
 
 from mtcm_model import TrainConfig
 from mtcm_model.modeling_common import Output
-from mtcm_viz.calibration import (
+from mtcm_viz.checkpoint import Checkpoint, load_checkpoint
+from mtcm_viz.data import load_split
+from mtcm_viz.data.schema import IMAGE_KEY, Dataset
+from mtcm_viz.errors import UserError
+from mtcm_viz.inputs import FeatureSet, Scores, build_inputs, score_all
+from mtcm_viz.metrics import source_accuracy
+from mtcm_viz.reliability.calibration import (
     IDENTITY,
     Calibration,
     calibration_scenes,
@@ -21,15 +27,9 @@ from mtcm_viz.calibration import (
     stopping_scenes,
     threshold_option,
 )
-from mtcm_viz.checkpoint import Checkpoint, load_checkpoint
-from mtcm_viz.conformal import MIN_NONE, default_coverage
-from mtcm_viz.data import load_split
-from mtcm_viz.data.schema import IMAGE_KEY, Dataset
-from mtcm_viz.errors import UserError
-from mtcm_viz.inputs import FeatureSet, Scores, build_inputs, score_all
-from mtcm_viz.metrics import source_accuracy
-from mtcm_viz.shift import data_checks
-from mtcm_viz.wording import words
+from mtcm_viz.reliability.conformal import MIN_NONE, default_coverage
+from mtcm_viz.reliability.shift import data_checks
+from mtcm_viz.words.wording import words
 
 
 @dataclass
@@ -101,7 +101,7 @@ class Inference:
 def scored_split_checks(
     sc: Scores, targets: list[int | None], in_set: list[bool] | None, coverage: float | None, cal: Calibration
 ) -> dict:
-    """Whether a scored split behaves like the calibration split (``mtcm_viz.shift.data_checks``), over its
+    """Whether a scored split behaves like the calibration split (``mtcm_viz.reliability.shift.data_checks``), over its
     samples with a target: ``in_set`` (one per sample: whether its set holds the target; None: no sets) at
     ``coverage``, and the share of sure readings of the named-source head against the calibration split's."""
     with_t = [i for i, t in enumerate(targets) if t is not None]

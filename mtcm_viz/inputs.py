@@ -16,7 +16,7 @@ from mtcm_viz.data.schema import BIN_NAMES, Dataset
 from mtcm_viz.errors import UserError
 from mtcm_viz.features.cache import Features, ProgressFactory, get_features
 from mtcm_viz.features.encoders import EncoderSpec, load_text_encoder, word_tokens
-from mtcm_viz.source_names import read_source_names
+from mtcm_viz.words.source_names import read_source_names
 
 SRC_REL_DIM: Final = 4  # candidate box relative to its source box, for source_context
 
@@ -71,7 +71,7 @@ class FeatureSet:
     n_sources: int
     source_context: bool = False  # candidates carry their source crop and position in it
     named_by_words: list[np.ndarray] | None = None  # per sample (S,): the source its words name, read against
-    # the scene's own source names (``mtcm_viz.source_names``); None for PFN-PIC's bins (then the model's
+    # the scene's own source names (``mtcm_viz.words.source_names``); None for PFN-PIC's bins (then the model's
     # named-source head, if any, reads them)
 
     @property

@@ -8,16 +8,16 @@ import tempfile
 from pathlib import Path
 from typing import Final
 
-from mtcm_viz.calibration import IDENTITY, weak_model_warning
 from mtcm_viz.checkpoint import load_checkpoint
-from mtcm_viz.conformal import TOP_ONLY_NOTE, coverage_option
 from mtcm_viz.errors import UserError
 from mtcm_viz.inference import Inference, prepare_inference, resolve_threshold, scored_split_checks
-from mtcm_viz.shift import warnings
-from mtcm_viz.triage import candidate_sets, triage_samples
+from mtcm_viz.reliability.calibration import IDENTITY, weak_model_warning
+from mtcm_viz.reliability.conformal import TOP_ONLY_NOTE, coverage_option
+from mtcm_viz.reliability.shift import warnings
+from mtcm_viz.triage.samples import candidate_sets, triage_samples
 from mtcm_viz.viz.predict_log import PredictSummary, log_predictions
 from mtcm_viz.viz.stream import Sink
-from mtcm_viz.wording import LANGS as WORD_LANGS
+from mtcm_viz.words.wording import LANGS as WORD_LANGS
 
 DEMO_DIR: Final = Path(__file__).parent / "demo"
 

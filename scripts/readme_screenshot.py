@@ -18,7 +18,7 @@ from mtcm_viz.checkpoint import load_checkpoint
 from mtcm_viz.defaults import DEFAULT_COVERAGE
 from mtcm_viz.inference import prepare_inference
 from mtcm_viz.predict import demo_checkpoint_path, demo_data, run_properties
-from mtcm_viz.triage import candidate_sets, triage_samples
+from mtcm_viz.triage.samples import candidate_sets, triage_samples
 from mtcm_viz.viz.predict_log import log_predictions
 from mtcm_viz.viz.stream import Sink
 

@@ -1,6 +1,6 @@
 """Refit the embedded demo's calibration (Platt, thresholds, candidate sets) with this version's rules, on its
 float16 weights and its calibration split, without retraining: after a change to the calibration, instead of
-``bash scripts/build_demo.sh``. Also stores its training instructions' words (``mtcm_viz.wording``), from the
+``bash scripts/build_demo.sh``. Also stores its training instructions' words (``mtcm_viz.words.wording``), from the
 same split as training drew. Writes mtcm_viz/demo/config.json in place (through a temporary file).
 
 Usage: python scripts/refit_demo_calibration.py
@@ -19,7 +19,7 @@ from mtcm_viz.data import load_split
 from mtcm_viz.inference import refit_calibration, split_training_samples
 from mtcm_viz.io import CONFIG_FILE, write_text_atomic
 from mtcm_viz.predict import demo_checkpoint_path, demo_data
-from mtcm_viz.wording import training_vocabulary
+from mtcm_viz.words.wording import training_vocabulary
 
 
 def main() -> None:

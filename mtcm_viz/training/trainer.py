@@ -21,7 +21,6 @@ import numpy as np
 import torch
 
 from mtcm_model import PRESETS, ModelConfig, TrainConfig, build_model
-from mtcm_viz.calibration import IDENTITY
 from mtcm_viz.checkpoint import (
     CONFIG_FILE,
     MODEL_FILE,
@@ -42,10 +41,11 @@ from mtcm_viz.inference import check_device, check_scene_sizes, held_out, held_o
 from mtcm_viz.inputs import FeatureSet, build_inputs, make_batch, score_all
 from mtcm_viz.io import FolderLock
 from mtcm_viz.metrics import accuracy, region_draws, source_accuracy, top1
+from mtcm_viz.reliability.calibration import IDENTITY
 from mtcm_viz.training.pairs import absent_copy_pairs, training_pairs
 from mtcm_viz.viz.curves import TrainingCurves, training_curves
-from mtcm_viz.wording import LANGS as WORD_LANGS
-from mtcm_viz.wording import training_vocabulary
+from mtcm_viz.words.wording import LANGS as WORD_LANGS
+from mtcm_viz.words.wording import training_vocabulary
 
 log = logging.getLogger(__name__)
 

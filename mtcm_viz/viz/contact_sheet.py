@@ -18,7 +18,7 @@ import numpy as np
 
 from mtcm_viz.errors import UserError
 from mtcm_viz.io import atomic_path
-from mtcm_viz.triage import CATEGORIES, ERROR_CATEGORIES
+from mtcm_viz.triage.samples import CATEGORIES, ERROR_CATEGORIES
 from mtcm_viz.viz import schema
 from mtcm_viz.viz.predict_log import CANDIDATE_CLASSES
 from mtcm_viz.viz.readback import pylist, read_run

@@ -15,13 +15,12 @@ from typing import Callable, Final
 
 import numpy as np
 
-from mtcm_viz.calibration import Calibration
-from mtcm_viz.conformal import NONE
 from mtcm_viz.data.schema import Dataset, Sample
-from mtcm_viz.facets import facet_names, facets
 from mtcm_viz.inputs import Scores
 from mtcm_viz.metrics import RunningMetrics
-from mtcm_viz.triage import (
+from mtcm_viz.reliability.calibration import Calibration
+from mtcm_viz.reliability.conformal import NONE
+from mtcm_viz.triage.samples import (
     CATEGORIES,
     ERROR_CATEGORIES,
     OUTCOMES,
@@ -35,7 +34,8 @@ from mtcm_viz.viz.curves import whole_timeline
 from mtcm_viz.viz.dataset_view import md_escape
 from mtcm_viz.viz.schema import SampleRow
 from mtcm_viz.viz.stream import Sink, open_stream
-from mtcm_viz.wording import unseen_words
+from mtcm_viz.words.facets import facet_names, facets
+from mtcm_viz.words.wording import unseen_words
 
 CANDIDATE_CLASSES: Final = [  # the paper's Fig. 5 scheme
     (0, "TP", (0, 255, 0)),  # predicted likely, is the target: bright green
@@ -68,7 +68,9 @@ class PredictSummary:
     metrics: dict[str, float | None]
     categories: dict[str, int]
     sets: dict | None = None  # rule, target_in_set (share of samples with a target), mean_set_size
-    warnings: tuple[str, ...] = ()  # the data unlike the calibration split (``mtcm_viz.shift``), a line each
+    warnings: tuple[
+        str, ...
+    ] = ()  # the data unlike the calibration split (``mtcm_viz.reliability.shift``), a line each
     notes: tuple[str, ...] = ()  # what the sets can show at this coverage (``conformal.TOP_ONLY_NOTE``)
 
 
@@ -150,7 +152,7 @@ def log_predictions(
     """Write one recording of a split's predictions; ``run`` and ``calibration`` become its properties.
     ``tabs``: more tables after the categories' (name -> {sample index: the line its tab shows}), as ``audit``'s
     one per kind.
-    ``training_words`` (the checkpoint's) marks each instruction's words outside them (``mtcm_viz.wording``).
+    ``training_words`` (the checkpoint's) marks each instruction's words outside them (``mtcm_viz.words.wording``).
     ``progress(description, total)`` opens a progress bar (``advance(n)``), once the number of samples is known."""
     import rerun as rr
 
@@ -313,8 +315,8 @@ def log_plots(rec, counts: dict[str, int], likelihoods: list[np.ndarray], target
     the threshold's point."""
     import rerun as rr
 
-    from mtcm_viz.calibration import pairs_of
     from mtcm_viz.metrics import reliability
+    from mtcm_viz.reliability.calibration import pairs_of
 
     for k, (cat, n) in enumerate(counts.items()):
         rec.log(f"{schema.PLOTS}/categories/{cat}", rr.BarChart([n], abscissa=[k]), static=True)

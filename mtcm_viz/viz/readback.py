@@ -10,9 +10,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from mtcm_viz.calibration import Calibration
 from mtcm_viz.errors import UserError
-from mtcm_viz.triage import CATEGORIES
+from mtcm_viz.reliability.calibration import Calibration
+from mtcm_viz.triage.samples import CATEGORIES
 from mtcm_viz.viz import schema
 from mtcm_viz.viz.schema import FIELDS, SampleRow
 

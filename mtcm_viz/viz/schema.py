@@ -1,6 +1,6 @@
 """The declared layout of a predict recording: entity paths, properties, and one sample row.
 
-Written by ``predict_log``, read by ``readback``, reported by ``triage_report``: each reads the
+Written by ``predict_log``, read by ``readback``, reported by ``mtcm_viz.triage.report``: each reads the
 names from here.
 """
 
@@ -62,9 +62,11 @@ class SampleRow:
     candidate_sources: str = field(default="", metadata=_RAW)  # every candidate's source index, comma-joined
     target_source_index: int = field(default=-1, metadata=_RAW)  # the target's source index (-1: absent)
     source_reader: str = field(default="", metadata=_RAW)  # the source distribution triage read, comma-joined
-    facets: tuple[str, ...] = field(default=(), metadata=_REPORT)  # from the words (mtcm_viz.facets), comma-joined
+    facets: tuple[str, ...] = field(
+        default=(), metadata=_REPORT
+    )  # from the words (mtcm_viz.words.facets), comma-joined
     unseen_words: tuple[str, ...] = field(default=(), metadata=_REPORT)  # words no training instruction uses
-    # (mtcm_viz.wording), comma-joined; empty also where the checkpoint stores no training words
+    # (mtcm_viz.words.wording), comma-joined; empty also where the checkpoint stores no training words
     attended: int = -1  # mtcm-ctx: the candidate the top candidate attended to most (-1: none, other models)
     attention: float | None = None  # that attention weight
     landmark: int = -1  # mtcm-ctx: the neighbour the relationship module matched best (-1: none, other models)

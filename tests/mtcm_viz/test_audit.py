@@ -42,8 +42,8 @@ def _rows(path: Path) -> list[dict[str, str]]:
 
 
 def test_moved_labels_rank_first_out_of_sample(noisy, audited):
-    from mtcm_viz.audit import COLUMNS
     from mtcm_viz.data import load_split
+    from mtcm_viz.triage.audit import COLUMNS
 
     out, _, output = audited
     assert "fold 3 of 3 done" in output and "suspects:" in output
@@ -93,9 +93,9 @@ def test_the_audit_recording_is_predicts_layout_with_a_tab_per_kind(audited):
 
 
 def test_an_interrupted_audit_resumes_at_its_fold(noisy, audited, tmp_path):
-    from mtcm_viz.audit import audit
     from mtcm_viz.features.encoders import EncoderSpec
     from mtcm_viz.training.trainer import TrainOptions
+    from mtcm_viz.triage.audit import audit
 
     _, cache, _ = audited
     out = tmp_path / "a"

@@ -10,7 +10,8 @@ import pytest
 from typer.testing import CliRunner
 
 from cli.main import app
-from mtcm_viz.calibration import (
+from mtcm_viz.metrics import brier, ece
+from mtcm_viz.reliability.calibration import (
     IDENTITY,
     Calibration,
     best_f1_threshold,
@@ -19,7 +20,6 @@ from mtcm_viz.calibration import (
     fit_calibration,
     fit_platt,
 )
-from mtcm_viz.metrics import brier, ece
 from tests.conftest import cli_predict, cli_train
 
 runner = CliRunner()
@@ -164,8 +164,8 @@ def test_training_calibrates_on_held_out_training_scenes(synth_data, tmp_path):
 
 
 def test_platt_stays_finite_and_helps_on_nearly_separable_pairs():
-    from mtcm_viz.calibration import fit_platt
     from mtcm_viz.metrics import ece
+    from mtcm_viz.reliability.calibration import fit_platt
 
     rng = np.random.default_rng(0)
     y = (rng.random(7000) < 0.05).astype(np.int64)
@@ -185,7 +185,7 @@ def test_calibration_keeps_the_order_of_tiny_likelihoods():
 
 
 def test_the_source_reader_is_trusted_down_to_where_its_marginal_readings_stay_right():
-    from mtcm_viz.calibration import named_source_reliability
+    from mtcm_viz.reliability.calibration import named_source_reliability
 
     # 300 sure readings (one in 20 wrong: a wrong-source instruction), then 120 weak ones tied at 0.79, half
     # wrong (a name's colour word said of the object): the cumulative share stays above 0.8 with them all
@@ -203,7 +203,7 @@ def test_the_source_reader_is_trusted_down_to_where_its_marginal_readings_stay_r
 
 
 def test_a_few_wrong_source_instructions_among_the_surest_readings_do_not_end_the_scan():
-    from mtcm_viz.calibration import named_source_reliability
+    from mtcm_viz.reliability.calibration import named_source_reliability
 
     # the two surest readings name a source the target is not in (wrong-source instructions), then 398 right
     named = [np.array([1.0 - 1e-4 * k, 1e-4 * k, 0.0]) for k in range(400)]

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mtcm_viz.calibration import Calibration, fit_calibration
-from mtcm_viz.conformal import (
+from mtcm_viz.reliability.calibration import Calibration, fit_calibration
+from mtcm_viz.reliability.conformal import (
     ABSENT_ERROR,
     MIN_NONE,
     NONE,
@@ -211,8 +211,8 @@ def test_a_coverage_above_one_minus_the_absent_error_is_refused():
 
 
 def test_the_default_coverage_is_the_first_one_the_top1_does_not_reach():
-    from mtcm_viz.calibration import Calibration
-    from mtcm_viz.conformal import default_coverage
+    from mtcm_viz.reliability.calibration import Calibration
+    from mtcm_viz.reliability.conformal import default_coverage
 
     def conformal(hits: int, n: int = 100, e: float = 0.01) -> Conformal:  # top-1 right on `hits` of n
         rows = tuple([(0.9, 0.9)] * hits + [(0.4, 0.8)] * (n - hits))

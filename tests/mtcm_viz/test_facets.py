@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from mtcm_viz.facets import facet_names, facets
+from mtcm_viz.words.facets import facet_names, facets
 
 
 @pytest.mark.parametrize(

@@ -15,7 +15,7 @@ from typer.testing import CliRunner
 from cli.main import app
 from mtcm_viz.errors import UserError
 from mtcm_viz.inference import prepare_inference
-from mtcm_viz.triage import ERROR_CATEGORIES, OUTCOMES, outcomes
+from mtcm_viz.triage.samples import ERROR_CATEGORIES, OUTCOMES, outcomes
 from tests.conftest import blueprint_values, cli_predict, cli_train, predict_args, screenshot
 
 runner = CliRunner()
@@ -77,7 +77,7 @@ def test_recording_content(run, synth_data, tmp_path):
     np.testing.assert_allclose(
         [r[_col("top_likelihood")][0] for r in samples], [float(np.max(l)) for l in sc.likelihood], atol=5e-4
     )
-    from mtcm_viz.triage import candidate_sets
+    from mtcm_viz.triage.samples import candidate_sets
 
     cal = inf.calibration
     sets = candidate_sets(sc.likelihood, 0.4, cal.sets, 0.9)
@@ -134,7 +134,7 @@ def test_only_errors_and_limit(run, synth_data, tmp_path):
 
 def test_interrupted_write_leaves_nothing_at_the_path(run, synth_data, tmp_path):
     from mtcm_viz.predict import run_properties
-    from mtcm_viz.triage import triage_samples
+    from mtcm_viz.triage.samples import triage_samples
     from mtcm_viz.viz.predict_log import log_predictions
     from mtcm_viz.viz.stream import Sink
 
@@ -264,7 +264,7 @@ def test_open_puts_the_viewer_at_the_first_error(run, synth_data, tmp_path, monk
 
     from rerun.experimental import ViewerClient
 
-    from mtcm_viz.triage import ERROR_CATEGORIES
+    from mtcm_viz.triage.samples import ERROR_CATEGORIES
     from mtcm_viz.viz.readback import read_run, start_sample
     from mtcm_viz.viz.stream import open_in_viewer
 
@@ -372,10 +372,10 @@ def test_predict_and_triage_mark_the_words_no_training_instruction_uses(run, syn
     import json
 
     from mtcm_model import TrainConfig
-    from mtcm_viz.calibration import calibration_scenes
     from mtcm_viz.data import load_split
     from mtcm_viz.data.synth import generate
     from mtcm_viz.features.encoders import word_tokens
+    from mtcm_viz.reliability.calibration import calibration_scenes
     from mtcm_viz.viz.readback import read_run
 
     out, cache = run

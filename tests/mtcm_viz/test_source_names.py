@@ -6,8 +6,8 @@ import numpy as np
 
 from mtcm_viz.data import load_split
 from mtcm_viz.inputs import named_by_words
-from mtcm_viz.source_names import alike, read_source_names
-from mtcm_viz.triage import categorize
+from mtcm_viz.triage.samples import categorize
+from mtcm_viz.words.source_names import alike, read_source_names
 from tests.conftest import obj, write_image, write_split
 
 NAMES = ["white shelf", "wooden table", "gray sofa"]

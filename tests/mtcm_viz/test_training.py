@@ -102,7 +102,7 @@ def test_train_cli_turns_the_none_recipe_and_early_stopping_on_and_off(synth_dat
 
 
 def test_early_stopping_keeps_the_best_calibration_epoch():
-    from mtcm_viz.calibration import Calibration
+    from mtcm_viz.reliability.calibration import Calibration
     from mtcm_viz.training.trainer import Dist, EarlyStopping
 
     model = torch.nn.Linear(2, 1)

@@ -12,8 +12,8 @@ import pytest
 from typer.testing import CliRunner
 
 from cli.main import app
-from mtcm_viz.conformal import NONE
-from mtcm_viz.triage import agreement, candidate_sets, categorize, triage_samples
+from mtcm_viz.reliability.conformal import NONE
+from mtcm_viz.triage.samples import agreement, candidate_sets, categorize, triage_samples
 from tests.conftest import cli_predict, cli_train, predict_args
 
 runner = CliRunner()
@@ -159,7 +159,7 @@ def test_triage_read_back_equals_what_predict_computed(two_runs, synth_data, tmp
     with_t = [(r, s) for r, s in zip(rep["rows"], inf.ds.samples) if s.target is not None]
     assert rep["coverage"]["nominal"] == 0.9 and rep["coverage"]["rule"] == "conformal"
     assert rep["coverage"]["empirical"] == pytest.approx(np.mean([r["target_in_set"] for r, _ in with_t]))
-    from mtcm_viz.facets import facet_names, facets
+    from mtcm_viz.words.facets import facet_names, facets
 
     assert [r["facets"] for r in rep["rows"]] == [",".join(facet_names(facets(s.instruction))) for s in inf.ds.samples]
     assert sum(sum(row.values()) for row in rep["facet_crosstab"].values()) >= len(tri)
@@ -329,8 +329,8 @@ def test_rethreshold_and_sweep_from_the_recording_match_the_model(two_runs, synt
     sweep = json.loads((tmp_path / "s.json").read_text())["sweep"]
     assert [r["threshold"] for r in sweep] == [round(0.05 * k, 2) for k in range(1, 20)]
     assert all(r["categories"] == sweep[0]["categories"] for r in sweep)  # the sets decide, not the threshold
-    from mtcm_viz.calibration import pairs_of
     from mtcm_viz.metrics import accuracy
+    from mtcm_viz.reliability.calibration import pairs_of
 
     p, y = pairs_of(sc.likelihood, [s.target for s in inf.ds.samples])
     assert [r["region_accuracy"] for r in sweep] == pytest.approx(
@@ -339,7 +339,7 @@ def test_rethreshold_and_sweep_from_the_recording_match_the_model(two_runs, synt
 
 
 def test_triage_says_when_the_data_are_unlike_the_calibration_split(two_runs, tmp_path):
-    from mtcm_viz.shift import (
+    from mtcm_viz.reliability.shift import (
         beta_binomial_lower_tail,
         binomial_lower_tail,
         coverage_check,
@@ -404,7 +404,7 @@ def test_contact_sheet_of_the_most_confident_errors(two_runs, tmp_path):
 
 
 def test_a_set_of_several_is_ambiguous_only_when_nothing_in_the_words_tells_them_apart():
-    from mtcm_viz.facets import telling_facet
+    from mtcm_viz.words.facets import telling_facet
 
     lik, members = np.array([0.8, 0.7, 0.1, 0.05]), [0, 1]  # the target #0 and #1 (both in source 0) in the set
 
@@ -457,9 +457,9 @@ def test_triage_category_lists_its_samples_with_their_sets_on_one_screen(two_run
 
 
 def test_a_model_too_weak_for_the_categories_is_said_in_one_line(two_runs, synth_data):
-    from mtcm_viz.calibration import calibration_top1, weak_model_warning
     from mtcm_viz.checkpoint import load_checkpoint
     from mtcm_viz.predict import demo_checkpoint_path
+    from mtcm_viz.reliability.calibration import calibration_top1, weak_model_warning
     from mtcm_viz.viz.readback import read_run
 
     (a, _), root, cache = two_runs

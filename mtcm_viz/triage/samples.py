@@ -1,7 +1,7 @@
 """Error triage: one category per sample from its candidate set, source predictions and the ground truth.
 
 The paper triaged its errors by hand (Fig. 5); this does it automatically. Each instruction gets a
-*candidate set* (``mtcm_viz.conformal``): the candidates its words could mean, calibrated on the split
+*candidate set* (``mtcm_viz.reliability.conformal``): the candidates its words could mean, calibrated on the split
 carved from training so that the target is in it for a share >= the coverage (default 0.9) of
 instructions; it may hold no candidate ("none of these fits"). Checkpoints trained before the sets
 fall back to the candidates that are likely (calibrated likelihood >= the threshold). The threshold
@@ -42,11 +42,11 @@ from typing import Final
 
 import numpy as np
 
-from mtcm_viz.categories import CATEGORIES, ERROR_CATEGORIES
-from mtcm_viz.conformal import Conformal, candidates_of, set_members
-from mtcm_viz.facets import telling_facet
+from mtcm_viz.reliability.conformal import Conformal, candidates_of, set_members
+from mtcm_viz.triage.categories import CATEGORIES, ERROR_CATEGORIES
+from mtcm_viz.words.facets import telling_facet
 
-__all__ = ["CATEGORIES", "ERROR_CATEGORIES"]  # re-exported: the names live in mtcm_viz.categories
+__all__ = ["CATEGORIES", "ERROR_CATEGORIES"]  # re-exported: the names live in mtcm_viz.triage.categories
 
 OUTCOMES: Final = ("TP", "TN", "FP", "FN")  # class ids 0..3 of the candidate boxes
 SOURCE_CONFIDENCE: Final = 0.5  # MLP-S must be at least this sure of the source it reads

@@ -20,10 +20,10 @@ from typing import Any, Final
 
 import numpy as np
 
-from mtcm_viz.conformal import Conformal, fit_conformal
 from mtcm_viz.defaults import DEFAULT_COVERAGE, DEFAULT_THRESHOLD, WEAK_TOP1
 from mtcm_viz.errors import UserError
 from mtcm_viz.metrics import brier, ece
+from mtcm_viz.reliability.conformal import Conformal, fit_conformal
 
 EPS: Final = 1e-6  # the fit's clip of raw likelihoods
 TINY: Final = 1e-45  # apply's: float32's smallest positive, so that no two raw likelihoods meet (MTCM-GAN's D

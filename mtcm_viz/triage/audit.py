@@ -10,7 +10,7 @@ then scored by how much more the out-of-sample model believes another candidate 
 
 with p the fold model's calibrated region-wise likelihoods (each fold model is calibrated on its own calibration
 split, carved from its training folds). It is the candidate sets' own nonconformity score of the annotated
-candidate (``mtcm_viz.conformal``, "ratio"): 0 when the annotated object is the most likely one, near 1 when
+candidate (``mtcm_viz.reliability.conformal``, "ratio"): 0 when the annotated object is the most likely one, near 1 when
 another fits the words far better, at any scale of the likelihoods (a hard scene lowers them all). Ranked by it,
 ties by the annotated likelihood, lowest first (cleanlab's self-confidence). A kind says what the row looks like:
 
@@ -51,7 +51,7 @@ from mtcm_viz.inference import prepare_inference
 from mtcm_viz.inputs import score_all
 from mtcm_viz.io import CONFIG_FILE, write_text_atomic
 from mtcm_viz.training.trainer import TrainOptions, train
-from mtcm_viz.wording import words
+from mtcm_viz.words.wording import words
 
 KINDS: Final = ("other_object", "no_fit", "wrong_source", "duplicate", "ok")
 
@@ -413,7 +413,7 @@ def audit_recording(
     and threshold, and one table per kind (its rows say the score, annotated and suggested). Written atomically;
     ``mtcm-viz triage`` reads it."""
     from mtcm_viz.inputs import Scores
-    from mtcm_viz.triage import categorize
+    from mtcm_viz.triage.samples import categorize
     from mtcm_viz.viz.predict_log import log_predictions
     from mtcm_viz.viz.stream import Sink
 
