@@ -8,7 +8,6 @@ Usage: python -m bench audit DATA AUDIT_DIR [--train-out RUN --epochs N] [--json
 
 from __future__ import annotations
 
-import argparse
 import csv
 import time
 from pathlib import Path
@@ -50,9 +49,9 @@ def report(entry: dict) -> list[str]:
 
 
 def main() -> None:
-    from bench.harness import write_json
+    from bench.harness import parser, write_json
 
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap = parser(__doc__)
     ap.add_argument("data", type=Path)
     ap.add_argument("audit", type=Path)
     ap.add_argument("--audit-minutes", type=float, help="the audit's wall time (its last line says it)")
@@ -60,8 +59,6 @@ def main() -> None:
     ap.add_argument("--model", default="mtcm")
     ap.add_argument("--epochs", type=int)
     ap.add_argument("--image-encoder", default="efficientnet-lite0")
-    ap.add_argument("--json", type=Path)
-    ap.add_argument("--label", default="run")
     args = ap.parse_args()
     res = score(args.data, args.audit / "suspects.csv")
     if args.train_out:

@@ -12,16 +12,17 @@ Usage: python -m bench bench_features [--batch 64]
 
 from __future__ import annotations
 
-import argparse
 import tempfile
 import time
 from pathlib import Path
 
 import torch
 
+from bench.harness import parser
+
 
 def main() -> None:
-    ap = argparse.ArgumentParser()
+    ap = parser(__doc__)
     ap.add_argument("--batch", type=int, default=64)
     args = ap.parse_args()
     from mtcm_viz.data import load_split

@@ -14,10 +14,10 @@ Usage: python -m bench ceiling DATA [--split validation] [--strict]   (DATA writ
 
 from __future__ import annotations
 
-import argparse
-import json
 from dataclasses import replace
 from pathlib import Path
+
+from bench.harness import parser, write_json
 
 
 def words_ceiling(data: Path, split: str = "validation", *, ties: bool = True) -> dict:
@@ -55,12 +55,24 @@ def words_ceiling(data: Path, split: str = "validation", *, ties: bool = True) -
     }
 
 
+def report(entry: dict) -> list[str]:
+    """RESULTS.md's table of one stored result: the ceiling per tag."""
+    from bench.report import table
+
+    head = [
+        f"Words ceiling top-1 {entry['top1']:.3f} over {entry['samples']} instructions with a target; "
+        f"{entry['unresolvable']} that no reader can resolve (several fit).",
+        "",
+    ]
+    rows = [[t, v["n"], v["top1"]] for t, v in entry["top1_by_tag"].items()]
+    return head + table(["tag", "instructions", "ceiling top-1"], rows)
+
+
 def main() -> None:
-    ap = argparse.ArgumentParser()
+    ap = parser(__doc__)
     ap.add_argument("data", type=Path)
     ap.add_argument("--split", default="validation")
     ap.add_argument("--strict", action="store_true", help="read ordinals and relations exactly (no near-ties)")
-    ap.add_argument("--json", type=Path)
     args = ap.parse_args()
     res = words_ceiling(args.data, args.split, ties=not args.strict)
     print(
@@ -70,7 +82,7 @@ def main() -> None:
     for t, v in res["top1_by_tag"].items():
         print(f"  {t:14s} {100 * v['top1']:5.1f} %  ({v['n']})")
     if args.json:
-        args.json.write_text(json.dumps(res, indent=2))
+        write_json(args.json, args.label, res)
 
 
 if __name__ == "__main__":

@@ -12,12 +12,13 @@ Usage: python -m bench destination_counterfactual DATA RUN [RUN ...] [--cache-di
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import re
 import tempfile
 from pathlib import Path
+
+from bench.harness import parser
 
 CUT = re.compile(r" and put it| to the | into the ")
 
@@ -46,10 +47,9 @@ def cut_copy(data: Path, out: Path) -> int:
 def main() -> None:
     from bench.sets import measure
 
-    ap = argparse.ArgumentParser()
+    ap = parser(__doc__)
     ap.add_argument("data", type=Path)
     ap.add_argument("runs", type=Path, nargs="+")
-    ap.add_argument("--cache-dir", type=Path)
     args = ap.parse_args()
     run = args.runs if len(args.runs) > 1 else args.runs[0]
     with tempfile.TemporaryDirectory() as tmp:

@@ -13,10 +13,11 @@ Usage: python -m bench facet_cuts RECORDING [RECORDING ...]
 
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
 
 import numpy as np
+
+from bench.harness import parser
 
 COVERAGES = (0.9, 0.98)
 GROUPS = {
@@ -66,7 +67,7 @@ def measure(rows: list, group, coverage: float) -> tuple[int, int, int, int, int
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = parser(__doc__)
     ap.add_argument("recordings", type=Path, nargs="+")
     args = ap.parse_args()
     pct = lambda a, b: f"{100 * a / b:.1f}" if b else "–"

@@ -6,9 +6,10 @@ Usage: python -m bench gan_before_after DATA [--epochs 5] [--seeds 0] [--cache-d
 
 from __future__ import annotations
 
-import argparse
 import tempfile
 from pathlib import Path
+
+from bench.harness import parser
 
 # both on the plain pair (the demo preset's D also sees o_I * o_V since bench/gan_stability.py chose it)
 RECIPES = {
@@ -20,11 +21,10 @@ RECIPES = {
 def main() -> None:
     from mtcm_viz.training.trainer import TrainOptions, train
 
-    ap = argparse.ArgumentParser()
+    ap = parser(__doc__)
     ap.add_argument("data", type=Path)
     ap.add_argument("--epochs", type=int, default=5)
     ap.add_argument("--seeds", type=int, nargs="+", default=[0])
-    ap.add_argument("--cache-dir", type=Path)
     ap.add_argument("--work", type=Path)
     args = ap.parse_args()
     work = args.work or Path(tempfile.mkdtemp(prefix="mtcm-gan-ba-"))

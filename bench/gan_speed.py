@@ -10,11 +10,12 @@ Usage: python -m bench gan_speed DATA [--rounds 3] [--cache-dir DIR] [--work DIR
 
 from __future__ import annotations
 
-import argparse
 import shutil
 import statistics
 import tempfile
 from pathlib import Path
+
+from bench.harness import parser
 
 
 def one_epoch(data: Path, run: Path, model: str, cache: Path | None) -> float:
@@ -28,10 +29,9 @@ def one_epoch(data: Path, run: Path, model: str, cache: Path | None) -> float:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser()
+    ap = parser(__doc__)
     ap.add_argument("data", type=Path)
     ap.add_argument("--rounds", type=int, default=3)
-    ap.add_argument("--cache-dir", type=Path)
     ap.add_argument("--work", type=Path)
     args = ap.parse_args()
     work = args.work or Path(tempfile.mkdtemp(prefix="mtcm-gan-speed-"))

@@ -7,12 +7,12 @@ Usage: python -m bench gan_stability DATA --out RUNS [--seeds 0 1 2] [--epochs 1
 
 from __future__ import annotations
 
-import argparse
 import json
 from pathlib import Path
 
 import numpy as np
 
+from bench.harness import parser, write_json
 from bench.table2 import cell, complete, train_run  # noqa: E402
 
 PLAIN = {"d_fusion": "concat"}  # the demo preset's D before this study chose its product fusion
@@ -55,15 +55,13 @@ def on_calibration(run: Path, data: Path, cache: Path | None) -> dict:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser()
+    ap = parser(__doc__)
     ap.add_argument("data", type=Path)
     ap.add_argument("--out", type=Path, default=Path("bench/out/gan_stability"))
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--epochs", type=int, default=10)
     ap.add_argument("--fraction", type=float, default=0.1)
     ap.add_argument("--variants", nargs="+", choices=VARIANTS, default=[v for v in VARIANTS if v != "all"])
-    ap.add_argument("--cache-dir", type=Path)
-    ap.add_argument("--json", type=Path)
     args = ap.parse_args()
     rows = []
     for seed in args.seeds:
@@ -84,8 +82,8 @@ def main() -> None:
                 )
             rows.append({"variant": name, "seed": seed, **on_calibration(run, args.data, args.cache_dir)})
             print(json.dumps(rows[-1]), flush=True)
-            if args.json:
-                args.json.write_text(json.dumps(rows, indent=1))
+            if args.json:  # after every run: an interrupted study keeps what it measured
+                write_json(args.json, args.label, {"rows": rows})
     print("| variant | seeds | top-1 (calibration split) | region γ=1 (calibration split) | std of region γ=1 |")
     print("|---|---|---|---|---|")
     for name in args.variants:

@@ -11,6 +11,7 @@ import argparse
 import json
 import os
 import platform
+import shlex
 import subprocess
 import sys
 import time
@@ -24,7 +25,7 @@ def run_meta() -> dict[str, str]:
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
     name = Path(sys.argv[0]).stem if sys.argv and sys.argv[0] else "bench"
     return {
-        "command": " ".join(["python", "-m", "bench", name, *sys.argv[1:]]),
+        "command": shlex.join(["python", "-m", "bench", name, *sys.argv[1:]]),
         "commit": commit,
         "machine": f"{platform.machine()}, {os.cpu_count()} cores",
         "date": time.strftime("%Y-%m-%d"),
@@ -39,6 +40,15 @@ def write_json(path: Path, label: str, payload: dict) -> None:
     tmp = path.with_suffix(".json.tmp")
     tmp.write_text(json.dumps(kept, indent=2) + "\n")
     tmp.replace(path)
+
+
+def stored_rows(path: Path) -> list:
+    """The rows of a result file: every label's ``rows`` (``write_json``'s form), or the list itself (a file
+    written before the harness)."""
+    data = json.loads(path.read_text())
+    if isinstance(data, list):
+        return data
+    return [r for entry in data.values() if isinstance(entry, dict) for r in entry.get("rows", [])]
 
 
 def parser(doc: str | None) -> argparse.ArgumentParser:

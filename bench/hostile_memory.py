@@ -10,7 +10,6 @@ model.safetensors, one image with 2,000 objects (`predict --limit 5`), a 50 MB i
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import shutil
@@ -19,6 +18,7 @@ import sys
 import tempfile
 from pathlib import Path
 
+from bench.harness import parser, write_json
 from mtcm_viz.io import CONFIG_FILE
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -89,7 +89,7 @@ def _hostile_data(work: Path) -> tuple[Path, Path, Path]:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser()
+    ap = parser(__doc__)
     ap.add_argument("--work", type=Path, default=None)
     args = ap.parse_args()
     work = args.work or Path(tempfile.mkdtemp(prefix="mtcm-hostile-"))
@@ -120,9 +120,13 @@ def main() -> None:
     ]
     print("| case | exit | peak RSS (MiB) | last stderr line |")
     print("|---|---|---|---|")
+    rows = []
     for name, cmd in cases:
         code, line, rss = run(cmd)
         print(f"| {name} | {code} | {rss:.0f} | {line.replace('|', '/')} |")
+        rows.append({"case": name, "exit": code, "peak_rss_mib": round(rss), "last_stderr_line": line})
+    if args.json:
+        write_json(args.json, args.label, {"rows": rows})
 
 
 if __name__ == "__main__":

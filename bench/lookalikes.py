@@ -17,12 +17,13 @@ Usage: python -m bench lookalikes DATA RUN [RUN ...] [--same cup=ball] [--ties 0
 
 from __future__ import annotations
 
-import argparse
 import collections
 import dataclasses
 from pathlib import Path
 
 import numpy as np
+
+from bench.harness import parser
 
 
 def merged(desc, same: dict[str, str]):
@@ -93,13 +94,12 @@ def lookalikes(
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = parser(__doc__)
     ap.add_argument("data", type=Path)
     ap.add_argument("runs", type=Path, nargs="+")
     ap.add_argument("--same", default="", help="categories drawn alike, a=b[,c=d]")
     ap.add_argument("--ties", help="read ordinals and relations with these tolerances: ORDINAL,NEAR")
     ap.add_argument("--ratio", type=float, default=0.7)
-    ap.add_argument("--cache-dir", type=Path)
     args = ap.parse_args()
     same = dict(kv.split("=", 1) for kv in args.same.split(",") if kv)
     ties = tuple(float(v) for v in args.ties.split(",")) if args.ties else None

@@ -16,11 +16,12 @@ whose checkpoint stopped before its last epoch (a killed run) is continued with 
 
 from __future__ import annotations
 
-import argparse
 import json
 from pathlib import Path
 
 import numpy as np
+
+from bench.harness import parser, write_json
 
 MODELS = ("classic", "mtcm", "mtcm-gan", "mtcm-ctx")
 TAGS = ("colour", "size", "pattern", "source_phrase", "relation", "ordinal", "misspelled", "wrong_source")
@@ -65,7 +66,7 @@ def table(rows: list[dict]) -> str:
 def main() -> None:
     from bench.recipes import study
 
-    ap = argparse.ArgumentParser()
+    ap = parser(__doc__)
     ap.add_argument("data", type=Path)
     ap.add_argument("--out", type=Path, default=Path("bench/out/models"))
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
@@ -74,7 +75,6 @@ def main() -> None:
     ap.add_argument(
         "--measure-on", type=Path, help="measure the runs trained on DATA on this data set's validation split"
     )
-    ap.add_argument("--cache-dir", type=Path, default=Path.home() / ".cache" / "mtcm-viz")
     args = ap.parse_args()
     epochs = {k: int(v) for k, v in (e.split("=") for e in args.epochs)}
     args.out.mkdir(parents=True, exist_ok=True)
@@ -100,6 +100,8 @@ def main() -> None:
             ag = {k: (a["precision"], a["recall"]) for k, a in r["agreement"].items()}
             print(f"{m} seed {seed}: top-1 {100 * r['top1']:.1f} %, region {100 * r['region_g1']:.1f} %, {ag}")
     print(table(rows))
+    if args.json:
+        write_json(args.json, args.label, {"rows": rows})
 
 
 if __name__ == "__main__":

@@ -11,11 +11,11 @@ Usage: python -m bench recipes DATA --out bench/out/recipes [--epochs 10] [--rec
 
 from __future__ import annotations
 
-import argparse
 import json
 import time
 from pathlib import Path
 
+from bench.harness import parser, write_json
 from mtcm_viz.io import CONFIG_FILE
 
 RECIPES = {  # name -> (train config overrides, architecture overrides); demo sizes throughout
@@ -130,14 +130,13 @@ def study(
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser()
+    ap = parser(__doc__)
     ap.add_argument("data", type=Path)
     ap.add_argument("--out", type=Path, default=Path("bench/out/recipes"))
     ap.add_argument("--epochs", type=int, default=10)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--model", default="mtcm")
     ap.add_argument("--recipe", action="append", choices=sorted(RECIPES))
-    ap.add_argument("--cache-dir", type=Path, default=Path.home() / ".cache" / "mtcm-viz")
     args = ap.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
     rows = []
@@ -154,7 +153,9 @@ def main() -> None:
             p = "-" if a["precision"] is None else f"{100 * a['precision']:.0f}"
             rc = "-" if a["recall"] is None else f"{100 * a['recall']:.0f}"
             print(f"    {k}: precision {p} %, recall {rc} % ({a['predicted']} called, {a['tagged']} tagged)")
-    (args.out / f"recipes-{args.data.name}-s{args.seed}.json").write_text(json.dumps(rows, indent=1))
+    (args.out / f"recipes-{args.data.name}-s{args.seed}.json").write_text(json.dumps(rows, indent=1))  # the runs'
+    if args.json:
+        write_json(args.json, args.label, {"rows": rows})
 
 
 if __name__ == "__main__":

@@ -8,10 +8,11 @@ Usage: python -m bench reliability RUN DATA --out docs/reliability.png [--split 
 
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
 
 from PIL import Image, ImageDraw
+
+from bench.harness import parser, write_json
 
 W, H, PAD = 560, 600, 60
 
@@ -48,17 +49,24 @@ def draw(before: list[dict], after: list[dict], title: str, ece_before: float, e
     return img
 
 
+def report(entry: dict) -> list[str]:
+    """RESULTS.md's table of one stored result."""
+    from bench.report import table
+
+    row = [entry["split"], entry["pairs"], entry["ece_uncalibrated"], entry["ece"]]
+    return table(["split", "pairs", "ECE, raw likelihood", "ECE, calibrated"], [row])
+
+
 def main() -> None:
     from mtcm_viz.inference import calibrate_scores, prepare_inference
     from mtcm_viz.metrics import ece, reliability
     from mtcm_viz.reliability.calibration import pairs_of
 
-    ap = argparse.ArgumentParser()
+    ap = parser(__doc__)
     ap.add_argument("run", type=Path)
     ap.add_argument("data", type=Path)
     ap.add_argument("--split", default="validation")
     ap.add_argument("--out", type=Path, default=Path("bench/out/reliability.png"))
-    ap.add_argument("--cache-dir", type=Path)
     args = ap.parse_args()
     inf = prepare_inference(args.run, args.data, split=args.split, cache_dir=args.cache_dir)
     raw = inf.score(calibrated=False)
@@ -69,6 +77,10 @@ def main() -> None:
     args.out.parent.mkdir(parents=True, exist_ok=True)
     draw(reliability(p, y), reliability(q, y), title, ece(p, y), ece(q, y)).save(args.out)
     print(f"ECE {ece(p, y):.4f} -> {ece(q, y):.4f}; wrote {args.out}")
+    if args.json:
+        res = {"run": str(args.run), "data": str(args.data), "split": args.split, "pairs": len(p)}
+        res |= {"ece_uncalibrated": ece(p, y), "ece": ece(q, y), "png": str(args.out)}
+        write_json(args.json, args.label, res)
 
 
 if __name__ == "__main__":

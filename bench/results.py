@@ -10,13 +10,13 @@ preset (seed 123); nothing here is tuned on the validation split it reports.
 
 from __future__ import annotations
 
-import argparse
 import json
 import time
 from pathlib import Path
 
 import numpy as np
 
+from bench.harness import parser
 from mtcm_viz.reliability.calibration import REGION_GAMMAS
 
 ABLATION = [  # name, model, text encoder, source head  (paper Table "Ablation study of the MTCM")
@@ -71,7 +71,7 @@ def agg(values):
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser()
+    ap = parser(__doc__)
     ap.add_argument("--out", type=Path, default=Path("bench/out"))
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--epochs", type=int, default=15)

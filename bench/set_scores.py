@@ -18,12 +18,13 @@ Usage: python -m bench set_scores RUN DATA [DATA ...] [--calibration TRAIN_DATA]
 
 from __future__ import annotations
 
-import argparse
 import collections
 import math
 from pathlib import Path
 
 import numpy as np
+
+from bench.harness import parser
 
 COVERAGES = (0.9, 0.95, 0.98)
 EPS = 1e-9
@@ -111,11 +112,10 @@ def main() -> None:
     from mtcm_viz.inference import calibrate_scores, prepare_inference, split_training_samples
     from mtcm_viz.inputs import score_all
 
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = parser(__doc__)
     ap.add_argument("run", type=Path)
     ap.add_argument("data", type=Path, nargs="*")
     ap.add_argument("--calibration", type=Path, help="the training data: also measure the run's calibration split")
-    ap.add_argument("--cache-dir", type=Path)
     args = ap.parse_args()
     ck = load_checkpoint(args.run)
     print(

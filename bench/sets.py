@@ -37,13 +37,13 @@ Run folders that exist are measured, not retrained (``--resume`` continues one t
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 from pathlib import Path
 
 import numpy as np
 
+from bench.harness import parser, stored_rows, write_json
 from mtcm_viz.io import CONFIG_FILE
 
 RECIPES = {
@@ -227,7 +227,7 @@ def diagnose(run: Path, data: Path, cache: Path | None, coverage: float = 0.9) -
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser()
+    ap = parser(__doc__)
     ap.add_argument("data", type=Path)
     ap.add_argument("--out", type=Path, default=Path("bench/out/sets"))
     ap.add_argument("--model", default="mtcm-ctx")
@@ -239,8 +239,6 @@ def main() -> None:
     ap.add_argument("--resume", action="store_true", help="continue a seed's run that stopped before its epochs")
     ap.add_argument("--refit", action="store_true", help="measure with the calibration refitted by this version")
     ap.add_argument("--no-diagnosis", action="store_true")
-    ap.add_argument("--cache-dir", type=Path)
-    ap.add_argument("--json", type=Path)
     ap.add_argument("--table", type=Path, nargs="*", help="print the table of these JSON files and stop")
     ap.add_argument("--ensemble", action="store_true", help="also measure the seeds' runs as one ensemble")
     ap.add_argument(
@@ -250,13 +248,13 @@ def main() -> None:
     )
     args = ap.parse_args()
     if args.table:
-        rows = [r for f in args.table for r in json.loads(f.read_text())]
+        rows = [r for f in args.table for r in stored_rows(f)]
         print(table(rows))
         print(ceiling_table(rows))
         return
     rows = _per_seed(args) + _ensembles(args)
     if args.json and rows:
-        args.json.write_text(json.dumps(rows, indent=1))
+        write_json(args.json, args.label, {"rows": rows})
     if rows:
         print(table(rows))
         print(ceiling_table(rows))

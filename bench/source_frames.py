@@ -14,11 +14,12 @@ Usage: python -m bench source_frames RUN [RUN ...] --data DATA [DATA ...] [--cac
 
 from __future__ import annotations
 
-import argparse
 import collections
 from pathlib import Path
 
 import numpy as np
+
+from bench.harness import parser
 
 CATEGORIES = {"wrong_source": 0.9, "ambiguous": 0.98}  # the coverage each is measured at (bench/sets.py)
 
@@ -107,10 +108,9 @@ def nearest_phrases(encoder: str = "minilm") -> list[tuple[str, str, str, float,
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = parser(__doc__)
     ap.add_argument("runs", type=Path, nargs="+")
     ap.add_argument("--data", type=Path, nargs="+", required=True)
-    ap.add_argument("--cache-dir", type=Path)
     ap.add_argument("--nearest", action="store_true", help="which default phrase the encoder puts each other one near")
     args = ap.parse_args()
     pct = lambda a, b: f"{100 * a / b:.1f}" if b else "–"

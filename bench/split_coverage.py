@@ -10,8 +10,6 @@ Usage: python -m bench split_coverage DATA --out RUNS [--model mtcm-ctx] [--seed
 
 from __future__ import annotations
 
-import argparse
-import json
 import time
 from pathlib import Path
 
@@ -81,13 +79,13 @@ def report(entry: dict) -> list[str]:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    from bench.harness import parser, write_json
+
+    ap = parser(__doc__)
     ap.add_argument("data", type=Path)
     ap.add_argument("--out", type=Path, required=True, help="run folders (trained there when missing)")
     ap.add_argument("--model", default="mtcm-ctx")
     ap.add_argument("--seeds", type=int, nargs="+", default=[0])
-    ap.add_argument("--cache-dir", type=Path)
-    ap.add_argument("--json", type=Path)
     args = ap.parse_args()
     rows = []
     for seed in args.seeds:
@@ -105,11 +103,7 @@ def main() -> None:
                 )
         print(f"seed {seed}: {time.perf_counter() - t0:.0f} s")
     if args.json:
-        from bench.harness import run_meta
-
-        res = {**run_meta(), "rows": rows}
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(res, indent=2) + "\n")
+        write_json(args.json, args.label, {"rows": rows})
 
 
 if __name__ == "__main__":

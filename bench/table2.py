@@ -12,12 +12,12 @@ Run folders that hold a complete checkpoint are measured again, not retrained.
 
 from __future__ import annotations
 
-import argparse
 import json
 from pathlib import Path
 
 import numpy as np
 
+from bench.harness import parser, stored_rows, write_json
 from mtcm_viz.io import CONFIG_FILE
 
 VARIANTS = {  # name -> model, architecture overrides
@@ -113,7 +113,7 @@ def table(rows: list[dict]) -> str:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser()
+    ap = parser(__doc__)
     ap.add_argument("data", type=Path, nargs="?")
     ap.add_argument("--out", type=Path, default=Path("bench/out/table2"))
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
@@ -121,12 +121,10 @@ def main() -> None:
     ap.add_argument("--fractions", type=float, nargs="+", default=[1.0, 0.1])
     ap.add_argument("--gammas", type=int, nargs="+", default=[1, 2, 4, 5, 10])
     ap.add_argument("--variants", nargs="+", choices=VARIANTS, default=DEFAULT_VARIANTS)
-    ap.add_argument("--cache-dir", type=Path)
-    ap.add_argument("--json", type=Path)
     ap.add_argument("--table", type=Path, nargs="+")
     args = ap.parse_args()
     if args.table:
-        print(table([r for p in args.table for r in json.loads(p.read_text())]))
+        print(table([r for p in args.table for r in stored_rows(p)]))
         return
     if args.data is None:
         ap.error("DATA is required unless --table is given")
@@ -151,8 +149,8 @@ def main() -> None:
                 row = {"data": str(args.data), "fraction": frac, "variant": variant, "seed": seed, "run": str(run)}
                 rows.append(row | measure(run, args.data, args.gammas, args.cache_dir))
                 print(json.dumps(rows[-1]), flush=True)
-                if args.json:
-                    args.json.write_text(json.dumps(rows, indent=1))
+                if args.json:  # after every run: an interrupted study keeps what it measured
+                    write_json(args.json, args.label, {"rows": rows})
     print(table(rows))
 
 

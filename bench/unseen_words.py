@@ -10,8 +10,9 @@ Usage: python -m bench unseen_words RECORDING [RECORDING ...] [--coverage 0.98]
 
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
+
+from bench.harness import parser, write_json
 
 TAGGED = ("wrong_source", "ambiguous")  # categories whose tag has the same name
 
@@ -37,7 +38,7 @@ def split_counts(rows: list[dict], cat: str, group) -> dict[str, tuple[int, int,
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = parser(__doc__)
     ap.add_argument("recordings", type=Path, nargs="+")
     ap.add_argument("--coverage", type=float, default=None, help="re-triage at this coverage")
     args = ap.parse_args()
@@ -45,6 +46,7 @@ def main() -> None:
     from mtcm_viz.words.facets import facets
 
     pct = lambda a, b: f"{100 * a / b:.1f}" if b else "–"
+    stored = []
     print("| recording | samples | with an unseen word % | in the source words % | per category: with / all |")
     print("|---|---|---|---|---|")
     tables = []
@@ -64,6 +66,8 @@ def main() -> None:
             f"| {pct(sum(map(in_source, rows)), len(rows))} | {per} |"
         )
         tables.append((path, rows, unseen, in_source))
+        n_unseen, n_source = sum(map(unseen, rows)), sum(map(in_source, rows))
+        stored.append({"recording": path.name, "samples": len(rows), "with_unseen": n_unseen, "in_source": n_source})
     print("\n| recording | category | samples that have | tagged / called / P / R |")
     print("|---|---|---|---|")
     for path, rows, unseen, in_source in tables:
@@ -72,6 +76,9 @@ def main() -> None:
                 for g, (t, c, b) in split_counts(rows, cat, group).items():
                     label = name if g else "no " + name.removeprefix("an ")
                     print(f"| {path.name} | {cat} | {label} | {t} / {c} / {pct(b, c)} / {pct(b, t)} |")
+
+    if args.json:
+        write_json(args.json, args.label, {"rows": stored})
 
 
 if __name__ == "__main__":

@@ -14,10 +14,11 @@ Usage: python -m bench votes RUN DATA [--cache-dir CACHE]
 
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
 
 import numpy as np
+
+from bench.harness import parser
 
 
 def votes(run: Path, data: Path, cache: Path | None) -> dict[str, np.ndarray]:
@@ -54,10 +55,9 @@ def votes(run: Path, data: Path, cache: Path | None) -> dict[str, np.ndarray]:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = parser(__doc__)
     ap.add_argument("run", type=Path)
     ap.add_argument("data", type=Path)
-    ap.add_argument("--cache-dir", type=Path)
     args = ap.parse_args()
     from bench.sets import PHRASE_KINDS
 
