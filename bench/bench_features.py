@@ -18,7 +18,7 @@ from pathlib import Path
 
 import torch
 
-from bench.harness import parser
+from bench.harness import parser, write_json
 
 
 def main() -> None:
@@ -79,6 +79,17 @@ def main() -> None:
     print(f"  ratio = {ours_txt / raw_txt:.2f}   (target >= 0.70)")
     print(f"training step: batches {res.data_seconds:.2f} s vs model {res.model_seconds:.2f} s over {res.steps} steps")
     print(f"  ratio data / model = {res.data_seconds / res.model_seconds:.3f}   (model dominates when << 1)")
+    if args.json:
+        rows = [
+            ["image feature extraction / raw CNN forward, batch " + str(args.batch), ours_img / raw_img, "≥ 0.70"],
+            [
+                "text feature extraction / raw transformer forward, batch " + str(args.batch),
+                ours_txt / raw_txt,
+                "≥ 0.70",
+            ],
+            ["training: batch building / model time", res.data_seconds / res.model_seconds, "model-dominated"],
+        ]
+        write_json(args.json, args.label, {"table": {"columns": ["what", "measured", "target"], "rows": rows}})
 
 
 if __name__ == "__main__":

@@ -18,6 +18,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from bench.harness import parser, write_json
+
 BIN = Path(sys.executable).parent
 
 
@@ -31,6 +33,7 @@ def wall(cmd: list[str], env=None, repeat: int = 1) -> float:
 
 
 def main() -> None:
+    args = parser(__doc__).parse_args()
     from mtcm_viz.data import load_split
     from mtcm_viz.data.synth import generate
     from mtcm_viz.predict import demo_checkpoint_path
@@ -72,6 +75,14 @@ def main() -> None:
     print(f"mtcm-viz --help {h * 1000:.0f} ms vs import typer {t * 1000:.0f} ms (medians of 15, interleaved)")
     print(f"  ratio = {h / t:.2f} (minima {min(helps) / min(typers):.2f})   (target <= 1.3)")
     print(f"demo predict, cold feature cache: {t_demo:.1f} s   (target < 60 s)")
+    if args.json:
+        rows = [
+            [".rrd bytes / (unique scene images + 2 KiB per sample)", rrd / budget, "≤ 1.2"],
+            ["predict wall / evaluate wall, same split and checkpoint (median of 5)", t_pred / t_eval, "≤ 1.2"],
+            ["`mtcm-viz --help` / `python -c 'import typer'` (medians of 15)", h / t, "≤ 1.3"],
+            ["demo `predict --save`, cold feature cache", f"{t_demo:.1f} s", "< 60 s"],
+        ]
+        write_json(args.json, args.label, {"table": {"columns": ["what", "measured", "target"], "rows": rows}})
 
 
 if __name__ == "__main__":

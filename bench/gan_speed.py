@@ -15,7 +15,7 @@ import statistics
 import tempfile
 from pathlib import Path
 
-from bench.harness import parser
+from bench.harness import parser, write_json
 
 
 def one_epoch(data: Path, run: Path, model: str, cache: Path | None) -> float:
@@ -44,6 +44,10 @@ def main() -> None:
     for m, t in times.items():
         print(f"{m}: one epoch {med[m]:.1f} s (median of {', '.join(f'{x:.1f}' for x in t)})")
     print(f"MTCM-GAN epoch / MTCM epoch: {med['mtcm-gan'] / med['mtcm']:.2f} (target <= 1.5)")
+    if args.json:
+        row = [f"{med['mtcm']:.1f} s", f"{med['mtcm-gan']:.1f} s", med["mtcm-gan"] / med["mtcm"]]
+        cols = ["MTCM epoch", "MTCM-GAN epoch", "ratio (target ≤ 1.5)"]
+        write_json(args.json, args.label, {"table": {"columns": cols, "rows": [row]}, "epochs": times})
 
 
 if __name__ == "__main__":
