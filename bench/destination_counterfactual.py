@@ -18,7 +18,7 @@ import re
 import tempfile
 from pathlib import Path
 
-from bench.harness import parser
+from bench.harness import parser, printed
 
 CUT = re.compile(r" and put it| to the | into the ")
 
@@ -44,6 +44,7 @@ def cut_copy(data: Path, out: Path) -> int:
     return n
 
 
+@printed
 def main() -> None:
     from bench.sets import measure
 

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bench.harness import parser
+from bench.harness import parser, printed
 
 COVERAGES = (0.9, 0.98)
 GROUPS = {
@@ -66,6 +66,7 @@ def measure(rows: list, group, coverage: float) -> tuple[int, int, int, int, int
     return called, hit, tagged, covered, n
 
 
+@printed
 def main() -> None:
     ap = parser(__doc__)
     ap.add_argument("recordings", type=Path, nargs="+")

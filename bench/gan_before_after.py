@@ -9,7 +9,7 @@ from __future__ import annotations
 import tempfile
 from pathlib import Path
 
-from bench.harness import parser
+from bench.harness import parser, printed
 
 # both on the plain pair (the demo preset's D also sees o_I * o_V since bench/gan_stability.py chose it)
 RECIPES = {
@@ -18,6 +18,7 @@ RECIPES = {
 }
 
 
+@printed
 def main() -> None:
     from mtcm_viz.training.trainer import TrainOptions, train
 

@@ -8,6 +8,9 @@ lists and what ``bench/RESULTS.md`` says it measures) and a ``main()``. Run it a
 from __future__ import annotations
 
 import argparse
+import contextlib
+import functools
+import io
 import json
 import os
 import platform
@@ -51,10 +54,22 @@ def stored_rows(path: Path) -> list:
     return [r for entry in data.values() if isinstance(entry, dict) for r in entry.get("rows", [])]
 
 
+class _Parser(argparse.ArgumentParser):
+    """An ArgumentParser that keeps the benchmark's parsed arguments for ``printed``."""
+
+    def parse_args(self, *a, **k):
+        global _ARGS
+        _ARGS = super().parse_args(*a, **k)
+        return _ARGS
+
+
+_ARGS: argparse.Namespace | None = None
+
+
 def parser(doc: str | None) -> argparse.ArgumentParser:
     """The benchmark's parser: its docstring's first line as description, and the options every benchmark takes
     (``--cache-dir``, ``--json``, ``--label``)."""
-    ap = argparse.ArgumentParser(description=(doc or "").strip().split("\n")[0])
+    ap = _Parser(description=(doc or "").strip().split("\n")[0])
     ap.add_argument("--cache-dir", type=Path, help="the features cache (default: MTCM_VIZ_CACHE or the user's)")
     ap.add_argument("--json", type=Path, help="add the result to this file under --label (bench/results/NAME.json)")
     ap.add_argument("--label", default="run", help="the result's name inside the JSON file")
@@ -82,3 +97,47 @@ def timed(fn, *args, repeats: int = 1, **kwargs) -> tuple[object, float]:
         res = fn(*args, **kwargs)
         best = min(best, time.perf_counter() - t)
     return res, best
+
+
+def printed_tables(text: str) -> dict:
+    """What a benchmark printed, as a result: its markdown tables (``tables``: columns and rows, the cells as
+    printed) and its other lines (``lines``)."""
+    tables, lines, block = [], [], []
+
+    def close():
+        if len(block) >= 2:
+            cells = [[c.strip() for c in ln.strip().strip("|").split("|")] for ln in block]
+            tables.append({"columns": cells[0], "rows": cells[2:] if set(block[1]) <= set("|-: ") else cells[1:]})
+        block.clear()
+
+    for ln in text.splitlines():
+        if ln.lstrip().startswith("|"):
+            block.append(ln)
+            continue
+        close()
+        if ln.strip():
+            lines.append(ln.strip())
+    close()
+    return {"tables": tables, "lines": lines}
+
+
+def printed(main):
+    """A benchmark's ``main`` whose printed tables are its result: with ``--json``, what it printed goes to that
+    file under ``--label`` (``printed_tables``), the figures exactly as a reader saw them."""
+
+    @functools.wraps(main)
+    def run(*a, **k):
+        buf = io.StringIO()
+
+        class Tee(io.TextIOBase):
+            def write(self, text):
+                buf.write(text)
+                return sys.__stdout__.write(text)
+
+        with contextlib.redirect_stdout(Tee()):
+            out = main(*a, **k)
+        if _ARGS is not None and getattr(_ARGS, "json", None):
+            write_json(_ARGS.json, _ARGS.label, printed_tables(buf.getvalue()))
+        return out
+
+    return run

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bench.harness import parser
+from bench.harness import parser, printed
 
 
 def merged(desc, same: dict[str, str]):
@@ -93,6 +93,7 @@ def lookalikes(
     }
 
 
+@printed
 def main() -> None:
     ap = parser(__doc__)
     ap.add_argument("data", type=Path)

@@ -82,6 +82,11 @@ def table(columns: list[str], rows: list[list]) -> list[str]:
 def _generic(entry: dict) -> list[str]:
     if "table" in entry:
         return table(entry["table"]["columns"], entry["table"]["rows"])
+    if "tables" in entry:  # what a benchmark printed (harness.printed)
+        out = [f"- {ln}" for ln in entry.get("lines", [])] + ([""] if entry.get("lines") else [])
+        for t in entry["tables"]:
+            out += [*table(t["columns"], t["rows"]), ""]
+        return out[:-1] if out and out[-1] == "" else out
     rows = [r for r in entry.get("rows", []) if isinstance(r, dict)]
     if not rows:
         return []

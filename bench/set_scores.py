@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bench.harness import parser
+from bench.harness import parser, printed
 
 COVERAGES = (0.9, 0.95, 0.98)
 EPS = 1e-9
@@ -107,6 +107,7 @@ def measure(name: str, samples: list, likelihoods: list, conformal, notes: list[
         print(f"| {name} | {coverage} | | {cells[0]} | {cells[1]} |")
 
 
+@printed
 def main() -> None:
     from mtcm_viz.checkpoint import load_checkpoint
     from mtcm_viz.inference import calibrate_scores, prepare_inference, split_training_samples

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bench.harness import parser
+from bench.harness import parser, printed
 
 CATEGORIES = {"wrong_source": 0.9, "ambiguous": 0.98}  # the coverage each is measured at (bench/sets.py)
 
@@ -107,6 +107,7 @@ def nearest_phrases(encoder: str = "minilm") -> list[tuple[str, str, str, float,
     return rows
 
 
+@printed
 def main() -> None:
     ap = parser(__doc__)
     ap.add_argument("runs", type=Path, nargs="+")

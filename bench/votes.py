@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bench.harness import parser
+from bench.harness import parser, printed
 
 
 def votes(run: Path, data: Path, cache: Path | None) -> dict[str, np.ndarray]:
@@ -54,6 +54,7 @@ def votes(run: Path, data: Path, cache: Path | None) -> dict[str, np.ndarray]:
     return {k: np.array(v, dtype=np.float64) for k, v in rows.items()}
 
 
+@printed
 def main() -> None:
     ap = parser(__doc__)
     ap.add_argument("run", type=Path)
