@@ -56,16 +56,16 @@ def words_ceiling(data: Path, split: str = "validation", *, ties: bool = True) -
 
 
 def report(entry: dict) -> list[str]:
-    """RESULTS.md's table of one stored result: the ceiling per tag."""
-    from bench.report import table
+    """RESULTS.md's table of one stored result: the ceiling per tag (top-1, and the instructions in brackets)."""
+    from bench.report import cell, table
 
     head = [
         f"Words ceiling top-1 {entry['top1']:.3f} over {entry['samples']} instructions with a target; "
         f"{entry['unresolvable']} that no reader can resolve (several fit).",
         "",
     ]
-    rows = [[t, v["n"], v["top1"]] for t, v in entry["top1_by_tag"].items()]
-    return head + table(["tag", "instructions", "ceiling top-1"], rows)
+    tags = entry["top1_by_tag"]
+    return head + table(list(tags), [[f"{cell(v['top1'])} ({v['n']})" for v in tags.values()]])
 
 
 def main() -> None:
