@@ -80,16 +80,21 @@ def main() -> None:
     print(f"training step: batches {res.data_seconds:.2f} s vs model {res.model_seconds:.2f} s over {res.steps} steps")
     print(f"  ratio data / model = {res.data_seconds / res.model_seconds:.3f}   (model dominates when << 1)")
     if args.json:
-        rows = [
-            ["image feature extraction / raw CNN forward, batch " + str(args.batch), ours_img / raw_img, "≥ 0.70"],
-            [
-                "text feature extraction / raw transformer forward, batch " + str(args.batch),
-                ours_txt / raw_txt,
-                "≥ 0.70",
-            ],
-            ["training: batch building / model time", res.data_seconds / res.model_seconds, "model-dominated"],
-        ]
-        write_json(args.json, args.label, {"table": {"columns": ["what", "measured", "target"], "rows": rows}})
+        _store(args, ours_img / raw_img, ours_txt / raw_txt, res.data_seconds / res.model_seconds)
+
+
+def _store(args, image: float, text: float, data_model: float) -> None:
+    """The three ratios as a stored result (``--json``, ``--label``)."""
+    rows = [
+        ["image feature extraction / raw CNN forward, batch " + str(args.batch), image, "≥ 0.70"],
+        [
+            "text feature extraction / raw transformer forward, batch " + str(args.batch),
+            text,
+            "≥ 0.70",
+        ],
+        ["training: batch building / model time", data_model, "model-dominated"],
+    ]
+    write_json(args.json, args.label, {"table": {"columns": ["what", "measured", "target"], "rows": rows}})
 
 
 if __name__ == "__main__":

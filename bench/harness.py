@@ -1,4 +1,4 @@
-"""What every benchmark shares: one argument convention, training and timing through the library's public API,
+"""What every benchmark shares: one argument convention, training through the library's public API,
 and one JSON writer, so that each result in ``bench/results/NAME.json`` says how it was made.
 
 A benchmark is a module ``bench/NAME.py`` with a docstring (its first paragraph is what ``python -m bench``
@@ -89,16 +89,6 @@ def train_run(data: Path, out: Path, **options) -> tuple[Path, float]:
     return out, (time.perf_counter() - t) / 60
 
 
-def timed(fn, *args, repeats: int = 1, **kwargs) -> tuple[object, float]:
-    """``fn(*args, **kwargs)``'s result and its best wall time in seconds over ``repeats`` calls."""
-    best, res = float("inf"), None
-    for _ in range(repeats):
-        t = time.perf_counter()
-        res = fn(*args, **kwargs)
-        best = min(best, time.perf_counter() - t)
-    return res, best
-
-
 def printed_tables(text: str) -> dict:
     """What a benchmark printed, as a result: its markdown tables (``tables``: columns and rows, the cells as
     printed) and its other lines (``lines``)."""
@@ -127,12 +117,12 @@ def printed(main):
 
     @functools.wraps(main)
     def run(*a, **k):
-        buf = io.StringIO()
+        buf, shown = io.StringIO(), sys.stdout  # what it prints still reaches wherever stdout goes
 
         class Tee(io.TextIOBase):
             def write(self, text):
                 buf.write(text)
-                return sys.__stdout__.write(text)
+                return shown.write(text)
 
         with contextlib.redirect_stdout(Tee()):
             out = main(*a, **k)

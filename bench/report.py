@@ -135,10 +135,10 @@ def write_report(out: Path = OUT) -> Path:
     lines = [INTRO, ""]
     for n in names:
         lines += section(n)
-    without = [n for n in benchmarks() if n not in have]
+    without = {n: what for n, what in benchmarks().items() if n not in have}
     if without:
         lines += ["## Benchmarks without a stored result", ""]
-        lines += [f"- `{n}`: {benchmarks()[n]}" for n in without]
+        lines += [f"- `{n}`: {what}" for n, what in without.items()]
         lines.append("")
     text = "\n".join(lines).rstrip() + "\n"
     tmp = out.with_suffix(".md.tmp")

@@ -44,7 +44,7 @@ def pick(samples: list[dict], category: str | None, n: int) -> list[dict]:
 
 def contact_sheet(recording: Path, out: Path, *, category: str | None = None, n: int = 24, cols: int = 6) -> int:
     """Write the sheet to ``out`` (PNG, atomically); returns the number of tiles."""
-    from PIL import Image, ImageDraw
+    from PIL import Image, ImageDraw, ImageFont
 
     if not 1 <= n <= MAX_TILES:
         raise UserError(f"--n must be between 1 and {MAX_TILES}, got {n}")
@@ -56,21 +56,16 @@ def contact_sheet(recording: Path, out: Path, *, category: str | None = None, n:
     w, h = TILE
     rows = (len(chosen) + cols - 1) // cols
     sheet = Image.new("RGB", (cols * (w + GAP), rows * (h + TEXT_H)), (24, 24, 24))
+    font = ImageFont.load_default()
     for k, s in enumerate(chosen):
         r = by_step.get(s["step"], {})
         img = _scene_image(recording, s["step"], r.get(f"/{schema.SCENE_IMAGE}:EncodedImage:blob"))
         ox, oy = (k % cols) * (w + GAP), (k // cols) * (h + TEXT_H)
-        sheet.paste(_tile(img, r, s), (ox, oy))
-        ImageDraw.Draw(sheet).multiline_text((ox + 6, oy + h + 4), _caption(s), fill=(235, 235, 235), font=_font())
+        sheet.paste(_tile(img, r, s, font), (ox, oy))
+        ImageDraw.Draw(sheet).multiline_text((ox + 6, oy + h + 4), _caption(s), fill=(235, 235, 235), font=font)
     with atomic_path(out) as tmp:
         sheet.save(tmp, format="PNG")
     return len(chosen)
-
-
-def _font():
-    from PIL import ImageFont
-
-    return ImageFont.load_default()
 
 
 def _scene_rows(recording: Path, steps: list[int]) -> dict[int, dict]:
@@ -106,7 +101,7 @@ def _scene_image(recording: Path, step: int, blob):
         raise UserError(f"{recording}: the scene image at step {step} is not a readable image ({e})") from None
 
 
-def _tile(img, r: dict, s: dict):
+def _tile(img, r: dict, s: dict, font):
     """One sample's tile: the crop around its target and the candidate the model preferred, every box in its
     outcome's colour, the two marked T and P."""
     from PIL import ImageDraw
@@ -141,7 +136,7 @@ def _tile(img, r: dict, s: dict):
         label = f"{tag} #{i}"
         tx, ty = max(0, x0 - 3), max(0, y0 - 16)
         draw.rectangle((tx, ty, tx + 6 * len(label) + 6, ty + 13), fill=(0, 0, 0))
-        draw.text((tx + 3, ty + 1), label, fill=colour, font=_font())
+        draw.text((tx + 3, ty + 1), label, fill=colour, font=font)
     return tile
 
 
