@@ -3,7 +3,7 @@ at full and reduced training size, mean +- sample std over training seeds, on th
 benchmark. Also writes one predict recording per model for the triage agreement numbers.
 
 Usage: python -m bench results [--out bench/out] [--seeds 0 1 2] [--epochs 15]
-Writes OUT/results.json and prints markdown tables. Takes about half an hour on 2 CPU cores.
+Writes OUT/results.json and prints markdown tables (with --json, those tables are the stored result). Takes about half an hour on 2 CPU cores.
 The benchmark (seed 7) is neither the demo's data (seed 0) nor the data used to choose the demo
 preset (seed 123); nothing here is tuned on the validation split it reports.
 """
@@ -11,12 +11,13 @@ preset (seed 123); nothing here is tuned on the validation split it reports.
 from __future__ import annotations
 
 import json
+import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-from bench.harness import parser
+from bench.harness import parser, printed
 from mtcm_viz.reliability.calibration import REGION_GAMMAS
 
 ABLATION = [  # name, model, text encoder, source head  (paper Table "Ablation study of the MTCM")
@@ -70,6 +71,7 @@ def agg(values):
     return {"mean": float(v.mean()), "std": float(v.std(ddof=1)) if len(v) > 1 else 0.0, "n": int(len(v))}
 
 
+@printed
 def main() -> None:
     ap = parser(__doc__)
     ap.add_argument("--out", type=Path, default=Path("bench/out"))
@@ -115,7 +117,7 @@ def _ablation(data, out, cache, args) -> dict:
             "top1": agg([r["top1"] for r in runs]),
             "seconds": agg([r["train_seconds"] for r in runs]),
         }
-        print(name, res[name], flush=True)
+        print(name, res[name], file=sys.stderr, flush=True)
     return res
 
 
@@ -154,7 +156,7 @@ def _region(data, out, cache, args) -> dict:
             for key in ("region", "f1", "auc"):
                 entry[key] = {str(g): agg([r[key][str(g)]["mean"] for r in runs]) for g in GAMMAS}
             res.setdefault(str(frac), {})[name] = entry
-            print(frac, name, {k: entry["region"][k]["mean"] for k in entry["region"]}, flush=True)
+            print(frac, name, {k: entry["region"][k]["mean"] for k in entry["region"]}, file=sys.stderr, flush=True)
     return res
 
 
@@ -174,7 +176,7 @@ def triage_agreement(data, out, cache, seeds):
             predict(checkpoint=out / "runs" / pattern.format(s), data=data, sink=Sink(save=rrd), cache_dir=cache)
             per_seed.append(report(read_run(rrd))["agreement"])
         res[name] = {k: {m: agg([p[k][m] for p in per_seed]) for m in ("precision", "recall")} for k in per_seed[0]}
-        print(name, res[name], flush=True)
+        print(name, res[name], file=sys.stderr, flush=True)
     return res
 
 
