@@ -27,7 +27,7 @@ def measure(run: Path, data: Path, cache: Path | None = None, coverage: float | 
     targets = [s.target for s in ds.samples]
     tags = [tuple(s.tags) for s in ds.samples]
     sets = candidate_sets(sc.likelihood, cal.threshold, cal.sets, cover)
-    tri = triage_samples(ds.samples, sc, cal.threshold, sets=sets, **cal.triage_options())
+    tri = triage_samples(ds.samples, sc, cal.threshold, sets=sets, **inf.triage_options())
     cats = [t.category for t in tri]
     with_t = [i for i, t in enumerate(targets) if t is not None]
     plain = [i for i in with_t if not set(HARD) & set(tags[i])]

@@ -101,7 +101,7 @@ def study(
     cal = inf.calibration  # as predict does
     sc = inf.score()
     sets = candidate_sets(sc.likelihood, cal.threshold, cal.sets, DEFAULT_COVERAGE)
-    tri = triage_samples(inf.ds.samples, sc, cal.threshold, sets=sets, **cal.triage_options())
+    tri = triage_samples(inf.ds.samples, sc, cal.threshold, sets=sets, **inf.triage_options())
 
     cats, tags = [x.category for x in tri], [s.tags for s in inf.ds.samples]
     return {

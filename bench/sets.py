@@ -136,12 +136,12 @@ def measure(
             len(candidates_of(m)) for m, t, tg in zip(sets, targets, tags) if t is not None and "ambiguous" not in tg
         ]
         rep["mean_set_size_single"] = float(np.mean(single)) if single else None
-        tri = triage_samples(ds.samples, sc, cal.threshold, sets=sets, **cal.triage_options())
+        tri = triage_samples(ds.samples, sc, cal.threshold, sets=sets, **inf.triage_options())
         rep["agreement"] = agreement_table([t.category for t in tri], list(tags))
         rep["categories"] = {k: [t.category for t in tri].count(k) for k in sorted({t.category for t in tri})}
         out["coverage"][str(c)] = rep
     # before the sets: the likely candidates at the calibrated threshold (what triage did without them)
-    tri = triage_samples(ds.samples, sc, cal.threshold, **cal.triage_options())
+    tri = triage_samples(ds.samples, sc, cal.threshold, **inf.triage_options())
     out["threshold_sets"] = {"agreement": agreement_table([t.category for t in tri], list(tags))}
     out["ambiguity_ceiling"] = ambiguity_ceiling(sc.likelihood, targets, tags)
     out["ambiguous_by_destination"] = {}

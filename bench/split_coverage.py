@@ -50,7 +50,7 @@ def measure(run: Path, data: Path, cache: Path | None) -> dict:
     for c in sorted({0.9, cal.coverage}):
         rep = coverage_report(sc.likelihood, targets, cal.sets, c)
         sets = candidate_sets(sc.likelihood, cal.threshold, cal.sets, c)
-        tri = triage_samples(ds.samples, sc, cal.threshold, sets=sets, **cal.triage_options())
+        tri = triage_samples(ds.samples, sc, cal.threshold, sets=sets, **inf.triage_options())
         plain = [
             len(candidates_of(m))
             for m, t, tg in zip(sets, targets, tags)

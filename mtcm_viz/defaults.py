@@ -11,6 +11,7 @@ from typing import Final
 DEFAULT_COVERAGE: Final = 0.9  # the candidate sets' coverage where a checkpoint chose none (calibrated before)
 COVERAGES: Final = (0.9, 0.95, 0.98)  # the default coverages training chooses from (``conformal.default_coverage``)
 ABSENT_ERROR: Final = 0.01  # share of instructions with a target that the absent test may call "target absent"
+LOOKALIKE_SHARE: Final = 0.9  # candidates look alike when closer than this share of a scene's pairs (lookalikes)
 DEFAULT_THRESHOLD: Final = 0.5  # "likely" threshold of checkpoints without a calibration
 AUDIT_FOLDS: Final = 5  # `audit`: folds of the training images
 AUDIT_TOP: Final = 200  # `audit`: suspects in its recording

@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -28,6 +29,7 @@ from mtcm_viz.reliability.calibration import (
     threshold_option,
 )
 from mtcm_viz.reliability.conformal import MIN_NONE, default_coverage
+from mtcm_viz.reliability.lookalikes import lookalike_cut, lookalike_pairs
 from mtcm_viz.reliability.shift import data_checks
 from mtcm_viz.words.wording import words
 
@@ -86,6 +88,19 @@ class Inference:
             f"{shared} of the {len(mine)} images of this {self.ds.split} split are images the checkpoint trained on "
             "(by content): its numbers on them are not held out"
         )
+
+    def lookalikes(self) -> list[list[list[int]]] | None:
+        """Per sample, each candidate's look-alikes (``reliability.lookalikes``) at the calibration's cut; None for
+        a checkpoint calibrated before the cut."""
+        cut = self.calibration.lookalike_similarity
+        if cut is None:
+            return None
+        pairs = lookalike_pairs(self.fs.appearance, self.fs.cand_offset, cut)
+        return [pairs[k] for k in self.fs.sample_scene]
+
+    def triage_options(self) -> dict[str, Any]:
+        """``triage_samples``' keyword arguments: the calibration's source reader and the look-alikes."""
+        return {**self.calibration.triage_options(), "lookalikes": self.lookalikes()}
 
     def score(self, *, calibrated: bool = True) -> Scores:
         """Likelihoods (calibrated by default) and source probabilities of every (instruction, candidate) pair."""
@@ -251,6 +266,8 @@ def held_out_calibrations(
     stop = calibrate(model, fs, split.stop, device, rule=rule) if split.stops_apart else cal
     if cal is not None:
         cal = cal.with_coverage(default_coverage(stop.sets if stop is not None else None))
+        scenes = np.unique(fs.sample_scene[split.calib if calib is None else calib])
+        cal = dataclasses.replace(cal, lookalike_similarity=lookalike_cut(fs.appearance, fs.cand_offset, scenes))
     return calibration_nll(stop), cal
 
 

@@ -78,6 +78,11 @@ class FeatureSet:
     def n_samples(self) -> int:
         return len(self.text)
 
+    @property
+    def appearance(self) -> torch.Tensor:
+        """The candidates' own crop features (without their source crop's)."""
+        return self.img[:, : self.img.shape[1] // 2] if self.source_context else self.img
+
     def scene_candidates(self, s: int) -> np.ndarray:
         k = self.sample_scene[s]
         return np.arange(self.cand_offset[k], self.cand_offset[k + 1])

@@ -92,7 +92,7 @@ def predict(
             props["top_only"] = str(top_only)  # every set is the top candidate alone: the label says so
             if conformal.present:  # the absent test (older checkpoints: empty when nothing reaches the cut)
                 props["absent_error"] = str(conformal.absent_error)
-        tri = triage_samples(inf.ds.samples, scores, threshold, sets=sets, **inf.calibration.triage_options())
+        tri = triage_samples(inf.ds.samples, scores, threshold, sets=sets, **inf.triage_options())
         carried, said = _warnings(inf, scores, tri, coverage)
         props.update(carried)
         words = inf.training_words if inf.ds.lang in WORD_LANGS else None

@@ -29,7 +29,7 @@ def main(out: Path) -> None:
         inf = prepare_inference(ck, root)
         sc, cal, ds = inf.score(), inf.calibration, inf.ds
         sets = candidate_sets(sc.likelihood, cal.threshold, cal.sets, DEFAULT_COVERAGE)
-        tri = triage_samples(ds.samples, sc, cal.threshold, sets=sets, **cal.triage_options())
+        tri = triage_samples(ds.samples, sc, cal.threshold, sets=sets, **inf.triage_options())
 
         first = next(
             i for i, (s, t) in enumerate(zip(ds.samples, tri)) if t.category == "ambiguous" and "ambiguous" in s.tags

@@ -16,6 +16,7 @@ LAYERS = {  # inside mtcm_viz: a module may import only lower layers and its own
     "mtcm_viz.metrics": 1,
     "mtcm_viz.reliability.conformal": 1,
     "mtcm_viz.reliability.shift": 1,
+    "mtcm_viz.reliability.lookalikes": 1,
     "mtcm_viz.words.facets": 1,
     "mtcm_viz.words.source_names": 1,
     "mtcm_viz.features": 2,

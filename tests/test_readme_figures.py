@@ -61,10 +61,10 @@ def quoted() -> list[tuple[str, str]]:
     demo = _run("demo (mtcm-ctx, demo data seed 0)", "demo")["ambiguous"]
     out.append((f"the demo: {_pct(demo['precision'])} % precision, at {_pct(demo['recall'])} % recall", "categories"))
     other = "seed 3 --phrasing other, 80 scenes: mtcm-ctx (split), MTCM"
-    ctx, mtcm = _run(other, "mtcm-ctx-s0-stop0.5")["ambiguous"], _run(other, "m0")["ambiguous"]
+    ctx, mtcm = _run(other, "ctx80")["ambiguous"], _run(other, "m0")["ambiguous"]
     out.append((f"80 images: {_pct(ctx['precision'])} %, at {_pct(ctx['recall'])} %", "categories"))
     out.append((f"MTCM (80): {_pct(mtcm['precision'])} %, at {_pct(mtcm['recall'])} %", "categories"))
-    big = _run("mtcm-ctx preset, 400 training images, synth seed 8 --phrasing other", "ctx")["ambiguous"]
+    big = _run("mtcm-ctx preset, 400 training images, synth seed 8 --phrasing other", "ctx400")["ambiguous"]
     out.append((f"mtcm-ctx, 400 images: {_pct(big['precision'])} %, at {_pct(big['recall'])} %", "categories"))
 
     audit = _only("audit")

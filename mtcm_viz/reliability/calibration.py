@@ -61,6 +61,7 @@ class Calibration:
     fit: dict[str, Any] = field(default_factory=dict)  # pairs, samples, ECE / Brier before and after
     region_thresholds: dict[str, float] = field(default_factory=dict)  # str(gamma) -> region-wise threshold
     conformal: dict[str, Any] = field(default_factory=dict)  # candidate sets (Conformal.to_dict); empty: none
+    lookalike_similarity: float | None = None  # candidates this alike look alike (``lookalikes``; None: no cut)
 
     @property
     def sets(self) -> Conformal | None:
@@ -115,6 +116,9 @@ class Calibration:
             v = d.get(k)
             if v is not None and not (number(v) and 0 <= v <= 1):
                 raise ValueError(f"calibration.{k}: expected a number in [0, 1] or null, got {v!r}")
+        v = d.get("lookalike_similarity")
+        if v is not None and not (number(v) and -1 <= v <= 1):
+            raise ValueError(f"calibration.lookalike_similarity: expected a cosine in [-1, 1] or null, got {v!r}")
         for k in ("method", "rule"):
             if k in d and not isinstance(d[k], str):
                 raise ValueError(f"calibration.{k}: expected a string, got {d[k]!r}")

@@ -61,7 +61,8 @@ from mtcm_viz.errors import UserError
 
 TOP_ONLY_NOTE: Final = (  # predict and triage say it where ``Conformal.top_only`` holds
     "the model's top-1 on its calibration split reaches this coverage, so each set is the most likely "
-    "candidate alone and none is ambiguous: a higher --coverage (0.95, 0.98) shows the look-alikes"
+    "candidate alone (a look-alike shows only where it is likely too): a higher --coverage (0.95, 0.98) shows "
+    "the look-alikes"
 )
 NONE: Final = -1  # the "none of these" label in a set
 MIN_NONE: Final = 30  # fewer absent instructions than this in the calibration split: use target-removed copies

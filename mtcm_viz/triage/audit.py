@@ -439,6 +439,7 @@ def audit_recording(
                 s.target,
                 pred["threshold"],
                 candidate_sources=s.scene.candidate_sources,
+                candidate_boxes=[b.as_xywh() for b in s.scene.candidates],
                 named_source=np.asarray(n) if n is not None else None,
                 read_sources=pred["reads_sources"],
                 source_confidence=pred["source_confidence"],

@@ -1,4 +1,4 @@
-"""The triage categories' names, in priority order (what each means: ``mtcm_viz.triage.samples``). No imports, so that
+"""The triage categories' names, in the order reports list them (what each means: ``mtcm_viz.triage.samples``). No imports, so that
 the command line can list them in its help without loading numpy."""
 
 from __future__ import annotations

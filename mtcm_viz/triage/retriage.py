@@ -14,6 +14,7 @@ from mtcm_viz.errors import UserError
 from mtcm_viz.metrics import accuracy, f1
 from mtcm_viz.reliability.calibration import threshold_option
 from mtcm_viz.reliability.conformal import Conformal, absent_error_option, coverage_option
+from mtcm_viz.reliability.lookalikes import parsed
 from mtcm_viz.triage.samples import CATEGORIES, candidate_sets, categorize
 from mtcm_viz.viz.readback import RunRecord
 
@@ -77,6 +78,8 @@ def retriage(
             named_source=reader if len(reader) else None,
             members=members,
             words=s["instruction"],
+            candidate_boxes=recorded_boxes(s),
+            lookalikes=parsed(s.get("candidate_lookalikes") or "", len(lik)),
             **opts,
         )
         out.append(
@@ -95,6 +98,12 @@ def retriage(
         if conformal.present:
             run["absent_error"] = absent_error if absent_error is not None else conformal.absent_error
     return dataclasses.replace(rec, samples=out, run=run)
+
+
+def recorded_boxes(sample: dict) -> list[list[float]] | None:
+    """A sample's candidate boxes (x, y, w, h each) as recorded; None for a recording written before them."""
+    flat = recorded_floats(sample.get("candidate_boxes") or "")
+    return [list(flat[k : k + 4]) for k in range(0, len(flat), 4)] if len(flat) else None
 
 
 def recorded_float(rec: RunRecord, key: str, default: float) -> float:

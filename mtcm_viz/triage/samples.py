@@ -8,27 +8,31 @@ fall back to the candidates that are likely (calibrated likelihood >= the thresh
 keeps deciding the boxes' TP / FP / TN / FN and region-wise accuracy. Categories, in this priority
 order (the first that holds wins):
 
-Samples whose target is in the scene:
+Samples whose target is in the scene (the candidates that *fit* are the set's and the likely ones, and where the
+source reader is read and sure, only those in the source the words name: a look-alike in another bin does not fit
+"from the left box"):
 1. ``wrong_source``  -- the words name a source (the named-source head, which reads the words alone;
                         without one, MLP-S at the top candidate; confidently: p at least the confidence
                         calibrated for it, else 0.5) in which no set member lies (an empty set: where the
                         top candidate does not lie): the words point at a source that does not hold what
                         fits them. Only with ``read_sources``: predict sets it when that reader was
                         reliable on the calibration split.
-2. ``correct``       -- the set is the target alone.
-3. ``ambiguous``     -- the set holds the target and at least one other candidate, and nothing in the
-                        words tells the target from the most likely other one (``facets.telling_facet``: no
-                        size word, ordinal, relation or negation, and no named source that only one of them
-                        lies in): the words fit several. When the source reader is read and sure, only
-                        members in the source the words name count (a look-alike in another bin does not
-                        fit "from the left box").
-4. ``unsure``        -- the same set, but the words use something that tells the two apart (``told_by``:
-                        "size", "ordinal", "relation", "negation" or "source"): they single out one
-                        candidate, and the model could not tell which. Without the words (``words`` None)
-                        such a set is ``ambiguous``.
-5. ``none_likely``   -- the set holds no candidate: the model says nothing fits (target absent, or
+2. ``none_likely``   -- the set holds no candidate: the model says nothing fits (target absent, or
                         the words do not describe the target: the paper's "green ball" that is yellow).
-6. ``misclassified`` -- the set holds other candidates, not the target.
+3. ``ambiguous``     -- two or more candidates fit, and nothing in the words tells the two best apart (the
+                        target and its most likely rival, or the two most likely where the target does not
+                        fit; ``facets.telling_facet``: no size word where their sizes differ, no ordinal where
+                        they lie apart, no relation or negation, no named source that only one of them lies
+                        in), and the two look alike (``reliability.lookalikes``: the image encoder's features of
+                        their crops, where the checkpoint stored a cut): the words fit several, whether or not
+                        the annotator's pick is among them.
+4. ``unsure``        -- the target and a rival fit, but something tells the two apart (``told_by``: the words'
+                        "size", "ordinal", "relation", "negation" or "source", or "appearance": the two do not
+                        look alike, so the words' kind and colour fit one): the words single out one
+                        candidate, and the model could not tell which. Without the words (``words`` None)
+                        only the appearance tells.
+5. ``correct``       -- the target is the one candidate that fits.
+6. ``misclassified`` -- what fits is another candidate (or others the words tell apart), not the target.
 
 Samples whose target is absent from the scene:
 - ``correct_reject`` -- the set holds no candidate;
@@ -76,7 +80,8 @@ class SampleTriage:
     top1_correct: bool | None
     members: list[int]  # the candidate set (candidate indices, then NONE when "none of these" is in it)
     target_in_set: bool  # the annotated answer is in the set: the target; for an absent target, no candidate
-    told_by: str | None = None  # ``unsure``: what in the words tells the target from its closest rival
+    told_by: str | None = None  # ``unsure``: what tells the target from its closest rival (words or appearance)
+    lookalikes: list[list[int]] | None = None  # every candidate's look-alikes (``reliability.lookalikes``)
 
     @property
     def set_candidates(self) -> list[int]:
@@ -105,9 +110,12 @@ def categorize(
     read_sources: bool = True,
     source_confidence: float | None = None,
     words: str | None = None,
+    candidate_boxes: list | None = None,
+    lookalikes: list[list[int]] | None = None,
 ) -> SampleTriage:
-    """The category of one sample from its candidate set ``members`` (default: the likely candidates) and its
-    instruction's ``words`` (see the module docstring for the priority order)."""
+    """The category of one sample from its candidate set ``members`` (default: the likely candidates), its
+    instruction's ``words``, its ``candidate_boxes`` (x, y, w, h each) and its candidates' ``lookalikes``
+    (see the module docstring for the priority order)."""
     lik = np.asarray(likelihood, dtype=np.float64)
     members = set_members(lik, threshold) if members is None else list(members)
     in_set = candidates_of(members)
@@ -118,25 +126,32 @@ def categorize(
     oc = outcomes(lik, target, threshold)
     if target is None:
         cat = "correct_reject" if not in_set else "false_accept"
-        return SampleTriage(cat, oc, None, float(lik[top]), top, pred_src, None, members, not in_set)
+        return SampleTriage(
+            cat, oc, None, float(lik[top]), top, pred_src, None, members, not in_set, lookalikes=lookalikes
+        )
     named = named_source if named_source is not None else source_probs[top] if source_probs is not None else None
     sure = SOURCE_CONFIDENCE if source_confidence is None else source_confidence  # None: not calibrated
     reads = read_sources and named is not None and float(np.max(named)) >= sure
-    fitting, told = in_set, None
+    fitting = sorted(set(in_set) | {k for k in range(len(lik)) if lik[k] >= threshold}, key=lambda k: -lik[k])
     if reads:  # look-alikes in other sources do not fit words that name a source
         named_k = int(np.argmax(named))
-        fitting = [k for k in in_set if candidate_sources[k] == named_k]
+        fitting = [k for k in fitting if candidate_sources[k] == named_k]
+    told = None
     if reads and not any(candidate_sources[k] == named_k for k in in_set or [top]):
         cat = "wrong_source"
-    elif target in in_set:
-        rivals = [k for k in fitting if k != target]
-        cat = "correct" if not rivals else "ambiguous"
-        if rivals and words is not None:
-            rival = max(rivals, key=lambda k: lik[k])
-            told = telling_facet(words, int(candidate_sources[target]), int(candidate_sources[rival]))
-            cat = "unsure" if told else cat
     elif not in_set:
         cat = "none_likely"
+    elif len(fitting) >= 2:  # the words may fit several: unless something in them tells the two best apart
+        first = target if target in fitting else fitting[0]
+        rival = next(k for k in fitting if k != first)
+        if words is not None:
+            src, box = candidate_sources, candidate_boxes or [None] * len(lik)
+            told = telling_facet(words, int(src[first]), int(src[rival]), box[first], box[rival])
+        if told is None and lookalikes is not None and rival not in lookalikes[first]:
+            told = "appearance"  # they do not look alike: what the words say of kind and colour fits one
+        cat = "ambiguous" if told is None else "unsure" if first == target else "misclassified"
+    elif target in fitting:
+        cat = "correct"
     else:
         cat = "misclassified"
     return SampleTriage(
@@ -150,6 +165,7 @@ def categorize(
         members,
         target in in_set,
         told if cat == "unsure" else None,
+        lookalikes,
     )
 
 
@@ -175,10 +191,12 @@ def triage_samples(
     sets: list[list[int]] | None = None,
     read_sources: bool = True,
     source_confidence: float | None = None,
+    lookalikes: list[list[list[int]]] | None = None,
 ) -> list[SampleTriage]:
     """The triage of every sample of a split from its scores (``inputs.Scores``) and candidate sets (default:
     the likely candidates); ``source_confidence``: how sure the source reader must be (the calibrated one;
-    default ``SOURCE_CONFIDENCE``)."""
+    default ``SOURCE_CONFIDENCE``); ``lookalikes``: per sample, each candidate's look-alikes
+    (``Inference.triage_options`` gives all three)."""
     return [
         categorize(
             scores.likelihood[i],
@@ -191,6 +209,8 @@ def triage_samples(
             read_sources=read_sources,
             source_confidence=source_confidence,
             words=s.instruction,
+            candidate_boxes=[b.as_xywh() for b in s.scene.candidates],
+            lookalikes=None if lookalikes is None else lookalikes[i],
         )
         for i, s in enumerate(samples)
     ]

@@ -20,6 +20,7 @@ from mtcm_viz.inputs import Scores
 from mtcm_viz.metrics import RunningMetrics
 from mtcm_viz.reliability.calibration import Calibration
 from mtcm_viz.reliability.conformal import NONE
+from mtcm_viz.reliability.lookalikes import joined
 from mtcm_viz.triage.samples import (
     CATEGORIES,
     ERROR_CATEGORIES,
@@ -268,6 +269,8 @@ def _sample_row(i: int, s: Sample, t: SampleTriage, scores: Scores, src_name, at
         set_members=",".join(str(k) for k in t.members),
         likelihoods=",".join(f"{v:.6g}" for v in lik),
         candidate_sources=",".join(str(int(c)) for c in sc.candidate_sources),
+        candidate_boxes=",".join(f"{v:.5g}" for b in sc.candidates for v in b.as_xywh()),
+        candidate_lookalikes=joined(t.lookalikes),
         target_source_index=-1 if s.target_source is None else int(s.target_source),
         source_reader=_joined(_source_reader(i, t, scores)),
     )
@@ -637,6 +640,15 @@ def _centre(box) -> tuple[float, float]:
     return x + w / 2, y + h / 2
 
 
+def _told_text(told_by: str | None) -> str:
+    """What tells an ``unsure`` sample's target from its rival, as the instruction panel says it."""
+    if told_by is None:
+        return ""
+    if told_by == "appearance":
+        return " (the two do not look alike: the words fit one of them)"
+    return f" (the words' {told_by} should tell them apart)"
+
+
 def _set_text(members: list[int], lik) -> str:
     """The candidate set in words: its candidates with their likelihoods, "none of these" when it is in it."""
     cands = sorted((k for k in members if k != NONE), key=lambda k: -lik[k])
@@ -675,7 +687,7 @@ def _markdown(
     gt = "absent from the scene" if s.target is None else f"#{s.target} (source {src_name(s.target_source)})"
     pred = ", ".join(f"#{k} ({lik[k]:.2f})" for k in likely) or "none likely"
     rows = [
-        ("category", f"**{t.category}**" + (f" (the words' {t.told_by} should tell them apart)" if t.told_by else "")),
+        ("category", f"**{t.category}**" + _told_text(t.told_by)),
         ("dataset tags", ", ".join(s.tags) or "-"),
         ("facets (from the words)", ", ".join(facet_names(facets(s.instruction))) or "-"),
         ("ground truth", gt),

@@ -10,6 +10,8 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any, Final
 
+from mtcm_viz.reliability.lookalikes import parsed
+
 APP_ID: Final = "mtcm-viz"
 TIMELINE: Final = "sample"  # one step per logged instruction, samples ordered by scene
 
@@ -60,6 +62,8 @@ class SampleRow:
     target_source: str
     likelihoods: str = field(default="", metadata=_RAW)  # every candidate's likelihood, comma-joined (re-triage)
     candidate_sources: str = field(default="", metadata=_RAW)  # every candidate's source index, comma-joined
+    candidate_boxes: str = field(default="", metadata=_RAW)  # every candidate's x, y, w, h, comma-joined (4 each)
+    candidate_lookalikes: str = field(default="", metadata=_RAW)  # per candidate its look-alikes ("+"), by ";"
     target_source_index: int = field(default=-1, metadata=_RAW)  # the target's source index (-1: absent)
     source_reader: str = field(default="", metadata=_RAW)  # the source distribution triage read, comma-joined
     facets: tuple[str, ...] = field(
@@ -106,6 +110,8 @@ class SampleRow:
         for f, empty in (
             ("likelihoods", ""),
             ("candidate_sources", ""),
+            ("candidate_boxes", ""),
+            ("candidate_lookalikes", ""),
             ("source_reader", ""),
             ("target_source_index", -1),
             ("set_size", -1),
@@ -151,6 +157,13 @@ class SampleRow:
             raise ValueError(f"field candidate_sources: expected {n} source indices (one per candidate)")
         if not -1 <= self.target < n or not 0 <= self.top_candidate < n:
             raise ValueError(f"field target / top_candidate out of range for {n} candidates")
+        boxes = parse("candidate_boxes", float)
+        if boxes and len(boxes) != 4 * n:
+            raise ValueError(f"field candidate_boxes: expected {4 * n} numbers (x, y, w, h per candidate)")
+        try:
+            parsed(self.candidate_lookalikes, n)
+        except ValueError as e:
+            raise ValueError(f"field candidate_lookalikes: {e}") from None
         if reader and any(v >= len(reader) for v in sources):
             raise ValueError("field candidate_sources: a source index beyond the source reader's sources")
         if not -1 <= self.target_source_index < max(len(reader), max(sources) + 1):
@@ -178,6 +191,8 @@ _TYPES: Final = {  # what each field must be in the file (None allowed: missing)
     "unseen_words": (str,),
     "likelihoods": (str,),
     "candidate_sources": (str,),
+    "candidate_boxes": (str,),
+    "candidate_lookalikes": (str,),
     "target_source_index": (int,),
     "source_reader": (str,),
     "attended": (int,),

@@ -90,13 +90,41 @@ def facet_names(f: dict[str, str | bool]) -> tuple[str, ...]:
 TELLING: Final = ("size", "ordinal", "relation", "negation")  # facets written to single out one of look-alikes
 
 
-def telling_facet(text: str, source_a: int, source_b: int) -> str | None:
+SIZE_RATIO: Final = 1.3  # a size word tells two boxes apart when one's area is at least this many times the other's
+SIDE_BY_SIDE: Final = 0.5  # an ordinal tells two boxes apart when their centres lie at least this share of their mean
+# extent apart on its axis (nearer: side by side, neither is "the leftmost")
+_LEFT_RIGHT: Final = re.compile(r"\b(?:left|right)[\s-]?most\b")
+_SIZE_ORDINAL: Final = re.compile(
+    r"\b(?:larger|smaller|bigger|biggest|largest|smallest|taller|shorter|longer|tallest|shortest|longest)\b"
+)
+Box = tuple[float, float, float, float] | list[float]  # x, y, width, height
+
+
+def telling_facet(
+    text: str, source_a: int, source_b: int, box_a: Box | None = None, box_b: Box | None = None
+) -> str | None:
     """What in the words can tell two candidates apart, in sources ``source_a`` and ``source_b``: a size word, an
     ordinal or comparative, a relation to a landmark, a negation, or a named source where the two lie in
     different sources; None when the words use none of these (then what they say, a kind and a colour, can fit
-    both alike: the words fit several)."""
+    both alike: the words fit several). With the candidates' boxes, a size word counts only where their sizes
+    differ and an ordinal only where they lie apart on its axis (``geometry_tells``)."""
     f = facets(text)
-    told = next((k for k in TELLING if f[k]), None)
+    t = " ".join(text.lower().split())
+    has_boxes = box_a is not None and box_b is not None
+    told = next((k for k in TELLING if f[k] and (not has_boxes or geometry_tells(k, t, box_a, box_b))), None)
     if told is None and f["source"] and source_a != source_b:
         told = "source"
     return told
+
+
+def geometry_tells(facet: str, text: str, a: Box, b: Box) -> bool:
+    """Whether ``facet`` of the (lower-case) words can tell boxes ``a`` and ``b`` apart: "the big cup" cannot when
+    both cups have one size, "the leftmost cup" cannot when the two stand one above the other. Relations and
+    negations always can (where the landmark is, the words alone do not say)."""
+    if facet == "size" or (facet == "ordinal" and _SIZE_ORDINAL.search(text) and not _LEFT_RIGHT.search(text)):
+        small, big = sorted((max(a[2] * a[3], 1e-6), max(b[2] * b[3], 1e-6)))
+        return big / small >= SIZE_RATIO
+    if facet == "ordinal":
+        apart = [abs(a[i] + a[i + 2] / 2 - b[i] - b[i + 2] / 2) / max((a[i + 2] + b[i + 2]) / 2, 1e-6) for i in (0, 1)]
+        return (apart[0] if _LEFT_RIGHT.search(text) else max(apart)) >= SIDE_BY_SIDE
+    return True

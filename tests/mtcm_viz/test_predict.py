@@ -452,7 +452,6 @@ def test_predict_says_when_every_set_is_the_top_candidate_alone(run, synth_data,
         assert texts and all(("coverage, top-1 only)" in t) is alone for t in texts)
         if alone:
             assert all(s["set_size"] <= 1 for s in rec.samples)
-            assert not any(s["category"] == "ambiguous" for s in rec.samples)
         res = runner.invoke(app, ["triage", str(rrd)])  # triage reads the same from the recording
         assert res.exit_code == 0 and ("most likely candidate alone" in " ".join(res.output.split())) is alone
 

@@ -38,12 +38,15 @@ def test_every_branch():
     assert cat([0.85, 0.9, 0.2, 0.3], 0) == "ambiguous"  # ... also when it is on top
     assert cat([0.2, 0.1, 0.2, 0.3], 0) == "none_likely"  # the set is empty
     assert cat([0.2, 0.9, 0.1, 0.3], 0) == "misclassified"  # the set holds others, not the target
-    # the set decides, not the likelihoods' order: a target outside a set of others
-    assert cat([0.9, 0.1, 0.2, 0.3], 0, members=[1]) == "misclassified"
-    assert cat([0.9, 0.6, 0.2, 0.3], 0, members=[0]) == "correct"
-    assert cat([0.9, 0.6, 0.2, 0.3], 0, members=[0, 1]) == "ambiguous"
+    # the set decides, not the likelihoods' order: a target outside a set of others (0.9 is not likely at 0.95)
+    assert cat([0.9, 0.1, 0.2, 0.3], 0, members=[1], threshold=0.95) == "misclassified"
+    assert cat([0.9, 0.6, 0.2, 0.3], 0, members=[0], threshold=0.95) == "correct"
+    assert cat([0.9, 0.6, 0.2, 0.3], 0, members=[0, 1], threshold=0.95) == "ambiguous"
     assert cat([0.9, 0.6, 0.2, 0.3], 0, members=[NONE]) == "none_likely"  # only "none of these"
-    assert cat([0.9, 0.6, 0.2, 0.3], 0, members=[0, NONE]) == "correct"
+    assert cat([0.9, 0.6, 0.2, 0.3], 0, members=[0, NONE], threshold=0.95) == "correct"
+    # a likely candidate outside the set fits too: the set {target} with a likely look-alike is not "correct"
+    assert cat([0.9, 0.6, 0.2, 0.3], 0, members=[0]) == "ambiguous"
+    assert cat([0.9, 0.1, 0.2, 0.3], 0, members=[1]) == "ambiguous"  # the target is likely, #1 in the set
     # MLP-S at the top candidate (source 0) confidently reads source 1, where no set member lies
     assert cat([0.9, 0.1, 0.2, 0.3], 0, source_probs=[[0, 1, 0, 0]] * 4) == "wrong_source"
     assert cat([0.2, 0.1, 0.9, 0.3], 0, source_probs=[[0, 0, 0, 1]] * 4) == "wrong_source"  # top in 1, reads 3
@@ -134,7 +137,7 @@ def test_triage_read_back_equals_what_predict_computed(two_runs, synth_data, tmp
     cal = inf.calibration  # what predict used
     sc = inf.score()
     sets = candidate_sets(sc.likelihood, cal.threshold, cal.sets, 0.9)
-    tri = triage_samples(inf.ds.samples, sc, cal.threshold, sets=sets, **cal.triage_options())
+    tri = triage_samples(inf.ds.samples, sc, cal.threshold, sets=sets, **inf.triage_options())
     assert [r["category"] for r in rep["rows"]] == [t.category for t in tri]
     assert [r["set_size"] for r in rep["rows"]] == [len(t.set_candidates) for t in tri]
     assert [r["index"] for r in rep["rows"]] == list(range(len(tri)))
@@ -305,7 +308,7 @@ def test_rethreshold_and_sweep_from_the_recording_match_the_model(two_runs, synt
         rep = json.loads((tmp_path / "t.json").read_text())
         t_used = th or cal.threshold
         sets = candidate_sets(sc.likelihood, t_used, cal.sets, cover or 0.9, err)
-        tri = triage_samples(inf.ds.samples, sc, t_used, sets=sets, **cal.triage_options())
+        tri = triage_samples(inf.ds.samples, sc, t_used, sets=sets, **inf.triage_options())
         assert [r["category"] for r in rep["rows"]] == [t.category for t in tri]  # as if predict had used them
         assert [r["set_size"] for r in rep["rows"]] == [len(t.set_candidates) for t in tri]
         assert rep["coverage"]["nominal"] == (cover or 0.9)
@@ -318,9 +321,7 @@ def test_rethreshold_and_sweep_from_the_recording_match_the_model(two_runs, synt
         rep = json.loads((tmp_path / "t.json").read_text())
         assert rep["coverage"]["top_only"] is alone and ("most likely candidate alone" in res.output) is alone
         if alone:
-            assert all(r["set_size"] <= 1 for r in rep["rows"]) and "ambiguous" not in {
-                r["category"] for r in rep["rows"]
-            }
+            assert all(r["set_size"] <= 1 for r in rep["rows"])
     for flag in ("--coverage", "--absent-error"):
         res = runner.invoke(app, ["triage", str(a), flag, "1.5"])
         assert res.exit_code == 1 and flag in res.stderr and len(res.stderr.strip().splitlines()) == 1
@@ -420,12 +421,35 @@ def test_a_set_of_several_is_ambiguous_only_when_nothing_in_the_words_tells_them
     assert triage("the red cup next to the bottle") == ("unsure", "relation")
     assert triage("the cup that is not red") == ("unsure", "negation")
     assert triage(None) == ("ambiguous", None)  # without the words: the set alone
-    assert categorize(lik, 0, 0.5, candidate_sources=SRC, members=[0], words="the big cup").category == "correct"
+    assert categorize(lik, 0, 0.75, candidate_sources=SRC, members=[0], words="the big cup").category == "correct"
     assert categorize(lik, 2, 0.5, candidate_sources=SRC, members=[0, 1], words="the big cup").category == (
-        "misclassified"  # the target is not in the set: the words' facets do not matter
+        "misclassified"  # the target does not fit, and the words tell the two that do apart
     )
+    # the words fit two others: ambiguous, whether or not the annotator's pick is among them
+    assert categorize(lik, 2, 0.5, candidate_sources=SRC, members=[0, 1], words="the red cup").category == "ambiguous"
     assert telling_facet("pick the white bottle in the lower right box", 3, 3) is None
     assert telling_facet("pick the white bottle in the lower right box", 3, 1) == "source"
+
+
+def test_size_words_and_ordinals_tell_two_candidates_apart_only_where_their_boxes_differ():
+    from mtcm_viz.words.facets import telling_facet
+
+    cup, same_size_below, twice_as_big, beside = (10, 10, 20, 20), (12, 60, 21, 19), (40, 10, 30, 28), (60, 12, 20, 20)
+    assert telling_facet("the big red cup", 0, 0, cup, same_size_below) is None  # one size: "big" fits both
+    assert telling_facet("the big red cup", 0, 0, cup, twice_as_big) == "size"
+    assert telling_facet("the big red cup", 0, 0) == "size"  # without boxes: the words alone
+    assert telling_facet("the leftmost red cup", 0, 0, cup, same_size_below) is None  # one above the other
+    assert telling_facet("the leftmost red cup", 0, 0, cup, beside) == "ordinal"
+    assert telling_facet("the larger red cup", 0, 0, cup, beside) is None  # a size comparative reads the sizes
+    assert telling_facet("the larger red cup", 0, 0, cup, twice_as_big) == "ordinal"
+    assert telling_facet("the nearest red cup", 0, 0, cup, same_size_below) == "ordinal"  # apart on some axis
+    assert telling_facet("the red cup next to the bottle", 0, 0, cup, same_size_below) == "relation"  # always
+    lik, boxes = np.array([0.8, 0.7, 0.1, 0.05]), [cup, same_size_below, twice_as_big, beside]
+    words = "bring me the big red cup"
+    t = categorize(lik, 0, 0.5, candidate_sources=SRC, members=[0, 1], words=words, candidate_boxes=boxes)
+    assert (t.category, t.told_by) == ("ambiguous", None)
+    t = categorize(lik[[0, 2, 1, 3]], 0, 0.5, candidate_sources=SRC, members=[0, 2], words=words, candidate_boxes=boxes)
+    assert (t.category, t.told_by) == ("unsure", "size")  # the rival twice as big: "big" tells them apart
 
 
 def test_triage_category_lists_its_samples_with_their_sets_on_one_screen(two_runs):

@@ -1,0 +1,143 @@
+"""`ambiguous` is the words' doubt, `unsure` the model's: two identical objects that "the red cup" fits are
+`ambiguous` for a trained model; a weak model's doubt among objects that do not look alike goes to `unsure`."""
+
+from __future__ import annotations
+
+import random
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mtcm_viz.data.grammar import CATEGORIES, COLOURS, Obj
+from mtcm_viz.data.schema import BIN_NAMES
+from mtcm_viz.data.synth import HEIGHT, OBJ_PX, WIDTH, _place, render
+from mtcm_viz.reliability.lookalikes import joined, lookalike_cut, lookalike_pairs, parsed
+from tests.conftest import cli_predict, write_split
+
+M = 10
+BINS = [
+    (M, M, WIDTH / 2 - 1.5 * M, HEIGHT / 2 - 1.5 * M),
+    (WIDTH / 2 + M / 2, M, WIDTH / 2 - 1.5 * M, HEIGHT / 2 - 1.5 * M),
+    (M, HEIGHT / 2 + M / 2, WIDTH / 2 - 1.5 * M, HEIGHT / 2 - 1.5 * M),
+    (WIDTH / 2 + M / 2, HEIGHT / 2 + M / 2, WIDTH / 2 - 1.5 * M, HEIGHT / 2 - 1.5 * M),
+]
+
+
+def scene(rng: random.Random, root: Path, name: str, *, twin: bool) -> dict:
+    """A bins scene of objects of distinct kinds (no look-alikes: the pretrained encoders tell kinds apart better
+    than colours), plus, with ``twin``, an exact copy of the first object in its bin; each object's instructions
+    name its colour and kind only."""
+    objs: list[Obj] = []
+    for category in rng.sample(sorted(CATEGORIES), len(CATEGORIES)):
+        colour, size = rng.choice(sorted(COLOURS)), rng.choice(sorted(OBJ_PX))
+        k = len(objs) % 4
+        box = _place(rng, BINS[k], OBJ_PX[size], category, [o.box for o in objs])
+        if box is not None:
+            objs.append(Obj(category, colour, size, "plain", k, box))
+    if twin:
+        o = objs[0]
+        box = _place(rng, BINS[o.source], OBJ_PX[o.size], o.category, [x.box for x in objs])
+        assert box is not None
+        objs.append(Obj(o.category, o.colour, o.size, o.pattern, o.source, (*box[:2], *o.box[2:])))
+    (root / "image_file").mkdir(parents=True, exist_ok=True)
+    (root / "image_file" / name).write_bytes(render("bins", list(BIN_NAMES), BINS, objs))
+    said = lambda o: [
+        f"bring me the {o.colour} {CATEGORIES[o.category][0]}",
+        f"pick up the {o.colour} one, the {CATEGORIES[o.category][0]}",
+    ]
+    objects = [
+        {
+            "bbox": dict(zip(("x", "y", "width", "height"), (round(v, 1) for v in o.box))),
+            "dest_box": "tl",
+            "instructions": said(o),
+            "instruction_tags": [["ambiguous"] if twin and (k == 0 or k == len(objs) - 1) else []] * 2,
+        }
+        for k, o in enumerate(objs)
+    ]
+    return {"image_file": name, "pcd_file": name.replace(".png", ".pcd"), "objects": objects}
+
+
+def data_set(root: Path, seed: int, *, twins: bool) -> Path:
+    rng = random.Random(seed)
+    train = [scene(rng, root, f"{k}.png", twin=False) for k in range(40)]
+    val = [scene(rng, root, f"v{k}.png", twin=twins) for k in range(8)]
+    write_split(root, train, split="train")
+    write_split(root, val)
+    return root
+
+
+def train(data: Path, out: Path, cache: Path, epochs: int) -> None:
+    """`mtcm-viz train` with the default (pretrained) image encoder: look-alikes are read from its features."""
+    from typer.testing import CliRunner
+
+    from cli.main import app
+
+    args = ["train", str(data), "--out", str(out), "--epochs", str(epochs), "--cache-dir", str(cache)]
+    res = CliRunner().invoke(app, args)
+    assert res.exit_code == 0, res.output
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    root = tmp_path_factory.mktemp("lookalike")
+    data = data_set(root / "twins", 3, twins=True)
+    run, cache = root / "run", root / "cache"
+    train(data, run, cache, 6)
+    return data, run, cache, root
+
+
+def test_look_alikes_are_close_pairs_and_the_cut_is_a_quantile():
+    img = np.array([[1, 0], [0.99, 0.1], [0, 1], [0.97, -0.25], [0, 1]], dtype=np.float32)
+    pairs = lookalike_pairs(img, np.array([0, 4, 5]), 0.95)
+    assert pairs == [[[1, 3], [0], [], [0]], [[]]]  # #1 and #3 are both like #0, not like each other: no chains
+    assert parsed(joined(pairs[0]), 4) == pairs[0] and joined(None) == "" and parsed("", 4) is None
+    with pytest.raises(ValueError, match="out of range"):
+        parsed("1;0;;7", 4)
+    pairs = np.array([[1.0, 0.0]] * 3 + [[0.0, 1.0]] * 4)  # 7 candidates of one scene
+    cut = lookalike_cut(pairs, np.array([0, 7]), [0], share=0.5)
+    assert cut == pytest.approx(0.0)  # 9 of the 21 pairs are alike (1.0), 12 orthogonal (0.0): the median is 0
+    assert lookalike_cut(pairs[:3], np.array([0, 3]), [0]) is None  # 3 pairs: too few for a cut
+
+
+def test_two_identical_objects_are_ambiguous_for_a_trained_model(trained, tmp_path):
+    from mtcm_viz.checkpoint import load_checkpoint
+    from mtcm_viz.viz.readback import read_run
+
+    data, run, cache, _ = trained
+    assert load_checkpoint(run).calibration.lookalike_similarity is not None  # the cut is in the checkpoint
+    rrd = tmp_path / "twins.rrd"
+    cli_predict(run, data, rrd, cache)
+    rows = read_run(rrd).samples
+    twins = [s for s in rows if "ambiguous" in s["tags"]]
+    for s in twins:  # the copy (the scene's last candidate) looks like the original (its first)
+        n = len(s["likelihoods"].split(","))
+        assert n - 1 in parsed(s["candidate_lookalikes"], n)[0]
+    called = [s["category"] for s in twins]
+    assert called.count("ambiguous") >= 0.8 * len(called), called
+    others = [s["category"] for s in rows if "ambiguous" not in s["tags"]]
+    assert others.count("ambiguous") <= 0.2 * max(1, others.count("ambiguous") + others.count("unsure")), others
+
+
+def test_a_weak_model_puts_its_doubt_in_unsure_not_in_ambiguous(trained, tmp_path):
+    from mtcm_viz.inference import prepare_inference
+    from mtcm_viz.triage.samples import candidate_sets, triage_samples
+
+    _, _, cache, root = trained
+    data = data_set(root / "plain", 4, twins=False)  # no look-alikes anywhere
+    run = root / "weak"
+    train(data, run, cache, 1)
+    inf = prepare_inference(run, data, cache_dir=cache)
+    cal, sc = inf.calibration, inf.score()
+    sets = candidate_sets(sc.likelihood, cal.threshold, cal.sets, cal.coverage)
+    tri = triage_samples(inf.ds.samples, sc, cal.threshold, sets=sets, **inf.triage_options())
+    cats = [t.category for t in tri]
+    doubt = cats.count("ambiguous") + cats.count("unsure")
+    assert doubt >= 10, cats  # a model trained one epoch doubts
+    # most of it goes to unsure (the cut lets the closest tenth of a scene's pairs look alike, and a weak model
+    # doubts most between the candidates that look most alike: with other seeds 70 to 85 %) ...
+    assert cats.count("unsure") >= 0.6 * doubt, cats
+    assert all(t.told_by == "appearance" for t in tri if t.category == "unsure")  # the words alone tell nothing
+    # ... where the words alone (no look-alikes: checkpoints calibrated before the cut) call all of it ambiguous
+    words_only = [t.category for t in triage_samples(inf.ds.samples, sc, cal.threshold, sets=sets)]
+    assert words_only.count("ambiguous") == doubt and "unsure" not in words_only
