@@ -25,6 +25,7 @@ ORDER = (  # the pipeline's order: models, their speed, then what triage and the
     "bench_features",
     "sets",
     "categories",
+    "ambiguity_grid",
     "ambiguity_signals",
     "split_coverage",
     "audit",

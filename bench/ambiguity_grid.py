@@ -1,0 +1,125 @@
+"""Triage's categories at the defaults over data the code was not written against: generator variations (seed,
+layout, phrasing, image size) x models x training seeds, each trained with `mtcm-viz train DATA --model M` and
+nothing else, measured as ``bench categories`` measures (the generator's tags only measure); then per model the
+mean and the worst run of ``ambiguous`` precision / recall, the absent and ``wrong_source`` calls and coverage.
+
+Usage: python -m bench ambiguity_grid --out DIR [--scenes 60] [--val-scenes 12] [--seeds 0 1 2]
+       [--models mtcm mtcm-ctx] [--variations NAME ...] [--json FILE --label NAME]
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from bench.harness import parser, train_run, write_json
+
+VARIATIONS = {  # name -> generator arguments, image scale
+    "seed 21, bins, other phrasing": ({"seed": 21, "layout": "bins", "phrasing": "other"}, 1.0),
+    "seed 22, named sources (wrs), other phrasing": ({"seed": 22, "layout": "wrs", "phrasing": "other"}, 1.0),
+    "seed 23, bins, images 1.5x": ({"seed": 23, "layout": "bins", "phrasing": "default"}, 1.5),
+}
+
+
+def scaled(root: Path, factor: float) -> None:
+    """Scale a PFN-PIC-layout folder's images and every box in its JSONL by ``factor``, in place."""
+    from PIL import Image
+
+    def box(b: dict) -> dict:
+        return {k: round(v * factor, 1) for k, v in b.items()}
+
+    for path in root.glob("*.jsonl"):
+        lines = [json.loads(x) for x in path.read_text().splitlines() if x.strip()]
+        for rec in lines:
+            for o in rec["objects"]:
+                o["bbox"] = box(o["bbox"])
+            for s in rec.get("sources", []):
+                s["bbox"] = box(s["bbox"])
+        path.write_text("\n".join(json.dumps(x) for x in lines) + "\n")
+    for img in (root / "image_file").glob("*.png"):
+        im = Image.open(img)
+        im.resize((round(im.width * factor), round(im.height * factor)), Image.BILINEAR).save(img)
+
+
+def data_for(out: Path, name: str, scenes: int, val_scenes: int) -> Path:
+    """The variation's data set under ``out`` (generated once)."""
+    from mtcm_viz.data.synth import generate
+
+    gen, factor = VARIATIONS[name]
+    root = out / "data" / name.split(",")[0].replace(" ", "")
+    if not (root / "en.validation.jsonl").is_file():
+        generate(root, scenes=scenes, val_scenes=val_scenes, **gen)
+        if factor != 1.0:
+            scaled(root, factor)
+    return root
+
+
+def summary(rows: list[dict]) -> dict:
+    """Per model: mean and worst run of the figures the issue sets targets on."""
+    out: dict = {}
+    for model in sorted({r["model"] for r in rows}):
+        mine = [r for r in rows if r["model"] == model]
+
+        def stat(get, worst=np.min):
+            vals = [v for v in (get(r) for r in mine) if v is not None]
+            return {"mean": float(np.mean(vals)), "worst": float(worst(vals))} if vals else None
+
+        out[model] = {
+            "runs": len(mine),
+            "ambiguous_precision": stat(lambda r: r["ambiguous"]["precision"]),
+            "ambiguous_recall": stat(lambda r: r["ambiguous_recall_either"]),
+            "absent_precision": stat(lambda r: r["absent"]["precision"]),
+            "absent_recall": stat(lambda r: r["absent"]["recall"]),
+            "wrong_source_precision": stat(lambda r: r["wrong_source"]["precision"]),
+            "wrong_source_recall": stat(lambda r: r["wrong_source"]["recall"]),
+            "coverage_gap": stat(lambda r: abs(r["empirical_coverage"] - r["stored_coverage"]), np.max),
+        }
+    return out
+
+
+def report(entry: dict) -> list[str]:
+    """RESULTS.md: the per-run table (as ``categories``), then per model the mean and the worst run."""
+    from bench.categories import report as per_run
+    from bench.report import table
+
+    cell = lambda s: "–" if s is None else f"{s['mean']:.2f} ({s['worst']:.2f})"
+    rows = [
+        [m, s["runs"], *(cell(s[k]) for k in ("ambiguous_precision", "ambiguous_recall", "absent_precision"))]
+        + [cell(s[k]) for k in ("absent_recall", "wrong_source_precision", "wrong_source_recall", "coverage_gap")]
+        for m, s in entry["summary"].items()
+    ]
+    cols = ["model", "runs", "ambiguous P", "R", "absent P", "R", "wrong_source P", "R", "coverage gap"]
+    return [*per_run(entry), "", "Mean (worst run):", "", *table(cols, rows)]
+
+
+def main() -> None:
+    from bench.categories import line, measure
+
+    ap = parser(__doc__)
+    ap.add_argument("--out", type=Path, default=Path("bench/out/ambiguity_grid"))
+    ap.add_argument("--scenes", type=int, default=60)
+    ap.add_argument("--val-scenes", type=int, default=12)
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    ap.add_argument("--models", nargs="+", default=["mtcm", "mtcm-ctx"])
+    ap.add_argument("--variations", nargs="+", choices=sorted(VARIATIONS), default=list(VARIATIONS))
+    args = ap.parse_args()
+    rows = []
+    for name in args.variations:
+        data = data_for(args.out, name, args.scenes, args.val_scenes)
+        for model in args.models:
+            for seed in args.seeds:
+                run = args.out / "runs" / f"{data.name}-{model}-s{seed}"
+                _, minutes = train_run(data, run, model=model, train_overrides={"seed": seed}, cache_dir=args.cache_dir)
+                m = measure(run, data, args.cache_dir) | {"variation": name, "model": model, "seed": seed}
+                m["train_minutes"] = minutes
+                rows.append(m)
+                print(run.name, line(m), flush=True)
+                if args.json:  # after every run: a stopped grid keeps what it measured
+                    write_json(args.json, args.label, {"rows": rows, "summary": summary(rows)})
+    print(json.dumps(summary(rows), indent=1))
+
+
+if __name__ == "__main__":
+    main()
