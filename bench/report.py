@@ -112,7 +112,7 @@ def section(name: str) -> list[str]:
     render = getattr(module, "report", _generic)
     for label, entry in entries(json.loads((RESULTS / f"{name}.json").read_text())).items():
         if label:
-            lines += [f"### {label}", ""]
+            lines.append(f"### {label}")  # the run line follows the heading directly
         lines += [
             f"`{entry.get('command', '?')}` · commit {entry.get('commit', '?')} · {entry.get('date', '?')} · "
             f"{entry.get('machine', '?')}",
