@@ -44,6 +44,13 @@ HEIGHT: Final = 300
 OBJ_PX: Final = {"small": 26, "large": 40}
 LAYOUTS: Final = ("bins", "wrs")
 MANIFEST: Final = "synth.json"  # generator parameters (the loader ignores this file)
+_M: Final = 10  # the bins' margin
+BIN_BOXES: Final = (  # the four bins of the "bins" layout, x, y, w, h (in BIN_NAMES' order)
+    (_M, _M, WIDTH / 2 - 1.5 * _M, HEIGHT / 2 - 1.5 * _M),
+    (WIDTH / 2 + _M / 2, _M, WIDTH / 2 - 1.5 * _M, HEIGHT / 2 - 1.5 * _M),
+    (_M, HEIGHT / 2 + _M / 2, WIDTH / 2 - 1.5 * _M, HEIGHT / 2 - 1.5 * _M),
+    (WIDTH / 2 + _M / 2, HEIGHT / 2 + _M / 2, WIDTH / 2 - 1.5 * _M, HEIGHT / 2 - 1.5 * _M),
+)
 MAX_SCENES: Final = 20_000  # images per data set: PFN-PIC has 1,180; a bound on time and disk
 
 
@@ -247,13 +254,7 @@ def make_scene(rng: random.Random, image_file: str, layout: str, phrasing: str =
     """A random scene of the given layout (bins or wrs)."""
     if layout == "bins":
         names = list(BIN_NAMES)
-        m = 10
-        boxes = [
-            (m, m, WIDTH / 2 - 1.5 * m, HEIGHT / 2 - 1.5 * m),
-            (WIDTH / 2 + m / 2, m, WIDTH / 2 - 1.5 * m, HEIGHT / 2 - 1.5 * m),
-            (m, HEIGHT / 2 + m / 2, WIDTH / 2 - 1.5 * m, HEIGHT / 2 - 1.5 * m),
-            (WIDTH / 2 + m / 2, HEIGHT / 2 + m / 2, WIDTH / 2 - 1.5 * m, HEIGHT / 2 - 1.5 * m),
-        ]
+        boxes = list(BIN_BOXES)
         per_source = (3, 6)
     else:
         names = rng.sample(sorted(FURNITURE), 3)

@@ -11,17 +11,9 @@ import pytest
 
 from mtcm_viz.data.grammar import CATEGORIES, COLOURS, Obj
 from mtcm_viz.data.schema import BIN_NAMES
-from mtcm_viz.data.synth import HEIGHT, OBJ_PX, WIDTH, _place, render
+from mtcm_viz.data.synth import BIN_BOXES, OBJ_PX, _place, render
 from mtcm_viz.reliability.lookalikes import joined, lookalike_cut, lookalike_pairs, parsed
 from tests.conftest import cli_predict, write_split
-
-M = 10
-BINS = [
-    (M, M, WIDTH / 2 - 1.5 * M, HEIGHT / 2 - 1.5 * M),
-    (WIDTH / 2 + M / 2, M, WIDTH / 2 - 1.5 * M, HEIGHT / 2 - 1.5 * M),
-    (M, HEIGHT / 2 + M / 2, WIDTH / 2 - 1.5 * M, HEIGHT / 2 - 1.5 * M),
-    (WIDTH / 2 + M / 2, HEIGHT / 2 + M / 2, WIDTH / 2 - 1.5 * M, HEIGHT / 2 - 1.5 * M),
-]
 
 
 def scene(rng: random.Random, root: Path, name: str, *, twin: bool) -> dict:
@@ -32,16 +24,16 @@ def scene(rng: random.Random, root: Path, name: str, *, twin: bool) -> dict:
     for category in rng.sample(sorted(CATEGORIES), len(CATEGORIES)):
         colour, size = rng.choice(sorted(COLOURS)), rng.choice(sorted(OBJ_PX))
         k = len(objs) % 4
-        box = _place(rng, BINS[k], OBJ_PX[size], category, [o.box for o in objs])
+        box = _place(rng, BIN_BOXES[k], OBJ_PX[size], category, [o.box for o in objs])
         if box is not None:
             objs.append(Obj(category, colour, size, "plain", k, box))
     if twin:
         o = objs[0]
-        box = _place(rng, BINS[o.source], OBJ_PX[o.size], o.category, [x.box for x in objs])
+        box = _place(rng, BIN_BOXES[o.source], OBJ_PX[o.size], o.category, [x.box for x in objs])
         assert box is not None
         objs.append(Obj(o.category, o.colour, o.size, o.pattern, o.source, (*box[:2], *o.box[2:])))
     (root / "image_file").mkdir(parents=True, exist_ok=True)
-    (root / "image_file" / name).write_bytes(render("bins", list(BIN_NAMES), BINS, objs))
+    (root / "image_file" / name).write_bytes(render("bins", list(BIN_NAMES), BIN_BOXES, objs))
     said = lambda o: [
         f"bring me the {o.colour} {CATEGORIES[o.category][0]}",
         f"pick up the {o.colour} one, the {CATEGORIES[o.category][0]}",
