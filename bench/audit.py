@@ -1,7 +1,12 @@
 """How well ``mtcm-viz audit`` finds moved labels: precision at K (K = the instructions the data's ``label_noise``
 tag marks, moved to another object of their image by ``dataset synth --label-noise``) and recall within the top
-2K, from an audit's suspects.csv; with ``--time``, the audit's minutes against one ``train`` of the same preset,
-run side by side here. The tags only measure.
+2K, from an audit's suspects.csv; with ``--train-out``, the audit's minutes against one ``train`` of the same
+preset, run side by side here. The tags only measure.
+
+The generator also writes, on purpose, training instructions that name a source their target is not in (its
+``wrong_source`` tag, about 5 % of them): errors of the words, which an audit should find and does. Counted against
+the moved labels they are false alarms, so the figures are given twice: over every row, and with those
+instructions set aside (``*_known_aside``: the ranking of the moved labels among the rows whose truth is clean).
 
 Usage: python -m bench audit DATA AUDIT_DIR [--train-out RUN --epochs N] [--json FILE --label NAME]
 """
@@ -18,10 +23,16 @@ def score(data: Path, suspects: Path) -> dict:
     from mtcm_viz.data import load_split
 
     ds = load_split(data, "train")
-    moved = {(s.scene.scene_id, s.instruction, s.target) for s in ds.samples if "label_noise" in s.tags}
+    def keys(tag: str) -> set:
+        return {(s.scene.scene_id, s.instruction, s.target) for s in ds.samples if tag in s.tags}
+
+    moved = keys("label_noise")
+    wrong_words = keys("wrong_source") - moved
     with open(suspects, encoding="utf-8") as f:
         rows = list(csv.DictReader(f))
-    hit = [(r["scene"], r["instruction"], int(r["annotated"])) in moved for r in rows]
+    key = [(r["scene"], r["instruction"], int(r["annotated"])) for r in rows]
+    hit = [x in moved for x in key]
+    aside = [h for x, h in zip(key, hit) if x not in wrong_words]
     k = len(moved)
     kinds = {}
     for r, h in zip(rows[:k], hit[:k]):
@@ -33,6 +44,9 @@ def score(data: Path, suspects: Path) -> dict:
         "moved": k,
         "precision_at_k": sum(hit[:k]) / k if k else None,
         "recall_at_2k": sum(hit[: 2 * k]) / k if k else None,
+        "wrong_source_words": len(wrong_words),
+        "precision_at_k_known_aside": sum(aside[:k]) / k if k else None,
+        "recall_at_2k_known_aside": sum(aside[: 2 * k]) / k if k else None,
         "top_k_kinds": {kd: {"n": n, "moved": m} for kd, (n, m) in kinds.items()},
     }
 
@@ -43,8 +57,10 @@ def report(entry: dict) -> list[str]:
 
     kinds = ", ".join(f"{k} {n}" for k, n in entry.get("top_k_kinds", {}).items())
     row = [entry["instructions"], entry["moved"], entry["precision_at_k"], entry["recall_at_2k"]]
-    row += [entry.get("audit_minutes"), entry.get("audit_over_train"), kinds]
-    cols = ["instructions", "moved", "precision at K", "recall within 2K", "audit minutes", "audit / train"]
+    row += [entry.get("precision_at_k_known_aside"), entry.get("recall_at_2k_known_aside")]
+    row += [entry.get("audit_minutes"), entry.get("train_minutes"), entry.get("audit_over_train"), kinds]
+    cols = ["instructions", "moved", "precision at K", "recall within 2K", "P@K, wrong-source words aside", "R@2K, aside"]
+    cols += ["audit minutes", "train minutes", "audit / train"]
     return table([*cols, "kinds in the top K"], [row])
 
 
@@ -80,7 +96,8 @@ def main() -> None:
             res["audit_over_train"] = args.audit_minutes / res["train_minutes"]
     print(
         f"{res['moved']} moved of {res['instructions']}: precision at K {res['precision_at_k']:.3f}, recall within 2K "
-        f"{res['recall_at_2k']:.3f}; top-K kinds {res['top_k_kinds']}"
+        f"{res['recall_at_2k']:.3f} (the generator's {res['wrong_source_words']} wrong-source instructions set aside: "
+        f"{res['precision_at_k_known_aside']:.3f}, {res['recall_at_2k_known_aside']:.3f}); top-K kinds {res['top_k_kinds']}"
         + (f"; audit / train {res['audit_over_train']:.2f}" if "audit_over_train" in res else "")
     )
     if args.json:

@@ -39,7 +39,8 @@ def write_json(path: Path, label: str, payload: dict) -> None:
     """Add ``payload`` under ``label`` to the result file ``path`` (with ``run_meta``); other labels stay."""
     path.parent.mkdir(parents=True, exist_ok=True)
     kept = json.loads(path.read_text()) if path.is_file() else {}
-    kept[label] = {**run_meta(), **payload}
+    notes = list(getattr(_ARGS, "note", None) or [])
+    kept[label] = {**run_meta(), **payload, **({"notes": notes} if notes else {})}
     tmp = path.with_suffix(".json.tmp")
     tmp.write_text(json.dumps(kept, indent=2) + "\n")
     tmp.replace(path)
@@ -68,11 +69,12 @@ _ARGS: argparse.Namespace | None = None
 
 def parser(doc: str | None) -> argparse.ArgumentParser:
     """The benchmark's parser: its docstring's first line as description, and the options every benchmark takes
-    (``--cache-dir``, ``--json``, ``--label``)."""
+    (``--cache-dir``, ``--json``, ``--label``, ``--note``)."""
     ap = _Parser(description=(doc or "").strip().split("\n")[0])
     ap.add_argument("--cache-dir", type=Path, help="the features cache (default: MTCM_VIZ_CACHE or the user's)")
     ap.add_argument("--json", type=Path, help="add the result to this file under --label (bench/results/NAME.json)")
     ap.add_argument("--label", default="run", help="the result's name inside the JSON file")
+    ap.add_argument("--note", action="append", help="a sentence stored with the result (RESULTS.md shows it)")
     return ap
 
 
