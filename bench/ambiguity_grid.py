@@ -94,6 +94,14 @@ def report(entry: dict) -> list[str]:
     return [*per_run(entry), "", "Mean (worst run):", "", *table(cols, rows)]
 
 
+def _stored_minutes(path: Path | None, label: str) -> dict:
+    """(variation, model, seed) -> the training minutes a stored result measured, for runs it reuses."""
+    if path is None or not path.is_file():
+        return {}
+    rows = json.loads(path.read_text()).get(label, {}).get("rows", [])
+    return {(r["variation"], r["model"], r["seed"]): r.get("train_minutes") for r in rows}
+
+
 def main() -> None:
     from bench.categories import line, measure
 
@@ -105,7 +113,7 @@ def main() -> None:
     ap.add_argument("--models", nargs="+", default=["mtcm", "mtcm-ctx"])
     ap.add_argument("--variations", nargs="+", choices=sorted(VARIATIONS), default=list(VARIATIONS))
     args = ap.parse_args()
-    rows = []
+    rows, before = [], _stored_minutes(args.json, args.label)
     for name in args.variations:
         data = data_for(args.out, name, args.scenes, args.val_scenes)
         for model in args.models:
@@ -113,7 +121,7 @@ def main() -> None:
                 run = args.out / "runs" / f"{data.name}-{model}-s{seed}"
                 _, minutes = train_run(data, run, model=model, train_overrides={"seed": seed}, cache_dir=args.cache_dir)
                 m = measure(run, data, args.cache_dir) | {"variation": name, "model": model, "seed": seed}
-                m["train_minutes"] = minutes
+                m["train_minutes"] = minutes or before.get((name, model, seed), minutes)  # reused: as measured
                 rows.append(m)
                 print(run.name, line(m), flush=True)
                 if args.json:  # after every run: a stopped grid keeps what it measured

@@ -55,7 +55,7 @@ def report(entry: dict) -> list[str]:
     """RESULTS.md's table of one stored result."""
     from bench.report import table
 
-    kinds = ", ".join(f"{k} {n}" for k, n in entry.get("top_k_kinds", {}).items())
+    kinds = ", ".join(f"{k} {v['n']} ({v['moved']} moved)" for k, v in entry.get("top_k_kinds", {}).items())
     row = [entry["instructions"], entry["moved"], entry["precision_at_k"], entry["recall_at_2k"]]
     row += [entry.get("precision_at_k_known_aside"), entry.get("recall_at_2k_known_aside")]
     row += [entry.get("audit_minutes"), entry.get("train_minutes"), entry.get("audit_over_train"), kinds]

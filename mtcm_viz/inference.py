@@ -29,7 +29,7 @@ from mtcm_viz.reliability.calibration import (
     threshold_option,
 )
 from mtcm_viz.reliability.conformal import MIN_NONE, default_coverage
-from mtcm_viz.reliability.lookalikes import lookalike_cut, lookalike_pairs
+from mtcm_viz.reliability.lookalikes import LOOKALIKE_MEASURE, lookalike_cut, lookalike_pairs
 from mtcm_viz.reliability.shift import data_checks
 from mtcm_viz.words.wording import words
 
@@ -92,10 +92,11 @@ class Inference:
     def lookalikes(self) -> list[list[list[int]]] | None:
         """Per sample, each candidate's look-alikes (``reliability.lookalikes``) at the calibration's cut; None for
         a checkpoint calibrated before the cut."""
-        cut = self.calibration.lookalike_similarity
-        if cut is None:
+        cal = self.calibration
+        if cal.lookalike_similarity is None:
             return None
-        pairs = lookalike_pairs(self.fs.appearance, self.fs.cand_offset, cut)
+        colours = self.fs.scene_colours if cal.lookalike_measure == "appearance+colour" else None
+        pairs = lookalike_pairs(self.fs.appearance, self.fs.cand_offset, cal.lookalike_similarity, colours)
         return [pairs[k] for k in self.fs.sample_scene]
 
     def triage_options(self) -> dict[str, Any]:
@@ -267,7 +268,8 @@ def held_out_calibrations(
     if cal is not None:
         cal = cal.with_coverage(default_coverage(stop.sets if stop is not None else None))
         scenes = np.unique(fs.sample_scene[split.calib if calib is None else calib])
-        cal = dataclasses.replace(cal, lookalike_similarity=lookalike_cut(fs.appearance, fs.cand_offset, scenes))
+        cut = lookalike_cut(fs.appearance, fs.cand_offset, scenes, fs.scene_colours)
+        cal = dataclasses.replace(cal, lookalike_similarity=cut, lookalike_measure=LOOKALIKE_MEASURE)
     return calibration_nll(stop), cal
 
 

@@ -4,7 +4,7 @@ dimensions they give a model (``InputDims``), batches of pairs (``make_batch``) 
 from __future__ import annotations
 
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Final
 
 import numpy as np
@@ -15,6 +15,7 @@ from mtcm_model.batch import Batch
 from mtcm_viz.data.schema import BIN_NAMES, Dataset
 from mtcm_viz.errors import UserError
 from mtcm_viz.features.cache import Features, ProgressFactory, get_features
+from mtcm_viz.features.colour import scene_histograms
 from mtcm_viz.features.encoders import EncoderSpec, load_text_encoder, word_tokens
 from mtcm_viz.words.source_names import read_source_names
 
@@ -73,6 +74,8 @@ class FeatureSet:
     named_by_words: list[np.ndarray] | None = None  # per sample (S,): the source its words name, read against
     # the scene's own source names (``mtcm_viz.words.source_names``); None for PFN-PIC's bins (then the model's
     # named-source head, if any, reads them)
+    scenes: tuple = ()  # the split's scenes (their images and boxes), for ``scene_colours``
+    _colours: dict = field(default_factory=dict, repr=False)  # scene index -> its candidates' colour histograms
 
     @property
     def n_samples(self) -> int:
@@ -82,6 +85,13 @@ class FeatureSet:
     def appearance(self) -> torch.Tensor:
         """The candidates' own crop features (without their source crop's)."""
         return self.img[:, : self.img.shape[1] // 2] if self.source_context else self.img
+
+    def scene_colours(self, k: int) -> np.ndarray:
+        """Scene ``k``'s candidates' colour histograms (``features.colour``), read from its image once."""
+        if k not in self._colours:
+            sc = self.scenes[k]
+            self._colours[k] = scene_histograms(sc.image_path, [b.as_xywh() for b in sc.candidates])
+        return self._colours[k]
 
     def scene_candidates(self, s: int) -> np.ndarray:
         k = self.sample_scene[s]
@@ -180,6 +190,7 @@ def _feature_set(
         max(len(sc.sources) for sc in ds.scenes),
         source_context,
         named_by_words(ds),
+        tuple(ds.scenes),
     )
 
 

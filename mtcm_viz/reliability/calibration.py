@@ -24,6 +24,7 @@ from mtcm_viz.defaults import DEFAULT_COVERAGE, DEFAULT_THRESHOLD, WEAK_TOP1
 from mtcm_viz.errors import UserError
 from mtcm_viz.metrics import brier, ece
 from mtcm_viz.reliability.conformal import Conformal, fit_conformal
+from mtcm_viz.reliability.lookalikes import MEASURES as LOOKALIKE_MEASURES
 
 EPS: Final = 1e-6  # the fit's clip of raw likelihoods
 TINY: Final = 1e-45  # apply's: float32's smallest positive, so that no two raw likelihoods meet (MTCM-GAN's D
@@ -62,6 +63,8 @@ class Calibration:
     region_thresholds: dict[str, float] = field(default_factory=dict)  # str(gamma) -> region-wise threshold
     conformal: dict[str, Any] = field(default_factory=dict)  # candidate sets (Conformal.to_dict); empty: none
     lookalike_similarity: float | None = None  # candidates this alike look alike (``lookalikes``; None: no cut)
+    lookalike_measure: str = "appearance"  # what that cut was taken on (``lookalikes.MEASURES``); "appearance",
+    # the encoder's cosine alone, for checkpoints calibrated before colour was read
 
     @property
     def sets(self) -> Conformal | None:
@@ -118,7 +121,12 @@ class Calibration:
                 raise ValueError(f"calibration.{k}: expected a number in [0, 1] or null, got {v!r}")
         v = d.get("lookalike_similarity")
         if v is not None and not (number(v) and -1 <= v <= 1):
-            raise ValueError(f"calibration.lookalike_similarity: expected a cosine in [-1, 1] or null, got {v!r}")
+            raise ValueError(f"calibration.lookalike_similarity: expected a similarity in [-1, 1] or null, got {v!r}")
+        if d.get("lookalike_measure", "appearance") not in LOOKALIKE_MEASURES:
+            raise ValueError(
+                f"calibration.lookalike_measure: expected one of {', '.join(LOOKALIKE_MEASURES)}, got "
+                f"{d['lookalike_measure']!r} (written by a newer mtcm-viz?)"
+            )
         for k in ("method", "rule"):
             if k in d and not isinstance(d[k], str):
                 raise ValueError(f"calibration.{k}: expected a string, got {d[k]!r}")

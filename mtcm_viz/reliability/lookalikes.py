@@ -1,21 +1,32 @@
 """Which candidates of a scene look alike: what tells "the words fit several" (two red cups, "the red cup") from the
 model's own doubt (a red cup and a red ball it cannot tell apart), whatever the model's strength.
 
-Two candidates look alike when the image encoder's features of their crops (the pretrained encoder's, which no
-training changes) are at least as close (cosine) as the ``LOOKALIKE_SHARE`` closest of all the pairs of candidates
-that share a scene in the checkpoint's calibration split: a cut chosen on data carved from training and stored in
-the checkpoint (``Calibration.lookalike_similarity``). Triage calls a set ``ambiguous`` only where its two best
-candidates look alike. The pretrained encoders see a kind's shape better than its colour: two cups of different
-colours can look alike to them, and a model's doubt between those two then shows as ``ambiguous``.
+How alike two candidates are (``LOOKALIKE_MEASURE``, "appearance+colour"): the cosine of the image encoder's
+features of their crops (the pretrained encoder's, which no training changes) times the overlap of their colour
+histograms (``mtcm_viz.features.colour``; the encoders see a kind's shape better than its colour, so two cups of
+different colours are close to them). Both are 1 for an object and its copy. Two candidates look alike when they
+are at least as alike as the ``LOOKALIKE_SHARE`` closest of all the pairs of candidates that share a scene in the
+checkpoint's calibration split: a cut chosen on data carved from training and stored in the checkpoint
+(``Calibration.lookalike_similarity``, with the measure it cuts, ``lookalike_measure``; checkpoints calibrated
+before colour was read store "appearance", the cosine alone, and are read so). Triage calls a set ``ambiguous``
+only where its two best candidates look alike.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import Final
+
 import numpy as np
 
 from mtcm_viz.defaults import LOOKALIKE_SHARE
+from mtcm_viz.features.colour import colour_overlap
 
 MIN_PAIRS = 20  # fewer pairs than this in the calibration split: no cut (triage then reads the words alone)
+MEASURES: Final = ("appearance", "appearance+colour")  # what a cut was taken on: the cosine, or it times colour
+LOOKALIKE_MEASURE: Final = "appearance+colour"  # what a calibration fitted by this version cuts
+
+Colours = Callable[[int], np.ndarray]  # scene index -> its candidates' colour histograms
 
 
 def _unit(img) -> np.ndarray:
@@ -23,31 +34,41 @@ def _unit(img) -> np.ndarray:
     return x / np.maximum(np.linalg.norm(x, axis=1, keepdims=True), 1e-12)
 
 
-def scene_pairs(img, cand_offset: np.ndarray, scenes) -> np.ndarray:
-    """The cosine similarity of every pair of candidates that share one of ``scenes`` (features ``img``, one row
-    per candidate; scene k's candidates are rows ``cand_offset[k]`` to ``cand_offset[k + 1]``)."""
+def scene_similarity(x: np.ndarray, cand_offset: np.ndarray, k: int, colours: Colours | None) -> np.ndarray:
+    """(n, n) how alike scene ``k``'s candidates are: the cosine of their unit features ``x``, times their colour
+    overlap when ``colours`` is given."""
+    rows = x[int(cand_offset[k]) : int(cand_offset[k + 1])]
+    sim = rows @ rows.T
+    return sim * colour_overlap(colours(k)) if colours is not None else sim
+
+
+def scene_pairs(img, cand_offset: np.ndarray, scenes, colours: Colours | None = None) -> np.ndarray:
+    """How alike every pair of candidates that share one of ``scenes`` is (features ``img``, one row per
+    candidate; scene k's candidates are rows ``cand_offset[k]`` to ``cand_offset[k + 1]``; ``colours``: see
+    ``scene_similarity``)."""
     x, out = _unit(img), []
     for k in scenes:
-        rows = x[int(cand_offset[k]) : int(cand_offset[k + 1])]
-        out.append((rows @ rows.T)[np.triu_indices(len(rows), 1)])
+        sim = scene_similarity(x, cand_offset, k, colours)
+        out.append(sim[np.triu_indices(len(sim), 1)])
     return np.concatenate(out) if out else np.zeros(0)
 
 
-def lookalike_cut(img, cand_offset: np.ndarray, scenes, share: float = LOOKALIKE_SHARE) -> float | None:
+def lookalike_cut(
+    img, cand_offset: np.ndarray, scenes, colours: Colours | None = None, share: float = LOOKALIKE_SHARE
+) -> float | None:
     """The similarity above which two candidates look alike: the ``share`` quantile of the pairs of ``scenes``
     (None with fewer than MIN_PAIRS pairs)."""
-    pairs = scene_pairs(img, cand_offset, scenes)
+    pairs = scene_pairs(img, cand_offset, scenes, colours)
     return float(np.quantile(pairs, share)) if len(pairs) >= MIN_PAIRS else None
 
 
-def lookalike_pairs(img, cand_offset: np.ndarray, cut: float) -> list[list[list[int]]]:
+def lookalike_pairs(img, cand_offset: np.ndarray, cut: float, colours: Colours | None = None) -> list[list[list[int]]]:
     """Per scene, every candidate's look-alikes: the other candidates of its scene at least ``cut`` alike (pairs,
     not chains: a red cup like a red can like a red ball does not make the cup like the ball)."""
     x, out = _unit(img), []
     for k in range(len(cand_offset) - 1):
-        rows = x[int(cand_offset[k]) : int(cand_offset[k + 1])]
-        close = (rows @ rows.T) >= cut
-        out.append([[int(j) for j in np.flatnonzero(close[i]) if j != i] for i in range(len(rows))])
+        close = scene_similarity(x, cand_offset, k, colours) >= cut
+        out.append([[int(j) for j in np.flatnonzero(close[i]) if j != i] for i in range(len(close))])
     return out
 
 

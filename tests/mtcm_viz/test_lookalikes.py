@@ -12,6 +12,7 @@ import pytest
 from mtcm_viz.data.grammar import CATEGORIES, COLOURS, Obj
 from mtcm_viz.data.schema import BIN_NAMES
 from mtcm_viz.data.synth import BIN_BOXES, OBJ_PX, _place, render
+from mtcm_viz.features.colour import colour_overlap, crop_histograms
 from mtcm_viz.reliability.lookalikes import joined, lookalike_cut, lookalike_pairs, parsed
 from tests.conftest import cli_predict, write_split
 
@@ -90,6 +91,27 @@ def test_look_alikes_are_close_pairs_and_the_cut_is_a_quantile():
     cut = lookalike_cut(pairs, np.array([0, 7]), [0], share=0.5)
     assert cut == pytest.approx(0.0)  # 9 of the 21 pairs are alike (1.0), 12 orthogonal (0.0): the median is 0
     assert lookalike_cut(pairs[:3], np.array([0, 3]), [0]) is None  # 3 pairs: too few for a cut
+
+
+def test_colour_tells_apart_two_of_a_kind_that_the_encoder_finds_alike():
+    import io
+
+    from PIL import Image
+
+    rng, objs = random.Random(0), []
+    for colour in ("red", "blue", "red"):  # a red cup, a blue cup, a copy of the red one
+        box = _place(rng, BIN_BOXES[0], OBJ_PX["large"], "cup", [o.box for o in objs])
+        objs.append(Obj("cup", colour, "large", "plain", 0, box))
+    png = render("bins", list(BIN_NAMES), BIN_BOXES, objs)
+    hists = crop_histograms(np.asarray(Image.open(io.BytesIO(png)).convert("RGB")), [o.box for o in objs])
+    assert np.allclose(hists.sum(1), 1)
+    overlap = colour_overlap(hists)
+    assert overlap[0, 2] > 0.95 and overlap[0, 1] < 0.6 and overlap[1, 2] < 0.6
+    same_shape = np.ones((3, 4), dtype=np.float32)  # what an encoder that sees shape alone gives three cups
+    offsets = np.array([0, 3])
+    assert lookalike_pairs(same_shape, offsets, 0.9) == [[[1, 2], [0, 2], [0, 1]]]
+    assert lookalike_pairs(same_shape, offsets, 0.9, lambda k: hists) == [[[2], [], [0]]]
+    assert crop_histograms(np.zeros((4, 4, 3), np.uint8), [[10, 10, 2, 2]])[0] == pytest.approx(1 / 64)
 
 
 def test_two_identical_objects_are_ambiguous_for_a_trained_model(trained, tmp_path):
