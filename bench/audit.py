@@ -8,7 +8,8 @@ The generator also writes, on purpose, training instructions that name a source 
 the moved labels they are false alarms, so the figures are given twice: over every row, and with those
 instructions set aside (``*_known_aside``: the ranking of the moved labels among the rows whose truth is clean).
 
-Usage: python -m bench audit DATA AUDIT_DIR [--train-out RUN --epochs N] [--json FILE --label NAME]
+Usage: python -m bench audit DATA AUDIT_DIR [--audit-minutes M] [--train-out RUN --epochs N | --train-minutes M]
+       [--json FILE --label NAME]
 """
 
 from __future__ import annotations
@@ -72,6 +73,7 @@ def main() -> None:
     ap.add_argument("audit", type=Path)
     ap.add_argument("--audit-minutes", type=float, help="the audit's wall time (its last line says it)")
     ap.add_argument("--train-out", type=Path, help="time one train of the same preset into this folder")
+    ap.add_argument("--train-minutes", type=float, help="or: that train's wall time, measured beside the audit")
     ap.add_argument("--model", default="mtcm")
     ap.add_argument("--epochs", type=int)
     ap.add_argument("--image-encoder", default="efficientnet-lite0")
@@ -90,6 +92,8 @@ def main() -> None:
             TrainOptions(model=args.model, train_overrides=over, encoders=enc, overwrite=True),
         )
         res["train_minutes"] = (time.perf_counter() - t) / 60
+    if args.train_minutes is not None and "train_minutes" not in res:
+        res["train_minutes"] = args.train_minutes
     if args.audit_minutes is not None:
         res["audit_minutes"] = args.audit_minutes
         if "train_minutes" in res:

@@ -67,9 +67,9 @@ def quoted() -> list[tuple[str, str]]:
     big = _run("mtcm-ctx preset, 400 training images, synth seed 8 --phrasing other", "ctx400")["ambiguous"]
     out.append((f"mtcm-ctx, 400 images: {_pct(big['precision'])} %, at {_pct(big['recall'])} %", "categories"))
 
-    audit = _only("audit")
-    out.append((f"took {audit['audit_minutes']:.0f} min", "audit"))
-    out.append((f"precision {audit['precision_at_k']:.2f} at K", "audit"))
+    audit = _entry("audit", "MTCM default preset, 3 folds, synth seed 8 other phrasing, 400 scenes, label noise 0.04")
+    out.append((f"took {audit['audit_minutes']:.0f} min on 2 cores ({audit['audit_over_train']:.1f} times", "audit"))
+    out.append((f"precision {audit['precision_at_k']:.2f} at K, recall {audit['recall_at_2k']:.2f} within", "audit"))
 
     t2 = _entry("table2")["s11 (200 training images), validation split, 10 epochs, seeds 0-2"]["table"]
     rows = {(r[1], r[2]): r for r in t2["rows"]}
