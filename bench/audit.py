@@ -24,6 +24,7 @@ def score(data: Path, suspects: Path) -> dict:
     from mtcm_viz.data import load_split
 
     ds = load_split(data, "train")
+
     def keys(tag: str) -> set:
         return {(s.scene.scene_id, s.instruction, s.target) for s in ds.samples if tag in s.tags}
 
@@ -60,7 +61,14 @@ def report(entry: dict) -> list[str]:
     row = [entry["instructions"], entry["moved"], entry["precision_at_k"], entry["recall_at_2k"]]
     row += [entry.get("precision_at_k_known_aside"), entry.get("recall_at_2k_known_aside")]
     row += [entry.get("audit_minutes"), entry.get("train_minutes"), entry.get("audit_over_train"), kinds]
-    cols = ["instructions", "moved", "precision at K", "recall within 2K", "P@K, wrong-source words aside", "R@2K, aside"]
+    cols = [
+        "instructions",
+        "moved",
+        "precision at K",
+        "recall within 2K",
+        "P@K, wrong-source words aside",
+        "R@2K, aside",
+    ]
     cols += ["audit minutes", "train minutes", "audit / train"]
     return table([*cols, "kinds in the top K"], [row])
 
