@@ -74,4 +74,6 @@ def audit(
         f"{len(res.rows)} training instructions audited in {res.seconds / 60:.1f} min ({res.resumed} folds resumed): "
         + ", ".join(f"{k} {n}" for k, n in sorted(kinds.items(), key=lambda kv: -kv[1]))
     )
+    if res.resumed and res.folds_seconds is not None:
+        typer.echo(f"the {res.folds} folds took {res.folds_seconds / 60:.1f} min in all, the resumed ones included")
     typer.echo(f"suspects: {out / SUSPECTS} (most suspect first); recording: {out / RECORDING}")

@@ -89,6 +89,13 @@ class AuditResult:
     preds: list[dict[str, Any]] = dataclasses.field(default_factory=list)  # each fold's held-out predictions
     ds: Dataset | None = None  # the train split audited
 
+    @property
+    def folds_seconds(self) -> float | None:
+        """What training and predicting every fold took, folds resumed from earlier runs included (None when a
+        fold was written by a version that did not record it)."""
+        times = [p.get("seconds") for p in self.preds]
+        return float(sum(times)) if times and all(isinstance(t, (int, float)) for t in times) else None
+
 
 def scene_folds(n_scenes: int, k: int, seed: int) -> np.ndarray:
     """Fold of each training image: a seeded permutation dealt round-robin (fold sizes differ by at most one)."""
@@ -256,6 +263,7 @@ def audit(
             )
             train(data, fold_dir, fold_opts, progress=progress)
             pred = _fold_predictions(fold_dir, data, np.flatnonzero(sample_fold == f), opts.cache_dir)
+            pred["seconds"] = round(time.perf_counter() - t, 1)  # a resumed audit still knows what each fold took
             write_text_atomic(done, json.dumps(pred))
             preds.append(pred)
             spent.append(time.perf_counter() - t)

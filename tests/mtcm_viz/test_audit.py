@@ -113,6 +113,8 @@ def test_an_interrupted_audit_resumes_at_its_fold(noisy, audited, tmp_path):
     assert res.exit_code == 1 and "--resume" in res.output and "Traceback" not in res.output
     res = audit(noisy, out, opts, folds=3, resume=True)
     assert res.resumed == 1 and len(res.fold_seconds) == 2  # fold 0 read back, folds 1 and 2 trained
+    fold0 = json.loads(first)["seconds"]  # what the stopped run's fold took counts in the total
+    assert res.folds_seconds == pytest.approx(fold0 + sum(round(t, 1) for t in res.fold_seconds), abs=0.5)
     assert (out / "fold0" / "heldout.json").read_text() == first
     assert len(_rows(out / "suspects.csv")) == len(res.rows)
     res = runner.invoke(
