@@ -107,23 +107,20 @@ def section(name: str) -> list[str]:
     doc = _docstring(name)
     title = first_sentence(doc)
     what = " ".join(doc.split("\n\n")[0].split())[len(title) :].strip()
-    lines = [f"## `{name}`", "", f"{title} {what}".strip(), ""]
+    lines = [f"## `{name}`", f"{title} {what}".strip(), ""]  # a paragraph may follow its heading directly
     module = importlib.import_module(f"bench.{name}")
     render = getattr(module, "report", _generic)
     for label, entry in entries(json.loads((RESULTS / f"{name}.json").read_text())).items():
         if label:
             lines.append(f"### {label}")  # the run line follows the heading directly
-        lines += [
+        lines.append(
             f"`{entry.get('command', '?')}` · commit {entry.get('commit', '?')} · {entry.get('date', '?')} · "
-            f"{entry.get('machine', '?')}",
-            "",
-        ]
+            f"{entry.get('machine', '?')}"
+        )
         if entry.get("provenance"):
-            lines += [f"*{entry['provenance']}*", ""]
-        for note in entry.get("notes", []):
-            lines.append(f"- {note}")
-        if entry.get("notes"):
-            lines.append("")
+            lines += ["", f"*{entry['provenance']}*"]
+        lines += [f"- {note}" for note in entry.get("notes", [])]  # a list may follow a paragraph directly
+        lines.append("")
         body = render(entry)
         lines += [*body, ""] if body else []
     return lines
