@@ -1,4 +1,5 @@
-"""Colour histograms of candidate crops, for the look-alike test (``mtcm_viz.reliability.lookalikes``).
+"""Colour histograms of candidate crops, for the look-alike test (``mtcm_viz.reliability.lookalikes``, which
+compares them).
 
 The pretrained image encoders see a kind's shape better than its colour: to them a red cup and a blue cup are
 close. A coarse RGB histogram of each crop (``COLOUR_BINS`` levels per channel: robust to lighting and to the
@@ -38,9 +39,3 @@ def scene_histograms(image_path: Path, boxes) -> np.ndarray:
     with Image.open(image_path) as im:
         rgb = np.asarray(im.convert("RGB"))
     return crop_histograms(rgb, boxes)
-
-
-def colour_overlap(hists: np.ndarray) -> np.ndarray:
-    """(n, n) Bhattacharyya coefficients of one scene's histograms: 1 for the same colours, 0 for none shared."""
-    root = np.sqrt(np.asarray(hists, dtype=np.float64))
-    return root @ root.T

@@ -3,8 +3,8 @@ model's own doubt (a red cup and a red ball it cannot tell apart), whatever the 
 
 How alike two candidates are (``LOOKALIKE_MEASURE``, "appearance+colour"): the cosine of the image encoder's
 features of their crops (the pretrained encoder's, which no training changes) times the overlap of their colour
-histograms (``mtcm_viz.features.colour``; the encoders see a kind's shape better than its colour, so two cups of
-different colours are close to them). Both are 1 for an object and its copy. Two candidates look alike when they
+histograms (``mtcm_viz.features.colour``, compared by ``colour_overlap``; the encoders see a kind's shape better
+than its colour, so two cups of different colours are close to them). Both are 1 for an object and its copy. Two candidates look alike when they
 are at least as alike as the ``LOOKALIKE_SHARE`` closest of all the pairs of candidates that share a scene in the
 checkpoint's calibration split: a cut chosen on data carved from training and stored in the checkpoint
 (``Calibration.lookalike_similarity``, with the measure it cuts, ``lookalike_measure``; checkpoints calibrated
@@ -20,7 +20,6 @@ from typing import Final
 import numpy as np
 
 from mtcm_viz.defaults import LOOKALIKE_SHARE
-from mtcm_viz.features.colour import colour_overlap
 
 MIN_PAIRS = 20  # fewer pairs than this in the calibration split: no cut (triage then reads the words alone)
 MEASURES: Final = ("appearance", "appearance+colour")  # what a cut was taken on: the cosine, or it times colour
@@ -32,6 +31,13 @@ Colours = Callable[[int], np.ndarray]  # scene index -> its candidates' colour h
 def _unit(img) -> np.ndarray:
     x = np.asarray(img, dtype=np.float64)
     return x / np.maximum(np.linalg.norm(x, axis=1, keepdims=True), 1e-12)
+
+
+def colour_overlap(hists: np.ndarray) -> np.ndarray:
+    """(n, n) Bhattacharyya coefficients of one scene's colour histograms (each summing to 1): 1 for the same
+    colours, 0 for none shared."""
+    root = np.sqrt(np.asarray(hists, dtype=np.float64))
+    return root @ root.T
 
 
 def scene_similarity(x: np.ndarray, cand_offset: np.ndarray, k: int, colours: Colours | None) -> np.ndarray:

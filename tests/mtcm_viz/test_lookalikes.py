@@ -12,8 +12,8 @@ import pytest
 from mtcm_viz.data.grammar import CATEGORIES, COLOURS, Obj
 from mtcm_viz.data.schema import BIN_NAMES
 from mtcm_viz.data.synth import BIN_BOXES, OBJ_PX, _place, render
-from mtcm_viz.features.colour import colour_overlap, crop_histograms
-from mtcm_viz.reliability.lookalikes import joined, lookalike_cut, lookalike_pairs, parsed
+from mtcm_viz.features.colour import crop_histograms
+from mtcm_viz.reliability.lookalikes import colour_overlap, joined, lookalike_cut, lookalike_pairs, parsed
 from tests.conftest import cli_predict, write_split
 
 
