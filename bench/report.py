@@ -32,14 +32,9 @@ ORDER = (  # the pipeline's order: models, their speed, then what triage and the
     "results",
 )
 INTRO = """# Results
+Measured on this repository's synthetic benchmark (PFN-PIC layout), 2 CPU cores, MiniLM-L6 text features and EfficientNet-Lite0 image features, unless a result says otherwise. Nothing is tuned on a validation split: Platt scaling, thresholds and the conformal quantiles come from the calibration split carved from training.
 
-Measured on this repository's synthetic benchmark (PFN-PIC layout), 2 CPU cores, MiniLM-L6 text features and
-EfficientNet-Lite0 image features, unless a result says otherwise. Nothing is tuned on a validation split:
-Platt scaling, thresholds and the conformal quantiles come from the calibration split carved from training.
-
-This file is written by `python -m bench report` from `bench/results/*.json` (one file per benchmark, each
-result with the command, commit, machine and date that made it); edit those, not this. How a figure was
-reached is in git's history of this file. `python -m bench` lists every benchmark."""
+This file is written by `python -m bench report` from `bench/results/*.json` (one file per benchmark, each result with the command, commit, machine and date that made it); edit those, not this. How a figure was reached is in git's history of this file. `python -m bench` lists every benchmark."""
 
 
 def _docstring(name: str) -> str:

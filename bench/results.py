@@ -37,6 +37,7 @@ GAMMAS = list(REGION_GAMMAS)
 def run_one(data, out, cache, *, model, text, source_head, conditioning, seed, epochs, fraction):
     from mtcm_viz.evaluate import evaluate
     from mtcm_viz.features.encoders import EncoderSpec
+    from mtcm_viz.io import CONFIG_FILE
     from mtcm_viz.training.trainer import TrainOptions, train
 
     # the README's tables of this script used the paper's recipe at demo sizes (before issue 9's recipe)
@@ -58,9 +59,11 @@ def run_one(data, out, cache, *, model, text, source_head, conditioning, seed, e
     )
 
     t = time.perf_counter()
-    train(data, out, opts)
+    reused = (out / CONFIG_FILE).is_file()  # a stopped run of this benchmark: its finished trainings are kept
+    if not reused:
+        train(data, out, opts)
     res = evaluate(out, data, gammas=GAMMAS, trials=5, cache_dir=cache)
-    res["train_seconds"] = time.perf_counter() - t
+    res["train_seconds"] = None if reused else time.perf_counter() - t
     return res
 
 
@@ -86,7 +89,7 @@ def main() -> None:
     data, cache = out / "data", out / "cache"
     if not (data / "en.train.jsonl").is_file():
         generate(data, scenes=args.scenes, val_scenes=20, seed=7)
-    results: dict = {"config": vars(args) | {"out": str(out)}}
+    results: dict = {"config": {k: str(v) if isinstance(v, Path) else v for k, v in vars(args).items()}}
     results["ablation"] = _ablation(data, out, cache, args)
     results["region"] = _region(data, out, cache, args)
     results["triage_agreement"] = triage_agreement(data, out, cache, args.seeds)
@@ -174,7 +177,7 @@ def triage_agreement(data, out, cache, seeds):
         for s in seeds:
             rrd = out / f"{pattern.format(s)}.rrd"
             predict(checkpoint=out / "runs" / pattern.format(s), data=data, sink=Sink(save=rrd), cache_dir=cache)
-            per_seed.append(report(read_run(rrd))["agreement"])
+            per_seed.append(report(read_run(rrd)).agreement)
         res[name] = {k: {m: agg([p[k][m] for p in per_seed]) for m in ("precision", "recall")} for k in per_seed[0]}
         print(name, res[name], file=sys.stderr, flush=True)
     return res
@@ -188,13 +191,13 @@ def print_tables(results) -> None:
     print("\n| Method | Top-1 [%] |\n|---|---|")
     for name, e in results["ablation"].items():
         print(f"| {name} | {fmt(e['top1'])} |")
-    for frac, block in results["region"].items():
-        print(f"\nTraining size {float(frac):.0%}:\n")
-        print("| Method | Top-1 | " + " | ".join(f"γ={g}" for g in GAMMAS) + " | F1 γ=1 | AUC γ=1 |")
-        print("|---|---|" + "---|" * len(GAMMAS) + "---|---|")
+    print("\n| Training size | Method | Top-1 | " + " | ".join(f"γ={g}" for g in GAMMAS) + " | F1 γ=1 | AUC γ=1 |")
+    print("|---|---|---|" + "---|" * len(GAMMAS) + "---|---|")
+    for frac, block in results["region"].items():  # one table: each row says its training share
         for name, e in block.items():
             cells = " | ".join(fmt(e["region"][str(g)]) for g in GAMMAS)
-            print(f"| {name} | {fmt(e['top1'])} | {cells} | {fmt(e['f1']['1'])} | {fmt(e['auc']['1'])} |")
+            row = f"{fmt(e['top1'])} | {cells} | {fmt(e['f1']['1'])} | {fmt(e['auc']['1'])}"
+            print(f"| {float(frac):.0%} | {name} | {row} |")
     print("\n| Model | category vs tag | precision [%] | recall [%] |\n|---|---|---|---|")
     for name, block in results.get("triage_agreement", {}).items():
         for k, v in block.items():
