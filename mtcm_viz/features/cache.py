@@ -200,14 +200,21 @@ def extract_text(
 # --- images -----------------------------------------------------------------------------------
 
 
+def pixel_box(box, width: int, height: int) -> tuple[int, int, int, int]:
+    """The whole pixels (x0, y0, x1, y1) an xywh box covers, clipped to a ``width`` x ``height`` image (empty
+    when the box lies outside it: x1 <= x0 or y1 <= y0)."""
+    x, y, w, h = box
+    x0, y0 = max(int(np.floor(x)), 0), max(int(np.floor(y)), 0)
+    return x0, y0, min(int(np.ceil(x + w)), width), min(int(np.ceil(y + h)), height)
+
+
 def crops_of(image, boxes: list[list[float]], size: int) -> np.ndarray:
     """(N, size, size, 3) uint8 crops of xywh boxes, resized (bilinear)."""
     from PIL import Image
 
     out = np.empty((len(boxes), size, size, 3), dtype=np.uint8)
-    for k, (x, y, w, h) in enumerate(boxes):
-        x0, y0 = max(int(np.floor(x)), 0), max(int(np.floor(y)), 0)
-        x1, y1 = min(int(np.ceil(x + w)), image.width), min(int(np.ceil(y + h)), image.height)
+    for k, box in enumerate(boxes):
+        x0, y0, x1, y1 = pixel_box(box, image.width, image.height)
         x1, y1 = max(x1, x0 + 1), max(y1, y0 + 1)
         out[k] = np.asarray(image.crop((x0, y0, x1, y1)).resize((size, size), Image.BILINEAR))
     return out

@@ -13,6 +13,8 @@ from typing import Final
 
 import numpy as np
 
+from mtcm_viz.features.cache import pixel_box
+
 COLOUR_BINS: Final = 4  # levels per channel: a 64-bin RGB histogram
 
 
@@ -21,9 +23,8 @@ def crop_histograms(image: np.ndarray, boxes) -> np.ndarray:
     ``image`` (H, W, 3 uint8); a box with no pixel inside the image gets a uniform histogram."""
     h_img, w_img = image.shape[:2]
     out = np.full((len(boxes), COLOUR_BINS**3), 1.0 / COLOUR_BINS**3)
-    for k, (x, y, w, h) in enumerate(boxes):
-        x0, y0 = max(int(np.floor(x)), 0), max(int(np.floor(y)), 0)
-        x1, y1 = min(int(np.ceil(x + w)), w_img), min(int(np.ceil(y + h)), h_img)
+    for k, box in enumerate(boxes):
+        x0, y0, x1, y1 = pixel_box(box, w_img, h_img)
         if x1 <= x0 or y1 <= y0:
             continue
         q = image[y0:y1, x0:x1].reshape(-1, 3).astype(np.int64) * COLOUR_BINS // 256

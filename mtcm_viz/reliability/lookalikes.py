@@ -4,12 +4,12 @@ model's own doubt (a red cup and a red ball it cannot tell apart), whatever the 
 How alike two candidates are (``LOOKALIKE_MEASURE``, "appearance+colour"): the cosine of the image encoder's
 features of their crops (the pretrained encoder's, which no training changes) times the overlap of their colour
 histograms (``mtcm_viz.features.colour``, compared by ``colour_overlap``; the encoders see a kind's shape better
-than its colour, so two cups of different colours are close to them). Both are 1 for an object and its copy. Two candidates look alike when they
-are at least as alike as the ``LOOKALIKE_SHARE`` closest of all the pairs of candidates that share a scene in the
-checkpoint's calibration split: a cut chosen on data carved from training and stored in the checkpoint
-(``Calibration.lookalike_similarity``, with the measure it cuts, ``lookalike_measure``; checkpoints calibrated
-before colour was read store "appearance", the cosine alone, and are read so). Triage calls a set ``ambiguous``
-only where its two best candidates look alike.
+than its colour, so two cups of different colours are close to them). Both are 1 for an object and its copy.
+Two candidates look alike when they are at least as alike as the ``LOOKALIKE_SHARE`` closest of all the pairs of
+candidates that share a scene in the checkpoint's calibration split: a cut chosen on data carved from training
+and stored in the checkpoint (``Calibration.lookalike_similarity``, with the measure it cuts,
+``lookalike_measure``; checkpoints calibrated before colour was read store "appearance", the cosine alone, and are
+read so). Triage calls a set ``ambiguous`` only where its two best candidates look alike.
 """
 
 from __future__ import annotations

@@ -266,7 +266,7 @@ def audit(
             pred["seconds"] = round(time.perf_counter() - t, 1)  # a resumed audit still knows what each fold took
             write_text_atomic(done, json.dumps(pred))
             preds.append(pred)
-            spent.append(time.perf_counter() - t)
+            spent.append(pred["seconds"])
         if on_fold:
             left = folds - f - 1
             on_fold(f + 1, folds, time.perf_counter() - t0, float(np.mean(spent)) * left if spent else None)
