@@ -16,7 +16,7 @@ from mtcm_viz.checkpoint import Checkpoint, load_checkpoint
 from mtcm_viz.data import load_split
 from mtcm_viz.data.schema import IMAGE_KEY, Dataset
 from mtcm_viz.errors import UserError
-from mtcm_viz.inputs import FeatureSet, Scores, build_inputs, score_all
+from mtcm_viz.inputs import FeatureSet, Scores, build_inputs, phrase_inputs, score_all
 from mtcm_viz.metrics import source_accuracy
 from mtcm_viz.reliability.calibration import (
     IDENTITY,
@@ -31,6 +31,7 @@ from mtcm_viz.reliability.calibration import (
 from mtcm_viz.reliability.conformal import MIN_NONE, default_coverage
 from mtcm_viz.reliability.lookalikes import LOOKALIKE_MEASURE, lookalike_cut, lookalike_pairs
 from mtcm_viz.reliability.shift import data_checks
+from mtcm_viz.words.facets import landmark_phrase
 from mtcm_viz.words.wording import words
 
 
@@ -99,9 +100,29 @@ class Inference:
         pairs = lookalike_pairs(self.fs.appearance, self.fs.cand_offset, cal.lookalike_similarity, colours)
         return [pairs[k] for k in self.fs.sample_scene]
 
+    def landmarks(self) -> list[list[int] | None]:
+        """Per sample, the candidates its relation's landmark phrase names (``facets.landmark_phrase``: "the blue
+        box" of "the cup next to the blue box"), found by the model as it finds a target: the most likely and
+        every likely one (calibrated likelihood at least the threshold); None where the words have no such
+        phrase."""
+        todo = [(i, p) for i, s in enumerate(self.ds.samples) if (p := landmark_phrase(s.instruction)) is not None]
+        out: list[list[int] | None] = [None] * len(self.ds.samples)
+        if not todo:
+            return out
+        rows = [i for i, _ in todo]
+        fs = phrase_inputs(
+            self.fs, rows, [p for _, p in todo], self.ck.encoders, vocab=self.ck.vocab, device=self.device
+        )
+        cal = self.calibration
+        found = calibrate_scores(score_all(self.model, fs, device=self.device), cal).likelihood
+        for i, lik in zip(rows, found):
+            out[i] = sorted({int(np.argmax(lik))} | {int(k) for k in np.flatnonzero(lik >= cal.threshold)})
+        return out
+
     def triage_options(self) -> dict[str, Any]:
-        """``triage_samples``' keyword arguments: the calibration's source reader and the look-alikes."""
-        return {**self.calibration.triage_options(), "lookalikes": self.lookalikes()}
+        """``triage_samples``' keyword arguments: the calibration's source reader, the look-alikes and the
+        landmarks."""
+        return {**self.calibration.triage_options(), "lookalikes": self.lookalikes(), "landmarks": self.landmarks()}
 
     def score(self, *, calibrated: bool = True) -> Scores:
         """Likelihoods (calibrated by default) and source probabilities of every (instruction, candidate) pair."""

@@ -4,7 +4,7 @@ dimensions they give a model (``InputDims``), batches of pairs (``make_batch``) 
 from __future__ import annotations
 
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Final
 
 import numpy as np
@@ -14,7 +14,7 @@ from mtcm_model import ModelConfig
 from mtcm_model.batch import Batch
 from mtcm_viz.data.schema import BIN_NAMES, Dataset
 from mtcm_viz.errors import UserError
-from mtcm_viz.features.cache import Features, ProgressFactory, get_features
+from mtcm_viz.features.cache import Features, ProgressFactory, extract_text, get_features
 from mtcm_viz.features.colour import scene_histograms
 from mtcm_viz.features.encoders import EncoderSpec, load_text_encoder, word_tokens
 from mtcm_viz.words.source_names import read_source_names
@@ -139,6 +139,40 @@ def build_inputs(
     return fs, dims
 
 
+def _token_ids(texts: list[str], vocab: dict[str, int] | None, tokenizer, max_tokens: int) -> list[torch.Tensor]:
+    """Word ids with ``vocab``, else the ``tokenizer``'s sub-word ids, per text."""
+    if vocab is not None:
+        unk = vocab["<unk>"]
+        return [torch.tensor([vocab.get(w, unk) for w in word_tokens(t)][:max_tokens] or [unk]) for t in texts]
+    enc = tokenizer(texts, truncation=True, max_length=max_tokens)
+    return [torch.tensor(ids, dtype=torch.long) for ids in enc["input_ids"]]
+
+
+def phrase_inputs(
+    fs: FeatureSet,
+    samples: list[int],
+    phrases: list[str],
+    spec: EncoderSpec,
+    *,
+    vocab: dict[str, int] | None = None,
+    device: str = "cpu",
+) -> FeatureSet:
+    """``samples``' scenes read with other words, ``phrases`` (one per sample, a landmark phrase for example),
+    encoded as ``fs`` encodes its instructions; no targets. Features are rounded to the cache's float16, as an
+    instruction's are."""
+    idx = np.asarray(samples, dtype=np.int64)
+    if fs.text_kind == "features":
+        text = [t.half().float() for t in extract_text(phrases, spec, device=device)]
+    else:
+        tokenizer = None if fs.text_kind == "word" else load_text_encoder(spec.text_encoder)[0]
+        text = _token_ids(phrases, vocab if fs.text_kind == "word" else None, tokenizer, spec.max_tokens)
+    none = np.full(len(idx), -1, dtype=np.int64)
+    named = None if fs.named_by_words is None else [fs.named_by_words[i] for i in idx]
+    return replace(
+        fs, text=text, sample_scene=fs.sample_scene[idx], sample_target=none, sample_source=none, named_by_words=named
+    )
+
+
 def _feature_set(
     ds: Dataset, feats: Features, *, source_context: bool, vocab: dict[str, int] | None, tokenizer, max_tokens: int
 ) -> FeatureSet:
@@ -157,17 +191,9 @@ def _feature_set(
     img = feats.img
     if source_context:
         img = torch.cat([img, feats.src_img[torch.tensor(src_rows, dtype=torch.long)]], dim=1)
-    if vocab is not None:
-        unk = vocab["<unk>"]
-        text = [
-            torch.tensor([vocab.get(w, unk) for w in word_tokens(s.instruction)][:max_tokens] or [unk])
-            for s in ds.samples
-        ]
-        kind = "word"
-    elif tokenizer is not None:
-        enc = tokenizer([s.instruction for s in ds.samples], truncation=True, max_length=max_tokens)
-        text = [torch.tensor(ids, dtype=torch.long) for ids in enc["input_ids"]]
-        kind = "subword"
+    if vocab is not None or tokenizer is not None:
+        text = _token_ids([s.instruction for s in ds.samples], vocab, tokenizer, max_tokens)
+        kind = "word" if vocab is not None else "subword"
     else:
         kind = "features"
         assert feats.text is not None

@@ -80,6 +80,7 @@ def retriage(
             words=s["instruction"],
             candidate_boxes=recorded_boxes(s),
             lookalikes=parsed(s.get("candidate_lookalikes") or "", len(lik)),
+            landmarks=[int(k) for k in marks.split(",")] if (marks := s.get("phrase_landmarks")) else None,
             **opts,
         )
         out.append(

@@ -22,8 +22,10 @@ source reader is read and sure, only those in the source the words name: a look-
 3. ``ambiguous``     -- two or more candidates fit, and nothing in the words tells the two best apart (the
                         target and its most likely rival, or the two most likely where the target does not
                         fit; ``facets.telling_facet``: no size word where their sizes differ, no ordinal where
-                        they lie apart, no relation or negation, no named source that only one of them lies
-                        in), and the two look alike (``reliability.lookalikes``: the image encoder's features of
+                        they lie apart, no negation, no relation unless only one of them is next to what
+                        its landmark phrase names (``facets.both_next_to``, the landmark found by the model,
+                        ``Inference.landmarks``), no named source that only one of them lies in), and the
+                        two look alike (``reliability.lookalikes``: the image encoder's features of
                         their crops, where the checkpoint stored a cut): the words fit several, whether or not
                         the annotator's pick is among them.
 4. ``unsure``        -- the target and a rival fit, but something tells the two apart (``told_by``: the words'
@@ -48,7 +50,7 @@ import numpy as np
 
 from mtcm_viz.reliability.conformal import Conformal, candidates_of, set_members
 from mtcm_viz.triage.categories import CATEGORIES, ERROR_CATEGORIES
-from mtcm_viz.words.facets import telling_facet
+from mtcm_viz.words.facets import both_next_to, telling_facet
 
 __all__ = ["CATEGORIES", "ERROR_CATEGORIES"]  # re-exported: the names live in mtcm_viz.triage.categories
 
@@ -82,6 +84,7 @@ class SampleTriage:
     target_in_set: bool  # the annotated answer is in the set: the target; for an absent target, no candidate
     told_by: str | None = None  # ``unsure``: what tells the target from its closest rival (words or appearance)
     lookalikes: list[list[int]] | None = None  # every candidate's look-alikes (``reliability.lookalikes``)
+    landmarks: list[int] | None = None  # the candidates the words' landmark phrase names (``Inference.landmarks``)
 
     @property
     def set_candidates(self) -> list[int]:
@@ -112,10 +115,11 @@ def categorize(
     words: str | None = None,
     candidate_boxes: list | None = None,
     lookalikes: list[list[int]] | None = None,
+    landmarks: list[int] | None = None,
 ) -> SampleTriage:
     """The category of one sample from its candidate set ``members`` (default: the likely candidates), its
-    instruction's ``words``, its ``candidate_boxes`` (x, y, w, h each) and its candidates' ``lookalikes``
-    (see the module docstring for the priority order)."""
+    instruction's ``words``, its ``candidate_boxes`` (x, y, w, h each), its candidates' ``lookalikes`` and the
+    candidates its relation's ``landmarks`` phrase names (see the module docstring for the priority order)."""
     lik = np.asarray(likelihood, dtype=np.float64)
     members = set_members(lik, threshold) if members is None else list(members)
     in_set = candidates_of(members)
@@ -127,7 +131,7 @@ def categorize(
     if target is None:
         cat = "correct_reject" if not in_set else "false_accept"
         return SampleTriage(
-            cat, oc, None, float(lik[top]), top, pred_src, None, members, not in_set, lookalikes=lookalikes
+            cat, oc, None, float(lik[top]), top, pred_src, None, members, not in_set, None, lookalikes, landmarks
         )
     named = named_source if named_source is not None else source_probs[top] if source_probs is not None else None
     sure = SOURCE_CONFIDENCE if source_confidence is None else source_confidence  # None: not calibrated
@@ -146,7 +150,10 @@ def categorize(
         rival = next(k for k in fitting if k != first)
         if words is not None:
             src, box = candidate_sources, candidate_boxes or [None] * len(lik)
-            told = telling_facet(words, int(src[first]), int(src[rival]), box[first], box[rival])
+            ties = both_next_to(first, rival, landmarks, candidate_boxes)  # "next to the box" fits both
+            told = telling_facet(
+                words, int(src[first]), int(src[rival]), box[first], box[rival], relation_tells=not ties
+            )
         if told is None and lookalikes is not None and rival not in lookalikes[first]:
             told = "appearance"  # they do not look alike: what the words say of kind and colour fits one
         cat = "ambiguous" if told is None else "unsure" if first == target else "misclassified"
@@ -166,6 +173,7 @@ def categorize(
         target in in_set,
         told if cat == "unsure" else None,
         lookalikes,
+        landmarks,
     )
 
 
@@ -192,11 +200,12 @@ def triage_samples(
     read_sources: bool = True,
     source_confidence: float | None = None,
     lookalikes: list[list[list[int]]] | None = None,
+    landmarks: list[list[int] | None] | None = None,
 ) -> list[SampleTriage]:
     """The triage of every sample of a split from its scores (``inputs.Scores``) and candidate sets (default:
     the likely candidates); ``source_confidence``: how sure the source reader must be (the calibrated one;
-    default ``SOURCE_CONFIDENCE``); ``lookalikes``: per sample, each candidate's look-alikes
-    (``Inference.triage_options`` gives all three)."""
+    default ``SOURCE_CONFIDENCE``); ``lookalikes``: per sample, each candidate's look-alikes; ``landmarks``: per
+    sample, the candidates its relation's landmark phrase names (``Inference.triage_options`` gives them all)."""
     return [
         categorize(
             scores.likelihood[i],
@@ -211,6 +220,7 @@ def triage_samples(
             words=s.instruction,
             candidate_boxes=[b.as_xywh() for b in s.scene.candidates],
             lookalikes=None if lookalikes is None else lookalikes[i],
+            landmarks=None if landmarks is None else landmarks[i],
         )
         for i, s in enumerate(samples)
     ]

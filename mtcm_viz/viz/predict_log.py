@@ -271,6 +271,7 @@ def _sample_row(i: int, s: Sample, t: SampleTriage, scores: Scores, src_name, at
         candidate_sources=",".join(str(int(c)) for c in sc.candidate_sources),
         candidate_boxes=",".join(f"{v:.5g}" for b in sc.candidates for v in b.as_xywh()),
         candidate_lookalikes=joined(t.lookalikes),
+        phrase_landmarks=",".join(str(k) for k in t.landmarks or []),
         target_source_index=-1 if s.target_source is None else int(s.target_source),
         source_reader=_joined(_source_reader(i, t, scores)),
     )

@@ -64,6 +64,8 @@ class SampleRow:
     candidate_sources: str = field(default="", metadata=_RAW)  # every candidate's source index, comma-joined
     candidate_boxes: str = field(default="", metadata=_RAW)  # every candidate's x, y, w, h, comma-joined (4 each)
     candidate_lookalikes: str = field(default="", metadata=_RAW)  # per candidate its look-alikes ("+"), by ";"
+    phrase_landmarks: str = field(default="", metadata=_RAW)  # the candidates the words' landmark phrase names,
+    # comma-joined ("": no such phrase; triage.samples.categorize)
     target_source_index: int = field(default=-1, metadata=_RAW)  # the target's source index (-1: absent)
     source_reader: str = field(default="", metadata=_RAW)  # the source distribution triage read, comma-joined
     facets: tuple[str, ...] = field(
@@ -112,6 +114,7 @@ class SampleRow:
             ("candidate_sources", ""),
             ("candidate_boxes", ""),
             ("candidate_lookalikes", ""),
+            ("phrase_landmarks", ""),
             ("source_reader", ""),
             ("target_source_index", -1),
             ("set_size", -1),
@@ -168,6 +171,8 @@ class SampleRow:
             raise ValueError("field candidate_sources: a source index beyond the source reader's sources")
         if not -1 <= self.target_source_index < max(len(reader), max(sources) + 1):
             raise ValueError(f"field target_source_index is {self.target_source_index}, not a source of this scene")
+        if any(not 0 <= k < n for k in parse("phrase_landmarks", int)):
+            raise ValueError(f"field phrase_landmarks: a candidate index out of range for {n} candidates")
         if any(not -1 <= k < n for k in parse("set_members", int)):
             raise ValueError(f"field set_members: a candidate index out of range for {n} candidates")
 
@@ -193,6 +198,7 @@ _TYPES: Final = {  # what each field must be in the file (None allowed: missing)
     "candidate_sources": (str,),
     "candidate_boxes": (str,),
     "candidate_lookalikes": (str,),
+    "phrase_landmarks": (str,),
     "target_source_index": (int,),
     "source_reader": (str,),
     "attended": (int,),

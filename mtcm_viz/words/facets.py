@@ -101,20 +101,74 @@ Box = tuple[float, float, float, float] | list[float]  # x, y, width, height
 
 
 def telling_facet(
-    text: str, source_a: int, source_b: int, box_a: Box | None = None, box_b: Box | None = None
+    text: str,
+    source_a: int,
+    source_b: int,
+    box_a: Box | None = None,
+    box_b: Box | None = None,
+    *,
+    relation_tells: bool = True,
 ) -> str | None:
     """What in the words can tell two candidates apart, in sources ``source_a`` and ``source_b``: a size word, an
-    ordinal or comparative, a relation to a landmark, a negation, or a named source where the two lie in
-    different sources; None when the words use none of these (then what they say, a kind and a colour, can fit
-    both alike: the words fit several). With the candidates' boxes, a size word counts only where their sizes
-    differ and an ordinal only where they lie apart on its axis (``geometry_tells``)."""
+    ordinal or comparative, a relation to a landmark (unless ``relation_tells`` is False: both are next to what
+    the landmark phrase names, ``both_next_to``), a negation, or a named source where the two lie in different
+    sources; None when the words use none of these (then what they say, a kind and a colour, can fit both
+    alike: the words fit several). With the candidates' boxes, a size word counts only where their sizes differ
+    and an ordinal only where they lie apart on its axis (``geometry_tells``)."""
     f = facets(text)
     t = " ".join(text.lower().split())
     has_boxes = box_a is not None and box_b is not None
-    told = next((k for k in TELLING if f[k] and (not has_boxes or geometry_tells(k, t, box_a, box_b))), None)
+    tells = lambda k: (not has_boxes or geometry_tells(k, t, box_a, box_b)) and (k != "relation" or relation_tells)
+    told = next((k for k in TELLING if f[k] and tells(k)), None)
     if told is None and f["source"] and source_a != source_b:
         told = "source"
     return told
+
+
+# the words after a relation that end its landmark phrase: a clause, a place, a destination, a conjunction
+_LANDMARK_END: Final = (
+    r"(?:that|which|who|where|located|sitting|lying|placed|standing|kept|in|on|from|out|at|inside|off|to|into|"
+    r"onto|and|then|so|please)"
+)
+_LANDMARK_PHRASE: Final = re.compile(rf"\s+((?:[a-z'-]+\s+){{0,5}}?[a-z'-]+?)(?=\s+{_LANDMARK_END}\b|\s*[,.;!?]|\s*$)")
+
+
+def landmark_phrase(text: str) -> str | None:
+    """The words that name a relation's landmark ("the blue box" in "the red cup next to the blue box in the
+    left bin"), for the model to find it as it finds a target; None without a relation (or in Japanese)."""
+    t = " ".join(text.lower().split())
+    m = RELATION.search(t)
+    phrase = _LANDMARK_PHRASE.match(t, m.end()) if m else None
+    if phrase is None:
+        return None
+    words = phrase.group(1).removeprefix("the ")
+    return f"the {words}" if words not in ("", "the") else None
+
+
+NEXT_TO_REACH: Final = 1.5  # a candidate is next to a landmark no farther than this many times its nearest neighbour
+
+
+def _centre(b: Box) -> tuple[float, float]:
+    return b[0] + b[2] / 2, b[1] + b[3] / 2
+
+
+def next_to(k: int, landmarks: list[int], boxes: list[Box], reach: float = NEXT_TO_REACH) -> bool:
+    """Whether candidate ``k`` is next to one of ``landmarks``: the nearest is no farther from it than ``reach``
+    times its nearest neighbour among all the candidates ``boxes`` (centre to centre)."""
+    cx, cy = _centre(boxes[k])
+    dist = lambda j: ((_centre(boxes[j])[0] - cx) ** 2 + (_centre(boxes[j])[1] - cy) ** 2) ** 0.5
+    near = [dist(j) for j in landmarks if j != k]
+    others = [dist(j) for j in range(len(boxes)) if j != k]
+    return bool(near) and min(near) <= reach * min(others)
+
+
+def both_next_to(a: int, b: int, landmarks: list[int] | None, boxes: list[Box] | None) -> bool:
+    """Whether candidates ``a`` and ``b`` are both next to what a relation's landmark phrase names (``landmarks``:
+    the candidates the model finds for it; each of the two may be the other's, as in "the box next to the box"):
+    then "the cup next to the box" fits both, and the relation does not tell them apart. False without landmarks
+    or boxes (the words alone: it tells)."""
+    marks = landmarks or []
+    return bool(marks) and boxes is not None and next_to(a, marks, boxes) and next_to(b, marks, boxes)
 
 
 def geometry_tells(facet: str, text: str, a: Box, b: Box) -> bool:

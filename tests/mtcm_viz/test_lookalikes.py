@@ -155,3 +155,64 @@ def test_a_weak_model_puts_its_doubt_in_unsure_not_in_ambiguous(trained, tmp_pat
     # ... where the words alone (no look-alikes: checkpoints calibrated before the cut) call all of it ambiguous
     words_only = [t.category for t in triage_samples(inf.ds.samples, sc, cal.threshold, sets=sets)]
     assert words_only.count("ambiguous") == doubt and "unsure" not in words_only
+
+
+def test_a_relation_tells_look_alikes_apart_only_where_one_of_them_is_next_to_the_landmark():
+    from mtcm_viz.triage.samples import categorize
+    from mtcm_viz.words.facets import both_next_to, landmark_phrase
+
+    assert landmark_phrase("Grab the red cup right next to the blue box that is in the left bin.") == "the blue box"
+    assert landmark_phrase("the cup beside green bottle, then put it in the right box") == "the green bottle"
+    assert landmark_phrase("bring me the red cup from the left box") is None  # no relation
+    words = "bring me the red cup next to the blue box"
+    lik, alike = np.array([0.9, 0.8, 0.1, 0.05]), [[1], [0], [], []]  # two red cups (0, 1), a box (2), a ball (3)
+    flank = [(10, 10, 10, 10), (50, 10, 10, 10), (30, 10, 10, 10), (90, 90, 10, 10)]  # a cup either side of it
+    apart = [(10, 10, 10, 10), (80, 80, 10, 10), (30, 10, 10, 10), (95, 95, 10, 10)]  # the other cup by the ball
+
+    def triage(boxes, landmarks):
+        kw = dict(candidate_sources=[0] * 4, words=words, candidate_boxes=boxes, lookalikes=alike)
+        return categorize(lik, 0, 0.5, landmarks=landmarks, **kw)
+
+    assert both_next_to(0, 1, [2], flank) and not both_next_to(0, 1, [2], apart)
+    assert triage(flank, [2]).category == "ambiguous"  # "next to the blue box" fits both cups
+    t = triage(apart, [2])
+    assert (t.category, t.told_by) == ("unsure", "relation")  # it fits one: the model's doubt
+    assert triage(flank, None).told_by == "relation"  # no landmark found: the words alone tell
+    pair = [(10, 10, 10, 10), (25, 10, 10, 10), (60, 60, 10, 10), (90, 90, 10, 10)]  # two cups side by side
+    assert both_next_to(0, 1, [0, 1], pair)  # "the cup next to the cup": each is the other's landmark
+
+
+def test_the_model_finds_a_relations_landmark_and_the_recording_keeps_it(trained, tmp_path):
+    import json
+    import os
+
+    from mtcm_viz.inference import prepare_inference
+    from mtcm_viz.triage.retriage import retriage
+    from mtcm_viz.viz.readback import read_run
+
+    data, run, cache, _ = trained
+    rel = tmp_path / "relations"
+    rel.mkdir()
+    os.symlink(data / "image_file", rel / "image_file")
+    os.symlink(data / "en.train.jsonl", rel / "en.train.jsonl")
+    scenes, named = [], []
+    for line in (data / "en.validation.jsonl").read_text().splitlines():
+        sc = json.loads(line)
+        objs = sc["objects"]
+        said = [o["instructions"][0].removeprefix("bring me ") for o in objs]  # "the red cup"
+        centre = lambda o: np.array([o["bbox"]["x"] + o["bbox"]["width"] / 2, o["bbox"]["y"] + o["bbox"]["height"] / 2])
+        for k, o in enumerate(objs):
+            others = [j for j in range(len(objs)) if said[j] != said[k]]
+            nb = min(others, key=lambda j: np.linalg.norm(centre(objs[j]) - centre(o)))
+            o["instructions"], o["instruction_tags"] = [f"bring me {said[k]} next to {said[nb]}"], [["relation"]]
+            named.append(nb)
+        scenes.append(sc)
+    write_split(rel, scenes)
+    found = prepare_inference(run, rel, cache_dir=cache).landmarks()
+    assert all(f is not None for f in found) and len(found) == len(named)
+    assert np.mean([nb in f for nb, f in zip(named, found)]) >= 0.8  # "the blue box" is found as a target is
+    rrd = tmp_path / "rel.rrd"
+    cli_predict(run, rel, rrd, cache)
+    rec = read_run(rrd)
+    assert [[int(k) for k in s["phrase_landmarks"].split(",")] for s in rec.samples] == found
+    assert [s["category"] for s in retriage(rec).samples] == [s["category"] for s in rec.samples]
