@@ -70,6 +70,11 @@ def quoted() -> list[tuple[str, str]]:
     audit = _entry("audit", "MTCM default preset, 3 folds, synth seed 8 other phrasing, 400 scenes, label noise 0.04")
     out.append((f"took {audit['audit_minutes']:.0f} min on 2 cores ({audit['audit_over_train']:.1f} times", "audit"))
     out.append((f"precision {audit['precision_at_k']:.2f} at K, recall {audit['recall_at_2k']:.2f} within", "audit"))
+    pfn = _entry(
+        "audit",
+        "MTCM default preset, 3 folds, PFN-PIC size (synth --size pfn-pic, seed 12, other phrasing), label noise 0.04",
+    )
+    out.append((f"features: precision {pfn['precision_at_k']:.2f}, recall {pfn['recall_at_2k']:.2f}", "audit"))
 
     t2 = _entry("table2")["s11 (200 training images), validation split, 10 epochs, seeds 0-2"]["table"]
     rows = {(r[1], r[2]): r for r in t2["rows"]}
