@@ -129,6 +129,7 @@ def measure(
     out["region_g1_own"] = (ev["region_gamma_threshold"].get("1") or {}).get("mean")
     out["coverage"] = {}
     sets_at = {}
+    opts = inf.triage_options()  # look-alikes and landmarks: one reading, whatever the coverage
     for c in (*COVERAGES, HIGH):
         rep = coverage_report(sc.likelihood, targets, conf, c)
         sets = sets_at[c] = candidate_sets(sc.likelihood, cal.threshold, conf, c)
@@ -136,12 +137,12 @@ def measure(
             len(candidates_of(m)) for m, t, tg in zip(sets, targets, tags) if t is not None and "ambiguous" not in tg
         ]
         rep["mean_set_size_single"] = float(np.mean(single)) if single else None
-        tri = triage_samples(ds.samples, sc, cal.threshold, sets=sets, **inf.triage_options())
+        tri = triage_samples(ds.samples, sc, cal.threshold, sets=sets, **opts)
         rep["agreement"] = agreement_table([t.category for t in tri], list(tags))
         rep["categories"] = {k: [t.category for t in tri].count(k) for k in sorted({t.category for t in tri})}
         out["coverage"][str(c)] = rep
     # before the sets: the likely candidates at the calibrated threshold (what triage did without them)
-    tri = triage_samples(ds.samples, sc, cal.threshold, **inf.triage_options())
+    tri = triage_samples(ds.samples, sc, cal.threshold, **opts)
     out["threshold_sets"] = {"agreement": agreement_table([t.category for t in tri], list(tags))}
     out["ambiguity_ceiling"] = ambiguity_ceiling(sc.likelihood, targets, tags)
     out["ambiguous_by_destination"] = {}

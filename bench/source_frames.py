@@ -68,9 +68,10 @@ def source_frames(run: Path, data: Path, cache: Path | None) -> dict[str, collec
                 r["read_right"] += right
                 r["sure"] += float(np.max(named)) >= sure
                 r["sure_right"] += float(np.max(named)) >= sure and right
+    opts = inf.triage_options()  # look-alikes and landmarks: one reading, whatever the coverage
     for cat, cov in CATEGORIES.items():
         sets = candidate_sets(sc.likelihood, cal.threshold, cal.sets, cov)
-        tri = triage_samples(samples, sc, cal.threshold, sets=sets, **inf.triage_options())
+        tri = triage_samples(samples, sc, cal.threshold, sets=sets, **opts)
         for key, s, t in zip(keys, samples, tri):
             tagged, called = cat in s.tags, t.category == cat
             rows[key][f"{cat}_tag"] += tagged

@@ -47,10 +47,11 @@ def measure(run: Path, data: Path, cache: Path | None) -> dict:
     tags = [tuple(s.tags) for s in ds.samples]
     out = {"run": str(run), "stored_coverage": cal.coverage, "epoch": inf.ck.info.get("epoch"), "at": {}}
     out["top1"] = float(np.mean([int(np.argmax(lik)) == t for lik, t in zip(sc.likelihood, targets) if t is not None]))
+    opts = inf.triage_options()  # look-alikes and landmarks: one reading, whatever the coverage
     for c in sorted({0.9, cal.coverage}):
         rep = coverage_report(sc.likelihood, targets, cal.sets, c)
         sets = candidate_sets(sc.likelihood, cal.threshold, cal.sets, c)
-        tri = triage_samples(ds.samples, sc, cal.threshold, sets=sets, **inf.triage_options())
+        tri = triage_samples(ds.samples, sc, cal.threshold, sets=sets, **opts)
         plain = [
             len(candidates_of(m))
             for m, t, tg in zip(sets, targets, tags)

@@ -163,9 +163,10 @@ def phrase_inputs(
     idx = np.asarray(samples, dtype=np.int64)
     if fs.text_kind == "features":
         text = [t.half().float() for t in extract_text(phrases, spec, device=device)]
-    else:
-        tokenizer = None if fs.text_kind == "word" else load_text_encoder(spec.text_encoder)[0]
-        text = _token_ids(phrases, vocab if fs.text_kind == "word" else None, tokenizer, spec.max_tokens)
+    elif fs.text_kind == "word":
+        text = _token_ids(phrases, vocab, None, spec.max_tokens)
+    else:  # sub-word ids for a fine-tuned text encoder
+        text = _token_ids(phrases, None, load_text_encoder(spec.text_encoder)[0], spec.max_tokens)
     none = np.full(len(idx), -1, dtype=np.int64)
     named = None if fs.named_by_words is None else [fs.named_by_words[i] for i in idx]
     return replace(

@@ -10,6 +10,7 @@ the README.
 
 from __future__ import annotations
 
+import math
 import re
 from typing import Final
 
@@ -142,7 +143,7 @@ def landmark_phrase(text: str) -> str | None:
     if phrase is None:
         return None
     words = phrase.group(1).removeprefix("the ")
-    return f"the {words}" if words not in ("", "the") else None
+    return f"the {words}" if words != "the" else None  # the group holds a word at least
 
 
 NEXT_TO_REACH: Final = 1.5  # a candidate is next to a landmark no farther than this many times its nearest neighbour
@@ -155,11 +156,10 @@ def _centre(b: Box) -> tuple[float, float]:
 def next_to(k: int, landmarks: list[int], boxes: list[Box], reach: float = NEXT_TO_REACH) -> bool:
     """Whether candidate ``k`` is next to one of ``landmarks``: the nearest is no farther from it than ``reach``
     times its nearest neighbour among all the candidates ``boxes`` (centre to centre)."""
-    cx, cy = _centre(boxes[k])
-    dist = lambda j: ((_centre(boxes[j])[0] - cx) ** 2 + (_centre(boxes[j])[1] - cy) ** 2) ** 0.5
-    near = [dist(j) for j in landmarks if j != k]
-    others = [dist(j) for j in range(len(boxes)) if j != k]
-    return bool(near) and min(near) <= reach * min(others)
+    c = _centre(boxes[k])
+    dist = {j: math.dist(c, _centre(b)) for j, b in enumerate(boxes) if j != k}
+    near = [dist[j] for j in landmarks if j != k]
+    return bool(near) and min(near) <= reach * min(dist.values())
 
 
 def both_next_to(a: int, b: int, landmarks: list[int] | None, boxes: list[Box] | None) -> bool:
