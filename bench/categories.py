@@ -19,14 +19,14 @@ def measure(run: Path, data: Path, cache: Path | None = None, coverage: float | 
     """One run's categories on ``data``'s validation split (the generator's tags only measure)."""
     from mtcm_viz.inference import prepare_inference
     from mtcm_viz.reliability.conformal import candidates_of, coverage_report
-    from mtcm_viz.triage.samples import agreement, candidate_sets, triage_samples
+    from mtcm_viz.triage.samples import agreement, triage_samples
 
     inf = prepare_inference(run, data, cache_dir=cache)
     cal, sc, ds = inf.calibration, inf.score(), inf.ds
     cover = cal.coverage if coverage is None else coverage
     targets = [s.target for s in ds.samples]
     tags = [tuple(s.tags) for s in ds.samples]
-    sets = candidate_sets(sc.likelihood, cal.threshold, cal.sets, cover)
+    sets = inf.candidate_sets(sc, cover)
     tri = triage_samples(ds.samples, sc, cal.threshold, sets=sets, **inf.triage_options())
     cats = [t.category for t in tri]
     with_t = [i for i, t in enumerate(targets) if t is not None]

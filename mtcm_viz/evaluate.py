@@ -158,7 +158,7 @@ def evaluate(
         region_thresholds=inf.calibration.region_thresholds,
     )
     sets = inf.calibration.sets
-    members = sets.sets(sc.likelihood, coverage, absent_error) if sets is not None else None
+    members = inf.candidate_sets(sc, coverage, absent_error=absent_error) if sets is not None else None
     p_raw, y = pairs_of(raw.likelihood, targets)
     p_cal, _ = pairs_of(sc.likelihood, targets)
     res.update(

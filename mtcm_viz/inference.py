@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -28,10 +28,10 @@ from mtcm_viz.reliability.calibration import (
     stopping_scenes,
     threshold_option,
 )
-from mtcm_viz.reliability.conformal import MIN_NONE, default_coverage
+from mtcm_viz.reliability.conformal import MIN_NONE, default_coverage, set_members
 from mtcm_viz.reliability.lookalikes import LOOKALIKE_MEASURE, lookalike_cut, lookalike_pairs
 from mtcm_viz.reliability.shift import data_checks
-from mtcm_viz.words.facets import landmark_phrase
+from mtcm_viz.words.facets import landmark_phrase, untold_lookalike
 from mtcm_viz.words.wording import words
 
 
@@ -46,6 +46,7 @@ class Inference:
     device: str
     members: tuple[Checkpoint, ...] = ()  # an ensemble's checkpoints (empty for one model)
     fitted: Calibration | None = None  # an ensemble's calibration, fitted on its members' calibration split
+    _options: dict[str, Any] | None = field(default=None, init=False, repr=False, compare=False)
 
     @property
     def calibration(self) -> Calibration:
@@ -100,12 +101,13 @@ class Inference:
         pairs = lookalike_pairs(self.fs.appearance, self.fs.cand_offset, cal.lookalike_similarity, colours)
         return [pairs[k] for k in self.fs.sample_scene]
 
-    def landmarks(self) -> list[list[int] | None]:
+    def landmarks(self, rows: list[int] | None = None) -> list[list[int] | None]:
         """Per sample, the candidates its relation's landmark phrase names (``facets.landmark_phrase``: "the blue
         box" of "the cup next to the blue box"), found by the model as it finds a target: the most likely and
         every likely one (calibrated likelihood at least the threshold); None where the words have no such
-        phrase."""
-        todo = [(i, p) for i, s in enumerate(self.ds.samples) if (p := landmark_phrase(s.instruction)) is not None]
+        phrase (and for samples not among ``rows``, when given)."""
+        rows = range(len(self.ds.samples)) if rows is None else rows
+        todo = [(i, p) for i in rows if (p := landmark_phrase(self.ds.samples[i].instruction)) is not None]
         out: list[list[int] | None] = [None] * len(self.ds.samples)
         if not todo:
             return out
@@ -121,8 +123,24 @@ class Inference:
 
     def triage_options(self) -> dict[str, Any]:
         """``triage_samples``' keyword arguments: the calibration's source reader, the look-alikes and the
-        landmarks."""
-        return {**self.calibration.triage_options(), "lookalikes": self.lookalikes(), "landmarks": self.landmarks()}
+        landmarks (computed once: the landmarks cost a pass of the model)."""
+        if self._options is None:
+            lookalikes, landmarks = self.lookalikes(), self.landmarks()
+            self._options = {**self.calibration.triage_options(), "lookalikes": lookalikes, "landmarks": landmarks}
+        return dict(self._options)
+
+    def candidate_sets(
+        self, scores: Scores, coverage: float, threshold: float | None = None, absent_error: float | None = None
+    ) -> list[list[int]]:
+        """Every sample's candidate set (``triage.samples.candidate_sets``' rule): conformal at ``coverage``, each
+        instruction at its group's quantile (``untold_groups``), or without a conformal calibration the candidates
+        at least ``threshold`` (default: the calibrated one) likely."""
+        cal = self.calibration
+        if cal.sets is None:
+            return [set_members(lik, resolve_threshold(threshold, cal)) for lik in scores.likelihood]
+        opts = self.triage_options()
+        groups = untold_groups(self.ds.samples, scores.likelihood, opts["lookalikes"], opts["landmarks"])
+        return cal.sets.sets(scores.likelihood, coverage, absent_error, groups)
 
     def score(self, *, calibrated: bool = True) -> Scores:
         """Likelihoods (calibrated by default) and source probabilities of every (instruction, candidate) pair."""
@@ -151,6 +169,25 @@ def scored_split_checks(
         cal.named_source_share,
         len(cal.sets.scores) if cal.sets is not None else None,
     )
+
+
+def untold_groups(
+    samples: list, likelihoods: list[np.ndarray], lookalikes: list | None, landmarks: list | None
+) -> list[int] | None:
+    """Per sample, its group for the candidate sets (``conformal.GROUPS``): 1 where the words leave the most likely
+    candidate and a look-alike of it untold apart (``facets.untold_lookalike``), else 0; None without
+    look-alikes (a checkpoint calibrated before their cut)."""
+    if lookalikes is None:
+        return None
+    marks = landmarks if landmarks is not None else [None] * len(samples)
+    out = []
+    for s, lik, las, lm in zip(samples, likelihoods, lookalikes, marks):
+        top = int(np.argmax(lik)) if len(lik) else -1
+        boxes = [b.as_xywh() for b in s.scene.candidates]
+        out.append(
+            int(top >= 0 and untold_lookalike(s.instruction, s.scene.candidate_sources, boxes, top, las[top], lm))
+        )
+    return out
 
 
 def calibrate_scores(sc: Scores, cal: Calibration) -> Scores:
@@ -268,7 +305,32 @@ def refit_calibration(
             calib = np.setdiff1d(calib, theirs.stop)
     if len(cks) > 1:
         rule = f"{rule}, shared by {len(cks)} ensemble members"
-    return held_out_calibrations(model, train_fs, split, device, calib=calib, rule=rule)[1]
+    cal = held_out_calibrations(model, train_fs, split, device, calib=calib, rule=rule)[1]
+    return grouped_calibration(cal, ck, model, train_ds, train_fs, calib, device)
+
+
+def grouped_calibration(
+    cal: Calibration | None,
+    ck: Checkpoint,
+    model: torch.nn.Module,
+    ds: Dataset,
+    fs: FeatureSet,
+    samples: np.ndarray,
+    device: str,
+) -> Calibration | None:
+    """``cal`` with its candidate sets' calibration instructions (``samples`` of ``ds``, the train split ``fs``
+    encodes; ``ck``: the checkpoint being calibrated, for its encoders) grouped as predict groups instructions
+    (``untold_groups``), so that each group's sets take its own quantile; ``cal`` unchanged without sets or a
+    look-alike cut."""
+    if cal is None or cal.sets is None or cal.lookalike_similarity is None:
+        return cal
+    rows = [int(i) for i in samples]
+    inf = Inference(ck, ds, fs, model, device, fitted=cal)
+    lik = calibrate_scores(score_all(model, fs, device=device, samples=np.asarray(rows)), cal).likelihood
+    las, marks = inf.lookalikes(), inf.landmarks(rows)
+    groups = untold_groups([ds.samples[i] for i in rows], lik, [las[i] for i in rows], [marks[i] for i in rows])
+    targets = [ds.samples[i].target for i in rows]
+    return dataclasses.replace(cal, conformal=cal.sets.grouped(lik, targets, groups).to_dict())
 
 
 def held_out_calibrations(

@@ -14,7 +14,7 @@ from mtcm_viz.inference import Inference, prepare_inference, resolve_threshold, 
 from mtcm_viz.reliability.calibration import IDENTITY, weak_model_warning
 from mtcm_viz.reliability.conformal import TOP_ONLY_NOTE, coverage_option
 from mtcm_viz.reliability.shift import warnings
-from mtcm_viz.triage.samples import candidate_sets, triage_samples
+from mtcm_viz.triage.samples import triage_samples
 from mtcm_viz.viz.predict_log import PredictSummary, log_predictions
 from mtcm_viz.viz.stream import Sink
 from mtcm_viz.words.wording import LANGS as WORD_LANGS
@@ -84,7 +84,7 @@ def predict(
             props["dataset_note"] = "synthetic demo split, generated on the fly"
         conformal = inf.calibration.sets
         coverage = inf.calibration.coverage if coverage is None else coverage
-        sets = candidate_sets(scores.likelihood, threshold, conformal, coverage)
+        sets = inf.candidate_sets(scores, coverage, threshold)
         props["set_rule"] = "conformal" if conformal else "threshold"
         top_only = bool(conformal) and conformal.top_only(coverage)
         if conformal:

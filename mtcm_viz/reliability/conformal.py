@@ -41,6 +41,16 @@ there is 1.30 against 1.44 (MTCM) and 1.21 against 1.27 (mtcm-ctx) for s_j = 1 -
 "likelihood"``, which calibrations stored before keep). The coverage guarantee is the same: any score fitted
 on exchangeable data gives it.
 
+Instructions whose words leave their most likely candidate and a look-alike of it untold apart (``groups``: the
+words say a kind and a colour that fit both, ``facets.untold_lookalike``) are calibrated apart from the others
+(Mondrian again, by a taxonomy that predict computes as it computes the sets: the model's top candidate, the
+calibrated look-alike cut, the words, and the landmark the model finds). Among them the target is the runner-up
+far more often, and a quantile over all instructions, dominated by the easy ones, left the twin out of the set:
+on the 400-image mtcm-ctx run of bench/categories.py the set held one of two twins for 32 of the 41 ambiguous
+instructions `triage` missed. Each group's quantile comes from its own calibration instructions, so the coverage
+holds in each group (and so overall); a group with too few instructions for the coverage
+(``min_rows``) takes the quantile over all.
+
 A maintained library (torchcp, mapie, crepes, puncc) was not used: each expects one fixed label space of
 classes per example and a classifier's softmax, while here the labels are a varying number of candidates
 plus "none" scored by independent region-wise likelihoods; the rule itself is the order statistic below.
@@ -78,6 +88,7 @@ LIKELIHOOD_RULE: Final = (  # calibrations stored before the relative score
     "no candidate only when max_j p_j < tau (the absent_error quantile of max p of instructions with a target), "
     "else the most likely one always (q then from scores 0 for instructions whose target it is)"
 )
+GROUPS: Final = ("rest", "untold")  # 0: the others, 1: the top candidate has a look-alike the words leave untold
 DIGITS: Final = 6  # significant digits of the stored scores
 SCORES: Final = ("ratio", "likelihood")  # a candidate's nonconformity: 1 - p_j / max p (since), 1 - p_j (before)
 
@@ -132,6 +143,7 @@ class Conformal:
     absent_error: float = ABSENT_ERROR  # the absent test's error rate on instructions with a target
     score: str = "likelihood"  # "ratio": s_j = 1 - p_j / max p (needs ``present``); "likelihood": 1 - p_j
     coverage: float = DEFAULT_COVERAGE  # the sets' default coverage, chosen at training (``default_coverage``)
+    groups: tuple[int, ...] = ()  # per ``present`` row, its group (index into GROUPS); empty: not grouped
 
     def error_rate(self, absent_error: float | None = None) -> float:
         """The absent test's error rate: ``absent_error`` checked, or the calibrated one."""
@@ -151,18 +163,29 @@ class Conformal:
         """max p of the ``present`` rows, sorted (sorted once: every set, cut and report reads it)."""
         return tuple(sorted(m for _, m in self.present))
 
-    def quantiles(self, coverage: float, absent_error: float | None = None) -> tuple[float, float | None]:
+    def group_rows(self, group: int | None, coverage: float) -> tuple[tuple[float, float], ...]:
+        """The ``present`` rows of ``group`` (all of them for None, without stored groups, or where the group has
+        fewer rows than the coverage needs, ``min_rows``)."""
+        if group is None or not self.groups:
+            return self.present
+        rows = tuple(r for r, g in zip(self.present, self.groups) if g == group)
+        return rows if len(rows) >= min_rows(coverage) else self.present
+
+    def quantiles(
+        self, coverage: float, absent_error: float | None = None, group: int | None = None
+    ) -> tuple[float, float | None]:
         """(q, q_none) at ``coverage``; q_none None without absent calibration instructions. With the absent
         test, an instruction whose target is the most likely candidate and passes the test scores 0 (the set
         always keeps that candidate), the others 1 - p_target / max p (``score`` "ratio"; 1 when the test
-        rejects) or 1 - p_target."""
+        rejects) or 1 - p_target. ``group``: q from that group's instructions (``group_rows``)."""
         if self.present:
             tau = self.absent_cut(absent_error)
             if self.score == "ratio":  # an empty set (m < tau) never holds the target: score 1
                 miss = lambda t, m: 1.0 - t / m if m >= tau and m > 0 else 1.0
             else:
                 miss = lambda t, m: 1.0 - t
-            kept = [0.0 if t >= m - 1e-12 and m >= tau else miss(t, m) for t, m in self.present]
+            rows = self.group_rows(group, coverage)
+            kept = [0.0 if t >= m - 1e-12 and m >= tau else miss(t, m) for t, m in rows]
             q = conformal_quantile(np.sort(kept), coverage)
         else:
             q = conformal_quantile(np.asarray(self.scores), coverage)
@@ -199,19 +222,44 @@ class Conformal:
         return self.sets([likelihood], coverage, absent_error)[0]
 
     def sets(
-        self, likelihoods: list[np.ndarray], coverage: float, absent_error: float | None = None
+        self,
+        likelihoods: list[np.ndarray],
+        coverage: float,
+        absent_error: float | None = None,
+        groups: list[int] | None = None,
     ) -> list[list[int]]:
-        """``members`` of each instruction (the quantiles computed once); a UserError for a coverage the sets
+        """``members`` of each instruction (the quantiles computed once); ``groups``: each instruction's group,
+        whose quantile its set takes where the calibration stores groups; a UserError for a coverage the sets
         cannot reach (``check_reachable``)."""
         q, qn = self.quantiles(self.check_reachable(coverage, absent_error), absent_error)
+        cut = {None: 1.0 - q}
+        if groups is not None and self.groups:
+            cut.update({g: 1.0 - self.quantiles(coverage, absent_error, g)[0] for g in range(len(GROUPS))})
+        else:
+            groups = [None] * len(likelihoods)
         tau = self.absent_cut(absent_error)
         relative = self.score == "ratio"
-        return [set_members(lik, 1.0 - q, qn, tau, relative=relative) for lik in likelihoods]
+        return [set_members(lik, cut[g], qn, tau, relative=relative) for lik, g in zip(likelihoods, groups)]
+
+    def grouped(self, likelihoods: list[np.ndarray], targets: list[int | None], groups: list[int]) -> Conformal:
+        """The same calibration with its ``present`` rows grouped: ``likelihoods`` and ``targets`` of the calibration
+        instructions it was fitted on (calibrated as then), ``groups`` one per instruction."""
+        rows = sorted(
+            (_digits(float(lik[t])), _digits(float(np.max(lik))), int(g))
+            for lik, t, g in zip(likelihoods, targets, groups)
+            if t is not None
+        )
+        if len(rows) != len(self.present):
+            raise ValueError(
+                f"grouped: {len(rows)} instructions with a target, the calibration has {len(self.present)}"
+            )
+        return dataclasses.replace(self, present=tuple((t, m) for t, m, _ in rows), groups=tuple(g for *_, g in rows))
 
     def to_dict(self, coverage: float | None = None, absent_error: float | None = None) -> dict[str, Any]:
         coverage = self.coverage if coverage is None else coverage
         e = self.error_rate(absent_error)
         q, qn = self.quantiles(coverage, e)
+        by_group = {n: self.quantiles(coverage, e, g)[0] for g, n in enumerate(GROUPS)} if self.groups else None
         return {
             "rule": self.rule,
             "score": self.score,
@@ -227,6 +275,9 @@ class Conformal:
             "scores": list(self.scores),
             "none_scores": list(self.none_scores),
             "present": [list(r) for r in self.present],
+            "groups": list(self.groups),
+            "group_quantiles": by_group,
+            "group_sizes": {n: self.groups.count(g) for g, n in enumerate(GROUPS)} if self.groups else None,
         }
 
     @classmethod
@@ -266,11 +317,26 @@ class Conformal:
             coverage = check_coverage(d.get("coverage", DEFAULT_COVERAGE))
         except ValueError as err:
             raise ValueError(f"conformal.{err}") from None
-        return cls(out["scores"], out["none_scores"], d.get("none_from", ""), rule, rows, e, score, coverage)
+        groups = d.get("groups", [])
+        if (
+            not isinstance(groups, list)
+            or (groups and len(groups) != len(rows))
+            or not all(isinstance(g, int) and not isinstance(g, bool) and 0 <= g < len(GROUPS) for g in groups)
+        ):
+            raise ValueError(f"conformal.groups must be empty or one of 0..{len(GROUPS) - 1} per present row")
+        return cls(
+            out["scores"], out["none_scores"], d.get("none_from", ""), rule, rows, e, score, coverage, tuple(groups)
+        )
 
     def with_coverage(self, coverage: float) -> Conformal:
         """The same scores with another default coverage."""
         return dataclasses.replace(self, coverage=check_coverage(coverage))
+
+
+def min_rows(coverage: float) -> int:
+    """The fewest calibration instructions whose quantile at ``coverage`` is not "every candidate": n with
+    ceil((n + 1) coverage) <= n."""
+    return math.ceil(check_coverage(coverage) / (1 - coverage) - 1e-9)
 
 
 def default_coverage(conformal: Conformal | None) -> float:

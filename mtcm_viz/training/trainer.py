@@ -37,7 +37,7 @@ from mtcm_viz.defaults import REGION_TRIALS
 from mtcm_viz.errors import UserError
 from mtcm_viz.features.cache import ProgressFactory
 from mtcm_viz.features.encoders import EncoderSpec, build_vocab, load_text_encoder
-from mtcm_viz.inference import check_device, check_scene_sizes, held_out, held_out_calibrations
+from mtcm_viz.inference import check_device, check_scene_sizes, grouped_calibration, held_out, held_out_calibrations
 from mtcm_viz.inputs import FeatureSet, build_inputs, make_batch, score_all
 from mtcm_viz.io import FolderLock
 from mtcm_viz.metrics import accuracy, region_draws, source_accuracy, top1
@@ -358,7 +358,7 @@ def _train_locked(
         )
     split = held_out(fs, len(train_ds.scenes), train_cfg).without(np.asarray(opts.exclude_scenes), fs.sample_scene)
     ck = ck.with_info(**_run_info(data, opts, train_cfg, model_cfg, train_ds, val_ds, split, dist))
-    loop = _Loop(model, forward, optimizers, fs, val_fs, val_ds, split, dist, train_cfg, ck, history)
+    loop = _Loop(model, forward, optimizers, fs, val_fs, val_ds, split, dist, train_cfg, ck, history, train_ds)
     curves_ctx = (
         training_curves(opts.rrd, model_type=model_cfg.model_type, preset=opts.preset)
         if opts.rrd and dist.main
@@ -367,7 +367,9 @@ def _train_locked(
     with curves_ctx as curves:
         stopper, stopped_at = _epochs(loop, start_epoch, curves, progress, on_epoch)
     if train_cfg.epochs == start_epoch and dist.main:  # nothing left to train: calibrate what is there
-        loop.ck = replace(loop.ck, calibration=held_out_calibrations(model, fs, split, dist.device)[1])
+        loop.ck = replace(
+            loop.ck, calibration=_final_calibration(loop, held_out_calibrations(model, fs, split, dist.device)[1])
+        )
         save_checkpoint(loop.ck.with_info(epoch=start_epoch, history=history), model, optimizers)
     teardown_distributed(dist)
     return TrainResult(
@@ -466,6 +468,7 @@ class _Loop:
     cfg: TrainConfig
     ck: Checkpoint
     history: list
+    train_ds: Dataset
     steps: int = 0
     data_s: float = 0.0
     model_s: float = 0.0
@@ -539,10 +542,18 @@ def _keep_best(loop: _Loop, stopper: EarlyStopping, last: int) -> None:
     loop.model.load_state_dict(stopper.state)
     for name, opt in loop.optimizers.items():
         opt.load_state_dict(stopper.optimizers[name])
-    loop.ck = replace(loop.ck, calibration=stopper.calibration)
+    loop.ck = replace(loop.ck, calibration=_final_calibration(loop, stopper.calibration))
     info = dict(epoch=stopper.best_epoch, stopped_early=last, history=loop.history)
     save_checkpoint(loop.ck.with_info(**info), loop.model, loop.optimizers)
     log.info("stopped at epoch %d: best early-stopping NLL at epoch %d", last, stopper.best_epoch)
+
+
+def _final_calibration(loop: _Loop, calibration):
+    """The checkpoint's calibration with its candidate sets grouped (``inference.grouped_calibration``): once, for
+    the weights the checkpoint keeps, since it reads every landmark phrase of the calibration split."""
+    return grouped_calibration(
+        calibration, loop.ck, loop.model, loop.train_ds, loop.fs, loop.split.calib, loop.dist.device
+    )
 
 
 def check_run_folder(out: Path, *, resume: bool, overwrite: bool) -> None:

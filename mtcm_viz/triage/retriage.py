@@ -17,6 +17,7 @@ from mtcm_viz.reliability.conformal import Conformal, absent_error_option, cover
 from mtcm_viz.reliability.lookalikes import parsed
 from mtcm_viz.triage.samples import CATEGORIES, candidate_sets, categorize
 from mtcm_viz.viz.readback import RunRecord
+from mtcm_viz.words.facets import untold_lookalike
 
 SWEEP: Final = tuple(round(0.05 * k, 2) for k in range(1, 20))  # thresholds of --sweep
 
@@ -65,22 +66,20 @@ def retriage(
     liks = [recorded_floats(s["likelihoods"]) for s in rec.samples]
     if any(not len(lik) for lik in liks):
         raise UserError(f"{rec.path}: written before likelihoods were stored per candidate; run predict again")
-    sets = candidate_sets(liks, th, conformal, cover, absent_error)
+    read = [recorded_words(s, len(lik)) for s, lik in zip(rec.samples, liks)]
+    groups = recorded_groups(read, liks) if conformal is not None and conformal.groups else None
+    sets = candidate_sets(liks, th, conformal, cover, absent_error, groups)
     opts = _reader_options(rec)
     out = []
-    for s, lik, members in zip(rec.samples, liks, sets):
+    for s, lik, members, words in zip(rec.samples, liks, sets, read):
         reader = recorded_floats(s["source_reader"])
         t = categorize(
             lik,
             None if s["target"] < 0 else s["target"],
             th,
-            candidate_sources=[int(x) for x in s["candidate_sources"].split(",")],
             named_source=reader if len(reader) else None,
             members=members,
-            words=s["instruction"],
-            candidate_boxes=recorded_boxes(s),
-            lookalikes=parsed(s.get("candidate_lookalikes") or "", len(lik)),
-            landmarks=[int(k) for k in marks.split(",")] if (marks := s.get("phrase_landmarks")) else None,
+            **words,
             **opts,
         )
         out.append(
@@ -99,6 +98,34 @@ def retriage(
         if conformal.present:
             run["absent_error"] = absent_error if absent_error is not None else conformal.absent_error
     return dataclasses.replace(rec, samples=out, run=run)
+
+
+def recorded_words(sample: dict, n: int) -> dict[str, Any]:
+    """What triage reads of a recorded sample beside its scores (``categorize``'s keyword arguments): the
+    words, the candidates' sources and boxes, their look-alikes and the landmarks."""
+    marks = sample.get("phrase_landmarks")
+    return {
+        "words": sample["instruction"],
+        "candidate_sources": [int(x) for x in sample["candidate_sources"].split(",")],
+        "candidate_boxes": recorded_boxes(sample),
+        "lookalikes": parsed(sample.get("candidate_lookalikes") or "", n),
+        "landmarks": [int(k) for k in marks.split(",")] if marks else None,
+    }
+
+
+def recorded_groups(read: list[dict[str, Any]], liks: list[np.ndarray]) -> list[int] | None:
+    """Each recorded sample's group for the candidate sets (``inference.untold_groups``, from what the recording
+    stores); None where a sample has no look-alikes recorded."""
+    if any(w["lookalikes"] is None for w in read):
+        return None
+    out = []
+    for w, lik in zip(read, liks):
+        top = int(np.argmax(lik))
+        las = w["lookalikes"][top]
+        out.append(
+            int(untold_lookalike(w["words"], w["candidate_sources"], w["candidate_boxes"], top, las, w["landmarks"]))
+        )
+    return out
 
 
 def recorded_boxes(sample: dict) -> list[list[float]] | None:

@@ -183,12 +183,14 @@ def candidate_sets(
     conformal: Conformal | None,
     coverage: float,
     absent_error: float | None = None,
+    groups: list[int] | None = None,
 ) -> list[list[int]]:
     """Every sample's candidate set: conformal at ``coverage`` (and the absent test at ``absent_error``, default
-    the calibrated one) when calibrated, else the likely candidates."""
+    the calibrated one; ``groups``: each sample's group, ``inference.untold_groups``) when calibrated, else the
+    likely candidates."""
     if conformal is None:
         return [set_members(lik, threshold) for lik in likelihoods]
-    return conformal.sets(likelihoods, coverage, absent_error)
+    return conformal.sets(likelihoods, coverage, absent_error, groups)
 
 
 def triage_samples(

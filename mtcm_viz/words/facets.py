@@ -171,6 +171,32 @@ def both_next_to(a: int, b: int, landmarks: list[int] | None, boxes: list[Box] |
     return bool(marks) and boxes is not None and next_to(a, marks, boxes) and next_to(b, marks, boxes)
 
 
+def untold_lookalike(
+    text: str,
+    sources: list[int],
+    boxes: list[Box] | None,
+    top: int,
+    lookalikes: list[int],
+    landmarks: list[int] | None = None,
+) -> bool:
+    """Whether the words leave candidate ``top`` and one of its ``lookalikes`` untold apart: ``telling_facet`` finds
+    nothing for the pair (a relation tells unless both are next to its ``landmarks``). The group of instructions
+    whose candidate sets are calibrated apart (``conformal.GROUPS``)."""
+    box = boxes if boxes is not None else [None] * len(sources)
+    return any(
+        telling_facet(
+            text,
+            int(sources[top]),
+            int(sources[j]),
+            box[top],
+            box[j],
+            relation_tells=not both_next_to(top, j, landmarks, boxes),
+        )
+        is None
+        for j in lookalikes
+    )
+
+
 def geometry_tells(facet: str, text: str, a: Box, b: Box) -> bool:
     """Whether ``facet`` of the (lower-case) words can tell boxes ``a`` and ``b`` apart: "the big cup" cannot when
     both cups have one size, "the leftmost cup" cannot when the two stand one above the other. Relations and
