@@ -95,11 +95,17 @@ def report(entry: dict) -> list[str]:
 
 
 def _stored_minutes(path: Path | None, label: str) -> dict:
-    """(variation, model, seed) -> the training minutes a stored result measured, for runs it reuses."""
+    """(variation, model, seed) -> the training minutes a stored result measured, for runs it reuses: ``label``'s
+    first, then any other result in the file that trained the run."""
     if path is None or not path.is_file():
         return {}
-    rows = json.loads(path.read_text()).get(label, {}).get("rows", [])
-    return {(r["variation"], r["model"], r["seed"]): r.get("train_minutes") for r in rows}
+    stored = json.loads(path.read_text())
+    out: dict = {}
+    for name in [n for n in stored if n != label] + [label]:  # label's own last: it wins
+        for r in stored[name].get("rows", []) if isinstance(stored[name], dict) else []:
+            if r.get("train_minutes"):
+                out[(r["variation"], r["model"], r["seed"])] = r["train_minutes"]
+    return out
 
 
 def main() -> None:

@@ -76,7 +76,7 @@ def study(
     from mtcm_viz.defaults import DEFAULT_COVERAGE
     from mtcm_viz.evaluate import evaluate
     from mtcm_viz.inference import prepare_inference
-    from mtcm_viz.triage.samples import candidate_sets, triage_samples
+    from mtcm_viz.triage.samples import triage_samples
     from mtcm_viz.triage.summaries import agreement_table
 
     train_over, arch = RECIPES[name]
@@ -100,7 +100,7 @@ def study(
     inf = prepare_inference(run, data, cache_dir=cache)
     cal = inf.calibration  # as predict does
     sc = inf.score()
-    sets = candidate_sets(sc.likelihood, cal.threshold, cal.sets, DEFAULT_COVERAGE)
+    sets = inf.candidate_sets(sc, DEFAULT_COVERAGE)
     tri = triage_samples(inf.ds.samples, sc, cal.threshold, sets=sets, **inf.triage_options())
 
     cats, tags = [x.category for x in tri], [s.tags for s in inf.ds.samples]

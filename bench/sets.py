@@ -102,7 +102,7 @@ def measure(
     from mtcm_viz.evaluate import evaluate_scores
     from mtcm_viz.inference import prepare_inference, refit_calibration
     from mtcm_viz.reliability.conformal import candidates_of, coverage_report
-    from mtcm_viz.triage.samples import candidate_sets, triage_samples
+    from mtcm_viz.triage.samples import triage_samples
     from mtcm_viz.triage.summaries import agreement_table
 
     inf = prepare_inference(run, data, split=split, cache_dir=cache)
@@ -131,8 +131,8 @@ def measure(
     sets_at = {}
     opts = inf.triage_options()  # look-alikes and landmarks: one reading, whatever the coverage
     for c in (*COVERAGES, HIGH):
-        rep = coverage_report(sc.likelihood, targets, conf, c)
-        sets = sets_at[c] = candidate_sets(sc.likelihood, cal.threshold, conf, c)
+        sets = sets_at[c] = inf.candidate_sets(sc, c)
+        rep = coverage_report(sc.likelihood, targets, conf, c, members=sets)
         single = [
             len(candidates_of(m)) for m, t, tg in zip(sets, targets, tags) if t is not None and "ambiguous" not in tg
         ]

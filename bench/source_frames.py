@@ -42,7 +42,7 @@ def variant_of(text: str, label: dict[str, str]) -> str | None:
 def source_frames(run: Path, data: Path, cache: Path | None) -> dict[str, collections.Counter]:
     from mtcm_viz.data.synth import read_manifest, regenerated
     from mtcm_viz.inference import prepare_inference
-    from mtcm_viz.triage.samples import candidate_sets, triage_samples
+    from mtcm_viz.triage.samples import triage_samples
 
     params = read_manifest(data)
     if params is None or params["layout"] != "bins":
@@ -70,7 +70,7 @@ def source_frames(run: Path, data: Path, cache: Path | None) -> dict[str, collec
                 r["sure_right"] += float(np.max(named)) >= sure and right
     opts = inf.triage_options()  # look-alikes and landmarks: one reading, whatever the coverage
     for cat, cov in CATEGORIES.items():
-        sets = candidate_sets(sc.likelihood, cal.threshold, cal.sets, cov)
+        sets = inf.candidate_sets(sc, cov)
         tri = triage_samples(samples, sc, cal.threshold, sets=sets, **opts)
         for key, s, t in zip(keys, samples, tri):
             tagged, called = cat in s.tags, t.category == cat

@@ -38,7 +38,7 @@ def measure(run: Path, data: Path, cache: Path | None) -> dict:
     """Coverage at 0.9 and at the stored default, set sizes, and the categories' agreement with the tags."""
     from mtcm_viz.inference import prepare_inference
     from mtcm_viz.reliability.conformal import candidates_of, coverage_report
-    from mtcm_viz.triage.samples import candidate_sets, triage_samples
+    from mtcm_viz.triage.samples import triage_samples
     from mtcm_viz.triage.summaries import agreement_table
 
     inf = prepare_inference(run, data, cache_dir=cache)
@@ -49,8 +49,8 @@ def measure(run: Path, data: Path, cache: Path | None) -> dict:
     out["top1"] = float(np.mean([int(np.argmax(lik)) == t for lik, t in zip(sc.likelihood, targets) if t is not None]))
     opts = inf.triage_options()  # look-alikes and landmarks: one reading, whatever the coverage
     for c in sorted({0.9, cal.coverage}):
-        rep = coverage_report(sc.likelihood, targets, cal.sets, c)
-        sets = candidate_sets(sc.likelihood, cal.threshold, cal.sets, c)
+        sets = inf.candidate_sets(sc, c)
+        rep = coverage_report(sc.likelihood, targets, cal.sets, c, members=sets)
         tri = triage_samples(ds.samples, sc, cal.threshold, sets=sets, **opts)
         plain = [
             len(candidates_of(m))

@@ -18,7 +18,7 @@ from mtcm_viz.checkpoint import load_checkpoint
 from mtcm_viz.defaults import DEFAULT_COVERAGE
 from mtcm_viz.inference import prepare_inference
 from mtcm_viz.predict import demo_checkpoint_path, demo_data, run_properties
-from mtcm_viz.triage.samples import candidate_sets, triage_samples
+from mtcm_viz.triage.samples import triage_samples
 from mtcm_viz.viz.predict_log import log_predictions
 from mtcm_viz.viz.stream import Sink
 
@@ -28,7 +28,7 @@ def main(out: Path) -> None:
     with demo_data(ck.info) as root:
         inf = prepare_inference(ck, root)
         sc, cal, ds = inf.score(), inf.calibration, inf.ds
-        sets = candidate_sets(sc.likelihood, cal.threshold, cal.sets, DEFAULT_COVERAGE)
+        sets = inf.candidate_sets(sc, DEFAULT_COVERAGE)
         tri = triage_samples(ds.samples, sc, cal.threshold, sets=sets, **inf.triage_options())
 
         first = next(

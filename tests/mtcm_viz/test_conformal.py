@@ -233,3 +233,51 @@ def test_the_default_coverage_is_the_first_one_the_top1_does_not_reach():
     assert Calibration(conformal=old).coverage == 0.9
     with pytest.raises(ValueError, match="conformal.coverage"):
         Conformal.from_dict({**cal.conformal, "coverage": 1.5})
+
+
+def twin_scenes(rng, n, n_cand=6):
+    """Instructions of two kinds: ``easy`` ones (group 0), whose target the model ranks first, and twins (group
+    1), whose words fit the target and a copy the model ranks above it half the time at a lower likelihood."""
+    liks, targets, groups = [], [], []
+    for _ in range(n):
+        lik, t, twin = rng.beta(1, 8, size=n_cand), int(rng.integers(n_cand)), rng.random() < 0.3
+        lik[t] = rng.beta(8, 1.5)
+        if twin:
+            lik[(t + 1) % n_cand] = lik[t] * (rng.uniform(1.2, 2.5) if rng.random() < 0.5 else rng.uniform(0.4, 0.8))
+            lik = np.clip(lik, 0, 1)
+        liks.append(lik)
+        targets.append(t)
+        groups.append(int(twin))
+    return liks, targets, groups
+
+
+def test_instructions_whose_words_leave_a_look_alike_untold_take_their_own_quantile():
+    from mtcm_viz.reliability.conformal import GROUPS, min_rows
+
+    rng = np.random.default_rng(5)
+    liks, targets, groups = twin_scenes(rng, 2000)  # about 600 twins: the group quantile is stable
+    plain = fit_conformal(liks, targets)
+    conf = plain.grouped(liks, targets, groups)
+    assert sorted(conf.present) == sorted(plain.present) and len(conf.groups) == len(conf.present)
+    q_all = conf.quantiles(0.9)[0]
+    q_rest, q_twin = (conf.quantiles(0.9, group=g)[0] for g in range(len(GROUPS)))
+    assert q_rest < q_all < q_twin  # the twins' runner-up target needs a wider set than the easy ones
+    # each group's coverage holds on fresh draws; the marginal quantile falls short on the twins
+    test_l, test_t, test_g = twin_scenes(rng, 3000)
+    by_group = conf.sets(test_l, 0.9, groups=test_g)
+    marginal = conf.sets(test_l, 0.9)
+    for g in (0, 1):
+        idx = [i for i, x in enumerate(test_g) if x == g]
+        assert np.mean([test_t[i] in by_group[i] for i in idx]) >= 0.87
+    twins = [i for i, x in enumerate(test_g) if x == 1]
+    assert np.mean([test_t[i] in marginal[i] for i in twins]) < 0.85
+    assert conf.sets(test_l, 0.9) == plain.sets(test_l, 0.9)  # without groups: the marginal sets
+    # stored and read back; forged groups refused
+    d = conf.to_dict()
+    assert Conformal.from_dict(d) == conf and d["group_quantiles"]["untold"] == pytest.approx(q_twin)
+    for bad in ([2] * len(d["groups"]), d["groups"][:-1], [True] * len(d["groups"])):
+        with pytest.raises(ValueError, match="conformal.groups"):
+            Conformal.from_dict({**d, "groups": bad})
+    # a group too small for the coverage takes the quantile over all
+    few = conf.grouped(liks, targets, [1] * (min_rows(0.9) - 1) + [0] * (len(liks) - min_rows(0.9) + 1))
+    assert few.quantiles(0.9, group=1) == few.quantiles(0.9)

@@ -119,7 +119,9 @@ def test_two_identical_objects_are_ambiguous_for_a_trained_model(trained, tmp_pa
     from mtcm_viz.viz.readback import read_run
 
     data, run, cache, _ = trained
-    assert load_checkpoint(run).calibration.lookalike_similarity is not None  # the cut is in the checkpoint
+    cal = load_checkpoint(run).calibration
+    assert cal.lookalike_similarity is not None  # the cut is in the checkpoint
+    assert 1 in cal.sets.groups and 0 in cal.sets.groups  # the twins' instructions are calibrated apart
     rrd = tmp_path / "twins.rrd"
     cli_predict(run, data, rrd, cache)
     rows = read_run(rrd).samples
@@ -143,7 +145,7 @@ def test_a_weak_model_puts_its_doubt_in_unsure_not_in_ambiguous(trained, tmp_pat
     train(data, run, cache, 1)
     inf = prepare_inference(run, data, cache_dir=cache)
     cal, sc = inf.calibration, inf.score()
-    sets = candidate_sets(sc.likelihood, cal.threshold, cal.sets, cal.coverage)
+    sets = inf.candidate_sets(sc, cal.coverage)  # as predict groups them
     tri = triage_samples(inf.ds.samples, sc, cal.threshold, sets=sets, **inf.triage_options())
     cats = [t.category for t in tri]
     doubt = cats.count("ambiguous") + cats.count("unsure")
