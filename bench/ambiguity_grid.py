@@ -79,11 +79,40 @@ def summary(rows: list[dict]) -> dict:
     return out
 
 
+def by_variation(rows: list[dict]) -> list[list]:
+    """Per variation and model, the mean over its training seeds of what the per-run rows hold (the JSON keeps
+    every run)."""
+    out = []
+    for key in dict.fromkeys((r["variation"], r["model"]) for r in rows):
+        mine = [r for r in rows if (r["variation"], r["model"]) == key]
+
+        def mean(get) -> str:
+            vals = [v for v in (get(r) for r in mine) if v is not None]
+            return f"{np.mean(vals):.2f}" if vals else "–"
+
+        pr = lambda k: f"{mean(lambda r: r[k]['precision'])} / {mean(lambda r: r[k]['recall'])}"
+        out.append(
+            [*key, len(mine), f"{mine[0]['stored_coverage']} / {mean(lambda r: r['empirical_coverage'])}"]
+            + [
+                mean(lambda r: r["top1"]),
+                f"{mean(lambda r: r['ambiguous']['precision'])} / {mean(lambda r: r['ambiguous_recall_either'])}",
+                f"{np.mean([r['unsure']['n'] for r in mine]):.0f}",
+                pr("absent"),
+            ]
+            + [pr("wrong_source"), mean(lambda r: r["mean_set_size_plain"])]
+            + [" / ".join(mean(lambda r, k=k: r["asking"][k]) for k in ("help_rate", "over_ask", "over_step"))]
+        )
+    return out
+
+
 def report(entry: dict) -> list[str]:
-    """RESULTS.md: the per-run table (as ``categories``), then per model the mean and the worst run."""
-    from bench.categories import report as per_run
+    """RESULTS.md: per variation and model the mean over training seeds, then per model the mean and the worst
+    run."""
     from bench.report import table
 
+    head = ["variation", "model", "seeds", "coverage (stored / got)", "top-1", "`ambiguous` P / R", "`unsure`"]
+    head += ["absent P / R", "`wrong_source` P / R", "set size, plain", "help / over-ask / over-step"]
+    lines = [*table(head, by_variation(entry["rows"])), ""]
     cell = lambda s: "–" if s is None else f"{s['mean']:.2f} ({s['worst']:.2f})"
     rows = [
         [m, s["runs"], *(cell(s[k]) for k in ("ambiguous_precision", "ambiguous_recall", "absent_precision"))]
@@ -91,7 +120,7 @@ def report(entry: dict) -> list[str]:
         for m, s in entry["summary"].items()
     ]
     cols = ["model", "runs", "ambiguous P", "R", "absent P", "R", "wrong_source P", "R", "coverage gap"]
-    return [*per_run(entry), "", "Mean (worst run):", "", *table(cols, rows)]
+    return [*lines, "Mean (worst run):", "", *table(cols, rows)]
 
 
 def _stored_minutes(path: Path | None, label: str) -> dict:
@@ -101,7 +130,7 @@ def _stored_minutes(path: Path | None, label: str) -> dict:
         return {}
     stored = json.loads(path.read_text())
     out: dict = {}
-    for name in [n for n in stored if n != label] + [label]:  # label's own last: it wins
+    for name in sorted(stored, key=lambda n: n == label):  # label's own last: it wins
         for r in stored[name].get("rows", []) if isinstance(stored[name], dict) else []:
             if r.get("train_minutes"):
                 out[(r["variation"], r["model"], r["seed"])] = r["train_minutes"]
