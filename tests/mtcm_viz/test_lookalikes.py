@@ -137,7 +137,7 @@ def test_two_identical_objects_are_ambiguous_for_a_trained_model(trained, tmp_pa
 
 def test_a_weak_model_puts_its_doubt_in_unsure_not_in_ambiguous(trained, tmp_path):
     from mtcm_viz.inference import prepare_inference
-    from mtcm_viz.triage.samples import candidate_sets, triage_samples
+    from mtcm_viz.triage.samples import triage_samples
 
     _, _, cache, root = trained
     data = data_set(root / "plain", 4, twins=False)  # no look-alikes anywhere
