@@ -28,7 +28,7 @@ from mtcm_viz.reliability.calibration import (
     stopping_scenes,
     threshold_option,
 )
-from mtcm_viz.reliability.conformal import MIN_NONE, default_coverage, set_members
+from mtcm_viz.reliability.conformal import MIN_NONE, candidates_of, default_coverage, set_members
 from mtcm_viz.reliability.lookalikes import LOOKALIKE_MEASURE, lookalike_cut, lookalike_pairs
 from mtcm_viz.reliability.shift import data_checks
 from mtcm_viz.words.facets import landmark_phrase, untold_lookalike
@@ -103,9 +103,10 @@ class Inference:
 
     def landmarks(self, rows: list[int] | None = None) -> list[list[int] | None]:
         """Per sample, the candidates its relation's landmark phrase names (``facets.landmark_phrase``: "the blue
-        box" of "the cup next to the blue box"), found by the model as it finds a target: the most likely and
-        every likely one (calibrated likelihood at least the threshold); None where the words have no such
-        phrase (and for samples not among ``rows``, when given)."""
+        box" of "the cup next to the blue box"), found by the model as it finds a target: the most likely, every
+        likely one (calibrated likelihood at least the threshold) and every one its candidate set at the
+        checkpoint's coverage holds; None where the words have no such phrase (and for samples not among
+        ``rows``, when given)."""
         rows = range(len(self.ds.samples)) if rows is None else rows
         todo = [(i, p) for i in rows if (p := landmark_phrase(self.ds.samples[i].instruction)) is not None]
         out: list[list[int] | None] = [None] * len(self.ds.samples)
@@ -117,8 +118,11 @@ class Inference:
         )
         cal = self.calibration
         found = calibrate_scores(score_all(self.model, fs, device=self.device), cal).likelihood
+        conf = cal.sets  # the set at the coverage, without the absent test: the phrase names something there
+        cut, relative = (conf.cut(cal.coverage), conf.score == "ratio") if conf is not None else (None, False)
         for i, lik in zip(rows, found):
-            out[i] = sorted({int(np.argmax(lik))} | {int(k) for k in np.flatnonzero(lik >= cal.threshold)})
+            in_set = set(candidates_of(set_members(lik, cut, relative=relative))) if cut is not None else set()
+            out[i] = sorted({int(np.argmax(lik))} | {int(k) for k in np.flatnonzero(lik >= cal.threshold)} | in_set)
         return out
 
     def triage_options(self) -> dict[str, Any]:
