@@ -515,6 +515,9 @@ def _epochs(loop: _Loop, start_epoch: int, curves, progress, on_epoch) -> tuple[
         if dist.main:
             _keep_best(loop, stopper, last)
         stopped_at = last
+    elif last is not None and dist.main:  # the last epoch's checkpoint stays: its sets grouped too
+        loop.ck = replace(loop.ck, calibration=_final_calibration(loop, loop.ck.calibration))
+        save_checkpoint(loop.ck.with_info(epoch=last, history=loop.history), loop.model, loop.optimizers)
     return stopper, stopped_at
 
 

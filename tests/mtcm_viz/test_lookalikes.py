@@ -145,6 +145,7 @@ def test_a_weak_model_puts_its_doubt_in_unsure_not_in_ambiguous(trained, tmp_pat
     train(data, run, cache, 1)
     inf = prepare_inference(run, data, cache_dir=cache)
     cal, sc = inf.calibration, inf.score()
+    assert len(cal.sets.groups) == len(cal.sets.present)  # one epoch, the last one kept: its sets grouped too
     sets = inf.candidate_sets(sc, cal.coverage)  # as predict groups them
     tri = triage_samples(inf.ds.samples, sc, cal.threshold, sets=sets, **inf.triage_options())
     cats = [t.category for t in tri]
