@@ -207,9 +207,11 @@ class Conformal:
 
     def top_only(self, coverage: float, absent_error: float | None = None) -> bool:
         """Whether every set at ``coverage`` is at most the most likely candidate: the model's top-1 on the
-        calibration split already reaches the coverage (q = 0), so no set is ``ambiguous``. Only with the absent
-        test (``present``); the earlier rule's sets could still hold several."""
-        return bool(self.present) and self.quantiles(coverage, absent_error)[0] == 0.0
+        calibration split already reaches the coverage (q = 0), so no set is ``ambiguous``; with groups, in every
+        group as in all (a set takes its group's q, or all's without groups). Only with the absent test
+        (``present``); the earlier rule's sets could still hold several."""
+        groups = (None, *range(len(GROUPS))) if self.groups else (None,)
+        return bool(self.present) and all(self.quantiles(coverage, absent_error, g)[0] == 0.0 for g in groups)
 
     def cut(self, coverage: float, absent_error: float | None = None) -> float:
         """What a candidate other than the most likely one needs to be in the set, 1 - q: that likelihood, or

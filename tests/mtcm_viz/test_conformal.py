@@ -278,6 +278,9 @@ def test_instructions_whose_words_leave_a_look_alike_untold_take_their_own_quant
     for bad in ([2] * len(d["groups"]), d["groups"][:-1], [True] * len(d["groups"])):
         with pytest.raises(ValueError, match="conformal.groups"):
             Conformal.from_dict({**d, "groups": bad})
+    # "every set is the top candidate alone" holds only where it holds in every group
+    assert plain.top_only(0.5) and conf.top_only(0.5)  # at 0.5 the top-1 reaches it in both groups
+    assert plain.top_only(0.75) and not conf.top_only(0.75)  # in all, but not among the twins
     # a group too small for the coverage takes the quantile over all
     few = conf.grouped(liks, targets, [1] * (min_rows(0.9) - 1) + [0] * (len(liks) - min_rows(0.9) + 1))
     assert few.quantiles(0.9, group=1) == few.quantiles(0.9)

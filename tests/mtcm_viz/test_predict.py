@@ -77,10 +77,8 @@ def test_recording_content(run, synth_data, tmp_path):
     np.testing.assert_allclose(
         [r[_col("top_likelihood")][0] for r in samples], [float(np.max(l)) for l in sc.likelihood], atol=5e-4
     )
-    from mtcm_viz.triage.samples import candidate_sets
-
     cal = inf.calibration
-    sets = candidate_sets(sc.likelihood, 0.4, cal.sets, 0.9)
+    sets = inf.candidate_sets(sc, 0.9, 0.4)  # as predict computes them (grouped)
     assert cal.sets is not None  # trained with candidate sets
     for r, m, lik in zip(rows, sets, sc.likelihood):  # every set member's label says so
         labels = r["/scene/candidates:Boxes2D:labels"]

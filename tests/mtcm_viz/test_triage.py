@@ -13,7 +13,7 @@ from typer.testing import CliRunner
 
 from cli.main import app
 from mtcm_viz.reliability.conformal import NONE
-from mtcm_viz.triage.samples import agreement, candidate_sets, categorize, triage_samples
+from mtcm_viz.triage.samples import agreement, categorize, triage_samples
 from tests.conftest import cli_predict, cli_train, predict_args
 
 runner = CliRunner()
@@ -136,7 +136,7 @@ def test_triage_read_back_equals_what_predict_computed(two_runs, synth_data, tmp
     inf = prepare_inference(root / "run1", synth_data, cache_dir=cache)
     cal = inf.calibration  # what predict used
     sc = inf.score()
-    sets = candidate_sets(sc.likelihood, cal.threshold, cal.sets, 0.9)
+    sets = inf.candidate_sets(sc, 0.9)  # as predict computes them (grouped)
     tri = triage_samples(inf.ds.samples, sc, cal.threshold, sets=sets, **inf.triage_options())
     assert [r["category"] for r in rep["rows"]] == [t.category for t in tri]
     assert [r["set_size"] for r in rep["rows"]] == [len(t.set_candidates) for t in tri]
@@ -307,16 +307,20 @@ def test_rethreshold_and_sweep_from_the_recording_match_the_model(two_runs, synt
         assert res.exit_code == 0, res.output
         rep = json.loads((tmp_path / "t.json").read_text())
         t_used = th or cal.threshold
-        sets = candidate_sets(sc.likelihood, t_used, cal.sets, cover or 0.9, err)
+        sets = inf.candidate_sets(sc, cover or 0.9, t_used, err)  # as predict would (grouped)
         tri = triage_samples(inf.ds.samples, sc, t_used, sets=sets, **inf.triage_options())
         assert [r["category"] for r in rep["rows"]] == [t.category for t in tri]  # as if predict had used them
         assert [r["set_size"] for r in rep["rows"]] == [len(t.set_candidates) for t in tri]
         assert rep["coverage"]["nominal"] == (cover or 0.9)
         assert rep["coverage"]["absent_error"] == (err or 0.01) and rep["coverage"]["score"] == "ratio"
     assert cal.sets.absent_cut(0.3) > cal.sets.absent_cut()  # a looser absent test: a higher cut, the rows above
-    top = np.mean([t >= m for t, m in cal.sets.present])  # calibration instructions whose target is the top one
+    conf = cal.sets
+    top = np.mean([t >= m for t, m in conf.present])  # calibration instructions whose target is the top one
     assert top >= 0.01  # (the tiny test model is weak: its top-1 there is a few per cent)
-    for cover, alone in ((round(top / 2, 3), True), (0.9, False)):  # below the top-1 share: single sets
+    # below the top-1 share: single sets, unless a group of the sets never has its target on top (then its own
+    # quantile keeps more than one at any coverage; test_conformal holds both cases)
+    never = any(not any(t >= m for (t, m), g in zip(conf.present, conf.groups) if g == k) for k in set(conf.groups))
+    for cover, alone in ((round(top / 2, 3), not never), (0.9, False)):
         res = runner.invoke(app, ["triage", str(a), "--coverage", str(cover), "--json", str(tmp_path / "t.json")])
         rep = json.loads((tmp_path / "t.json").read_text())
         assert rep["coverage"]["top_only"] is alone and ("most likely candidate alone" in res.output) is alone
