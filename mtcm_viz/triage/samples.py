@@ -50,7 +50,7 @@ import numpy as np
 
 from mtcm_viz.reliability.conformal import Conformal, candidates_of, set_members
 from mtcm_viz.triage.categories import CATEGORIES, ERROR_CATEGORIES
-from mtcm_viz.words.facets import both_next_to, telling_facet
+from mtcm_viz.words.facets import pair_told_by
 
 __all__ = ["CATEGORIES", "ERROR_CATEGORIES"]  # re-exported: the names live in mtcm_viz.triage.categories
 
@@ -149,11 +149,7 @@ def categorize(
         first = target if target in fitting else fitting[0]
         rival = next(k for k in fitting if k != first)
         if words is not None:
-            src, box = candidate_sources, candidate_boxes or [None] * len(lik)
-            ties = both_next_to(first, rival, landmarks, candidate_boxes)  # "next to the box" fits both
-            told = telling_facet(
-                words, int(src[first]), int(src[rival]), box[first], box[rival], relation_tells=not ties
-            )
+            told = pair_told_by(words, candidate_sources, candidate_boxes or None, first, rival, landmarks)
         if told is None and lookalikes is not None and rival not in lookalikes[first]:
             told = "appearance"  # they do not look alike: what the words say of kind and colour fits one
         cat = "ambiguous" if told is None else "unsure" if first == target else "misclassified"

@@ -171,6 +171,16 @@ def both_next_to(a: int, b: int, landmarks: list[int] | None, boxes: list[Box] |
     return bool(marks) and boxes is not None and next_to(a, marks, boxes) and next_to(b, marks, boxes)
 
 
+def pair_told_by(
+    text: str, sources: list[int], boxes: list[Box] | None, a: int, b: int, landmarks: list[int] | None = None
+) -> str | None:
+    """``telling_facet`` for candidates ``a`` and ``b`` of a scene (``sources`` and ``boxes`` per candidate; boxes
+    None: the words alone): a relation tells unless both are next to its ``landmarks`` (``both_next_to``)."""
+    box_a, box_b = (boxes[a], boxes[b]) if boxes is not None else (None, None)
+    ties = both_next_to(a, b, landmarks, boxes)  # "next to the box" fits both
+    return telling_facet(text, int(sources[a]), int(sources[b]), box_a, box_b, relation_tells=not ties)
+
+
 def untold_lookalike(
     text: str,
     sources: list[int],
@@ -179,22 +189,9 @@ def untold_lookalike(
     lookalikes: list[int],
     landmarks: list[int] | None = None,
 ) -> bool:
-    """Whether the words leave candidate ``top`` and one of its ``lookalikes`` untold apart: ``telling_facet`` finds
-    nothing for the pair (a relation tells unless both are next to its ``landmarks``). The group of instructions
-    whose candidate sets are calibrated apart (``conformal.GROUPS``)."""
-    box = boxes if boxes is not None else [None] * len(sources)
-    return any(
-        telling_facet(
-            text,
-            int(sources[top]),
-            int(sources[j]),
-            box[top],
-            box[j],
-            relation_tells=not both_next_to(top, j, landmarks, boxes),
-        )
-        is None
-        for j in lookalikes
-    )
+    """Whether the words leave candidate ``top`` and one of its ``lookalikes`` untold apart (``pair_told_by`` finds
+    nothing): the group of instructions whose candidate sets are calibrated apart (``conformal.GROUPS``)."""
+    return any(pair_told_by(text, sources, boxes, top, j, landmarks) is None for j in lookalikes)
 
 
 def geometry_tells(facet: str, text: str, a: Box, b: Box) -> bool:
