@@ -148,9 +148,11 @@ def test_training_calibrates_on_held_out_training_scenes(synth_data, tmp_path):
     )
     assert conf.scores == pytest.approx(fitted, abs=1e-5)  # fitted on the calibration split, nothing else
     val = prepare_inference(out, synth_data, cache_dir=cache)
-    with_t = [(lik, s.target) for lik, s in zip(val.score().likelihood, val.ds.samples) if s.target is not None]
+    vsc = val.score()
+    sets = val.candidate_sets(vsc, 0.9)  # as evaluate takes them: each instruction at its group's quantile
+    with_t = [(m, s.target) for m, s in zip(sets, val.ds.samples) if s.target is not None]
     assert cs["coverage"] == 0.9 and "candidate sets at coverage 90.0 %" in res.output
-    assert cs["empirical_coverage"] == pytest.approx(np.mean([t in conf.members(lik, 0.9) for lik, t in with_t]))
+    assert cs["empirical_coverage"] == pytest.approx(np.mean([t in m for m, t in with_t]))
     assert "scores" not in ev["calibration"]["conformal"] and ev["calibration"]["conformal"]["n"] == len(conf.scores)
     # predict records the threshold it used: the calibrated one unless --threshold says otherwise
     from mtcm_viz.viz.readback import read_run
