@@ -10,7 +10,7 @@ import torch
 
 from mtcm_viz.defaults import REGION_TRIALS
 from mtcm_viz.errors import UserError
-from mtcm_viz.inference import Inference, calibrate_scores, prepare_inference, resolve_threshold, scored_split_checks
+from mtcm_viz.inference import Inference, prepare_inference, resolve_threshold, scored_split_checks
 from mtcm_viz.inputs import FeatureSet, Scores, make_batch, pair_batches
 from mtcm_viz.io import write_text_atomic
 from mtcm_viz.metrics import (
@@ -145,7 +145,7 @@ def evaluate(
     coverage = inf.calibration.coverage if coverage is None else coverage_option(coverage)
     absent_error = absent_error_option(absent_error)
     raw = inf.score(calibrated=False)
-    sc = calibrate_scores(raw, inf.calibration)
+    sc = inf.calibrated(raw)  # the relation reading (where fitted), then Platt
     ds = inf.ds
     targets = [s.target for s in ds.samples]
     res = evaluate_scores(
@@ -171,6 +171,8 @@ def evaluate(
         if sets is not None
         else None,
         top1_by_tag=top1_by_tag(sc.likelihood, targets, [s.tags for s in ds.samples]),
+        top1_model=top1(raw.likelihood, targets),  # without the relation reading
+        top1_model_by_tag=top1_by_tag(raw.likelihood, targets, [s.tags for s in ds.samples]),
         top1_similarity=top1(raw.similarity, targets) if raw.similarity is not None else None,
         frechet_distance=generator_frechet_distance(inf.model, inf.fs, device=inf.device),
     )

@@ -30,8 +30,9 @@ from mtcm_viz.reliability.calibration import (
 )
 from mtcm_viz.reliability.conformal import MIN_NONE, candidates_of, default_coverage, set_members
 from mtcm_viz.reliability.lookalikes import LOOKALIKE_MEASURE, lookalike_cut, lookalike_pairs
+from mtcm_viz.reliability.relations import fit_relation_weight, read_all
 from mtcm_viz.reliability.shift import data_checks
-from mtcm_viz.words.facets import landmark_phrase, untold_lookalike
+from mtcm_viz.words.facets import landmark_phrase, near_landmark, untold_lookalike
 from mtcm_viz.words.wording import words
 
 
@@ -105,8 +106,8 @@ class Inference:
         """Per sample, the candidates its relation's landmark phrase names (``facets.landmark_phrase``: "the blue
         box" of "the cup next to the blue box"), found by the model as it finds a target: the most likely, every
         likely one (calibrated likelihood at least the threshold) and every one its candidate set at the
-        checkpoint's coverage holds; None where the words have no such phrase (and for samples not among
-        ``rows``, when given)."""
+        checkpoint's coverage holds, unless that set holds them all; None where the words have no such phrase (and
+        for samples not among ``rows``, when given)."""
         rows = range(len(self.ds.samples)) if rows is None else rows
         todo = [(i, p) for i in rows if (p := landmark_phrase(self.ds.samples[i].instruction)) is not None]
         out: list[list[int] | None] = [None] * len(self.ds.samples)
@@ -116,13 +117,15 @@ class Inference:
         fs = phrase_inputs(
             self.fs, rows, [p for _, p in todo], self.ck.encoders, vocab=self.ck.vocab, device=self.device
         )
-        cal = self.calibration
-        found = calibrate_scores(score_all(self.model, fs, device=self.device), cal).likelihood
-        conf = cal.sets  # the set at the coverage, without the absent test: the phrase names something there
-        cut, relative = (conf.cut(cal.coverage), conf.score == "ratio") if conf is not None else (None, False)
+        reader = self.calibration.landmark_reading()  # the set at the coverage, without the absent test
+        platt = Calibration(a=reader["a"], b=reader["b"])
+        found = [platt.apply(p) for p in score_all(self.model, fs, device=self.device).likelihood]
+        cut, relative = reader["cut"], reader["relative"]
         for i, lik in zip(rows, found):
             in_set = set(candidates_of(set_members(lik, cut, relative=relative))) if cut is not None else set()
-            out[i] = sorted({int(np.argmax(lik))} | {int(k) for k in np.flatnonzero(lik >= cal.threshold)} | in_set)
+            in_set = in_set if len(in_set) < len(lik) else set()  # a set of every candidate says not where it is
+            likely = {int(k) for k in np.flatnonzero(lik >= reader["threshold"])}
+            out[i] = sorted({int(np.argmax(lik))} | likely | in_set)
         return out
 
     def triage_options(self) -> dict[str, Any]:
@@ -147,14 +150,24 @@ class Inference:
         return cal.sets.sets(scores.likelihood, coverage, absent_error, groups)
 
     def score(self, *, calibrated: bool = True) -> Scores:
-        """Likelihoods (calibrated by default) and source probabilities of every (instruction, candidate) pair."""
+        """Likelihoods (calibrated by default: ``calibrated``) and source probabilities of every (instruction,
+        candidate) pair; ``calibrated=False``: the model's own."""
         raw = score_all(self.model, self.fs, device=self.device)
         bad = next((i for i, lik in enumerate(raw.likelihood) if not np.isfinite(lik).all()), None)
         if bad is not None:
             raise UserError(
                 f"{self.ck.path}: the model gives non-finite likelihoods (sample {bad} of {self.ds.split}); refused"
             )
-        return calibrate_scores(raw, self.calibration) if calibrated else raw
+        return self.calibrated(raw) if calibrated else raw
+
+    def calibrated(self, raw: Scores) -> Scores:
+        """The model's scores of every sample read as the checkpoint reads them: the relation reading at its fitted
+        weight (``reliability.relations``; the landmarks found as ``landmarks`` finds them), then Platt."""
+        cal = self.calibration
+        if cal.relation_weight:
+            near = relation_masks(self.ds.samples, self.triage_options()["landmarks"])
+            raw = dataclasses.replace(raw, likelihood=read_all(raw.likelihood, near, cal.relation_weight))
+        return calibrate_scores(raw, cal)
 
 
 def scored_split_checks(
@@ -192,6 +205,15 @@ def untold_groups(
             int(top >= 0 and untold_lookalike(s.instruction, s.scene.candidate_sources, boxes, top, las[top], lm))
         )
     return out
+
+
+def relation_masks(samples: list, landmarks: list[list[int] | None]) -> list[np.ndarray | None]:
+    """Per sample, which of its candidates lie next to its relation's landmark (``facets.near_landmark``); None
+    where it has none."""
+    return [
+        None if lm is None else np.array(near_landmark(lm, [b.as_xywh() for b in s.scene.candidates]))
+        for s, lm in zip(samples, landmarks)
+    ]
 
 
 def calibrate_scores(sc: Scores, cal: Calibration) -> Scores:
@@ -310,28 +332,68 @@ def refit_calibration(
     if len(cks) > 1:
         rule = f"{rule}, shared by {len(cks)} ensemble members"
     cal = held_out_calibrations(model, train_fs, split, device, calib=calib, rule=rule)[1]
-    return grouped_calibration(cal, ck, model, train_ds, train_fs, calib, device)
+    return final_calibration(cal, ck, model, train_ds, train_fs, split, device, calib=calib)
 
 
-def grouped_calibration(
+def final_calibration(
     cal: Calibration | None,
+    ck: Checkpoint,
+    model: torch.nn.Module,
+    ds: Dataset,
+    fs: FeatureSet,
+    split: HeldOut,
+    device: str,
+    *,
+    calib: np.ndarray | None = None,
+) -> Calibration | None:
+    """``cal`` (fitted on ``calib``, default ``split.calib``, of ``ds``, the train split ``fs`` encodes; ``ck``: the
+    checkpoint being calibrated, for its encoders) with what needs the model to read landmark phrases, once for
+    the weights a checkpoint keeps: the relation reading's weight, fitted on the early-stopping split
+    (``reliability.relations``; where it is not 0, everything of ``cal`` is fitted again on the read
+    likelihoods), then the candidate sets' groups (``grouped_sets``)."""
+    if cal is None:
+        return cal
+    calib = split.calib if calib is None else calib
+    inf = Inference(ck, ds, fs, model, device, fitted=cal)
+    marks = inf.landmarks(sorted({int(i) for i in split.stop} | {int(i) for i in calib}))
+    near = relation_masks(ds.samples, marks)
+    raw = score_all(model, fs, device=device, samples=split.stop).likelihood
+    weight, info = fit_relation_weight(raw, [ds.samples[i].target for i in split.stop], [near[i] for i in split.stop])
+    reader = cal.landmark_reading() if weight else {}  # predict finds the landmarks this fit saw
+    if weight:
+        cal = held_out_calibrations(model, fs, split, device, calib=calib, rule=cal.rule, reading=(near, weight))[1]
+    info = {"relation_reading": info}
+    cal = dataclasses.replace(cal, relation_weight=weight, landmark_reader=reader, fit={**cal.fit, **info})
+    return grouped_sets(cal, ck, model, ds, fs, calib, device, marks)
+
+
+def grouped_sets(
+    cal: Calibration,
     ck: Checkpoint,
     model: torch.nn.Module,
     ds: Dataset,
     fs: FeatureSet,
     samples: np.ndarray,
     device: str,
-) -> Calibration | None:
-    """``cal`` with its candidate sets' calibration instructions (``samples`` of ``ds``, the train split ``fs``
-    encodes; ``ck``: the checkpoint being calibrated, for its encoders) grouped as predict groups instructions
-    (``untold_groups``), so that each group's sets take its own quantile; ``cal`` unchanged without sets or a
-    look-alike cut."""
-    if cal is None or cal.sets is None or cal.lookalike_similarity is None:
+    marks: list[list[int] | None] | None = None,
+) -> Calibration:
+    """``cal`` with its candidate sets' calibration instructions (``samples``) grouped as predict groups
+    instructions (``untold_groups``), so that each group's sets take its own quantile (``marks``: the landmarks
+    ``cal`` finds, per sample of ``ds``, when the caller has them); ``cal`` unchanged without sets or a look-alike
+    cut."""
+    if cal.sets is None or cal.lookalike_similarity is None:
         return cal
     rows = [int(i) for i in samples]
     inf = Inference(ck, ds, fs, model, device, fitted=cal)
-    lik = calibrate_scores(score_all(model, fs, device=device, samples=np.asarray(rows)), cal).likelihood
-    las, marks = inf.lookalikes(), inf.landmarks(rows)
+    las = inf.lookalikes()
+    marks = marks if marks is not None else inf.landmarks(rows)
+    raw = score_all(model, fs, device=device, samples=np.asarray(rows)).likelihood
+    lik = [
+        cal.apply(p)
+        for p in read_all(
+            raw, relation_masks([ds.samples[i] for i in rows], [marks[i] for i in rows]), cal.relation_weight
+        )
+    ]
     groups = untold_groups([ds.samples[i] for i in rows], lik, [las[i] for i in rows], [marks[i] for i in rows])
     targets = [ds.samples[i].target for i in rows]
     return dataclasses.replace(cal, conformal=cal.sets.grouped(lik, targets, groups).to_dict())
@@ -345,13 +407,15 @@ def held_out_calibrations(
     *,
     calib: np.ndarray | None = None,
     rule: str = "",
+    reading: tuple[list[np.ndarray | None], float] | None = None,
 ):
     """(the early-stopping split's NLL, the checkpoint's calibration): Platt and the sets fitted on the
     calibration split (``calib``: these samples of it), their default coverage chosen on the early-stopping split
-    (``default_coverage``); one split does both when ``split`` has no early-stopping scenes of its own."""
+    (``default_coverage``); one split does both when ``split`` has no early-stopping scenes of its own.
+    ``reading``: (per sample of ``fs``, the relation masks; the weight) to fit them on read likelihoods."""
     rule = rule or split.rule
-    cal = calibrate(model, fs, split.calib if calib is None else calib, device, rule=rule)
-    stop = calibrate(model, fs, split.stop, device, rule=rule) if split.stops_apart else cal
+    cal = calibrate(model, fs, split.calib if calib is None else calib, device, rule=rule, reading=reading)
+    stop = calibrate(model, fs, split.stop, device, rule=rule, reading=reading) if split.stops_apart else cal
     if cal is not None:
         cal = cal.with_coverage(default_coverage(stop.sets if stop is not None else None))
         scenes = np.unique(fs.sample_scene[split.calib if calib is None else calib])
@@ -481,11 +545,14 @@ def split_training_samples(fs: FeatureSet, n_scenes: int, cfg: TrainConfig) -> t
     return h.train, h.calib
 
 
-def calibrate(model: torch.nn.Module, fs: FeatureSet, samples: np.ndarray, device: str, *, rule: str):
-    """The calibration fitted on the held-out training samples (None when there are none)."""
+def calibrate(model: torch.nn.Module, fs: FeatureSet, samples: np.ndarray, device: str, *, rule: str, reading=None):
+    """The calibration fitted on the held-out training samples (None when there are none); ``reading``: as
+    ``held_out_calibrations``'."""
     if len(samples) == 0:
         return None
     sc = score_all(model, fs, device=device, samples=samples)
+    near, weight = reading if reading is not None else ([None] * fs.n_samples, 0.0)
+    sc = dataclasses.replace(sc, likelihood=read_all(sc.likelihood, [near[s] for s in samples], weight))
     targets = [
         int(fs.sample_target[s] - fs.cand_offset[fs.sample_scene[s]]) if fs.sample_target[s] >= 0 else None
         for s in samples
@@ -496,6 +563,9 @@ def calibrate(model: torch.nn.Module, fs: FeatureSet, samples: np.ndarray, devic
     removed = None  # "none" is calibrated on copies with the target removed when the data has few absent targets
     if sum(t is None for t in targets) < MIN_NONE:
         removed = score_all(model, fs, device=device, samples=samples, drop_target=True).likelihood
+        if weight:  # score_all's copies: the samples with a target and another candidate, without the target
+            kept = [(s, t) for s, t in zip(samples, targets) if t is not None and len(fs.scene_candidates(s)) > 1]
+            removed = read_all(removed, [None if near[s] is None else np.delete(near[s], t) for s, t in kept], weight)
     return fit_calibration(
         sc.likelihood, targets, rule=rule, source_accuracy=src_acc, named_source=named, removed=removed
     )

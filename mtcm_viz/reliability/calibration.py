@@ -65,6 +65,10 @@ class Calibration:
     lookalike_similarity: float | None = None  # candidates this alike look alike (``lookalikes``; None: no cut)
     lookalike_measure: str = "appearance"  # what that cut was taken on (``lookalikes.MEASURES``); "appearance",
     # the encoder's cosine alone, for checkpoints calibrated before colour was read
+    relation_weight: float = 0.0  # the relation reading's logit next to the landmark (``relations``; 0: none)
+    # how landmarks are found where the reading was fitted: ``landmark_reading()`` of the calibration the weight was
+    # fitted with, so that predict finds the landmarks the fit saw; {}: this calibration's own
+    landmark_reader: dict[str, Any] = field(default_factory=dict)
 
     @property
     def sets(self) -> Conformal | None:
@@ -81,6 +85,17 @@ class Calibration:
         if not self.conformal:
             return self
         return replace(self, conformal=self.sets.with_coverage(coverage).to_dict())
+
+    def landmark_reading(self) -> dict[str, Any]:
+        """How a landmark phrase's candidates are found (``Inference.landmarks``): Platt's ``a`` and ``b``, the
+        likely ``threshold``, and the candidate set's ``cut`` at the default coverage (None without sets), on
+        ``relative`` (ratio) scores or not; the stored ``landmark_reader`` where there is one."""
+        if self.landmark_reader:
+            return dict(self.landmark_reader)
+        conf = self.sets
+        cut = conf.cut(self.coverage) if conf is not None else None
+        relative = conf is not None and conf.score == "ratio"
+        return {"a": self.a, "b": self.b, "threshold": self.threshold, "cut": cut, "relative": relative}
 
     def apply(self, p: np.ndarray) -> np.ndarray:
         """Calibrated likelihoods of raw ones (same shape)."""
@@ -112,7 +127,7 @@ class Calibration:
         if unknown:
             raise ValueError(f"calibration: unknown field {unknown[0]!r}")
         number = lambda v: isinstance(v, (int, float)) and not isinstance(v, bool)
-        for k in ("a", "b", "threshold"):
+        for k in ("a", "b", "threshold", "relation_weight"):
             if k in d and not number(d[k]):
                 raise ValueError(f"calibration.{k}: expected a number, got {d[k]!r}")
         for k in ("source_accuracy", "named_source_confidence", "named_source_precision", "named_source_share"):
@@ -130,12 +145,23 @@ class Calibration:
         for k in ("method", "rule"):
             if k in d and not isinstance(d[k], str):
                 raise ValueError(f"calibration.{k}: expected a string, got {d[k]!r}")
+        reader = d.get("landmark_reader", {})
+        if reader and not (
+            isinstance(reader, dict)
+            and set(reader) == {"a", "b", "threshold", "cut", "relative"}
+            and all(number(reader[k]) for k in ("a", "b", "threshold"))
+            and (reader["cut"] is None or number(reader["cut"]))
+            and isinstance(reader["relative"], bool)
+        ):
+            raise ValueError(f"calibration.landmark_reader: expected a, b, threshold, cut and relative, got {reader!r}")
         for k in ("fit", "region_thresholds", "conformal"):
             if k in d and not isinstance(d[k], dict):
                 raise ValueError(f"calibration.{k}: expected an object, got {type(d[k]).__name__}")
         cal = cls(**d)
         if not (np.isfinite(cal.a) and np.isfinite(cal.b) and 0 < cal.threshold < 1):
             raise ValueError(f"calibration needs finite a, b and a threshold in (0, 1), got {d}")
+        if not (np.isfinite(cal.relation_weight) and cal.relation_weight >= 0):
+            raise ValueError(f"calibration.relation_weight: expected a finite number >= 0, got {cal.relation_weight}")
         region = cal.region_thresholds
         if not isinstance(region, dict) or not all(isinstance(v, (int, float)) and 0 < v < 1 for v in region.values()):
             raise ValueError(f"calibration's region_thresholds must map gamma to a threshold in (0, 1), got {region}")

@@ -37,7 +37,7 @@ from mtcm_viz.defaults import REGION_TRIALS
 from mtcm_viz.errors import UserError
 from mtcm_viz.features.cache import ProgressFactory
 from mtcm_viz.features.encoders import EncoderSpec, build_vocab, load_text_encoder
-from mtcm_viz.inference import check_device, check_scene_sizes, grouped_calibration, held_out, held_out_calibrations
+from mtcm_viz.inference import check_device, check_scene_sizes, final_calibration, held_out, held_out_calibrations
 from mtcm_viz.inputs import FeatureSet, build_inputs, make_batch, score_all
 from mtcm_viz.io import FolderLock
 from mtcm_viz.metrics import accuracy, region_draws, source_accuracy, top1
@@ -552,11 +552,10 @@ def _keep_best(loop: _Loop, stopper: EarlyStopping, last: int) -> None:
 
 
 def _final_calibration(loop: _Loop, calibration):
-    """The checkpoint's calibration with its candidate sets grouped (``inference.grouped_calibration``): once, for
-    the weights the checkpoint keeps, since it reads every landmark phrase of the calibration split."""
-    return grouped_calibration(
-        calibration, loop.ck, loop.model, loop.train_ds, loop.fs, loop.split.calib, loop.dist.device
-    )
+    """The checkpoint's calibration with its relation reading and its candidate sets' groups
+    (``inference.final_calibration``): once, for the weights the checkpoint keeps, since it reads every landmark
+    phrase of the held-out split."""
+    return final_calibration(calibration, loop.ck, loop.model, loop.train_ds, loop.fs, loop.split, loop.dist.device)
 
 
 def check_run_folder(out: Path, *, resume: bool, overwrite: bool) -> None:

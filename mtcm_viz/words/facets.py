@@ -162,6 +162,12 @@ def next_to(k: int, landmarks: list[int], boxes: list[Box], reach: float = NEXT_
     return bool(near) and min(near) <= reach * min(dist.values())
 
 
+def near_landmark(landmarks: list[int], boxes: list[Box]) -> list[bool]:
+    """Per candidate of a scene (``boxes``), whether it is next to one of a relation's ``landmarks`` and is not
+    one of them: where the words "the cup next to the box" point."""
+    return [k not in landmarks and next_to(k, landmarks, boxes) for k in range(len(boxes))]
+
+
 def both_next_to(a: int, b: int, landmarks: list[int] | None, boxes: list[Box] | None) -> bool:
     """Whether candidates ``a`` and ``b`` are both next to what a relation's landmark phrase names (``landmarks``:
     the candidates the model finds for it; each of the two may be the other's, as in "the box next to the box"):

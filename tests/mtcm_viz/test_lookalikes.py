@@ -185,15 +185,12 @@ def test_a_relation_tells_look_alikes_apart_only_where_one_of_them_is_next_to_th
     assert both_next_to(0, 1, [0, 1], pair)  # "the cup next to the cup": each is the other's landmark
 
 
-def test_the_model_finds_a_relations_landmark_and_the_recording_keeps_it(trained, tmp_path):
+def relation_data(data: Path, tmp_path: Path) -> tuple[Path, list[int]]:
+    """``data``'s validation scenes with each object's instruction "bring me the red cup next to the blue box",
+    the nearest object the words tell apart from it for the landmark (and that landmark's index, per sample)."""
     import json
     import os
 
-    from mtcm_viz.inference import prepare_inference
-    from mtcm_viz.triage.retriage import retriage
-    from mtcm_viz.viz.readback import read_run
-
-    data, run, cache, _ = trained
     rel = tmp_path / "relations"
     rel.mkdir()
     os.symlink(data / "image_file", rel / "image_file")
@@ -211,11 +208,58 @@ def test_the_model_finds_a_relations_landmark_and_the_recording_keeps_it(trained
             named.append(nb)
         scenes.append(sc)
     write_split(rel, scenes)
+    return rel, named
+
+
+def test_the_model_finds_a_relations_landmark_and_the_recording_keeps_it(trained, tmp_path):
+    from mtcm_viz.inference import prepare_inference
+    from mtcm_viz.triage.retriage import retriage
+    from mtcm_viz.viz.readback import read_run
+
+    data, run, cache, _ = trained
+    rel, named = relation_data(data, tmp_path)
     found = prepare_inference(run, rel, cache_dir=cache).landmarks()
     assert all(f is not None for f in found) and len(found) == len(named)
     assert np.mean([nb in f for nb, f in zip(named, found)]) >= 0.8  # "the blue box" is found as a target is
+    assert np.mean([len(f) for f in found]) < 2  # and not as every candidate of the scene
     rrd = tmp_path / "rel.rrd"
     cli_predict(run, rel, rrd, cache)
     rec = read_run(rrd)
     assert [[int(k) for k in s["phrase_landmarks"].split(",")] for s in rec.samples] == found
     assert [s["category"] for s in retriage(rec).samples] == [s["category"] for s in rec.samples]
+
+
+def test_the_relation_reading_raises_what_lies_next_to_the_landmark_and_predict_records_it(trained, tmp_path):
+    import dataclasses
+    import json
+    import shutil
+
+    from mtcm_viz.inference import prepare_inference, relation_masks
+    from mtcm_viz.triage.retriage import recorded_floats
+    from mtcm_viz.viz.readback import read_run
+
+    data, run, cache, _ = trained
+    rel, named = relation_data(data, tmp_path)
+    plain = prepare_inference(run, rel, cache_dir=cache)
+    assert plain.calibration.relation_weight == 0  # trained on plain instructions: nothing to fit a weight on
+    assert plain.calibration.fit["relation_reading"]["relations"] == 0
+    reads = tmp_path / "reads"
+    shutil.copytree(run, reads)
+    meta = json.loads((reads / "config.json").read_text())
+    reader = plain.calibration.landmark_reading()
+    cal = dataclasses.replace(plain.calibration, relation_weight=3.0, landmark_reader=reader)
+    meta["calibration"] = cal.to_dict()
+    (reads / "config.json").write_text(json.dumps(meta))
+    inf = prepare_inference(reads, rel, cache_dir=cache)
+    before, after = plain.score().likelihood, inf.score().likelihood
+    marks = inf.landmarks()
+    assert marks == plain.landmarks()  # the stored reader finds the landmarks the fit saw
+    assert np.mean([len(m) for m in marks]) < 2 and np.mean([nb in m for nb, m in zip(named, marks)]) >= 0.8
+    near = relation_masks(inf.ds.samples, marks)
+    assert np.mean([m[s.target] for m, s in zip(near, inf.ds.samples)]) >= 0.5  # "next to the box" points there
+    for b, a, m in zip(before, after, near):
+        assert (a[m] > b[m]).all() and a[~m] == pytest.approx(b[~m], abs=1e-6)
+    rrd = tmp_path / "reads.rrd"
+    cli_predict(reads, rel, rrd, cache)
+    recorded = [recorded_floats(s["likelihoods"]) for s in read_run(rrd).samples]
+    assert all(np.allclose(r, a, atol=1e-5) for r, a in zip(recorded, after))  # the viewer shows the read ones
