@@ -22,7 +22,7 @@ LAYERS = {  # inside mtcm_viz: a module may import only lower layers and its own
     "mtcm_viz.features": 2,
     "mtcm_viz.inputs": 3,
     "mtcm_viz.reliability.calibration": 2,
-    "mtcm_viz.reliability.relations": 2,
+    "mtcm_viz.reliability.relations": 3,
     "mtcm_viz.triage.samples": 3,
     "mtcm_viz.checkpoint": 3,
     "mtcm_viz.words.wording": 3,
