@@ -30,7 +30,7 @@ from mtcm_viz.reliability.calibration import (
 )
 from mtcm_viz.reliability.conformal import MIN_NONE, candidates_of, default_coverage, set_members
 from mtcm_viz.reliability.lookalikes import LOOKALIKE_MEASURE, lookalike_cut, lookalike_pairs
-from mtcm_viz.reliability.relations import fit_relation_weight, read_all
+from mtcm_viz.reliability.relations import MIN_RELATIONS, fit_relation_weight, read_all
 from mtcm_viz.reliability.shift import data_checks
 from mtcm_viz.words.facets import landmark_phrase, near_landmark, untold_lookalike
 from mtcm_viz.words.wording import words
@@ -348,23 +348,34 @@ def final_calibration(
 ) -> Calibration | None:
     """``cal`` (fitted on ``calib``, default ``split.calib``, of ``ds``, the train split ``fs`` encodes; ``ck``: the
     checkpoint being calibrated, for its encoders) with what needs the model to read landmark phrases, once for
-    the weights a checkpoint keeps: the relation reading's weight, fitted on the early-stopping split
-    (``reliability.relations``; where it is not 0, everything of ``cal`` is fitted again on the read
-    likelihoods), then the candidate sets' groups (``grouped_sets``)."""
+    the weights a checkpoint keeps: the relation reading's weight, fitted on the early-stopping split (on every
+    held-out scene where that holds too few relation instructions; ``reliability.relations``; where it is not 0,
+    everything of ``cal`` is fitted again on the read likelihoods), then the candidate sets' groups
+    (``grouped_sets``)."""
     if cal is None:
         return cal
     calib = split.calib if calib is None else calib
     inf = Inference(ck, ds, fs, model, device, fitted=cal)
     marks = inf.landmarks(sorted({int(i) for i in split.stop} | {int(i) for i in calib}))
     near = relation_masks(ds.samples, marks)
-    raw = score_all(model, fs, device=device, samples=split.stop).likelihood
-    weight, info = fit_relation_weight(raw, [ds.samples[i].target for i in split.stop], [near[i] for i in split.stop])
+    weight, info = _relation_weight(model, fs, ds, near, split.stop, device)
+    if info["relations"] < MIN_RELATIONS and split.stops_apart:  # too few there: every held-out scene
+        weight, info = _relation_weight(model, fs, ds, near, np.union1d(split.stop, calib), device)
+        info["split"] = "early-stopping and calibration"
+    else:
+        info["split"] = "early-stopping" if split.stops_apart else "calibration"
     reader = cal.landmark_reading() if weight else {}  # predict finds the landmarks this fit saw
     if weight:
         cal = held_out_calibrations(model, fs, split, device, calib=calib, rule=cal.rule, reading=(near, weight))[1]
     info = {"relation_reading": info}
     cal = dataclasses.replace(cal, relation_weight=weight, landmark_reader=reader, fit={**cal.fit, **info})
     return grouped_sets(cal, ck, model, ds, fs, calib, device, marks)
+
+
+def _relation_weight(model, fs: FeatureSet, ds: Dataset, near: list, rows: np.ndarray, device: str):
+    """``fit_relation_weight`` on these samples of the train split."""
+    raw = score_all(model, fs, device=device, samples=rows).likelihood
+    return fit_relation_weight(raw, [ds.samples[i].target for i in rows], [near[i] for i in rows])
 
 
 def grouped_sets(

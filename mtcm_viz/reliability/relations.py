@@ -2,11 +2,12 @@
 likelihood of the candidates next to what the model finds for that landmark.
 
 A model of per-candidate likelihoods reads "next to the blue box" only as well as its training taught it
-(the mtcm-ctx preset at 400 training images: the target on top for 55 % of relation instructions, against
+(the mtcm-ctx preset at 400 training images: the target on top for 57 % of relation instructions, against
 99 % of plain ones). The model itself finds the landmark (``Inference.landmarks``: the landmark phrase read as
 an instruction); the reading adds ``weight`` to the logit of every candidate next to it that is not the
 landmark itself (``facets.near_landmark``), before Platt scaling. The weight is fitted on a split carved from
-training (the early-stopping split, else the calibration split): the one of ``WEIGHTS`` that minimises the
+training (the early-stopping split; every held-out scene where that holds fewer than ``MIN_RELATIONS`` relation
+instructions with a landmark, or where there is none): the one of ``WEIGHTS`` that minimises the
 negative log-likelihood of the target under a softmax over each relation instruction's candidates. 0, the
 model as it is, whenever reading does not help there or there are fewer than ``MIN_RELATIONS`` such
 instructions. Platt, the thresholds and the candidate sets are then fitted on the read likelihoods.

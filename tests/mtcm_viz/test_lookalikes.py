@@ -259,7 +259,17 @@ def test_the_relation_reading_raises_what_lies_next_to_the_landmark_and_predict_
     assert np.mean([m[s.target] for m, s in zip(near, inf.ds.samples)]) >= 0.5  # "next to the box" points there
     for b, a, m in zip(before, after, near):
         assert (a[m] > b[m]).all() and a[~m] == pytest.approx(b[~m], abs=1e-6)
-    rrd = tmp_path / "reads.rrd"
+    rrd, ev = tmp_path / "reads.rrd", tmp_path / "reads.json"
     cli_predict(reads, rel, rrd, cache)
     recorded = [recorded_floats(s["likelihoods"]) for s in read_run(rrd).samples]
     assert all(np.allclose(r, a, atol=1e-5) for r, a in zip(recorded, after))  # the viewer shows the read ones
+    from typer.testing import CliRunner
+
+    from cli.main import app
+
+    res = CliRunner().invoke(app, ["evaluate", str(reads), str(rel), "--cache-dir", str(cache), "--json", str(ev)])
+    assert res.exit_code == 0, res.output
+    got = json.loads(ev.read_text())
+    hits = lambda liks: np.mean([int(np.argmax(p)) == s.target for p, s in zip(liks, inf.ds.samples)])
+    assert got["top1"] == pytest.approx(hits(after)) and got["top1_model"] == pytest.approx(hits(before))
+    assert "relation reading: weight 3.0" in res.output
