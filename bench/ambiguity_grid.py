@@ -77,6 +77,7 @@ def summary(rows: list[dict]) -> dict:
             "coverage_gap": stat(lambda r: abs(r["empirical_coverage"] - r["stored_coverage"]), np.max),
             "top1_plain": stat(lambda r: r["top1_plain"]),
             "top1_relation": stat(lambda r: r["top1_relation"]),
+            "top1_relation_model": stat(lambda r: r.get("top1_relation_model")),  # without the relation reading
         }
     return out
 
@@ -96,7 +97,8 @@ def by_variation(rows: list[dict]) -> list[list]:
         out.append(
             [*key, len(mine), f"{mine[0]['stored_coverage']} / {mean(lambda r: r['empirical_coverage'])}"]
             + [
-                f"{mean(lambda r: r['top1_plain'])} / {mean(lambda r: r['top1_relation'])}",
+                f"{mean(lambda r: r['top1_plain'])} / {mean(lambda r: r['top1_relation'])} "
+                f"({mean(lambda r: r.get('top1_relation_model'))})",
                 f"{mean(lambda r: r['ambiguous']['precision'])} / {mean(lambda r: r['ambiguous_recall_either'])}",
                 f"{np.mean([r['unsure']['n'] for r in mine]):.0f}",
                 pr("absent"),
@@ -112,7 +114,8 @@ def report(entry: dict) -> list[str]:
     run."""
     from bench.report import table
 
-    head = ["variation", "model", "seeds", "coverage (stored / got)", "top-1 plain / relation", "`ambiguous` P / R"]
+    head = ["variation", "model", "seeds", "coverage (stored / got)", "top-1 plain / relation (model alone)"]
+    head += ["`ambiguous` P / R"]
     head += ["`unsure`"]
     head += ["absent P / R", "`wrong_source` P / R", "set size, plain", "help / over-ask / over-step"]
     lines = [*table(head, by_variation(entry["rows"])), ""]
@@ -120,11 +123,11 @@ def report(entry: dict) -> list[str]:
     rows = [
         [m, s["runs"], *(cell(s[k]) for k in ("ambiguous_precision", "ambiguous_recall", "absent_precision"))]
         + [cell(s[k]) for k in ("absent_recall", "wrong_source_precision", "wrong_source_recall", "coverage_gap")]
-        + [cell(s.get("top1_relation"))]
+        + [cell(s.get("top1_relation")), cell(s.get("top1_relation_model"))]
         for m, s in entry["summary"].items()
     ]
     cols = ["model", "runs", "ambiguous P", "R", "absent P", "R", "wrong_source P", "R", "coverage gap"]
-    cols += ["top-1 relation"]
+    cols += ["top-1 relation", "model alone"]
     return [*lines, "Mean (worst run):", "", *table(cols, rows)]
 
 

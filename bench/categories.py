@@ -22,7 +22,8 @@ def measure(run: Path, data: Path, cache: Path | None = None, coverage: float | 
     from mtcm_viz.triage.samples import agreement, triage_samples
 
     inf = prepare_inference(run, data, cache_dir=cache)
-    cal, sc, ds = inf.calibration, inf.score(), inf.ds
+    raw = inf.score(calibrated=False)
+    cal, sc, ds = inf.calibration, inf.calibrated(raw), inf.ds  # read as predict reads them
     cover = cal.coverage if coverage is None else coverage
     targets = [s.target for s in ds.samples]
     tags = [tuple(s.tags) for s in ds.samples]
@@ -32,7 +33,8 @@ def measure(run: Path, data: Path, cache: Path | None = None, coverage: float | 
     with_t = [i for i, t in enumerate(targets) if t is not None]
     plain = [i for i in with_t if not set(HARD) & set(tags[i])]
     relation = [i for i in with_t if "relation" in tags[i] and "ambiguous" not in tags[i]]
-    top1 = lambda idx: float(np.mean([int(np.argmax(sc.likelihood[i])) == targets[i] for i in idx])) if idx else None
+    hits = lambda liks, idx: float(np.mean([int(np.argmax(liks[i])) == targets[i] for i in idx])) if idx else None
+    top1 = lambda idx: hits(sc.likelihood, idx)
     amb = agreement(cats, list(tags), "ambiguous", "ambiguous")
     either = agreement(cats, list(tags), ("ambiguous", "wrong_source"), "ambiguous")  # the recall
     asks = [i for i in with_t if cats[i] in ("ambiguous", "unsure")]
@@ -49,6 +51,7 @@ def measure(run: Path, data: Path, cache: Path | None = None, coverage: float | 
         "top1": top1(with_t),
         "top1_plain": top1(plain),
         "top1_relation": top1(relation),
+        "top1_relation_model": hits(raw.likelihood, relation),  # without the relation reading
         "categories": {c: cats.count(c) for c in sorted(set(cats))},
         "ambiguous": amb,
         "ambiguous_recall_either": either["recall"],
@@ -72,7 +75,7 @@ def line(m: dict) -> str:
     a, ab, ws = m["ambiguous"], m["absent"], m["wrong_source"]
     return (
         f"cov {m['coverage']} (got {f(m['empirical_coverage'])}) top-1 {f(m['top1'])} plain {f(m['top1_plain'])} "
-        f"rel {f(m['top1_relation'])} | ambiguous {a['predicted']} P {f(a['precision'])} R {f(a['recall'])} | "
+        f"rel {f(m['top1_relation'])} (model {f(m.get('top1_relation_model'))}) | ambiguous {a['predicted']} P {f(a['precision'])} R {f(a['recall'])} | "
         f"unsure {m['unsure']['n']} ({m['unsure']['tagged_ambiguous']} tagged; both P "
         f"{f(m['ambiguous_or_unsure']['precision'])} R {f(m['ambiguous_or_unsure']['recall'])}) | absent P {f(ab['precision'])} "
         f"R {f(ab['recall'])} | wrong_source P {f(ws['precision'])} R {f(ws['recall'])} | "
@@ -85,7 +88,8 @@ def report(entry: dict) -> list[str]:
     from bench.report import cell, table
 
     pr = lambda d: f"{cell(d['precision'])} / {cell(d['recall'])}"
-    cols = ["run", "coverage (stored / got)", "top-1 (plain / relation)", "`ambiguous` P / R", "`unsure` (tagged)"]
+    cols = ["run", "coverage (stored / got)", "top-1 (plain / relation; relation, model alone)", "`ambiguous` P / R"]
+    cols += ["`unsure` (tagged)"]
     cols += ["absent P / R", "`wrong_source` P / R", "set size, plain", "help / over-ask / over-step"]
     rows = []
     for m in entry["rows"]:
@@ -94,7 +98,8 @@ def report(entry: dict) -> list[str]:
             [
                 Path(m["run"]).name,
                 f"{cell(m['stored_coverage'])} / {cell(m['empirical_coverage'])}",
-                f"{cell(m['top1'])} ({cell(m['top1_plain'])} / {cell(m['top1_relation'])})",
+                f"{cell(m['top1'])} ({cell(m['top1_plain'])} / {cell(m['top1_relation'])}; "
+                f"{cell(m.get('top1_relation_model'))})",
                 pr(m["ambiguous"]),
                 f"{m['unsure']['n']} ({m['unsure']['tagged_ambiguous']})",
                 pr(m["absent"]),
