@@ -35,13 +35,13 @@ def on_calibration(run: Path, data: Path, cache: Path | None) -> dict:
     """Top-1 and region-wise gamma = 1 (at the calibrated threshold) on the run's calibration split."""
     from mtcm_viz.checkpoint import load_checkpoint
     from mtcm_viz.evaluate import evaluate_scores
-    from mtcm_viz.inference import calibrate_scores, prepare_inference, split_training_samples
+    from mtcm_viz.inference import prepare_inference, split_training_samples
     from mtcm_viz.inputs import score_all
 
     ck = load_checkpoint(run)
     inf = prepare_inference(ck, data, split="train", cache_dir=cache)
     _, calib = split_training_samples(inf.fs, len(inf.ds.scenes), ck.train_config)
-    sc = calibrate_scores(score_all(inf.model, inf.fs, samples=calib), inf.calibration)
+    sc = inf.calibrated(score_all(inf.model, inf.fs, samples=calib), calib)
     samples = [inf.ds.samples[i] for i in calib]
     ev = evaluate_scores(
         sc,

@@ -58,7 +58,7 @@ def report(entry: dict) -> list[str]:
 
 
 def main() -> None:
-    from mtcm_viz.inference import calibrate_scores, prepare_inference
+    from mtcm_viz.inference import prepare_inference
     from mtcm_viz.metrics import ece, reliability
     from mtcm_viz.reliability.calibration import pairs_of
 
@@ -72,7 +72,7 @@ def main() -> None:
     raw = inf.score(calibrated=False)
     targets = [s.target for s in inf.ds.samples]
     p, y = pairs_of(raw.likelihood, targets)
-    q, _ = pairs_of(calibrate_scores(raw, inf.calibration).likelihood, targets)
+    q, _ = pairs_of(inf.calibrated(raw).likelihood, targets)
     title = f"{inf.ck.model_type} on {args.data.name} [{args.split}]: {len(p)} pairs, 15 bins"
     args.out.parent.mkdir(parents=True, exist_ok=True)
     draw(reliability(p, y), reliability(q, y), title, ece(p, y), ece(q, y)).save(args.out)

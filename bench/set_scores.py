@@ -110,7 +110,7 @@ def measure(name: str, samples: list, likelihoods: list, conformal, notes: list[
 @printed
 def main() -> None:
     from mtcm_viz.checkpoint import load_checkpoint
-    from mtcm_viz.inference import calibrate_scores, prepare_inference, split_training_samples
+    from mtcm_viz.inference import prepare_inference, split_training_samples
     from mtcm_viz.inputs import score_all
 
     ap = parser(__doc__)
@@ -128,7 +128,7 @@ def main() -> None:
     if args.calibration is not None:
         inf = prepare_inference(ck, args.calibration, split="train", cache_dir=args.cache_dir)
         _, calib = split_training_samples(inf.fs, len(inf.ds.scenes), ck.train_config)
-        sc = calibrate_scores(score_all(inf.model, inf.fs, samples=calib), inf.calibration)
+        sc = inf.calibrated(score_all(inf.model, inf.fs, samples=calib), calib)
         samples = [inf.ds.samples[i] for i in calib]
         measure(f"{args.calibration.name} calibration", samples, sc.likelihood, ck.calibration.sets, notes)
     for data in args.data:

@@ -197,7 +197,7 @@ def best_precision(rank: np.ndarray, ambiguous: np.ndarray) -> tuple[float, floa
 def diagnose(run: Path, data: Path, cache: Path | None, coverage: float = 0.9) -> dict:
     """Decisiveness on instructions tagged ambiguous: trained-on instructions against the calibration split's."""
     from mtcm_viz.checkpoint import load_checkpoint
-    from mtcm_viz.inference import calibrate_scores, prepare_inference, split_training_samples
+    from mtcm_viz.inference import prepare_inference, split_training_samples
     from mtcm_viz.inputs import score_all
 
     ck = load_checkpoint(run)
@@ -208,7 +208,7 @@ def diagnose(run: Path, data: Path, cache: Path | None, coverage: float = 0.9) -
     conformal = inf.calibration.sets
     out = {}
     for name, idx in (("trained_on", pool), ("calibration", calib)):
-        sc = calibrate_scores(score_all(inf.model, inf.fs, samples=idx), inf.calibration)
+        sc = inf.calibrated(score_all(inf.model, inf.fs, samples=idx), idx)
         samples = [inf.ds.samples[i] for i in idx]
         top1 = np.mean(
             [int(np.argmax(lik)) == s.target for lik, s in zip(sc.likelihood, samples) if s.target is not None]

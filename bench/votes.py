@@ -28,14 +28,14 @@ def votes(run: Path, data: Path, cache: Path | None) -> dict[str, np.ndarray]:
 
     from bench.set_scores import logit
     from bench.sets import phrase_kind
-    from mtcm_viz.inference import calibrate_scores, prepare_inference
+    from mtcm_viz.inference import prepare_inference
 
     inf = prepare_inference(run, data, split="validation", cache_dir=cache)
     sup = getattr(inf.model, "superlative", None)
     if sup is None:
         raise SystemExit(f"{run}: no superlative module (an mtcm-ctx checkpoint with superlatives is needed)")
     raw = inf.score(calibrated=False)
-    with_vote, cal = raw.likelihood, calibrate_scores(raw, inf.calibration).likelihood
+    with_vote, cal = raw.likelihood, inf.calibrated(raw).likelihood
     saved = {k: v.clone() for k, v in sup.weights.state_dict().items()}
     with torch.no_grad():
         for v in sup.weights.parameters():

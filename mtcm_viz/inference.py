@@ -160,12 +160,18 @@ class Inference:
             )
         return self.calibrated(raw) if calibrated else raw
 
-    def calibrated(self, raw: Scores) -> Scores:
-        """The model's scores of every sample read as the checkpoint reads them: the relation reading at its fitted
-        weight (``reliability.relations``; the landmarks found as ``landmarks`` finds them), then Platt."""
+    def calibrated(self, raw: Scores, rows: np.ndarray | None = None) -> Scores:
+        """The model's scores read as the checkpoint reads them: the relation reading at its fitted weight
+        (``reliability.relations``; the landmarks found as ``landmarks`` finds them), then Platt; ``rows``: the
+        samples ``raw`` scores, in its order (default: every sample)."""
         cal = self.calibration
         if cal.relation_weight:
-            near = relation_masks(self.ds.samples, self.triage_options()["landmarks"])
+            if rows is None:
+                samples, marks = self.ds.samples, self.triage_options()["landmarks"]
+            else:
+                found = self.landmarks([int(i) for i in rows])
+                samples, marks = [self.ds.samples[i] for i in rows], [found[i] for i in rows]
+            near = relation_masks(samples, marks)
             raw = dataclasses.replace(raw, likelihood=read_all(raw.likelihood, near, cal.relation_weight))
         return calibrate_scores(raw, cal)
 

@@ -128,11 +128,12 @@ def _fold_predictions(fold_dir: Path, data: Path, samples: np.ndarray, cache_dir
     inf = prepare_inference(fold_dir, data, split="train", cache_dir=cache_dir)
     cal = inf.calibration
     sc = score_all(inf.model, inf.fs, device=inf.device, samples=samples)
+    read = inf.calibrated(sc, samples)  # as predict reads them: the relation reading, then Platt
     conformal = cal.sets
     sure = cal.named_source_confidence if cal.reads_sources else None
     return {
         "samples": [int(s) for s in samples],
-        "likelihood": [[round(float(v), 6) for v in cal.apply(lik)] for lik in sc.likelihood],
+        "likelihood": [[round(float(v), 6) for v in lik] for lik in read.likelihood],
         "named_source": [[round(float(v), 6) for v in p] for p in sc.named_source] if sc.named_source else None,
         "absent_cut": conformal.absent_cut() if conformal is not None else None,
         "source_confidence": sure,
