@@ -35,7 +35,7 @@ from mtcm_viz.viz.curves import whole_timeline
 from mtcm_viz.viz.dataset_view import md_escape
 from mtcm_viz.viz.schema import SampleRow
 from mtcm_viz.viz.stream import Sink, open_stream
-from mtcm_viz.words.facets import facet_names, facets
+from mtcm_viz.words.facets import facet_names, facets, landmark_phrase, near_landmark
 from mtcm_viz.words.wording import unseen_words
 
 CANDIDATE_CLASSES: Final = [  # the paper's Fig. 5 scheme
@@ -210,6 +210,7 @@ def _columns_for(run: dict, fields: tuple[str, ...], calibration: Calibration | 
         named_confidence=calibration.named_source_confidence if reads else None,
         note=UNLIKE_NOTE if run.get("warnings", "none") != "none" else "",
         training_words=training_words,
+        relation_weight=calibration.relation_weight if calibration is not None else 0.0,
     )
 
 
@@ -394,8 +395,10 @@ class _Columns:
         named_confidence: float | None = None,  # the named-source head's calibrated confidence (None: not read)
         note: str = "",  # a line under every instruction panel (the data unlike the calibration split)
         training_words: frozenset[str] | None = None,  # the checkpoint's (None: not stored, nothing marked)
+        relation_weight: float = 0.0,  # the calibration's relation reading (0: none)
     ) -> None:
         self.set_label = set_label
+        self.relation_weight = relation_weight
         self.training_words = training_words
         self.note = note
         self.fields = fields  # the samples table's columns
@@ -467,6 +470,7 @@ class _Columns:
                 self.set_label,
                 self.note,
                 None if self.training_words is None else unseen,
+                self._landmark_words(s, t),
             )
         )
         row = _sample_row(i, s, t, scores, src_name, (attended, attention), (landmark, vote), unseen)
@@ -510,6 +514,19 @@ class _Columns:
         attended = int(scores.attended[i][t.top_candidate])
         self._line(schema.CONTEXT, s.scene, t.top_candidate, attended if attended >= 0 else None)
         return attended, float(scores.attention[i][t.top_candidate])
+
+    def _landmark_words(self, s: Sample, t: SampleTriage) -> str:
+        """The instruction panel's line on the landmark its words name: the phrase, what the model finds for it
+        and, where the checkpoint reads relations, whose logit the reading raised; "" without one."""
+        phrase = landmark_phrase(s.instruction)
+        if not t.landmarks or phrase is None:
+            return ""
+        text = f"“{md_escape(phrase)}”: " + ", ".join(f"#{k}" for k in t.landmarks)
+        if self.relation_weight:
+            near = near_landmark(t.landmarks, [b.as_xywh() for b in s.scene.candidates])
+            raised = ", ".join(f"#{k}" for k, n in enumerate(near) if n) or "none"
+            text += f"; read: +{self.relation_weight:g} on the logit of {raised}"
+        return text
 
     def _landmark(self, i: int, s: Sample, t: SampleTriage, scores: Scores) -> tuple[int, float | None]:
         """mtcm-ctx: the line to the landmark its relationship module matched, where the match added at least
@@ -683,6 +700,7 @@ def _markdown(
     set_label="candidate set",
     note="",
     unseen: tuple[str, ...] | None = None,  # words no training instruction uses (None: not known)
+    landmark_words: str = "",  # the landmark the words name (``_Columns._landmark_words``)
 ) -> str:
     likely = [k for k in np.argsort(-lik) if is_likely(t.outcomes[k])]
     gt = "absent from the scene" if s.target is None else f"#{s.target} (source {src_name(s.target_source)})"
@@ -704,6 +722,7 @@ def _markdown(
             else []
         ),
         *([("top candidate attended to", f"#{attended} ({attention:.2f})")] if attended >= 0 else []),
+        *([("landmark the words name", landmark_words)] if landmark_words else []),
         *([("landmark (relationship module)", f"#{landmark} (logit {vote:+.2f})")] if landmark >= 0 else []),
         ("threshold", f"{threshold:g}"),
     ]

@@ -227,6 +227,13 @@ def test_the_model_finds_a_relations_landmark_and_the_recording_keeps_it(trained
     rec = read_run(rrd)
     assert [[int(k) for k in s["phrase_landmarks"].split(",")] for s in rec.samples] == found
     assert [s["category"] for s in retriage(rec).samples] == [s["category"] for s in rec.samples]
+    from rerun.chunk import RrdReader
+
+    panels = RrdReader(rrd).stream().collect().reader(index="sample", contents="/instruction").to_arrow_table()
+    texts = [t["/instruction:TextDocument:text"][0] for t in panels.to_pylist()]
+    marks = [", ".join(f"#{k}" for k in f) for f in found]
+    assert all("| landmark the words name | “the " in t and f"”: {m} |" in t for t, m in zip(texts, marks))
+    assert not any("read: +" in t for t in texts)  # this checkpoint reads no relation
 
 
 def test_the_relation_reading_raises_what_lies_next_to_the_landmark_and_predict_records_it(trained, tmp_path):
@@ -263,6 +270,12 @@ def test_the_relation_reading_raises_what_lies_next_to_the_landmark_and_predict_
     cli_predict(reads, rel, rrd, cache)
     recorded = [recorded_floats(s["likelihoods"]) for s in read_run(rrd).samples]
     assert all(np.allclose(r, a, atol=1e-5) for r, a in zip(recorded, after))  # the viewer shows the read ones
+    from rerun.chunk import RrdReader
+
+    panels = RrdReader(rrd).stream().collect().reader(index="sample", contents="/instruction").to_arrow_table()
+    texts = [t["/instruction:TextDocument:text"][0] for t in panels.to_pylist()]
+    raised = [", ".join(f"#{k}" for k in np.flatnonzero(m)) or "none" for m in near]
+    assert all(f"read: +3 on the logit of {r} |" in t for t, r in zip(texts, raised))  # the reviewer sees whose
     from typer.testing import CliRunner
 
     from cli.main import app
