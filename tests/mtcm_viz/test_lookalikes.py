@@ -286,3 +286,44 @@ def test_the_relation_reading_raises_what_lies_next_to_the_landmark_and_predict_
     hits = lambda liks: np.mean([int(np.argmax(p)) == s.target for p, s in zip(liks, inf.ds.samples)])
     assert got["top1"] == pytest.approx(hits(after)) and got["top1_model"] == pytest.approx(hits(before))
     assert "relation reading: weight 3.0" in res.output
+
+
+def test_the_weight_is_fitted_on_the_held_out_relations_and_the_sets_on_what_predict_reads(trained, tmp_path):
+    import os
+    import shutil
+
+    from mtcm_viz.inference import HeldOut, final_calibration, prepare_inference, relation_masks
+    from mtcm_viz.inputs import score_all
+    from mtcm_viz.reliability.calibration import fit_platt, pairs_of
+    from mtcm_viz.reliability.relations import read_all
+
+    data, run, cache, _ = trained
+    rel, _ = relation_data(data, tmp_path)
+    held = tmp_path / "held"  # the relation scenes as a training split, held out whole: even scenes stop, odd calibrate
+    held.mkdir()
+    os.symlink(data / "image_file", held / "image_file")
+    for split in ("train", "validation"):
+        shutil.copy(rel / "en.validation.jsonl", held / f"en.{split}.jsonl")
+    inf = prepare_inference(run, held, split="train", cache_dir=cache)
+    scene = inf.fs.sample_scene
+    stop, calib = np.flatnonzero(scene % 2 == 0), np.flatnonzero(scene % 2 == 1)
+    split = HeldOut(np.zeros(0, dtype=np.int64), stop, calib, "test: even scenes stop, odd calibrate")
+    before = inf.calibration
+    cal = final_calibration(before, inf.ck, inf.model, inf.ds, inf.fs, split, "cpu")
+    info = cal.fit["relation_reading"]
+    near = relation_masks(inf.ds.samples, inf.landmarks())
+    counted = [i for i in stop if near[i] is not None and near[i].any() and inf.ds.samples[i].target is not None]
+    assert info["split"] == "early-stopping" and info["relations"] == len(counted) >= 20
+    # the landmark tells the twins apart where the model cannot: a weight, and the target on top more often
+    assert cal.relation_weight > 0 and info["top1_read"] > info["top1_unread"] and info["nll_read"] < info["nll_unread"]
+    assert cal.landmark_reader == before.landmark_reading()  # predict finds the landmarks the fit saw
+    fitted = prepare_inference(run, held, split="train", cache_dir=cache)
+    fitted.fitted = cal
+    raw = score_all(fitted.model, fitted.fs, samples=calib)
+    marks = fitted.landmarks([int(i) for i in calib])
+    masks = relation_masks([inf.ds.samples[i] for i in calib], [marks[i] for i in calib])
+    p, y = pairs_of(read_all(raw.likelihood, masks, cal.relation_weight), [inf.ds.samples[i].target for i in calib])
+    assert fit_platt(p, y) == pytest.approx((cal.a, cal.b), rel=1e-6)  # Platt is fitted on the read likelihoods
+    read = fitted.calibrated(raw, calib).likelihood
+    rows = [(float(p[s.target]), float(p.max())) for p, s in zip(read, (inf.ds.samples[i] for i in calib))]
+    assert np.allclose(sorted(cal.sets.present), sorted(rows), atol=1e-6)  # the sets are fitted on what predict reads
