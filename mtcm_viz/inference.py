@@ -165,15 +165,14 @@ class Inference:
         (``reliability.relations``; the landmarks found as ``landmarks`` finds them), then Platt; ``rows``: the
         samples ``raw`` scores, in its order (default: every sample)."""
         cal = self.calibration
-        if cal.relation_weight:
-            if rows is None:
-                samples, marks = self.ds.samples, self.triage_options()["landmarks"]
-            else:
-                found = self.landmarks([int(i) for i in rows])
-                samples, marks = [self.ds.samples[i] for i in rows], [found[i] for i in rows]
-            near = relation_masks(samples, marks)
-            raw = dataclasses.replace(raw, likelihood=read_all(raw.likelihood, near, cal.relation_weight))
-        return calibrate_scores(raw, cal)
+        if not cal.relation_weight:
+            return calibrate_scores(raw, cal)
+        if rows is None:
+            samples, marks = self.ds.samples, self.triage_options()["landmarks"]
+        else:
+            found = self.landmarks([int(i) for i in rows])
+            samples, marks = [self.ds.samples[i] for i in rows], [found[i] for i in rows]
+        return dataclasses.replace(raw, likelihood=read_scores(raw.likelihood, samples, marks, cal))
 
 
 def scored_split_checks(
@@ -220,6 +219,15 @@ def relation_masks(samples: list, landmarks: list[list[int] | None]) -> list[np.
         None if lm is None else np.array(near_landmark(lm, [b.as_xywh() for b in s.scene.candidates]))
         for s, lm in zip(samples, landmarks)
     ]
+
+
+def read_scores(
+    likelihoods: list[np.ndarray], samples: list, landmarks: list[list[int] | None], cal: Calibration
+) -> list[np.ndarray]:
+    """Raw likelihoods of ``samples`` read as ``cal`` reads them: the relation reading at its weight, on the
+    candidates next to each sample's ``landmarks`` (``relation_masks``), then Platt."""
+    near = relation_masks(samples, landmarks) if cal.relation_weight else [None] * len(likelihoods)
+    return [cal.apply(p) for p in read_all(likelihoods, near, cal.relation_weight)]
 
 
 def calibrate_scores(sc: Scores, cal: Calibration) -> Scores:
@@ -361,12 +369,16 @@ def final_calibration(
     if cal is None:
         return cal
     calib = split.calib if calib is None else calib
-    inf = Inference(ck, ds, fs, model, device, fitted=cal)
-    marks = inf.landmarks(sorted({int(i) for i in split.stop} | {int(i) for i in calib}))
+    held = np.union1d(split.stop, calib)
+    marks = Inference(ck, ds, fs, model, device, fitted=cal).landmarks([int(i) for i in held])
     near = relation_masks(ds.samples, marks)
-    weight, info = _relation_weight(model, fs, ds, near, split.stop, device)
+    raw = dict(zip(held.tolist(), score_all(model, fs, device=device, samples=held).likelihood))  # scored once
+    fit = lambda rows: fit_relation_weight(
+        [raw[i] for i in rows], [ds.samples[i].target for i in rows], [near[i] for i in rows]
+    )
+    weight, info = fit(split.stop)
     if info["relations"] < MIN_RELATIONS and split.stops_apart:  # too few there: every held-out scene
-        weight, info = _relation_weight(model, fs, ds, near, np.union1d(split.stop, calib), device)
+        weight, info = fit(held)
         info["split"] = "early-stopping and calibration"
     else:
         info["split"] = "early-stopping" if split.stops_apart else "calibration"
@@ -375,42 +387,21 @@ def final_calibration(
         cal = held_out_calibrations(model, fs, split, device, calib=calib, rule=cal.rule, reading=(near, weight))[1]
     info = {"relation_reading": info}
     cal = dataclasses.replace(cal, relation_weight=weight, landmark_reader=reader, fit={**cal.fit, **info})
-    return grouped_sets(cal, ck, model, ds, fs, calib, device, marks)
-
-
-def _relation_weight(model, fs: FeatureSet, ds: Dataset, near: list, rows: np.ndarray, device: str):
-    """``fit_relation_weight`` on these samples of the train split."""
-    raw = score_all(model, fs, device=device, samples=rows).likelihood
-    return fit_relation_weight(raw, [ds.samples[i].target for i in rows], [near[i] for i in rows])
+    rows = [int(i) for i in calib]
+    return grouped_sets(cal, Inference(ck, ds, fs, model, device, fitted=cal), rows, [raw[i] for i in rows], marks)
 
 
 def grouped_sets(
-    cal: Calibration,
-    ck: Checkpoint,
-    model: torch.nn.Module,
-    ds: Dataset,
-    fs: FeatureSet,
-    samples: np.ndarray,
-    device: str,
-    marks: list[list[int] | None] | None = None,
+    cal: Calibration, inf: Inference, rows: list[int], raw: list[np.ndarray], marks: list[list[int] | None]
 ) -> Calibration:
-    """``cal`` with its candidate sets' calibration instructions (``samples``) grouped as predict groups
-    instructions (``untold_groups``), so that each group's sets take its own quantile (``marks``: the landmarks
-    ``cal`` finds, per sample of ``ds``, when the caller has them); ``cal`` unchanged without sets or a look-alike
-    cut."""
+    """``cal`` with its candidate sets' calibration instructions (``rows`` of ``inf``'s split, whose raw likelihoods
+    are ``raw``; ``marks``: the landmarks ``cal`` finds, per sample of the split) grouped as predict groups
+    instructions (``untold_groups``), so that each group's sets take its own quantile; ``cal`` unchanged without
+    sets or a look-alike cut."""
     if cal.sets is None or cal.lookalike_similarity is None:
         return cal
-    rows = [int(i) for i in samples]
-    inf = Inference(ck, ds, fs, model, device, fitted=cal)
-    las = inf.lookalikes()
-    marks = marks if marks is not None else inf.landmarks(rows)
-    raw = score_all(model, fs, device=device, samples=np.asarray(rows)).likelihood
-    lik = [
-        cal.apply(p)
-        for p in read_all(
-            raw, relation_masks([ds.samples[i] for i in rows], [marks[i] for i in rows]), cal.relation_weight
-        )
-    ]
+    ds, las = inf.ds, inf.lookalikes()
+    lik = read_scores(raw, [ds.samples[i] for i in rows], [marks[i] for i in rows], cal)
     groups = untold_groups([ds.samples[i] for i in rows], lik, [las[i] for i in rows], [marks[i] for i in rows])
     targets = [ds.samples[i].target for i in rows]
     return dataclasses.replace(cal, conformal=cal.sets.grouped(lik, targets, groups).to_dict())
