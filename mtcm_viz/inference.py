@@ -30,9 +30,9 @@ from mtcm_viz.reliability.calibration import (
 )
 from mtcm_viz.reliability.conformal import MIN_NONE, candidates_of, default_coverage, set_members
 from mtcm_viz.reliability.lookalikes import LOOKALIKE_MEASURE, lookalike_cut, lookalike_pairs
-from mtcm_viz.reliability.relations import MIN_RELATIONS, fit_relation_weight, read_all
+from mtcm_viz.reliability.relations import MIN_RELATIONS, UNREAD, fit_relation_weights, read_all, relation_mask
 from mtcm_viz.reliability.shift import data_checks
-from mtcm_viz.words.facets import landmark_phrase, near_landmark, untold_lookalike
+from mtcm_viz.words.facets import landmark_phrase, untold_lookalike
 from mtcm_viz.words.wording import words
 
 
@@ -165,7 +165,7 @@ class Inference:
         (``reliability.relations``; the landmarks found as ``landmarks`` finds them), then Platt; ``rows``: the
         samples ``raw`` scores, in its order (default: every sample)."""
         cal = self.calibration
-        if not cal.relation_weight:
+        if not any(cal.relation_weights):
             return calibrate_scores(raw, cal)
         if rows is None:
             samples, marks = self.ds.samples, self.triage_options()["landmarks"]
@@ -213,10 +213,9 @@ def untold_groups(
 
 
 def relation_masks(samples: list, landmarks: list[list[int] | None]) -> list[np.ndarray | None]:
-    """Per sample, which of its candidates lie next to its relation's landmark (``facets.near_landmark``); None
-    where it has none."""
+    """Per sample, the relation mask of its landmarks (``relations.relation_mask``); None where it has none."""
     return [
-        None if lm is None else np.array(near_landmark(lm, [b.as_xywh() for b in s.scene.candidates]))
+        None if lm is None else relation_mask(lm, [b.as_xywh() for b in s.scene.candidates])
         for s, lm in zip(samples, landmarks)
     ]
 
@@ -226,8 +225,8 @@ def read_scores(
 ) -> list[np.ndarray]:
     """Raw likelihoods of ``samples`` read as ``cal`` reads them: the relation reading at its weight, on the
     candidates next to each sample's ``landmarks`` (``relation_masks``), then Platt."""
-    near = relation_masks(samples, landmarks) if cal.relation_weight else [None] * len(likelihoods)
-    return [cal.apply(p) for p in read_all(likelihoods, near, cal.relation_weight)]
+    near = relation_masks(samples, landmarks) if any(cal.relation_weights) else [None] * len(likelihoods)
+    return [cal.apply(p) for p in read_all(likelihoods, near, cal.relation_weights)]
 
 
 def calibrate_scores(sc: Scores, cal: Calibration) -> Scores:
@@ -373,20 +372,23 @@ def final_calibration(
     marks = Inference(ck, ds, fs, model, device, fitted=cal).landmarks([int(i) for i in held])
     near = relation_masks(ds.samples, marks)
     raw = dict(zip(held.tolist(), score_all(model, fs, device=device, samples=held).likelihood))  # scored once
-    fit = lambda rows: fit_relation_weight(
+    fit = lambda rows: fit_relation_weights(
         [raw[i] for i in rows], [ds.samples[i].target for i in rows], [near[i] for i in rows]
     )
-    weight, info = fit(split.stop)
+    weights, info = fit(split.stop)
     if info["relations"] < MIN_RELATIONS and split.stops_apart:  # too few there: every held-out scene
-        weight, info = fit(held)
+        weights, info = fit(held)
         info["split"] = "early-stopping and calibration"
     else:
         info["split"] = "early-stopping" if split.stops_apart else "calibration"
-    reader = cal.landmark_reading() if weight else {}  # predict finds the landmarks this fit saw
-    if weight:
-        cal = held_out_calibrations(model, fs, split, device, calib=calib, rule=cal.rule, reading=(near, weight))[1]
+    reads = any(weights)
+    reader = cal.landmark_reading() if reads else {}  # predict finds the landmarks this fit saw
+    if reads:
+        cal = held_out_calibrations(model, fs, split, device, calib=calib, rule=cal.rule, reading=(near, weights))[1]
     info = {"relation_reading": info}
-    cal = dataclasses.replace(cal, relation_weight=weight, landmark_reader=reader, fit={**cal.fit, **info})
+    cal = dataclasses.replace(
+        cal, relation_weight=weights[0], nearest_weight=weights[1], landmark_reader=reader, fit={**cal.fit, **info}
+    )
     rows = [int(i) for i in calib]
     return grouped_sets(cal, Inference(ck, ds, fs, model, device, fitted=cal), rows, [raw[i] for i in rows], marks)
 
@@ -415,12 +417,12 @@ def held_out_calibrations(
     *,
     calib: np.ndarray | None = None,
     rule: str = "",
-    reading: tuple[list[np.ndarray | None], float] | None = None,
+    reading: tuple[list[np.ndarray | None], tuple[float, float]] | None = None,
 ):
     """(the early-stopping split's NLL, the checkpoint's calibration): Platt and the sets fitted on the
     calibration split (``calib``: these samples of it), their default coverage chosen on the early-stopping split
     (``default_coverage``); one split does both when ``split`` has no early-stopping scenes of its own.
-    ``reading``: (per sample of ``fs``, the relation masks; the weight) to fit them on read likelihoods."""
+    ``reading``: (per sample of ``fs``, the relation masks; the weights) to fit them on read likelihoods."""
     rule = rule or split.rule
     cal = calibrate(model, fs, split.calib if calib is None else calib, device, rule=rule, reading=reading)
     stop = calibrate(model, fs, split.stop, device, rule=rule, reading=reading) if split.stops_apart else cal
@@ -559,8 +561,8 @@ def calibrate(model: torch.nn.Module, fs: FeatureSet, samples: np.ndarray, devic
     if len(samples) == 0:
         return None
     sc = score_all(model, fs, device=device, samples=samples)
-    near, weight = reading if reading is not None else ([None] * fs.n_samples, 0.0)
-    sc = dataclasses.replace(sc, likelihood=read_all(sc.likelihood, [near[s] for s in samples], weight))
+    near, weights = reading if reading is not None else ([None] * fs.n_samples, UNREAD)
+    sc = dataclasses.replace(sc, likelihood=read_all(sc.likelihood, [near[s] for s in samples], weights))
     targets = [
         int(fs.sample_target[s] - fs.cand_offset[fs.sample_scene[s]]) if fs.sample_target[s] >= 0 else None
         for s in samples
@@ -571,9 +573,10 @@ def calibrate(model: torch.nn.Module, fs: FeatureSet, samples: np.ndarray, devic
     removed = None  # "none" is calibrated on copies with the target removed when the data has few absent targets
     if sum(t is None for t in targets) < MIN_NONE:
         removed = score_all(model, fs, device=device, samples=samples, drop_target=True).likelihood
-        if weight:  # score_all's copies: the samples with a target and another candidate, without the target
+        if any(weights):  # score_all's copies: the samples with a target and another candidate, without the target
             kept = [(s, t) for s, t in zip(samples, targets) if t is not None and len(fs.scene_candidates(s)) > 1]
-            removed = read_all(removed, [None if near[s] is None else np.delete(near[s], t) for s, t in kept], weight)
+            cut = [None if near[s] is None else np.delete(near[s], t, axis=0) for s, t in kept]
+            removed = read_all(removed, cut, weights)
     return fit_calibration(
         sc.likelihood, targets, rule=rule, source_accuracy=src_acc, named_source=named, removed=removed
     )

@@ -66,9 +66,15 @@ class Calibration:
     lookalike_measure: str = "appearance"  # what that cut was taken on (``lookalikes.MEASURES``); "appearance",
     # the encoder's cosine alone, for checkpoints calibrated before colour was read
     relation_weight: float = 0.0  # the relation reading's logit next to the landmark (``relations``; 0: none)
+    nearest_weight: float = 0.0  # its logit where the landmark is the candidate's nearest neighbour (0: none)
     # how landmarks are found where the reading was fitted: ``landmark_reading()`` of the calibration the weight was
     # fitted with, so that predict finds the landmarks the fit saw; {}: this calibration's own
     landmark_reader: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def relation_weights(self) -> tuple[float, float]:
+        """The relation reading's weights, one per ``relations.READINGS`` ((0, 0): it does not read)."""
+        return (float(self.relation_weight), float(self.nearest_weight))
 
     @property
     def sets(self) -> Conformal | None:
@@ -127,7 +133,7 @@ class Calibration:
         if unknown:
             raise ValueError(f"calibration: unknown field {unknown[0]!r}")
         number = lambda v: isinstance(v, (int, float)) and not isinstance(v, bool)
-        for k in ("a", "b", "threshold", "relation_weight"):
+        for k in ("a", "b", "threshold", "relation_weight", "nearest_weight"):
             if k in d and not number(d[k]):
                 raise ValueError(f"calibration.{k}: expected a number, got {d[k]!r}")
         for k in ("source_accuracy", "named_source_confidence", "named_source_precision", "named_source_share"):
@@ -160,8 +166,9 @@ class Calibration:
         cal = cls(**d)
         if not (np.isfinite(cal.a) and np.isfinite(cal.b) and 0 < cal.threshold < 1):
             raise ValueError(f"calibration needs finite a, b and a threshold in (0, 1), got {d}")
-        if not (np.isfinite(cal.relation_weight) and cal.relation_weight >= 0):
-            raise ValueError(f"calibration.relation_weight: expected a finite number >= 0, got {cal.relation_weight}")
+        for k in ("relation_weight", "nearest_weight"):
+            if not (np.isfinite(getattr(cal, k)) and getattr(cal, k) >= 0):
+                raise ValueError(f"calibration.{k}: expected a finite number >= 0, got {getattr(cal, k)}")
         region = cal.region_thresholds
         if not isinstance(region, dict) or not all(isinstance(v, (int, float)) and 0 < v < 1 for v in region.values()):
             raise ValueError(f"calibration's region_thresholds must map gamma to a threshold in (0, 1), got {region}")

@@ -4,69 +4,92 @@ likelihood of the candidates next to what the model finds for that landmark.
 A model of per-candidate likelihoods reads "next to the blue box" only as well as its training taught it
 (the mtcm-ctx preset at 400 training images: the target on top for 57 % of relation instructions, against
 99 % of plain ones). The model itself finds the landmark (``Inference.landmarks``: the landmark phrase read as
-an instruction); the reading adds ``weight`` to the logit of every candidate next to it that is not the
-landmark itself (``facets.near_landmark``), before Platt scaling. The weight is fitted on a split carved from
-training (the early-stopping split; every held-out scene where that holds fewer than ``MIN_RELATIONS`` relation
-instructions with a landmark, or where there is none): the one of ``WEIGHTS`` that minimises the
-negative log-likelihood of the target under a softmax over each relation instruction's candidates. 0, the
-model as it is, whenever reading does not help there or there are fewer than ``MIN_RELATIONS`` such
-instructions. Platt, the thresholds and the candidate sets are then fitted on the read likelihoods.
+an instruction); the reading adds to the logit of each candidate that is not the landmark itself one weight per
+way of being next to it (``READINGS``, ``inference.relation_masks``): ``next to`` (the landmark within 1.5 times
+the candidate's nearest neighbour, ``facets.near_landmark``) and ``nearest`` (the landmark is its nearest
+neighbour), before Platt scaling. Which of the two the data's annotators mean is not assumed: both weights are
+fitted on a split carved from training (the early-stopping split; every held-out scene where that holds fewer
+than ``MIN_RELATIONS`` relation instructions with a landmark, or where there is none), the pair of ``WEIGHTS``
+that minimises the negative log-likelihood of the target under a softmax over each relation instruction's
+candidates. (0, 0), the model as it is, whenever reading does not help there or there are fewer than
+``MIN_RELATIONS`` such instructions. Platt, the thresholds and the candidate sets are then fitted on the read
+likelihoods.
 """
 
 from __future__ import annotations
 
+import itertools
 from typing import Any, Final
 
 import numpy as np
 
 from mtcm_viz.reliability.calibration import TINY, _logit
+from mtcm_viz.words.facets import Box, near_landmark
 
-WEIGHTS: Final = tuple(float(w) for w in np.arange(0.0, 8.01, 0.5))  # the logit added next to the landmark
+WEIGHTS: Final = tuple(float(w) for w in np.arange(0.0, 8.01, 0.5))  # each reading's logit, the grid fitted over
+READINGS: Final = ("next to", "nearest")  # the columns of a relation mask, one weight each
+UNREAD: Final = (0.0, 0.0)  # no reading
 MIN_RELATIONS: Final = 20  # relation instructions with a target and a landmark needed to fit a weight
 
 
-def read_relation(p: np.ndarray, near: np.ndarray | None, weight: float) -> np.ndarray:
-    """Raw likelihoods ``p`` of one instruction's candidates with ``weight`` added to the logit of those ``near``
-    its landmark (a bool per candidate; None: no landmark, ``p`` unchanged)."""
-    if near is None or weight == 0:
+def read_relation(p: np.ndarray, near: np.ndarray | None, weights: tuple[float, float]) -> np.ndarray:
+    """Raw likelihoods ``p`` of one instruction's candidates with ``weights`` (one per reading) added to the logit
+    of those ``near`` its landmark (per candidate, one 0 / 1 column per reading of ``READINGS``; None: no
+    landmark, ``p`` unchanged)."""
+    if near is None or not any(weights):
         return p
-    x = _logit(np.asarray(p, dtype=np.float64), TINY) + weight * np.asarray(near, dtype=np.float64)
+    x = _logit(np.asarray(p, dtype=np.float64), TINY) + raise_of(near, weights)
     return (1.0 / (1.0 + np.exp(-x))).astype(np.float32)
 
 
-def read_all(likelihoods: list[np.ndarray], near: list[np.ndarray | None], weight: float) -> list[np.ndarray]:
+def relation_mask(landmarks: list[int], boxes: list[Box]) -> np.ndarray:
+    """A scene's relation mask (one row per candidate of ``boxes``, one 0 / 1 column per reading of
+    ``READINGS``): whether it lies next to one of ``landmarks`` (``facets.near_landmark``), and whether one is its
+    nearest neighbour; 0 for the landmarks themselves."""
+    return np.array([near_landmark(landmarks, boxes), near_landmark(landmarks, boxes, reach=1.0)], np.float32).T
+
+
+def raise_of(near: np.ndarray, weights: tuple[float, float]) -> np.ndarray:
+    """Per candidate, the logit the reading adds (``near``: its relation mask)."""
+    return np.asarray(near, dtype=np.float64).reshape(-1, len(READINGS)) @ np.asarray(weights, dtype=np.float64)
+
+
+def read_all(
+    likelihoods: list[np.ndarray], near: list[np.ndarray | None], weights: tuple[float, float]
+) -> list[np.ndarray]:
     """``read_relation`` of every instruction (``near``: one mask or None per instruction)."""
-    return [read_relation(p, m, weight) for p, m in zip(likelihoods, near)]
+    return [read_relation(p, m, weights) for p, m in zip(likelihoods, near)]
 
 
-def _nll(rows: list[tuple[np.ndarray, int, np.ndarray]], weight: float) -> float:
+def _nll(rows: list[tuple[np.ndarray, int, np.ndarray]], weights: tuple[float, float]) -> float:
     out = 0.0
-    for p, t, m in rows:
-        x = _logit(np.asarray(p, dtype=np.float64), TINY) + weight * m
-        x = x - x.max()
-        out -= x[t] - np.log(np.exp(x).sum())
+    for x, t, m in rows:
+        y = x + m @ np.asarray(weights)
+        y = y - y.max()
+        out -= y[t] - np.log(np.exp(y).sum())
     return out / len(rows)
 
 
-def fit_relation_weight(
+def fit_relation_weights(
     likelihoods: list[np.ndarray], targets: list[int | None], near: list[np.ndarray | None]
-) -> tuple[float, dict[str, Any]]:
-    """(the weight, what the fit saw) from a split's raw likelihoods, targets and masks (``read_relation``)."""
+) -> tuple[tuple[float, float], dict[str, Any]]:
+    """(the weights, what the fit saw) from a split's raw likelihoods, targets and masks (``read_relation``)."""
     rows = [
-        (p, t, np.asarray(m, dtype=np.float64))
+        (_logit(np.asarray(p, dtype=np.float64), TINY), t, np.asarray(m, dtype=np.float64).reshape(-1, len(READINGS)))
         for p, t, m in zip(likelihoods, targets, near)
         if t is not None and m is not None and np.any(m)
     ]
     info: dict[str, Any] = {"relations": len(rows)}
     if len(rows) < MIN_RELATIONS:
-        return 0.0, {**info, "note": f"fewer than {MIN_RELATIONS} relation instructions with a landmark"}
-    nll = {w: _nll(rows, w) for w in WEIGHTS}
-    best = min(WEIGHTS, key=lambda w: (nll[w], w))
-    hits = lambda w: sum(int(np.argmax(_logit(np.asarray(p, np.float64), TINY) + w * m)) == t for p, t, m in rows)
+        return UNREAD, {**info, "note": f"fewer than {MIN_RELATIONS} relation instructions with a landmark"}
+    nll = {w: _nll(rows, w) for w in itertools.product(WEIGHTS, repeat=len(READINGS))}
+    best = min(nll, key=lambda w: (nll[w], sum(w), w))
+    hits = lambda w: sum(int(np.argmax(x + m @ np.asarray(w))) == t for x, t, m in rows)
     return best, {
         **info,
-        "nll_unread": nll[0.0],
+        "weights": dict(zip(READINGS, best)),
+        "nll_unread": nll[UNREAD],
         "nll_read": nll[best],
-        "top1_unread": hits(0.0) / len(rows),
+        "top1_unread": hits(UNREAD) / len(rows),
         "top1_read": hits(best) / len(rows),
     }

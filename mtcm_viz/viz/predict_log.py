@@ -21,6 +21,7 @@ from mtcm_viz.metrics import RunningMetrics
 from mtcm_viz.reliability.calibration import Calibration
 from mtcm_viz.reliability.conformal import NONE
 from mtcm_viz.reliability.lookalikes import joined
+from mtcm_viz.reliability.relations import UNREAD, raise_of, relation_mask
 from mtcm_viz.triage.samples import (
     CATEGORIES,
     ERROR_CATEGORIES,
@@ -35,7 +36,7 @@ from mtcm_viz.viz.curves import whole_timeline
 from mtcm_viz.viz.dataset_view import md_escape
 from mtcm_viz.viz.schema import SampleRow
 from mtcm_viz.viz.stream import Sink, open_stream
-from mtcm_viz.words.facets import facet_names, facets, landmark_phrase, near_landmark
+from mtcm_viz.words.facets import facet_names, facets, landmark_phrase
 from mtcm_viz.words.wording import unseen_words
 
 CANDIDATE_CLASSES: Final = [  # the paper's Fig. 5 scheme
@@ -210,7 +211,7 @@ def _columns_for(run: dict, fields: tuple[str, ...], calibration: Calibration | 
         named_confidence=calibration.named_source_confidence if reads else None,
         note=UNLIKE_NOTE if run.get("warnings", "none") != "none" else "",
         training_words=training_words,
-        relation_weight=calibration.relation_weight if calibration is not None else 0.0,
+        relation_weights=calibration.relation_weights if calibration is not None else UNREAD,
     )
 
 
@@ -395,10 +396,10 @@ class _Columns:
         named_confidence: float | None = None,  # the named-source head's calibrated confidence (None: not read)
         note: str = "",  # a line under every instruction panel (the data unlike the calibration split)
         training_words: frozenset[str] | None = None,  # the checkpoint's (None: not stored, nothing marked)
-        relation_weight: float = 0.0,  # the calibration's relation reading (0: none)
+        relation_weights: tuple[float, float] = UNREAD,  # the calibration's relation reading ((0, 0): none)
     ) -> None:
         self.set_label = set_label
-        self.relation_weight = relation_weight
+        self.relation_weights = relation_weights
         self.training_words = training_words
         self.note = note
         self.fields = fields  # the samples table's columns
@@ -522,10 +523,11 @@ class _Columns:
         if not t.landmarks or phrase is None:
             return ""
         text = f"“{md_escape(phrase)}”: " + ", ".join(f"#{k}" for k in t.landmarks)
-        if self.relation_weight:
-            near = near_landmark(t.landmarks, [b.as_xywh() for b in s.scene.candidates])
-            raised = ", ".join(f"#{k}" for k, n in enumerate(near) if n) or "none"
-            text += f"; read: +{self.relation_weight:g} on the logit of {raised}"
+        if any(self.relation_weights):
+            up = raise_of(relation_mask(t.landmarks, [b.as_xywh() for b in s.scene.candidates]), self.relation_weights)
+            by = sorted({float(w) for w in up if w > 0}, reverse=True)
+            raised = "; ".join(f"+{w:g} on " + ", ".join(f"#{k}" for k, u in enumerate(up) if u == w) for w in by)
+            text += f"; read: {raised or 'no logit raised'}"
         return text
 
     def _landmark(self, i: int, s: Sample, t: SampleTriage, scores: Scores) -> tuple[int, float | None]:

@@ -162,10 +162,11 @@ def next_to(k: int, landmarks: list[int], boxes: list[Box], reach: float = NEXT_
     return bool(near) and min(near) <= reach * min(dist.values())
 
 
-def near_landmark(landmarks: list[int], boxes: list[Box]) -> list[bool]:
-    """Per candidate of a scene (``boxes``), whether it is next to one of a relation's ``landmarks`` and is not
-    one of them: where the words "the cup next to the box" point."""
-    return [k not in landmarks and next_to(k, landmarks, boxes) for k in range(len(boxes))]
+def near_landmark(landmarks: list[int], boxes: list[Box], reach: float = NEXT_TO_REACH) -> list[bool]:
+    """Per candidate of a scene (``boxes``), whether it is next to one of a relation's ``landmarks`` (``next_to``
+    at ``reach``; 1.0: one is its nearest neighbour) and is not one of them: where the words "the cup next to the
+    box" point."""
+    return [k not in landmarks and next_to(k, landmarks, boxes, reach) for k in range(len(boxes))]
 
 
 def both_next_to(a: int, b: int, landmarks: list[int] | None, boxes: list[Box] | None) -> bool:

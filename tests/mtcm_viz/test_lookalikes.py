@@ -248,13 +248,13 @@ def test_the_relation_reading_raises_what_lies_next_to_the_landmark_and_predict_
     data, run, cache, _ = trained
     rel, named = relation_data(data, tmp_path)
     plain = prepare_inference(run, rel, cache_dir=cache)
-    assert plain.calibration.relation_weight == 0  # trained on plain instructions: nothing to fit a weight on
+    assert plain.calibration.relation_weights == (0, 0)  # trained on plain instructions: nothing to fit weights on
     assert plain.calibration.fit["relation_reading"]["relations"] == 0
     reads = tmp_path / "reads"
     shutil.copytree(run, reads)
     meta = json.loads((reads / "config.json").read_text())
     reader = plain.calibration.landmark_reading()
-    cal = dataclasses.replace(plain.calibration, relation_weight=3.0, landmark_reader=reader)
+    cal = dataclasses.replace(plain.calibration, relation_weight=3.0, nearest_weight=1.5, landmark_reader=reader)
     meta["calibration"] = cal.to_dict()
     (reads / "config.json").write_text(json.dumps(meta))
     inf = prepare_inference(reads, rel, cache_dir=cache)
@@ -263,9 +263,13 @@ def test_the_relation_reading_raises_what_lies_next_to_the_landmark_and_predict_
     assert marks == plain.landmarks()  # the stored reader finds the landmarks the fit saw
     assert np.mean([len(m) for m in marks]) < 2 and np.mean([nb in m for nb, m in zip(named, marks)]) >= 0.8
     near = relation_masks(inf.ds.samples, marks)
-    assert np.mean([m[s.target] for m, s in zip(near, inf.ds.samples)]) >= 0.5  # "next to the box" points there
+    assert np.mean([m[s.target, 0] for m, s in zip(near, inf.ds.samples)]) >= 0.5  # "next to the box" points there
+    logit = lambda q: np.log(q / (1 - q))
     for b, a, m in zip(before, after, near):
-        assert (a[m] > b[m]).all() and a[~m] == pytest.approx(b[~m], abs=1e-6)
+        rose = m[:, 0] > 0
+        assert (m[:, 1] <= m[:, 0]).all()  # what has the landmark nearest lies within reach of it
+        assert (a[rose] > b[rose]).all() and a[~rose] == pytest.approx(b[~rose], abs=1e-6)
+        assert logit(a[rose]) - logit(b[rose]) == pytest.approx(cal.a * (3.0 + 1.5 * m[rose, 1]), rel=0.05)  # float32
     rrd, ev = tmp_path / "reads.rrd", tmp_path / "reads.json"
     cli_predict(reads, rel, rrd, cache)
     recorded = [recorded_floats(s["likelihoods"]) for s in read_run(rrd).samples]
@@ -274,8 +278,11 @@ def test_the_relation_reading_raises_what_lies_next_to_the_landmark_and_predict_
 
     panels = RrdReader(rrd).stream().collect().reader(index="sample", contents="/instruction").to_arrow_table()
     texts = [t["/instruction:TextDocument:text"][0] for t in panels.to_pylist()]
-    raised = [", ".join(f"#{k}" for k in np.flatnonzero(m)) or "none" for m in near]
-    assert all(f"read: +3 on the logit of {r} |" in t for t, r in zip(texts, raised))  # the reviewer sees whose
+    on = lambda m, v: ", ".join(f"#{k}" for k in np.flatnonzero((m[:, 0] > 0) & (m[:, 1] == v)))
+    said = lambda m: (
+        "; ".join(f"+{w} on {on(m, v)}" for w, v in (("4.5", 1), ("3", 0)) if on(m, v)) or "no logit raised"
+    )
+    assert all(f"read: {said(m)} |" in t for t, m in zip(texts, near))  # the reviewer sees whose, and how much
     from typer.testing import CliRunner
 
     from cli.main import app
@@ -285,7 +292,8 @@ def test_the_relation_reading_raises_what_lies_next_to_the_landmark_and_predict_
     got = json.loads(ev.read_text())
     hits = lambda liks: np.mean([int(np.argmax(p)) == s.target for p, s in zip(liks, inf.ds.samples)])
     assert got["top1"] == pytest.approx(hits(after)) and got["top1_model"] == pytest.approx(hits(before))
-    assert "relation reading: weight 3.0" in res.output
+    said = " ".join(res.output.split())  # rich wraps the line
+    assert "relation reading: logit +3 next to the landmark, +1.5 where it is the nearest neighbour" in said
 
 
 def test_the_weight_is_fitted_on_the_held_out_relations_and_the_sets_on_what_predict_reads(trained, tmp_path):
@@ -315,14 +323,15 @@ def test_the_weight_is_fitted_on_the_held_out_relations_and_the_sets_on_what_pre
     counted = [i for i in stop if near[i] is not None and near[i].any() and inf.ds.samples[i].target is not None]
     assert info["split"] == "early-stopping" and info["relations"] == len(counted) >= 20
     # the landmark tells the twins apart where the model cannot: a weight, and the target on top more often
-    assert cal.relation_weight > 0 and info["top1_read"] > info["top1_unread"] and info["nll_read"] < info["nll_unread"]
+    assert any(cal.relation_weights) and info["top1_read"] > info["top1_unread"] > 0
+    assert info["nll_read"] < info["nll_unread"]
     assert cal.landmark_reader == before.landmark_reading()  # predict finds the landmarks the fit saw
     fitted = prepare_inference(run, held, split="train", cache_dir=cache)
     fitted.fitted = cal
     raw = score_all(fitted.model, fitted.fs, samples=calib)
     marks = fitted.landmarks([int(i) for i in calib])
     masks = relation_masks([inf.ds.samples[i] for i in calib], [marks[i] for i in calib])
-    p, y = pairs_of(read_all(raw.likelihood, masks, cal.relation_weight), [inf.ds.samples[i].target for i in calib])
+    p, y = pairs_of(read_all(raw.likelihood, masks, cal.relation_weights), [inf.ds.samples[i].target for i in calib])
     assert fit_platt(p, y) == pytest.approx((cal.a, cal.b), rel=1e-6)  # Platt is fitted on the read likelihoods
     read = fitted.calibrated(raw, calib).likelihood
     rows = [(float(p[s.target]), float(p.max())) for p, s in zip(read, (inf.ds.samples[i] for i in calib))]
