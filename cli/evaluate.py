@@ -100,11 +100,11 @@ def print_table(res: dict) -> None:
         f"calibration {cal['method']} (threshold {res['threshold']:.3f}): ECE {fmt(res['ece_uncalibrated'])} -> "
         f"{fmt(res['ece'])}, Brier {fmt(res['brier_uncalibrated'])} -> {fmt(res['brier'])} (all pairs, 15 bins)"
     )
-    near, nearest = cal.get("relation_weight", 0.0), cal.get("nearest_weight", 0.0)
-    if near or nearest:  # the likelihoods above are read: say what the model alone gives
+    near, nearness = cal.get("relation_weight", 0.0), cal.get("nearness_weight", 0.0)
+    if near or nearness:  # the likelihoods above are read: say what the model alone gives
         say(
-            f"relation reading: logit +{near:g} next to the landmark, +{nearest:g} where it is the nearest "
-            f"neighbour; top-1 {100 * res['top1']:.1f} %, the model alone {100 * res['top1_model']:.1f} %"
+            f"relation reading: logit +{near:g} next to the landmark, +{nearness:g} times the nearness to it; "
+            f"top-1 {100 * res['top1']:.1f} %, the model alone {100 * res['top1_model']:.1f} %"
         )
     if res.get("frechet_distance") is not None:
         say(f"generator: Fréchet distance between real and generated (o_I, o_V) pairs {res['frechet_distance']:.2f}")

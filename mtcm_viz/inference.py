@@ -387,7 +387,7 @@ def final_calibration(
         cal = held_out_calibrations(model, fs, split, device, calib=calib, rule=cal.rule, reading=(near, weights))[1]
     info = {"relation_reading": info}
     cal = dataclasses.replace(
-        cal, relation_weight=weights[0], nearest_weight=weights[1], landmark_reader=reader, fit={**cal.fit, **info}
+        cal, relation_weight=weights[0], nearness_weight=weights[1], landmark_reader=reader, fit={**cal.fit, **info}
     )
     rows = [int(i) for i in calib]
     return grouped_sets(cal, Inference(ck, ds, fs, model, device, fitted=cal), rows, [raw[i] for i in rows], marks)

@@ -66,7 +66,7 @@ class Calibration:
     lookalike_measure: str = "appearance"  # what that cut was taken on (``lookalikes.MEASURES``); "appearance",
     # the encoder's cosine alone, for checkpoints calibrated before colour was read
     relation_weight: float = 0.0  # the relation reading's logit next to the landmark (``relations``; 0: none)
-    nearest_weight: float = 0.0  # its logit where the landmark is the candidate's nearest neighbour (0: none)
+    nearness_weight: float = 0.0  # its logit times the candidate's nearness to the landmark (``facets.nearness``)
     # how landmarks are found where the reading was fitted: ``landmark_reading()`` of the calibration the weight was
     # fitted with, so that predict finds the landmarks the fit saw; {}: this calibration's own
     landmark_reader: dict[str, Any] = field(default_factory=dict)
@@ -74,7 +74,7 @@ class Calibration:
     @property
     def relation_weights(self) -> tuple[float, float]:
         """The relation reading's weights, one per ``relations.READINGS`` ((0, 0): it does not read)."""
-        return (float(self.relation_weight), float(self.nearest_weight))
+        return (float(self.relation_weight), float(self.nearness_weight))
 
     @property
     def sets(self) -> Conformal | None:
@@ -133,7 +133,7 @@ class Calibration:
         if unknown:
             raise ValueError(f"calibration: unknown field {unknown[0]!r}")
         number = lambda v: isinstance(v, (int, float)) and not isinstance(v, bool)
-        for k in ("a", "b", "threshold", "relation_weight", "nearest_weight"):
+        for k in ("a", "b", "threshold", "relation_weight", "nearness_weight"):
             if k in d and not number(d[k]):
                 raise ValueError(f"calibration.{k}: expected a number, got {d[k]!r}")
         for k in ("source_accuracy", "named_source_confidence", "named_source_precision", "named_source_share"):
@@ -166,7 +166,7 @@ class Calibration:
         cal = cls(**d)
         if not (np.isfinite(cal.a) and np.isfinite(cal.b) and 0 < cal.threshold < 1):
             raise ValueError(f"calibration needs finite a, b and a threshold in (0, 1), got {d}")
-        for k in ("relation_weight", "nearest_weight"):
+        for k in ("relation_weight", "nearness_weight"):
             if not (np.isfinite(getattr(cal, k)) and getattr(cal, k) >= 0):
                 raise ValueError(f"calibration.{k}: expected a finite number >= 0, got {getattr(cal, k)}")
         region = cal.region_thresholds

@@ -4,10 +4,13 @@ likelihood of the candidates next to what the model finds for that landmark.
 A model of per-candidate likelihoods reads "next to the blue box" only as well as its training taught it
 (the mtcm-ctx preset at 400 training images: the target on top for 57 % of relation instructions, against
 99 % of plain ones). The model itself finds the landmark (``Inference.landmarks``: the landmark phrase read as
-an instruction); the reading adds to the logit of each candidate that is not the landmark itself one weight per
-way of being next to it (``READINGS``, ``inference.relation_masks``): ``next to`` (the landmark within 1.5 times
-the candidate's nearest neighbour, ``facets.near_landmark``) and ``nearest`` (the landmark is its nearest
-neighbour), before Platt scaling. Which of the two the data's annotators mean is not assumed: both weights are
+an instruction); the reading adds to the logit of each candidate that is not the landmark itself, before Platt
+scaling, one weight per reading of "next to" (``READINGS``, ``relation_mask``): ``next to`` (the landmark
+within 1.5 times the candidate's nearest neighbour, ``facets.near_landmark``: all or nothing) times 0 or 1, and
+``nearness`` times how near (``facets.nearness``: 1 where the landmark is its nearest neighbour, falling to 0
+at that reach). Graded, not "the nearest one alone": two candidates about equally near the landmark keep about
+equal raises, so the words' ambiguity stays in the sets. How much of each the data's annotators mean is not
+assumed: both weights are
 fitted on a split carved from training (the early-stopping split; every held-out scene where that holds fewer
 than ``MIN_RELATIONS`` relation instructions with a landmark, or where there is none), the pair of ``WEIGHTS``
 that minimises the negative log-likelihood of the target under a softmax over each relation instruction's
@@ -24,10 +27,10 @@ from typing import Any, Final
 import numpy as np
 
 from mtcm_viz.reliability.calibration import TINY, _logit
-from mtcm_viz.words.facets import Box, near_landmark
+from mtcm_viz.words.facets import Box, near_landmark, nearness
 
 WEIGHTS: Final = tuple(float(w) for w in np.arange(0.0, 8.01, 0.5))  # each reading's logit, the grid fitted over
-READINGS: Final = ("next to", "nearest")  # the columns of a relation mask, one weight each
+READINGS: Final = ("next to", "nearness")  # the columns of a relation mask, one weight each
 UNREAD: Final = (0.0, 0.0)  # no reading
 MIN_RELATIONS: Final = 20  # relation instructions with a target and a landmark needed to fit a weight
 
@@ -43,10 +46,11 @@ def read_relation(p: np.ndarray, near: np.ndarray | None, weights: tuple[float, 
 
 
 def relation_mask(landmarks: list[int], boxes: list[Box]) -> np.ndarray:
-    """A scene's relation mask (one row per candidate of ``boxes``, one 0 / 1 column per reading of
-    ``READINGS``): whether it lies next to one of ``landmarks`` (``facets.near_landmark``), and whether one is its
-    nearest neighbour; 0 for the landmarks themselves."""
-    return np.array([near_landmark(landmarks, boxes), near_landmark(landmarks, boxes, reach=1.0)], np.float32).T
+    """A scene's relation mask (one row per candidate of ``boxes``, one column per reading of ``READINGS``):
+    whether it lies next to one of ``landmarks`` (``facets.near_landmark``: 0 / 1), and how near, graded
+    (``facets.nearness``: 1 where one is its nearest neighbour, down to 0 at the reach of "next to"); 0 for the
+    landmarks themselves."""
+    return np.array([near_landmark(landmarks, boxes), nearness(landmarks, boxes)], np.float32).T
 
 
 def raise_of(near: np.ndarray, weights: tuple[float, float]) -> np.ndarray:

@@ -525,6 +525,7 @@ class _Columns:
         text = f"“{md_escape(phrase)}”: " + ", ".join(f"#{k}" for k in t.landmarks)
         if any(self.relation_weights):
             up = raise_of(relation_mask(t.landmarks, [b.as_xywh() for b in s.scene.candidates]), self.relation_weights)
+            up = np.round(up, 1)
             by = sorted({float(w) for w in up if w > 0}, reverse=True)
             raised = "; ".join(f"+{w:g} on " + ", ".join(f"#{k}" for k, u in enumerate(up) if u == w) for w in by)
             text += f"; read: {raised or 'no logit raised'}"

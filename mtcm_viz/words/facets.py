@@ -153,20 +153,33 @@ def _centre(b: Box) -> tuple[float, float]:
     return b[0] + b[2] / 2, b[1] + b[3] / 2
 
 
-def next_to(k: int, landmarks: list[int], boxes: list[Box], reach: float = NEXT_TO_REACH) -> bool:
-    """Whether candidate ``k`` is next to one of ``landmarks``: the nearest is no farther from it than ``reach``
-    times its nearest neighbour among all the candidates ``boxes`` (centre to centre)."""
+def landmark_ratio(k: int, landmarks: list[int], boxes: list[Box]) -> float:
+    """How far the nearest of ``landmarks`` lies from candidate ``k``, in units of its nearest neighbour among all
+    the candidates ``boxes`` (centre to centre): 1 where a landmark is that neighbour; inf without one."""
     c = _centre(boxes[k])
     dist = {j: math.dist(c, _centre(b)) for j, b in enumerate(boxes) if j != k}
     near = [dist[j] for j in landmarks if j != k]
-    return bool(near) and min(near) <= reach * min(dist.values())
+    return min(near) / max(min(dist.values()), 1e-9) if near else math.inf
 
 
-def near_landmark(landmarks: list[int], boxes: list[Box], reach: float = NEXT_TO_REACH) -> list[bool]:
-    """Per candidate of a scene (``boxes``), whether it is next to one of a relation's ``landmarks`` (``next_to``
-    at ``reach``; 1.0: one is its nearest neighbour) and is not one of them: where the words "the cup next to the
-    box" point."""
-    return [k not in landmarks and next_to(k, landmarks, boxes, reach) for k in range(len(boxes))]
+def next_to(k: int, landmarks: list[int], boxes: list[Box], reach: float = NEXT_TO_REACH) -> bool:
+    """Whether candidate ``k`` is next to one of ``landmarks``: the nearest is no farther from it than ``reach``
+    times its nearest neighbour among all the candidates ``boxes`` (``landmark_ratio``)."""
+    return landmark_ratio(k, landmarks, boxes) <= reach * (1 + 1e-9)
+
+
+def nearness(landmarks: list[int], boxes: list[Box], reach: float = NEXT_TO_REACH) -> list[float]:
+    """Per candidate of a scene, how near it is to a relation's ``landmarks``, graded: 1 where one is its nearest
+    neighbour, falling linearly to 0 at ``reach`` times that neighbour (``landmark_ratio``); 0 for the landmarks
+    themselves. Two candidates about equally near keep about equal nearness."""
+    grade = lambda r: min(1.0, max(0.0, (reach - r) / (reach - 1)))
+    return [0.0 if k in landmarks else grade(landmark_ratio(k, landmarks, boxes)) for k in range(len(boxes))]
+
+
+def near_landmark(landmarks: list[int], boxes: list[Box]) -> list[bool]:
+    """Per candidate of a scene (``boxes``), whether it is next to one of a relation's ``landmarks`` and is not
+    one of them: where the words "the cup next to the box" point."""
+    return [k not in landmarks and next_to(k, landmarks, boxes) for k in range(len(boxes))]
 
 
 def both_next_to(a: int, b: int, landmarks: list[int] | None, boxes: list[Box] | None) -> bool:

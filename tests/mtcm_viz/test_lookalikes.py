@@ -254,7 +254,7 @@ def test_the_relation_reading_raises_what_lies_next_to_the_landmark_and_predict_
     shutil.copytree(run, reads)
     meta = json.loads((reads / "config.json").read_text())
     reader = plain.calibration.landmark_reading()
-    cal = dataclasses.replace(plain.calibration, relation_weight=3.0, nearest_weight=1.5, landmark_reader=reader)
+    cal = dataclasses.replace(plain.calibration, relation_weight=3.0, nearness_weight=1.5, landmark_reader=reader)
     meta["calibration"] = cal.to_dict()
     (reads / "config.json").write_text(json.dumps(meta))
     inf = prepare_inference(reads, rel, cache_dir=cache)
@@ -278,11 +278,11 @@ def test_the_relation_reading_raises_what_lies_next_to_the_landmark_and_predict_
 
     panels = RrdReader(rrd).stream().collect().reader(index="sample", contents="/instruction").to_arrow_table()
     texts = [t["/instruction:TextDocument:text"][0] for t in panels.to_pylist()]
-    on = lambda m, v: ", ".join(f"#{k}" for k in np.flatnonzero((m[:, 0] > 0) & (m[:, 1] == v)))
-    said = lambda m: (
-        "; ".join(f"+{w} on {on(m, v)}" for w, v in (("4.5", 1), ("3", 0)) if on(m, v)) or "no logit raised"
-    )
-    assert all(f"read: {said(m)} |" in t for t, m in zip(texts, near))  # the reviewer sees whose, and how much
+    for t, m in zip(texts, near):  # the reviewer sees whose logit rose, and by how much
+        said = t.split("read: ")[1].split(" |")[0]
+        parts = [] if said == "no logit raised" else [part[1:].split(" on ") for part in said.split("; ")]
+        shown = {int(k.strip(" #")): float(w) for w, ks in parts for k in ks.split(",")}
+        assert shown == {k: pytest.approx(3.0 + 1.5 * m[k, 1], abs=0.051) for k in np.flatnonzero(m[:, 0])}
     from typer.testing import CliRunner
 
     from cli.main import app
@@ -293,7 +293,7 @@ def test_the_relation_reading_raises_what_lies_next_to_the_landmark_and_predict_
     hits = lambda liks: np.mean([int(np.argmax(p)) == s.target for p, s in zip(liks, inf.ds.samples)])
     assert got["top1"] == pytest.approx(hits(after)) and got["top1_model"] == pytest.approx(hits(before))
     said = " ".join(res.output.split())  # rich wraps the line
-    assert "relation reading: logit +3 next to the landmark, +1.5 where it is the nearest neighbour" in said
+    assert "relation reading: logit +3 next to the landmark, +1.5 times the nearness to it" in said
 
 
 def test_the_weight_is_fitted_on_the_held_out_relations_and_the_sets_on_what_predict_reads(trained, tmp_path):

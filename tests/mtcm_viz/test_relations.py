@@ -1,6 +1,6 @@
 """The relation reading: the logit of the candidates next to a relation's landmark is raised by weights fitted on a
-split carved from training (one for "within reach of the landmark", one for "the landmark is its nearest
-neighbour"), 0 wherever a reading does not help there."""
+split carved from training (one for "within reach of the landmark", one times how near it is: 1 where it is the
+nearest neighbour), 0 wherever a reading does not help there."""
 
 from __future__ import annotations
 
@@ -23,12 +23,17 @@ def test_the_reading_raises_only_the_candidates_next_to_the_landmark():
     assert read_relation(p, near, UNREAD) is p and read_relation(p, None, (2.0, 1.0)) is p
 
 
-def test_the_mask_marks_what_lies_next_to_the_landmark_and_what_has_it_nearest():
-    # the landmark #0 at the origin; #1 right beside it; #2 nearer #3 than the landmark, but within reach of it;
-    # #3 far from the landmark
+def test_the_mask_marks_what_lies_next_to_the_landmark_and_how_near():
+    # the landmark #0 at the origin; #1 right beside it; #2 nearer #3 (20) than the landmark (24), but within
+    # reach of it (1.5 times 20); #3 far from the landmark
     boxes = [(0, 0, 10, 10), (12, 0, 10, 10), (0, 24, 10, 10), (0, 44, 10, 10)]
     mask = relation_mask([0], boxes)
-    assert mask.tolist() == [[0, 0], [1, 1], [1, 0], [0, 0]]
+    assert mask[:, 0].tolist() == [0, 1, 1, 0]  # next to: all or nothing
+    assert mask[:, 1] == pytest.approx([0, 1, (1.5 - 24 / 20) / 0.5, 0])  # nearness: 1 at the nearest neighbour
+    # #1 and #2 about equally close to the landmark (12, 13), but #2's nearest neighbour is #3 (12)
+    twins = [(0, 0, 10, 10), (12, 0, 10, 10), (0, -13, 10, 10), (0, -25, 10, 10)]
+    near = relation_mask([0], twins)[:, 1]
+    assert near[1] == 1 and near[2] == pytest.approx((1.5 - 13 / 12) / 0.5) and near[3] == 0  # not "#1 alone"
 
 
 def tables(rng, n, *, points_at_target: bool, nearest: bool = False):
@@ -55,9 +60,9 @@ def tables(rng, n, *, points_at_target: bool, nearest: bool = False):
 def test_the_weights_are_fitted_where_the_landmark_tells_and_are_zero_where_it_misleads():
     rng = np.random.default_rng(0)
     w, info = fit_relation_weights(*tables(rng, 60, points_at_target=True))
-    assert w[1] > 0 and info["relations"] == 60  # "within reach" fits both the target and the rival: "nearest" tells
+    assert w[1] > 0 and info["relations"] == 60  # "within reach" fits both the target and the rival: nearness tells
     assert info["top1_read"] > 0.95 > 0.7 > info["top1_unread"] and info["nll_read"] < info["nll_unread"]
-    assert info["weights"] == {"next to": w[0], "nearest": w[1]}
+    assert info["weights"] == {"next to": w[0], "nearness": w[1]}
     w, info = fit_relation_weights(*tables(rng, 60, points_at_target=True, nearest=True))
     assert w[0] + w[1] > 0 and info["top1_read"] > 0.95  # where both readings tell, either weight does
     w, info = fit_relation_weights(*tables(rng, 60, points_at_target=False, nearest=True))
@@ -72,7 +77,7 @@ def test_the_weights_are_fitted_where_the_landmark_tells_and_are_zero_where_it_m
 
 def test_the_weight_and_the_landmark_reader_are_stored_and_checked():
     reader = {"a": 1.2, "b": -0.3, "threshold": 0.4, "cut": 0.7, "relative": True}
-    cal = Calibration(a=1.1, relation_weight=3.5, nearest_weight=2.0, landmark_reader=reader)
+    cal = Calibration(a=1.1, relation_weight=3.5, nearness_weight=2.0, landmark_reader=reader)
     again = Calibration.from_dict(cal.to_dict())
     assert again == cal and again.landmark_reading() == reader and again.relation_weights == (3.5, 2.0)
     assert Calibration(a=1.1).landmark_reading() == {
@@ -82,14 +87,14 @@ def test_the_weight_and_the_landmark_reader_are_stored_and_checked():
         "cut": None,
         "relative": False,
     }
-    older = {k: v for k, v in cal.to_dict().items() if k not in ("relation_weight", "nearest_weight")}
+    older = {k: v for k, v in cal.to_dict().items() if k not in ("relation_weight", "nearness_weight")}
     assert Calibration.from_dict(older).relation_weights == UNREAD  # checkpoints from before the reading
     for bad in (
         {"relation_weight": -1.0},
         {"relation_weight": "4"},
-        {"nearest_weight": float("nan")},
+        {"nearness_weight": float("nan")},
         {"landmark_reader": {"a": 1.0}},
         {"landmark_reader": {**reader, "relative": "yes"}},
     ):
-        with pytest.raises(ValueError, match="relation_weight|nearest_weight|landmark_reader"):
+        with pytest.raises(ValueError, match="relation_weight|nearness_weight|landmark_reader"):
             Calibration.from_dict({**cal.to_dict(), **bad})
