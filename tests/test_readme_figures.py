@@ -64,8 +64,10 @@ def quoted() -> list[tuple[str, str]]:
     ctx, mtcm = _run(other, "ctx80")["ambiguous"], _run(other, "m0")["ambiguous"]
     out.append((f"80 images: {_pct(ctx['precision'])} %, at {_pct(ctx['recall'])} %", "categories"))
     out.append((f"MTCM (80): {_pct(mtcm['precision'])} %, at {_pct(mtcm['recall'])} %", "categories"))
-    big = _run("mtcm-ctx preset, 400 training images, synth seed 8 --phrasing other", "ctx400")["ambiguous"]
+    scale = "400 training images, synth seed 8 --phrasing other: the mtcm-ctx preset and the default train (MTCM)"
+    big, big_mtcm = _run(scale, "ctx400")["ambiguous"], _run(scale, "mtcm")["ambiguous"]
     out.append((f"mtcm-ctx, 400 images: {_pct(big['precision'])} %, at {_pct(big['recall'])} %", "categories"))
+    out.append((f"MTCM (400): {_pct(big_mtcm['precision'])} %, at {_pct(big_mtcm['recall'])} %", "categories"))
 
     audit = _entry("audit", "MTCM default preset, 3 folds, synth seed 8 other phrasing, 400 scenes, label noise 0.04")
     out.append((f"took {audit['audit_minutes']:.0f} min on 2 cores ({audit['audit_over_train']:.1f} times", "audit"))
