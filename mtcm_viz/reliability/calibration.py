@@ -66,7 +66,7 @@ class Calibration:
     lookalike_measure: str = "appearance"  # what that cut was taken on (``lookalikes.MEASURES``); "appearance",
     # the encoder's cosine alone, for checkpoints calibrated before colour was read
     relation_weight: float = 0.0  # the relation reading's logit next to the landmark (``relations``; 0: none)
-    nearness_weight: float = 0.0  # its logit times the candidate's nearness to the landmark (``facets.nearness``)
+    nearness_weight: float = 0.0  # its logit times the candidate's nearness to the landmark (``facets``)
     # how landmarks are found where the reading was fitted: ``landmark_reading()`` of the calibration the weight was
     # fitted with, so that predict finds the landmarks the fit saw; {}: this calibration's own
     landmark_reader: dict[str, Any] = field(default_factory=dict)

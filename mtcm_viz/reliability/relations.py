@@ -6,15 +6,14 @@ A model of per-candidate likelihoods reads "next to the blue box" only as well a
 99 % of plain ones). The model itself finds the landmark (``Inference.landmarks``: the landmark phrase read as
 an instruction); the reading adds to the logit of each candidate that is not the landmark itself, before Platt
 scaling, one weight per reading of "next to" (``READINGS``, ``relation_mask``): ``next to`` (the landmark
-within 1.5 times the candidate's nearest neighbour, ``facets.near_landmark``: all or nothing) times 0 or 1, and
-``nearness`` times how near (``facets.nearness``: 1 where the landmark is its nearest neighbour, falling to 0
-at that reach). Graded, not "the nearest one alone": two candidates about equally near the landmark keep about
-equal raises, so the words' ambiguity stays in the sets. How much of each the data's annotators mean is not
-assumed: both weights are
-fitted on a split carved from training (the early-stopping split; every held-out scene where that holds fewer
-than ``MIN_RELATIONS`` relation instructions with a landmark, or where there is none), the pair of ``WEIGHTS``
-that minimises the negative log-likelihood of the target under a softmax over each relation instruction's
-candidates. (0, 0), the model as it is, whenever reading does not help there or there are fewer than
+within 1.5 times the candidate's nearest neighbour: all or nothing) times 0 or 1, and ``nearness`` times how
+near (1 where the landmark is its nearest neighbour, falling to 0 at that reach; ``facets.landmark_nearness``).
+Graded, not "the nearest one alone": two candidates about equally near the landmark keep about equal raises, so
+the words' ambiguity stays in the sets. How much of each the data's annotators mean is not assumed: both
+weights are fitted on a split carved from training (the early-stopping split; every held-out scene where that
+holds fewer than ``MIN_RELATIONS`` relation instructions with a landmark, or where there is none), the pair of
+``WEIGHTS`` that minimises the negative log-likelihood of the target under a softmax over each relation
+instruction's candidates. (0, 0), the model as it is, whenever reading does not help there or there are fewer than
 ``MIN_RELATIONS`` such instructions. Platt, the thresholds and the candidate sets are then fitted on the read
 likelihoods.
 """
@@ -27,7 +26,7 @@ from typing import Any, Final
 import numpy as np
 
 from mtcm_viz.reliability.calibration import TINY, _logit
-from mtcm_viz.words.facets import Box, near_landmark, nearness
+from mtcm_viz.words.facets import Box, landmark_nearness
 
 WEIGHTS: Final = tuple(float(w) for w in np.arange(0.0, 8.01, 0.5))  # each reading's logit, the grid fitted over
 READINGS: Final = ("next to", "nearness")  # the columns of a relation mask, one weight each
@@ -47,10 +46,10 @@ def read_relation(p: np.ndarray, near: np.ndarray | None, weights: tuple[float, 
 
 def relation_mask(landmarks: list[int], boxes: list[Box]) -> np.ndarray:
     """A scene's relation mask (one row per candidate of ``boxes``, one column per reading of ``READINGS``):
-    whether it lies next to one of ``landmarks`` (``facets.near_landmark``: 0 / 1), and how near, graded
-    (``facets.nearness``: 1 where one is its nearest neighbour, down to 0 at the reach of "next to"); 0 for the
-    landmarks themselves."""
-    return np.array([near_landmark(landmarks, boxes), nearness(landmarks, boxes)], np.float32).T
+    whether it lies next to one of ``landmarks`` (0 / 1), and how near, graded (1 where one is its nearest
+    neighbour, down to 0 at the reach of "next to"; ``facets.landmark_nearness``); 0 for the landmarks
+    themselves."""
+    return np.array(landmark_nearness(landmarks, boxes), dtype=np.float32).reshape(-1, len(READINGS))
 
 
 def raise_of(near: np.ndarray, weights: tuple[float, float]) -> np.ndarray:

@@ -165,21 +165,23 @@ def landmark_ratio(k: int, landmarks: list[int], boxes: list[Box]) -> float:
 def next_to(k: int, landmarks: list[int], boxes: list[Box], reach: float = NEXT_TO_REACH) -> bool:
     """Whether candidate ``k`` is next to one of ``landmarks``: the nearest is no farther from it than ``reach``
     times its nearest neighbour among all the candidates ``boxes`` (``landmark_ratio``)."""
-    return landmark_ratio(k, landmarks, boxes) <= reach * (1 + 1e-9)
+    return _within(landmark_ratio(k, landmarks, boxes), reach)
 
 
-def nearness(landmarks: list[int], boxes: list[Box], reach: float = NEXT_TO_REACH) -> list[float]:
-    """Per candidate of a scene, how near it is to a relation's ``landmarks``, graded: 1 where one is its nearest
-    neighbour, falling linearly to 0 at ``reach`` times that neighbour (``landmark_ratio``); 0 for the landmarks
-    themselves. Two candidates about equally near keep about equal nearness."""
-    grade = lambda r: min(1.0, max(0.0, (reach - r) / (reach - 1)))
-    return [0.0 if k in landmarks else grade(landmark_ratio(k, landmarks, boxes)) for k in range(len(boxes))]
+def _within(ratio: float, reach: float) -> bool:
+    return ratio <= reach * (1 + 1e-9)
 
 
-def near_landmark(landmarks: list[int], boxes: list[Box]) -> list[bool]:
-    """Per candidate of a scene (``boxes``), whether it is next to one of a relation's ``landmarks`` and is not
-    one of them: where the words "the cup next to the box" point."""
-    return [k not in landmarks and next_to(k, landmarks, boxes) for k in range(len(boxes))]
+def landmark_nearness(landmarks: list[int], boxes: list[Box], reach: float = NEXT_TO_REACH) -> list[tuple[bool, float]]:
+    """Per candidate of a scene (``boxes``) that is not one of a relation's ``landmarks``: (whether it is next to
+    one, ``next_to``: where the words "the cup next to the box" point; how near, graded: 1 where one is its
+    nearest neighbour, falling linearly to 0 at ``reach`` times that neighbour, so two candidates about equally
+    near keep about equal nearness); (False, 0) for the landmarks themselves."""
+    out = []
+    for k in range(len(boxes)):
+        r = math.inf if k in landmarks else landmark_ratio(k, landmarks, boxes)
+        out.append((_within(r, reach), min(1.0, max(0.0, (reach - r) / (reach - 1)))))
+    return out
 
 
 def both_next_to(a: int, b: int, landmarks: list[int] | None, boxes: list[Box] | None) -> bool:
