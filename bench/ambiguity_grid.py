@@ -44,15 +44,21 @@ def scaled(root: Path, factor: float) -> None:
 
 
 def data_for(out: Path, name: str, scenes: int, val_scenes: int) -> Path:
-    """The variation's data set under ``out`` (generated once)."""
+    """The variation's data set under ``out`` (generated once, into a folder renamed when it is complete: a job
+    stopped while generating or scaling leaves no half-made set to be reused)."""
+    import shutil
+
     from mtcm_viz.data.synth import generate
 
     gen, factor = VARIATIONS[name]
     root = out / "data" / name.split(",")[0].replace(" ", "")
-    if not (root / "en.validation.jsonl").is_file():
-        generate(root, scenes=scenes, val_scenes=val_scenes, **gen)
+    if not root.is_dir():
+        part = root.with_name(root.name + ".part")
+        shutil.rmtree(part, ignore_errors=True)
+        generate(part, scenes=scenes, val_scenes=val_scenes, **gen)
         if factor != 1.0:
-            scaled(root, factor)
+            scaled(part, factor)
+        part.rename(root)
     return root
 
 

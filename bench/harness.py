@@ -78,16 +78,29 @@ def parser(doc: str | None) -> argparse.ArgumentParser:
     return ap
 
 
+def stopped_short(run: Path) -> bool:
+    """The run's checkpoint holds fewer epochs than its train config asks (a job stopped mid-way; early
+    stopping keeps the epoch count it reached, so it is not "short")."""
+    from mtcm_viz.io import CONFIG_FILE
+
+    c = json.loads((run / CONFIG_FILE).read_text())
+    info, epochs = c.get("info", {}), c["train_config"]["epochs"]
+    return int(info.get("epoch", epochs)) < epochs and not info.get("stopped_early")
+
+
 def train_run(data: Path, out: Path, **options) -> tuple[Path, float]:
-    """Train into ``out`` with ``mtcm_viz``'s ``TrainOptions(**options)`` unless a checkpoint is already there;
-    the run folder and the minutes it took (0 when it was there)."""
+    """Train into ``out`` with ``mtcm_viz``'s ``TrainOptions(**options)`` unless a finished checkpoint is already
+    there; the run folder and the minutes it took (0 when it was there). A run a stopped job left mid-way is
+    trained again from the start: resumed, it would have forgotten its best epoch so far (early stopping's
+    memory is not in the checkpoint), and so differ from a run trained in one go."""
     from mtcm_viz.io import CONFIG_FILE
     from mtcm_viz.training.trainer import TrainOptions, train
 
-    if (out / CONFIG_FILE).is_file():
+    again = (out / CONFIG_FILE).is_file() and stopped_short(out)
+    if (out / CONFIG_FILE).is_file() and not again:
         return out, 0.0
     t = time.perf_counter()
-    train(data, out, TrainOptions(**options))
+    train(data, out, TrainOptions(**options, overwrite=again))
     return out, (time.perf_counter() - t) / 60
 
 

@@ -43,7 +43,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bench.harness import parser, stored_rows, write_json
+from bench.harness import parser, stopped_short, stored_rows, write_json
 from mtcm_viz.io import CONFIG_FILE
 
 RECIPES = {
@@ -83,14 +83,6 @@ def train_run(
         arch = {}  # its MTCM part's list_none comes with the preset's MTCM
     enc = ENCODERS.get(recipe)
     train_recipe(data, run, model, train_over, arch, seed=seed, epochs=epochs, cache=cache, resume=resume, encoders=enc)
-
-
-def stopped_short(run: Path) -> bool:
-    """The run's checkpoint holds fewer epochs than its train config asks (a job stopped mid-way; early
-    stopping keeps the epoch count it reached, so it is not "short")."""
-    c = json.loads((run / CONFIG_FILE).read_text())
-    info, epochs = c.get("info", {}), c["train_config"]["epochs"]
-    return int(info.get("epoch", epochs)) < epochs and not info.get("stopped_early")
 
 
 def measure(
