@@ -3,6 +3,10 @@ layout, phrasing, image size) x models x training seeds, each trained with `mtcm
 nothing else, measured as ``bench categories`` measures (the generator's tags only measure); then per model the
 mean and the worst run of ``ambiguous`` precision / recall, the absent and ``wrong_source`` calls and coverage.
 
+A run folder that holds a finished checkpoint is measured again, not trained again, and the JSON is written after
+every run: a grid too long for one sitting goes on where the last stopped (a run stopped mid-way is trained again
+from the start).
+
 Usage: python -m bench ambiguity_grid --out DIR [--scenes 60] [--val-scenes 12] [--seeds 0 1 2]
        [--models mtcm mtcm-ctx] [--variations NAME ...] [--json FILE --label NAME]
 """
