@@ -47,3 +47,20 @@ def test_printed_tables_are_the_printed_cells():
     ]
     md = _generic(res)
     assert "| ordinal | 51 | 58.8 |" in md and "- run seed 0" in md
+
+
+def test_train_run_trains_again_a_run_a_stopped_job_left_and_reuses_a_finished_one(synth_data, tmp_path):
+    from bench.harness import stopped_short, train_run
+    from mtcm_viz.features.encoders import EncoderSpec
+
+    run, opts = tmp_path / "run", dict(encoders=EncoderSpec(image_encoder="tiny"), cache_dir=tmp_path / "cache")
+    opts |= dict(train_overrides={"epochs": 2, "patience": 0})
+    _, first = train_run(synth_data, run, **opts)
+    assert first > 0 and not stopped_short(run)
+    config = json.loads((run / "config.json").read_text())
+    config["info"]["epoch"] = 1  # what a job stopped after its first epoch leaves
+    (run / "config.json").write_text(json.dumps(config))
+    assert stopped_short(run)
+    _, again = train_run(synth_data, run, **opts)  # trained again from the start, not measured half-trained
+    assert again > 0 and json.loads((run / "config.json").read_text())["info"]["epoch"] == 2
+    assert train_run(synth_data, run, **opts) == (run, 0.0)  # finished: reused
