@@ -5,10 +5,11 @@ mean and the worst run of ``ambiguous`` precision / recall, the absent and ``wro
 
 A run folder that holds a finished checkpoint is measured again, not trained again, and the JSON is written after
 every run: a grid too long for one sitting goes on where the last stopped (a run stopped mid-way is trained again
-from the start).
+from the start). ``--trained-only`` measures the runs trained so far and trains none: what a grid still
+under way reports.
 
 Usage: python -m bench ambiguity_grid --out DIR [--scenes 60] [--val-scenes 12] [--seeds 0 1 2]
-       [--models mtcm mtcm-ctx] [--variations NAME ...] [--json FILE --label NAME]
+       [--models mtcm mtcm-ctx] [--variations NAME ...] [--trained-only] [--json FILE --label NAME]
 """
 
 from __future__ import annotations
@@ -47,6 +48,19 @@ def scaled(root: Path, factor: float) -> None:
         im.resize((round(im.width * factor), round(im.height * factor)), Image.BILINEAR).save(img)
 
 
+def _folder(name: str) -> str:
+    """The variation's data folder name: its seed ("seed21")."""
+    return name.split(",")[0].replace(" ", "")
+
+
+def _finished(run: Path) -> bool:
+    """The run folder holds a checkpoint that training finished."""
+    from bench.harness import stopped_short
+    from mtcm_viz.io import CONFIG_FILE
+
+    return (run / CONFIG_FILE).is_file() and not stopped_short(run)
+
+
 def data_for(out: Path, name: str, scenes: int, val_scenes: int) -> Path:
     """The variation's data set under ``out`` (generated once, into a folder renamed when it is complete: a job
     stopped while generating or scaling leaves no half-made set to be reused)."""
@@ -55,7 +69,7 @@ def data_for(out: Path, name: str, scenes: int, val_scenes: int) -> Path:
     from mtcm_viz.data.synth import generate
 
     gen, factor = VARIATIONS[name]
-    root = out / "data" / name.split(",")[0].replace(" ", "")
+    root = out / "data" / _folder(name)
     if not root.is_dir():
         part = root.with_name(root.name + ".part")
         shutil.rmtree(part, ignore_errors=True)
@@ -165,13 +179,18 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--models", nargs="+", default=["mtcm", "mtcm-ctx"])
     ap.add_argument("--variations", nargs="+", choices=sorted(VARIATIONS), default=list(VARIATIONS))
+    ap.add_argument("--trained-only", action="store_true", help="measure the runs already trained, train none")
     args = ap.parse_args()
     rows, before = [], _stored_minutes(args.json, args.label)
     for name in args.variations:
+        if args.trained_only and not (args.out / "data" / _folder(name)).is_dir():
+            continue
         data = data_for(args.out, name, args.scenes, args.val_scenes)
         for model in args.models:
             for seed in args.seeds:
                 run = args.out / "runs" / f"{data.name}-{model}-s{seed}"
+                if args.trained_only and not _finished(run):
+                    continue
                 _, minutes = train_run(data, run, model=model, train_overrides={"seed": seed}, cache_dir=args.cache_dir)
                 m = measure(run, data, args.cache_dir) | {"variation": name, "model": model, "seed": seed}
                 m["train_minutes"] = minutes or before.get((name, model, seed), minutes)  # reused: as measured
