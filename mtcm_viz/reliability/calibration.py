@@ -41,6 +41,7 @@ NAMED_WINDOW: Final = 0.05  # ... and the last this share of the readings above 
 # seed 21) a window there held 16-20 % of them, and an absolute bar of 0.8 stopped the scan at half the readings,
 # where the reader was still right on every other one; the surest quarter misses 4-6 %, its floor
 NAMED_SURE: Final = 0.25
+NAMED_FLOOR_MOST: Final = 0.1  # a floor above this is the reader's own misses, not the data's: the bar stays >= 0.7
 NAMED_FLOOR: Final = 0.5  # a reading puts more than half its mass on one source, whatever the split says
 REGION_GAMMAS: Final = (1, 2, 4, 5, 10)  # the paper's Table I
 
@@ -283,7 +284,7 @@ def named_source_reliability(named: list[np.ndarray] | None, sources: list[int |
     (over instructions whose target is in the scene), all of them; and the last ``NAMED_WINDOW`` of them
     (at least ``MIN_NAMED_READINGS``, with every reading tied at the cut) miss it at most 1 - RELIABLE_NAMED
     more often than the surest ``NAMED_SURE`` of them do (the data's own wrong-source instructions, which
-    no reading can match): the marginal readings, not only the cumulative share, which stays high while
+    no reading can match; at most ``NAMED_FLOOR_MOST``): the marginal readings, not only the cumulative share, which stays high while
     readings near the cut are mostly wrong (a name's colour word said of the object, "the white cup", beside
     a white shelf). The scan stops where the margin first falls short once the window is full. Returns the Calibration fields; ``named_source_confidence`` None
     when no confidence qualifies (or no reader)."""
@@ -311,7 +312,7 @@ def named_source_reliability(named: list[np.ndarray] | None, sources: list[int |
     margin = (hits[1:] - hits[start]) / (n - start)
     enough = n >= MIN_NAMED_READINGS
     sure = max(MIN_NAMED_READINGS, int(round(NAMED_SURE * len(order))))
-    floor = 1.0 - float(precision[min(sure, len(order)) - 1])  # how often the surest readings miss
+    floor = min(NAMED_FLOOR_MOST, 1.0 - float(precision[min(sure, len(order)) - 1]))  # the surest readings' misses
     bar = RELIABLE_NAMED - floor
     # the scan stops where the margin first falls short, once the window is full (before, the margin is the
     # cumulative share, and a few wrong-source instructions among the first readings must not end it)
