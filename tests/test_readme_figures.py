@@ -58,16 +58,18 @@ def quoted() -> list[tuple[str, str]]:
     p, _, r, _ = _cell("sets", "`wrong_source`", "mtcm-ctx, o13")
     out.append((f'("northwest", "back left"): about {round(p)} %, at {round(r)} %', "sets"))
 
-    demo = _run("demo (mtcm-ctx, demo data seed 0)", "demo")["ambiguous"]
-    out.append((f"the demo: {_pct(demo['precision'])} % precision, at {_pct(demo['recall'])} % recall", "categories"))
+    # recall as the issue counts it: an ambiguous instruction that also names a wrong source, found as either
+    pr = lambda row: (_pct(row["ambiguous"]["precision"]), _pct(row["ambiguous_recall_either"]))
+    demo = pr(_run("demo (mtcm-ctx, demo data seed 0)", "demo"))
+    out.append((f"the demo: {demo[0]} % precision, at {demo[1]} % recall", "categories"))
     other = "seed 3 --phrasing other, 80 scenes: mtcm-ctx (split), MTCM"
-    ctx, mtcm = _run(other, "ctx80")["ambiguous"], _run(other, "m0")["ambiguous"]
-    out.append((f"80 images: {_pct(ctx['precision'])} %, at {_pct(ctx['recall'])} %", "categories"))
-    out.append((f"MTCM (80): {_pct(mtcm['precision'])} %, at {_pct(mtcm['recall'])} %", "categories"))
+    ctx, mtcm = pr(_run(other, "ctx80")), pr(_run(other, "m0"))
+    out.append((f"80 images: {ctx[0]} %, at {ctx[1]} %", "categories"))
+    out.append((f"MTCM (80): {mtcm[0]} %, at {mtcm[1]} %", "categories"))
     scale = "400 training images, synth seed 8 --phrasing other: the mtcm-ctx preset and the default train (MTCM)"
-    big, big_mtcm = _run(scale, "ctx400")["ambiguous"], _run(scale, "mtcm")["ambiguous"]
-    out.append((f"mtcm-ctx, 400 images: {_pct(big['precision'])} %, at {_pct(big['recall'])} %", "categories"))
-    out.append((f"MTCM (400): {_pct(big_mtcm['precision'])} %, at {_pct(big_mtcm['recall'])} %", "categories"))
+    big, big_mtcm = pr(_run(scale, "ctx400")), pr(_run(scale, "mtcm"))
+    out.append((f"mtcm-ctx, 400 images: {big[0]} %, at {big[1]} %", "categories"))
+    out.append((f"MTCM (400): {big_mtcm[0]} %, at {big_mtcm[1]} %", "categories"))
 
     audit = _entry("audit", "MTCM default preset, 3 folds, synth seed 8 other phrasing, 400 scenes, label noise 0.04")
     out.append((f"took {audit['audit_minutes']:.0f} min on 2 cores ({audit['audit_over_train']:.1f} times", "audit"))
