@@ -34,14 +34,14 @@ RELIABLE_SOURCE: Final = 0.9  # source accuracy on the calibration split above w
 # split; wrong-source instructions count against it, so 0.8 leaves room for a fifth of those readings
 RELIABLE_NAMED: Final = 0.8
 MIN_NAMED_READINGS: Final = 5  # and at least this many of them
-NAMED_WINDOW: Final = 0.05  # ... and the last this share of the readings above the cut (the margin) must not
-# miss it more than 1 - RELIABLE_NAMED more often than the surest NAMED_SURE of them do: wrong-source
-# instructions, which the reader reads right and the target's source "refutes", gather at middling confidence (the
-# head is trained on the target's source, so it hedges on the phrasings they come in). At 400 training images (synth
-# seed 21) a window there held 16-20 % of them, and an absolute bar of 0.8 stopped the scan at half the readings,
-# where the reader was still right on every other one; the surest quarter misses 4-6 %, its floor
+NAMED_WINDOW: Final = 0.05  # ... and the last this share of the readings above the cut (the margin) may miss it at
+# most 1 - RELIABLE_NAMED more often than the surest NAMED_SURE of them do. The data's own wrong-source instructions,
+# which the reader reads right and the target's source "refutes", gather at middling confidence (the head is trained
+# on the target's source, so it hedges on the phrasings they come in): at 400 training images (synth seed 21) a window
+# there held 16-20 % of them, and a flat bar of 0.8 stopped the scan at half the readings, where the reader was right
+# on every other one. The surest quarter missed 4-6 %: those instructions, which no reading can match
 NAMED_SURE: Final = 0.25
-NAMED_FLOOR_MOST: Final = 0.1  # a floor above this is the reader's own misses, not the data's: the bar stays >= 0.7
+NAMED_FLOOR_MOST: Final = 0.1  # surest readings that miss more are the reader's own misses: the bar stays >= 0.7
 NAMED_FLOOR: Final = 0.5  # a reading puts more than half its mass on one source, whatever the split says
 REGION_GAMMAS: Final = (1, 2, 4, 5, 10)  # the paper's Table I
 
@@ -281,13 +281,13 @@ def named_source_reliability(named: list[np.ndarray] | None, sources: list[int |
     """When to trust the source reader (the named-source head, or the scene's source names), from the
     calibration split: the lowest confidence (max p), at least ``NAMED_FLOOR``, at which its readings, taken
     from the most confident down, still match the target's source at least ``RELIABLE_NAMED`` of the time
-    (over instructions whose target is in the scene), all of them; and the last ``NAMED_WINDOW`` of them
-    (at least ``MIN_NAMED_READINGS``, with every reading tied at the cut) miss it at most 1 - RELIABLE_NAMED
-    more often than the surest ``NAMED_SURE`` of them do (the data's own wrong-source instructions, which
-    no reading can match; at most ``NAMED_FLOOR_MOST``): the marginal readings, not only the cumulative share, which stays high while
-    readings near the cut are mostly wrong (a name's colour word said of the object, "the white cup", beside
-    a white shelf). The scan stops where the margin first falls short once the window is full. Returns the Calibration fields; ``named_source_confidence`` None
-    when no confidence qualifies (or no reader)."""
+    (over instructions whose target is in the scene), all of them; and the last ``NAMED_WINDOW`` of them (at
+    least ``MIN_NAMED_READINGS``, with every reading tied at the cut) miss it at most 1 - RELIABLE_NAMED more
+    often than the surest ``NAMED_SURE`` of them do (the data's own wrong-source instructions, which no reading
+    can match; counted up to ``NAMED_FLOOR_MOST``): the marginal readings, not only the cumulative share, which
+    stays high while readings near the cut are mostly wrong (a name's colour word said of the object, "the white
+    cup", beside a white shelf). The scan stops where the margin first falls short once the window is full.
+    Returns the Calibration fields; ``named_source_confidence`` None when no confidence qualifies (or no reader)."""
     out: dict[str, float | None] = {
         "named_source_confidence": None,
         "named_source_precision": None,
