@@ -34,14 +34,7 @@ RELIABLE_SOURCE: Final = 0.9  # source accuracy on the calibration split above w
 # split; wrong-source instructions count against it, so 0.8 leaves room for a fifth of those readings
 RELIABLE_NAMED: Final = 0.8
 MIN_NAMED_READINGS: Final = 5  # and at least this many of them
-NAMED_WINDOW: Final = 0.05  # ... and the last this share of the readings above the cut (the margin) may miss it at
-# most 1 - RELIABLE_NAMED more often than the surest NAMED_SURE of them do. The data's own wrong-source instructions,
-# which the reader reads right and the target's source "refutes", gather at middling confidence (the head is trained
-# on the target's source, so it hedges on the phrasings they come in): at 400 training images (synth seed 21) a window
-# there held 16-20 % of them, and a flat bar of 0.8 stopped the scan at half the readings, where the reader was right
-# on every other one. The surest quarter missed 4-6 %: those instructions, which no reading can match
-NAMED_SURE: Final = 0.25
-NAMED_FLOOR_MOST: Final = 0.1  # surest readings that miss more are the reader's own misses: the bar stays >= 0.7
+NAMED_WINDOW: Final = 0.05  # ... and so must the last this share of the readings above the cut (the margin)
 NAMED_FLOOR: Final = 0.5  # a reading puts more than half its mass on one source, whatever the split says
 REGION_GAMMAS: Final = (1, 2, 4, 5, 10)  # the paper's Table I
 
@@ -281,13 +274,12 @@ def named_source_reliability(named: list[np.ndarray] | None, sources: list[int |
     """When to trust the source reader (the named-source head, or the scene's source names), from the
     calibration split: the lowest confidence (max p), at least ``NAMED_FLOOR``, at which its readings, taken
     from the most confident down, still match the target's source at least ``RELIABLE_NAMED`` of the time
-    (over instructions whose target is in the scene), all of them; and the last ``NAMED_WINDOW`` of them (at
-    least ``MIN_NAMED_READINGS``, with every reading tied at the cut) miss it at most 1 - RELIABLE_NAMED more
-    often than the surest ``NAMED_SURE`` of them do (the data's own wrong-source instructions, which no reading
-    can match; counted up to ``NAMED_FLOOR_MOST``): the marginal readings, not only the cumulative share, which
-    stays high while readings near the cut are mostly wrong (a name's colour word said of the object, "the white
-    cup", beside a white shelf). The scan stops where the margin first falls short once the window is full.
-    Returns the Calibration fields; ``named_source_confidence`` None when no confidence qualifies (or no reader)."""
+    (over instructions whose target is in the scene), both all of them and the last ``NAMED_WINDOW`` of them
+    (at least ``MIN_NAMED_READINGS``, with every reading tied at the cut): the marginal readings, not only
+    the cumulative share, which stays high while readings near the cut are mostly wrong (a name's colour
+    word said of the object, "the white cup", beside a white shelf). The scan stops where the margin first
+    falls short once the window is full. Returns the Calibration fields; ``named_source_confidence`` None
+    when no confidence qualifies (or no reader)."""
     out: dict[str, float | None] = {
         "named_source_confidence": None,
         "named_source_precision": None,
@@ -311,14 +303,11 @@ def named_source_reliability(named: list[np.ndarray] | None, sources: list[int |
     start = np.minimum(first, np.maximum(n - w, 0))  # the window ending at each reading, its ties included
     margin = (hits[1:] - hits[start]) / (n - start)
     enough = n >= MIN_NAMED_READINGS
-    sure = max(MIN_NAMED_READINGS, int(round(NAMED_SURE * len(order))))
-    floor = min(NAMED_FLOOR_MOST, 1.0 - float(precision[min(sure, len(order)) - 1]))  # the surest readings' misses
-    bar = RELIABLE_NAMED - floor
     # the scan stops where the margin first falls short, once the window is full (before, the margin is the
     # cumulative share, and a few wrong-source instructions among the first readings must not end it)
-    short = np.flatnonzero(enough & last & (n >= w) & (margin < bar))
+    short = np.flatnonzero(enough & last & (n >= w) & (margin < RELIABLE_NAMED))
     scanned = n <= (short[0] if len(short) else len(order))
-    ok = np.flatnonzero((precision >= RELIABLE_NAMED) & (margin >= bar) & last & enough & scanned)
+    ok = np.flatnonzero((precision >= RELIABLE_NAMED) & (margin >= RELIABLE_NAMED) & last & enough & scanned)
     ok = ok[c[ok] >= NAMED_FLOOR]
     if len(ok):
         k = int(ok[-1])

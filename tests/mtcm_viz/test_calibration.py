@@ -212,16 +212,3 @@ def test_a_few_wrong_source_instructions_among_the_surest_readings_do_not_end_th
     sources = [1, 1] + [0] * 398
     out = named_source_reliability(named, sources)
     assert out["named_source_share"] == 1.0
-
-
-def test_wrong_source_instructions_gathered_at_middling_confidence_do_not_end_the_scan():
-    from mtcm_viz.reliability.calibration import named_source_reliability
-
-    # 200 surest readings (one in 20 "wrong": the data's wrong-source instructions), 100 at 0.9 where 22 of them
-    # gather, 100 at 0.7 as right as the surest, then 100 instructions that name no source (0.35, mostly wrong)
-    named = [np.array([c, 1 - c, 0.0]) for c, n in ((0.99, 200), (0.9, 100), (0.7, 100), (0.35, 100)) for _ in range(n)]
-    wrong = [k % 20 == 0 for k in range(200)] + [k < 22 for k in range(100)]
-    wrong += [k % 20 == 0 for k in range(100)] + [k % 10 < 7 for k in range(100)]
-    out = named_source_reliability(named, [1 if w else 0 for w in wrong])
-    # the window at 0.9 misses 22 %, the surest 5 %: within 1 - 0.8 of them, so the reader is trusted down to 0.7
-    assert out["named_source_confidence"] == 0.7 and out["named_source_share"] == 400 / 500
