@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bench.harness import parser, train_run, write_json
+from bench.harness import finished, parser, train_run, write_json
 
 VARIATIONS = {  # name -> generator arguments, image scale
     "seed 21, bins, other phrasing": ({"seed": 21, "layout": "bins", "phrasing": "other"}, 1.0),
@@ -48,17 +48,9 @@ def scaled(root: Path, factor: float) -> None:
         im.resize((round(im.width * factor), round(im.height * factor)), Image.BILINEAR).save(img)
 
 
-def _folder(name: str) -> str:
-    """The variation's data folder name: its seed ("seed21")."""
-    return name.split(",")[0].replace(" ", "")
-
-
-def _finished(run: Path) -> bool:
-    """The run folder holds a checkpoint that training finished."""
-    from bench.harness import stopped_short
-    from mtcm_viz.io import CONFIG_FILE
-
-    return (run / CONFIG_FILE).is_file() and not stopped_short(run)
+def data_root(out: Path, name: str) -> Path:
+    """Where the variation's data set lies under ``out``: a folder named by its seed ("data/seed21")."""
+    return out / "data" / name.split(",")[0].replace(" ", "")
 
 
 def data_for(out: Path, name: str, scenes: int, val_scenes: int) -> Path:
@@ -69,7 +61,7 @@ def data_for(out: Path, name: str, scenes: int, val_scenes: int) -> Path:
     from mtcm_viz.data.synth import generate
 
     gen, factor = VARIATIONS[name]
-    root = out / "data" / _folder(name)
+    root = data_root(out, name)
     if not root.is_dir():
         part = root.with_name(root.name + ".part")
         shutil.rmtree(part, ignore_errors=True)
@@ -183,13 +175,13 @@ def main() -> None:
     args = ap.parse_args()
     rows, before = [], _stored_minutes(args.json, args.label)
     for name in args.variations:
-        if args.trained_only and not (args.out / "data" / _folder(name)).is_dir():
+        if args.trained_only and not data_root(args.out, name).is_dir():
             continue
         data = data_for(args.out, name, args.scenes, args.val_scenes)
         for model in args.models:
             for seed in args.seeds:
                 run = args.out / "runs" / f"{data.name}-{model}-s{seed}"
-                if args.trained_only and not _finished(run):
+                if args.trained_only and not finished(run):
                     continue
                 _, minutes = train_run(data, run, model=model, train_overrides={"seed": seed}, cache_dir=args.cache_dir)
                 m = measure(run, data, args.cache_dir) | {"variation": name, "model": model, "seed": seed}

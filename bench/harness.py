@@ -88,6 +88,13 @@ def stopped_short(run: Path) -> bool:
     return int(info.get("epoch", epochs)) < epochs and not info.get("stopped_early")
 
 
+def finished(run: Path) -> bool:
+    """The run folder holds a checkpoint that training finished (not one a stopped job left mid-way)."""
+    from mtcm_viz.io import CONFIG_FILE
+
+    return (run / CONFIG_FILE).is_file() and not stopped_short(run)
+
+
 def train_run(data: Path, out: Path, **options) -> tuple[Path, float]:
     """Train into ``out`` with ``mtcm_viz``'s ``TrainOptions(**options)`` unless a finished checkpoint is already
     there; the run folder and the minutes it took (0 when it was there). A run a stopped job left mid-way is
@@ -96,11 +103,10 @@ def train_run(data: Path, out: Path, **options) -> tuple[Path, float]:
     from mtcm_viz.io import CONFIG_FILE
     from mtcm_viz.training.trainer import TrainOptions, train
 
-    again = (out / CONFIG_FILE).is_file() and stopped_short(out)
-    if (out / CONFIG_FILE).is_file() and not again:
+    if finished(out):
         return out, 0.0
     t = time.perf_counter()
-    train(data, out, TrainOptions(**options, overwrite=again))
+    train(data, out, TrainOptions(**options, overwrite=(out / CONFIG_FILE).is_file()))
     return out, (time.perf_counter() - t) / 60
 
 
