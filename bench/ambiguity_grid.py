@@ -6,7 +6,10 @@ mean and the worst run of ``ambiguous`` precision / recall, the absent and ``wro
 A run folder that holds a finished checkpoint is measured again, not trained again, and the JSON is written after
 every run: a grid too long for one sitting goes on where the last stopped (a run stopped mid-way is trained again
 from the start). ``--trained-only`` measures the runs trained so far and trains none: what a grid still
-under way reports.
+under way reports. With ``--json``, the rows an earlier sitting stored under the same ``--label`` stay in the
+result (sittings need not share a disk) while they still stand: each row records the commit that measured it,
+and a row stands only while the library and the measuring code are as at that commit and the data set is of
+the same size; a run measured again replaces its row.
 
 Usage: python -m bench ambiguity_grid --out DIR [--scenes 60] [--val-scenes 12] [--seeds 0 1 2]
        [--models mtcm mtcm-ctx] [--variations NAME ...] [--trained-only] [--json FILE --label NAME]
@@ -19,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bench.harness import finished, parser, train_run, write_json
+from bench.harness import code_state, finished, parser, same_code, train_run, write_json
 
 VARIATIONS = {  # name -> generator arguments, image scale
     "seed 21, bins, other phrasing": ({"seed": 21, "layout": "bins", "phrasing": "other"}, 1.0),
@@ -70,6 +73,27 @@ def data_for(out: Path, name: str, scenes: int, val_scenes: int) -> Path:
             scaled(part, factor)
         part.rename(root)
     return root
+
+
+MEASURED_BY = ("mtcm_viz", "mtcm_model", "bench/categories.py")  # the code a row's figures come from
+
+
+def run_key(row: dict) -> tuple:
+    return row["variation"], row["model"], row["seed"]
+
+
+def carried(path: Path | None, label: str, size: dict) -> list[dict]:
+    """The rows stored under ``label`` in ``path`` that still stand (see the module's docstring); the rows that
+    no longer stand are named."""
+    if path is None or not path.is_file():
+        return []
+    kept = []
+    for r in json.loads(path.read_text()).get(label, {}).get("rows", []):
+        if all(r.get(k) == v for k, v in size.items()) and same_code(r.get("commit", ""), MEASURED_BY):
+            kept.append(r)
+        else:
+            print(f"dropped (other code or data size than now): {r.get('run')} at {r.get('commit')}", flush=True)
+    return kept
 
 
 def summary(rows: list[dict]) -> dict:
@@ -173,7 +197,8 @@ def main() -> None:
     ap.add_argument("--variations", nargs="+", choices=sorted(VARIATIONS), default=list(VARIATIONS))
     ap.add_argument("--trained-only", action="store_true", help="measure the runs already trained, train none")
     args = ap.parse_args()
-    rows, before = [], _stored_minutes(args.json, args.label)
+    size, commit = {"scenes": args.scenes, "val_scenes": args.val_scenes}, code_state(MEASURED_BY)
+    rows, before = carried(args.json, args.label, size), _stored_minutes(args.json, args.label)
     for name in args.variations:
         if args.trained_only and not data_root(args.out, name).is_dir():
             continue
@@ -185,8 +210,9 @@ def main() -> None:
                     continue
                 _, minutes = train_run(data, run, model=model, train_overrides={"seed": seed}, cache_dir=args.cache_dir)
                 m = measure(run, data, args.cache_dir) | {"variation": name, "model": model, "seed": seed}
+                m |= size | {"commit": commit}
                 m["train_minutes"] = minutes or before.get((name, model, seed), minutes)  # reused: as measured
-                rows.append(m)
+                rows = [r for r in rows if run_key(r) != run_key(m)] + [m]  # measured again: replaced
                 print(run.name, line(m), flush=True)
                 if args.json:  # after every run: a stopped grid keeps what it measured
                     write_json(args.json, args.label, {"rows": rows, "summary": summary(rows)})

@@ -35,6 +35,25 @@ def run_meta() -> dict[str, str]:
     }
 
 
+ROOT = Path(__file__).resolve().parent.parent  # the repository
+
+
+def code_state(paths: tuple[str, ...]) -> str:
+    """The commit at HEAD, with ``+changes`` when the working tree differs from it under ``paths`` (then no later
+    run can say its code is the same)."""
+    git = lambda *a: subprocess.run(["git", *a], capture_output=True, text=True, cwd=ROOT).stdout.strip()  # noqa: E731
+    return git("rev-parse", "--short", "HEAD") + ("+changes" if git("status", "--porcelain", "--", *paths) else "")
+
+
+def same_code(commit: str, paths: tuple[str, ...]) -> bool:
+    """The working tree's ``paths`` are as at ``commit`` (a commit git does not know, or one with ``+changes``,
+    is not)."""
+    if not commit or commit.endswith("+changes"):
+        return False
+    cmd = ["git", "diff", "--quiet", commit, "--", *paths]
+    return subprocess.run(cmd, capture_output=True, cwd=ROOT).returncode == 0
+
+
 def write_json(path: Path, label: str, payload: dict) -> None:
     """Add ``payload`` under ``label`` to the result file ``path`` (with ``run_meta``); other labels stay."""
     path.parent.mkdir(parents=True, exist_ok=True)

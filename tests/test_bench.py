@@ -64,3 +64,32 @@ def test_train_run_trains_again_a_run_a_stopped_job_left_and_reuses_a_finished_o
     _, again = train_run(synth_data, run, **opts)  # trained again from the start, not measured half-trained
     assert again > 0 and json.loads((run / "config.json").read_text())["info"]["epoch"] == 2
     assert train_run(synth_data, run, **opts) == (run, 0.0)  # finished: reused
+
+
+def test_the_grid_keeps_an_earlier_sittings_rows_only_while_their_code_and_data_size_stand(tmp_path, monkeypatch):
+    from bench import ambiguity_grid, harness
+
+    repo = tmp_path / "repo"
+    (repo / "mtcm_viz").mkdir(parents=True)
+    git = lambda *a: subprocess.run(["git", *a], cwd=repo, capture_output=True, text=True, check=True).stdout.strip()  # noqa: E731
+    git("init", "-q")
+    git("config", "user.email", "t@t"), git("config", "user.name", "t")
+    (repo / "mtcm_viz" / "a.py").write_text("x = 1\n")
+    git("add", "."), git("commit", "-qm", "one")
+    monkeypatch.setattr(harness, "ROOT", repo)
+    first = harness.code_state(ambiguity_grid.MEASURED_BY)
+    assert first == git("rev-parse", "--short", "HEAD")
+    size = {"scenes": 400, "val_scenes": 40}
+    row = lambda seed, commit, **kw: {"variation": "v", "model": "m", "seed": seed, "commit": commit, **size, **kw}  # noqa: E731
+    stored = tmp_path / "grid.json"
+    stored.write_text(
+        json.dumps({"g": {"rows": [row(0, first), row(1, first, scenes=60), row(2, first + "+changes")]}})
+    )
+    assert [r["seed"] for r in ambiguity_grid.carried(stored, "g", size)] == [0]  # other size, unclean code: dropped
+    assert ambiguity_grid.carried(stored, "other label", size) == []
+    (repo / "mtcm_viz" / "a.py").write_text("x = 2\n")  # the library changes: the row measured before no longer stands
+    assert harness.code_state(ambiguity_grid.MEASURED_BY).endswith("+changes")
+    assert ambiguity_grid.carried(stored, "g", size) == []
+    git("commit", "-qam", "two")
+    assert not harness.same_code(first, ambiguity_grid.MEASURED_BY)
+    assert harness.same_code(harness.code_state(ambiguity_grid.MEASURED_BY), ambiguity_grid.MEASURED_BY)
