@@ -172,8 +172,8 @@ def report(entry: dict) -> list[str]:
 
 
 def _stored_minutes(path: Path | None, label: str) -> dict:
-    """(variation, model, seed) -> the training minutes a stored result measured, for runs it reuses: ``label``'s
-    first, then any other result in the file that trained the run."""
+    """Run folder -> the training minutes a stored result measured, for the runs this sitting reuses: ``label``'s
+    rows first, then any other result in the file that trained the same folder."""
     if path is None or not path.is_file():
         return {}
     stored = json.loads(path.read_text())
@@ -181,7 +181,7 @@ def _stored_minutes(path: Path | None, label: str) -> dict:
     for name in sorted(stored, key=lambda n: n == label):  # label's own last: it wins
         for r in stored[name].get("rows", []) if isinstance(stored[name], dict) else []:
             if r.get("train_minutes"):
-                out[(r["variation"], r["model"], r["seed"])] = r["train_minutes"]
+                out[r["run"]] = r["train_minutes"]
     return out
 
 
@@ -211,7 +211,7 @@ def main() -> None:
                 _, minutes = train_run(data, run, model=model, train_overrides={"seed": seed}, cache_dir=args.cache_dir)
                 m = measure(run, data, args.cache_dir) | {"variation": name, "model": model, "seed": seed}
                 m |= size | {"commit": commit}
-                m["train_minutes"] = minutes or before.get((name, model, seed), minutes)  # reused: as measured
+                m["train_minutes"] = minutes or before.get(str(run), minutes)  # reused: as measured
                 rows = [r for r in rows if run_key(r) != run_key(m)] + [m]  # measured again: replaced
                 print(run.name, line(m), flush=True)
                 if args.json:  # after every run: a stopped grid keeps what it measured
