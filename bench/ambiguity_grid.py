@@ -82,18 +82,18 @@ def run_key(row: dict) -> tuple:
     return row["variation"], row["model"], row["seed"]
 
 
-def carried(path: Path | None, label: str, size: dict) -> list[dict]:
-    """The rows stored under ``label`` in ``path`` that still stand (see the module's docstring); the rows that
-    no longer stand are named."""
+def carried(path: Path | None, label: str, size: dict) -> tuple[list[dict], list[str]]:
+    """The rows stored under ``label`` in ``path`` that still stand (see the module's docstring), and the stored
+    notes while any row stands (``--note`` replaces them); the rows that no longer stand are named."""
     if path is None or not path.is_file():
-        return []
-    kept = []
-    for r in json.loads(path.read_text()).get(label, {}).get("rows", []):
+        return [], []
+    kept, entry = [], json.loads(path.read_text()).get(label, {})
+    for r in entry.get("rows", []):
         if all(r.get(k) == v for k, v in size.items()) and same_code(r.get("commit", ""), MEASURED_BY):
             kept.append(r)
         else:
             print(f"dropped (other code or data size than now): {r.get('run')} at {r.get('commit')}", flush=True)
-    return kept
+    return kept, entry.get("notes", []) if kept else []
 
 
 def summary(rows: list[dict]) -> dict:
@@ -135,7 +135,7 @@ def by_variation(rows: list[dict]) -> list[list]:
 
         pr = lambda k: f"{mean(lambda r: r[k]['precision'])} / {mean(lambda r: r[k]['recall'])}"
         out.append(
-            [*key, len(mine), f"{mine[0]['stored_coverage']} / {mean(lambda r: r['empirical_coverage'])}"]
+            [*key, len(mine), f"{mean(lambda r: r['stored_coverage'])} / {mean(lambda r: r['empirical_coverage'])}"]
             + [
                 f"{mean(lambda r: r['top1_plain'])} / {mean(lambda r: r['top1_relation'])} "
                 f"({mean(lambda r: r.get('top1_relation_model'))})",
@@ -198,7 +198,7 @@ def main() -> None:
     ap.add_argument("--trained-only", action="store_true", help="measure the runs already trained, train none")
     args = ap.parse_args()
     size, commit = {"scenes": args.scenes, "val_scenes": args.val_scenes}, code_state(MEASURED_BY)
-    rows, before = carried(args.json, args.label, size), _stored_minutes(args.json, args.label)
+    (rows, notes), before = carried(args.json, args.label, size), _stored_minutes(args.json, args.label)
     for name in args.variations:
         if args.trained_only and not data_root(args.out, name).is_dir():
             continue
@@ -215,7 +215,7 @@ def main() -> None:
                 rows = [r for r in rows if run_key(r) != run_key(m)] + [m]  # measured again: replaced
                 print(run.name, line(m), flush=True)
                 if args.json:  # after every run: a stopped grid keeps what it measured
-                    write_json(args.json, args.label, {"rows": rows, "summary": summary(rows)})
+                    write_json(args.json, args.label, {"rows": rows, "summary": summary(rows), "notes": notes})
     print(json.dumps(summary(rows), indent=1))
 
 

@@ -82,14 +82,14 @@ def test_the_grid_keeps_an_earlier_sittings_rows_only_while_their_code_and_data_
     size = {"scenes": 400, "val_scenes": 40}
     row = lambda seed, commit, **kw: {"variation": "v", "model": "m", "seed": seed, "commit": commit, **size, **kw}  # noqa: E731
     stored = tmp_path / "grid.json"
-    stored.write_text(
-        json.dumps({"g": {"rows": [row(0, first), row(1, first, scenes=60), row(2, first + "+changes")]}})
-    )
-    assert [r["seed"] for r in ambiguity_grid.carried(stored, "g", size)] == [0]  # other size, unclean code: dropped
-    assert ambiguity_grid.carried(stored, "other label", size) == []
+    rows = [row(0, first), row(1, first, scenes=60), row(2, first + "+changes")]
+    stored.write_text(json.dumps({"g": {"rows": rows, "notes": ["how"]}}))
+    kept, notes = ambiguity_grid.carried(stored, "g", size)
+    assert [r["seed"] for r in kept] == [0] and notes == ["how"]  # other size, unclean code: dropped
+    assert ambiguity_grid.carried(stored, "other label", size) == ([], [])
     (repo / "mtcm_viz" / "a.py").write_text("x = 2\n")  # the library changes: the row measured before no longer stands
     assert harness.code_state(ambiguity_grid.MEASURED_BY).endswith("+changes")
-    assert ambiguity_grid.carried(stored, "g", size) == []
+    assert ambiguity_grid.carried(stored, "g", size) == ([], [])  # no row stands: nor do the notes
     git("commit", "-qam", "two")
     assert not harness.same_code(first, ambiguity_grid.MEASURED_BY)
     assert harness.same_code(harness.code_state(ambiguity_grid.MEASURED_BY), ambiguity_grid.MEASURED_BY)
