@@ -265,11 +265,15 @@ def test_the_relation_reading_raises_what_lies_next_to_the_landmark_and_predict_
     near = relation_masks(inf.ds.samples, marks)
     assert np.mean([m[s.target, 0] for m, s in zip(near, inf.ds.samples)]) >= 0.5  # "next to the box" points there
     logit = lambda q: np.log(q / (1 - q))
+    compared = 0
     for b, a, m in zip(before, after, near):
         rose = m[:, 0] > 0
         assert (m[:, 1] <= m[:, 0]).all()  # what has the landmark nearest lies within reach of it
         assert (a[rose] > b[rose]).all() and a[~rose] == pytest.approx(b[~rose], abs=1e-6)
-        assert logit(a[rose]) - logit(b[rose]) == pytest.approx(cal.a * (3.0 + 1.5 * m[rose, 1]), rel=0.05)  # float32
+        exact = rose & (a < 1 - 1e-4)  # a float32 likelihood raised to 1.0 has no logit left to compare
+        compared += int(exact.sum())
+        assert logit(a[exact]) - logit(b[exact]) == pytest.approx(cal.a * (3.0 + 1.5 * m[exact, 1]), rel=0.05)
+    assert compared >= len(near) // 2  # the raise is measured on most instructions, not on none
     rrd, ev = tmp_path / "reads.rrd", tmp_path / "reads.json"
     cli_predict(reads, rel, rrd, cache)
     recorded = [recorded_floats(s["likelihoods"]) for s in read_run(rrd).samples]
