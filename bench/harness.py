@@ -21,11 +21,17 @@ import time
 from pathlib import Path
 
 RESULTS = Path(__file__).resolve().parent / "results"  # one NAME.json per benchmark
+ROOT = Path(__file__).resolve().parent.parent  # the repository
+
+
+def _git(*args: str) -> str:
+    """What ``git ARGS`` prints in the repository, stripped."""
+    return subprocess.run(["git", *args], capture_output=True, text=True, cwd=ROOT).stdout.strip()
 
 
 def run_meta() -> dict[str, str]:
     """What a result says about its run: the command, the commit, the machine and the date."""
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
+    commit = _git("rev-parse", "--short", "HEAD")
     name = Path(sys.argv[0]).stem if sys.argv and sys.argv[0] else "bench"
     return {
         "command": shlex.join(["python", "-m", "bench", name, *sys.argv[1:]]),
@@ -35,14 +41,10 @@ def run_meta() -> dict[str, str]:
     }
 
 
-ROOT = Path(__file__).resolve().parent.parent  # the repository
-
-
 def code_state(paths: tuple[str, ...]) -> str:
     """The commit at HEAD, with ``+changes`` when the working tree differs from it under ``paths`` (then no later
     run can say its code is the same)."""
-    git = lambda *a: subprocess.run(["git", *a], capture_output=True, text=True, cwd=ROOT).stdout.strip()  # noqa: E731
-    return git("rev-parse", "--short", "HEAD") + ("+changes" if git("status", "--porcelain", "--", *paths) else "")
+    return _git("rev-parse", "--short", "HEAD") + ("+changes" if _git("status", "--porcelain", "--", *paths) else "")
 
 
 def same_code(commit: str, paths: tuple[str, ...]) -> bool:
