@@ -273,7 +273,7 @@ def test_the_relation_reading_raises_what_lies_next_to_the_landmark_and_predict_
         exact = rose & (a < 1 - 1e-4)  # a float32 likelihood raised to 1.0 has no logit left to compare
         compared += int(exact.sum())
         assert logit(a[exact]) - logit(b[exact]) == pytest.approx(cal.a * (3.0 + 1.5 * m[exact, 1]), rel=0.05)
-    assert compared >= len(near) // 2  # the raise is measured on most instructions, not on none
+    assert compared >= len(near) // 2  # the raise is measured on many raised candidates, not on none
     rrd, ev = tmp_path / "reads.rrd", tmp_path / "reads.json"
     cli_predict(reads, rel, rrd, cache)
     recorded = [recorded_floats(s["likelihoods"]) for s in read_run(rrd).samples]
