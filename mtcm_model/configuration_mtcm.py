@@ -17,6 +17,7 @@ from mtcm_model.configuration_utils import (
 TEXT_MODES: Final = ("subword", "word")
 TEXT_LAYERS: Final = ("contextual", "embeddings")
 FUSIONS: Final = ("concat", "product")
+MAX_COLOUR_BINS: Final = 16  # 16 ** 3 histogram bins at most
 
 
 @dataclass
@@ -33,6 +34,8 @@ class InputsConfig(ConfigMixin):
     word_dim: int = 300  # word-level embedding size
     text_finetune: bool = False  # fine-tune the sub-word encoder with the model (paper §IV-C)
     text_layer: str = TEXT_LAYERS[0]  # with text_finetune: contextual outputs or the input-embedding table
+    colour_bins: int = 0  # levels per channel of an RGB histogram of each candidate's crop, appended to its
+    # image features (part of img_dim); 0: none. Not in the paper: pretrained encoders see shape better than colour
 
     def check_inputs(self) -> None:
         """ValueError naming the first input field that is wrong."""
@@ -42,6 +45,9 @@ class InputsConfig(ConfigMixin):
             raise ValueError(f"text_layer must be one of {', '.join(TEXT_LAYERS)}, got {self.text_layer!r}")
         check_positive_ints(self, "text_dim", "img_dim", "n_sources", "word_dim")
         check_non_negative(self, "rel_dim")
+        c = self.colour_bins
+        if isinstance(c, bool) or not isinstance(c, int) or not 0 <= c <= MAX_COLOUR_BINS:
+            raise ValueError(f"colour_bins must be an integer in [0, {MAX_COLOUR_BINS}], got {c!r}")
         if self.text_finetune and self.text_mode != "subword":
             raise ValueError("text_finetune needs text_mode 'subword'")
         if self.text_mode == "word" and self.vocab_size < 2:

@@ -35,13 +35,21 @@ def _known(model_type: str) -> str:
     return model_type
 
 
+# not in the paper, in both presets and the demo's MTCM: each crop's RGB histogram (8 levels per channel, 512 bins,
+# square-rooted) after its CNN features. The ImageNet encoders confuse near colours: of mtcm-ctx's absent misses on
+# the 400-image grid's seed 23 (trained without it), "the orange ball" went to a brown ball, "the yellow mug" to an
+# orange mug, "the black bottle" to a purple one; a nearest-centroid colour reading of the same histograms names
+# the colour word of 100 % of that split's validation objects (4 levels: 98 %)
+COLOUR = 8
 # not in the paper: the same small setting in both presets. "None of these" in J_list and a quarter of the
 # instructions also trained as a copy without their target, as MTCM's demo preset: at PFN-PIC size (bins, seed 0,
 # both stopped on the calibration split) the calibration split's NLL 0.0205 against 0.0211 without them, its
 # `ambiguous` ceiling 72.8 against 58.8, and on held-out images absent P / R 84 / 100 against 62 / 70
 # (bench/RESULTS.md as of 91453fd); on the demo-sized data (80 images) NLL 0.0722 against 0.0767, top-1 the same. They were left
 # out while the preset trained a fixed 6 epochs: on the demo data they slowed its training (73 % top-1 without)
-CTX = MTCMCtxConfig(named_source=True, neighbours=3, superlatives=True, superlative_words=True, list_none=True)
+CTX = MTCMCtxConfig(
+    named_source=True, neighbours=3, superlatives=True, superlative_words=True, list_none=True, colour_bins=COLOUR
+)
 # up to 14 epochs, stopped once the calibration split's NLL has not improved for 3 (the best epoch's weights kept):
 # with "none" and copies, at PFN-PIC size, that NLL was still falling at epoch 12-14 on the bins (seed 0) and WRS
 # (seeds 0, 1), where 6 epochs were trained before. Patience 3, not 2: the curve has flat pairs of epochs before a
@@ -89,6 +97,7 @@ DEMO: Final = _preset(  # small enough to train on 2 CPU cores in a few minutes,
         lambda_list=1.0,  # recipe: J_list
         list_none=True,  # recipe: "none of these" in J_list (absent targets, target-removed copies)
         named_source=True,  # recipe: the source the words name, for triage's wrong_source
+        colour_bins=COLOUR,  # recipe: each crop's colour histogram read with its CNN features
     ),
     # D as small as G and MTCM here; D also sees o_I * o_V (chosen on the calibration split, bench/gan_stability.py:
     # top-1 41.9 vs 37.4 %, seed spread of region-wise gamma = 1 0.8 vs 2.3 points, 10 % of s11, 3 seeds)

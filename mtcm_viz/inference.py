@@ -272,8 +272,9 @@ def check_members(cks: list[Checkpoint]) -> None:
     first = cks[0]
     for ck in cks[1:]:
         pair = f"checkpoints {first.path} and {ck.path}"
-        if (ck.encoders, ck.vocab, ck.source_context) != (first.encoders, first.vocab, first.source_context):
-            raise UserError(f"{pair} read different inputs (encoders, vocabulary or sources): not one ensemble")
+        reads = lambda c: (c.encoders, c.vocab, c.source_context, c.model_config.backbone_config.colour_bins)
+        if reads(ck) != reads(first):
+            raise UserError(f"{pair} read different inputs (encoders, vocabulary, sources or colour): not one ensemble")
         if ck.info.get("train_hash") != first.info.get("train_hash"):
             raise UserError(f"{pair} were trained on different data: an ensemble's members share their training set")
         a, b = first.train_config, ck.train_config
@@ -474,6 +475,7 @@ def _inputs(cks: list[Checkpoint], ds: Dataset, data: Path, *, cache_dir, device
         vocab=ck.vocab,
         source_context=ck.source_context,
         finetune=any(c.model_config.backbone_config.text_finetune for c in cks),
+        colour_bins=ck.model_config.backbone_config.colour_bins,
         cache_dir=cache_dir,
         device=device,
         progress=progress,

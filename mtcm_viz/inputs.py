@@ -15,7 +15,7 @@ from mtcm_model.batch import Batch
 from mtcm_viz.data.schema import BIN_NAMES, Dataset
 from mtcm_viz.errors import UserError
 from mtcm_viz.features.cache import Features, ProgressFactory, extract_text, get_features
-from mtcm_viz.features.colour import scene_histograms
+from mtcm_viz.features.colour import colour_features, scene_histograms
 from mtcm_viz.features.encoders import EncoderSpec, load_text_encoder, word_tokens
 from mtcm_viz.words.source_names import read_source_names
 
@@ -67,7 +67,8 @@ class FeatureSet:
     sample_target: np.ndarray  # (n_samples,) global candidate index, -1 when absent
     sample_source: np.ndarray  # (n_samples,) source index of the target, -1 when absent
     cand_offset: np.ndarray  # (n_scenes + 1,)
-    img: torch.Tensor  # (N_cand, D_img) (with the source crop's features when source_context)
+    img: torch.Tensor  # (N_cand, D_img): the crop's features (then the source crop's when source_context,
+    # then the crop's colour histogram, colour_dim wide, when the model reads colour)
     rel: torch.Tensor  # (N_cand, R)
     n_sources: int
     source_context: bool = False  # candidates carry their source crop and position in it
@@ -76,6 +77,7 @@ class FeatureSet:
     # named-source head, if any, reads them)
     scenes: tuple = ()  # the split's scenes (their images and boxes), for ``scene_colours``
     _colours: dict = field(default_factory=dict, repr=False)  # scene index -> its candidates' colour histograms
+    colour_dim: int = 0  # width of the colour histogram at the end of img (0: none)
 
     @property
     def n_samples(self) -> int:
@@ -83,8 +85,9 @@ class FeatureSet:
 
     @property
     def appearance(self) -> torch.Tensor:
-        """The candidates' own crop features (without their source crop's)."""
-        return self.img[:, : self.img.shape[1] // 2] if self.source_context else self.img
+        """The candidates' own crop features (without their source crop's or their colour histogram)."""
+        crops = self.img[:, : self.img.shape[1] - self.colour_dim]
+        return crops[:, : crops.shape[1] // 2] if self.source_context else crops
 
     def scene_colours(self, k: int) -> np.ndarray:
         """Scene ``k``'s candidates' colour histograms (``features.colour``), read from its image once."""
@@ -110,6 +113,7 @@ def build_inputs(
     vocab: dict[str, int] | None = None,
     source_context: bool | None = None,
     finetune: bool = False,
+    colour_bins: int = 0,
     cache_dir=None,
     device: str = "cpu",
     progress: ProgressFactory | None = None,
@@ -118,6 +122,7 @@ def build_inputs(
 
     Text: word ids with ``vocab``; sub-word ids with ``finetune``; else cached encoder features.
     Source context (source crop + position in the source) defaults to "the scenes name sources".
+    ``colour_bins`` (the model config's): each crop's colour histogram ends its image features.
     """
     tokenizer = bert = None
     if finetune:
@@ -125,6 +130,9 @@ def build_inputs(
     feats = get_features(ds, spec, cache_dir=cache_dir, device=device, progress=progress, with_text=not finetune)
     sc = has_explicit_sources(ds) if source_context is None else source_context
     fs = _feature_set(ds, feats, source_context=sc, vocab=vocab, tokenizer=tokenizer, max_tokens=spec.max_tokens)
+    if colour_bins:
+        colour = torch.from_numpy(colour_features(ds.scenes, colour_bins)).to(fs.img.dtype)
+        fs = replace(fs, img=torch.cat([fs.img, colour], dim=1), colour_dim=int(colour.shape[1]))
     text_dim = (
         1 if vocab is not None else int(bert.config.hidden_size) if bert is not None else int(fs.text[0].shape[-1])
     )
