@@ -99,6 +99,15 @@ def train(
     list_none: Annotated[
         Optional[bool], typer.Option("--list-none/--no-list-none", help='"None of these" in J_list.')
     ] = None,
+    colour_bins: Annotated[
+        Optional[int],
+        typer.Option(
+            min=0,
+            max=16,
+            metavar="N",
+            help="Levels per channel of each crop's colour histogram (0: none; default: the preset's).",
+        ),
+    ] = None,
     device: DeviceOpt = Device.cpu,
     resume: Annotated[bool, typer.Option("--resume", help="Continue from the checkpoint in --out.")] = False,
     overwrite: Annotated[
@@ -173,6 +182,7 @@ def train(
                 conditioning=False if no_conditioning else None,
                 text_finetune=True if finetune_text else None,
                 list_none=list_none,
+                colour_bins=colour_bins,
                 spectral_norm=spectral_norm,
                 real_label=real_label,
                 d_fusion=d_fusion.value if d_fusion else None,

@@ -12,8 +12,8 @@ work=${1:-/tmp/mtcm-viz-demo-build}
 rm -rf "$work"
 mtcm-viz dataset synth "$work/data" --seed 0
 model=${MODEL:-mtcm-ctx}
-recipe=()  # the shipped mtcm-ctx demo was trained before its preset had "none" and target-removed copies
-[ "$model" = mtcm-ctx ] && recipe=(--no-list-none --absent-copies 0)
+recipe=()  # the shipped mtcm-ctx demo was trained before its preset had "none", target-removed copies and colour
+[ "$model" = mtcm-ctx ] && recipe=(--no-list-none --absent-copies 0 --colour-bins 0)
 mtcm-viz train "$work/data" --model "$model" --preset demo --seed 0 --epochs "${EPOCHS:-20}" --patience "${PATIENCE:-0}" \
     "${recipe[@]}" --out "$work/run"
 python - "$work/run" <<'PY'

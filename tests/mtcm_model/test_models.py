@@ -114,6 +114,9 @@ def test_config_rejects_impossible_values():
         MTCMConfig(lstm_layers=0)
     with pytest.raises(ValueError, match="model must be one of"):
         config_class("bert")
+    for bad in (-1, 17, True, 2.0):  # levels per channel of the colour histogram
+        with pytest.raises(ValueError, match=r"colour_bins must be an integer in \[0, 16\]"):
+            MTCMConfig(colour_bins=bad)
     with pytest.raises(ValueError, match="betas must be two values"):
         TrainConfig(betas=(1.2, 0.9))
     with pytest.raises(ValueError, match="mlp_i must be a list of 1 to 64 widths"):

@@ -148,6 +148,27 @@ def test_target_removed_copies_are_instructions_of_their_own(synth_data, cache):
     assert len(absent_copy_pairs(fs, samples, 0.0, np.random.default_rng(0))[0]) == 0
 
 
+def test_a_model_that_reads_colour_gets_each_crops_histogram_after_its_crop_features(synth_data, cache):
+    import numpy as np
+
+    from mtcm_viz.data import load_split
+    from mtcm_viz.features.colour import scene_histograms
+    from mtcm_viz.features.encoders import EncoderSpec
+    from mtcm_viz.inputs import build_inputs
+
+    ds, spec = load_split(synth_data, "train"), EncoderSpec(image_encoder="tiny")
+    plain, d0 = build_inputs(ds, spec, cache_dir=cache)
+    col, d2 = build_inputs(ds, spec, colour_bins=2, cache_dir=cache)  # 2 levels per channel: 8 bins
+    assert d2.img_dim == d0.img_dim + 8 and col.colour_dim == 8 and plain.colour_dim == 0
+    assert torch.equal(col.img[:, : d0.img_dim], plain.img)  # the crop features first, unchanged
+    assert torch.equal(col.appearance, plain.appearance)  # the look-alike test reads the encoder's alone
+    for k in (0, len(ds.scenes) - 1):
+        sc, (a, b) = ds.scenes[k], col.cand_offset[k : k + 2]
+        hist = scene_histograms(sc.image_path, [c.as_xywh() for c in sc.candidates], 2)
+        assert np.allclose(col.img[a:b, -8:].numpy(), np.sqrt(hist), atol=1e-6)
+    assert (col.img[:, -8:].numpy().std(0) > 0).sum() >= 3  # the crops differ in colour, and it shows
+
+
 def test_checkpoint_round_trip_gives_identical_outputs(synth_data, cache, tmp_path):
     out = tmp_path / "run"
     _train(synth_data, out, cache)
@@ -155,6 +176,7 @@ def test_checkpoint_round_trip_gives_identical_outputs(synth_data, cache, tmp_pa
     b = evaluate(out, synth_data, gammas=[1, 2], trials=2, cache_dir=cache)
     assert a["region"] == b["region"] and a["top1"] == b["top1"]
     ck = load_checkpoint(out)
+    assert ck.model_config.colour_bins == 8  # the demo preset reads colour, and predict reads what it stored
     m1, m2 = ck.build(), ck.build()
     for (k, v1), v2 in zip(m1.state_dict().items(), m2.state_dict().values()):
         assert torch.equal(v1, v2), k
