@@ -39,7 +39,8 @@ def _known(model_type: str) -> str:
 # square-rooted) after its CNN features. The ImageNet encoders confuse near colours: of mtcm-ctx's absent misses on
 # the 400-image grid's seed 23 (trained without it), "the orange ball" went to a brown ball, "the yellow mug" to an
 # orange mug, "the black bottle" to a purple one; a nearest-centroid colour reading of the same histograms names
-# the colour word of 100 % of that split's validation objects (4 levels: 98 %)
+# the colour word of 100 % of that split's validation objects (4 levels: 98 %). Chosen on the early-stopping split
+# (carved from training): MTCM there 0.0533 against 0.0566 log-loss without (seed 23, both at epoch 13)
 COLOUR = 8
 # not in the paper: the same small setting in both presets. "None of these" in J_list and a quarter of the
 # instructions also trained as a copy without their target, as MTCM's demo preset: at PFN-PIC size (bins, seed 0,
@@ -50,14 +51,13 @@ COLOUR = 8
 CTX = MTCMCtxConfig(
     named_source=True, neighbours=3, superlatives=True, superlative_words=True, list_none=True, colour_bins=COLOUR
 )
-# up to 14 epochs, stopped once the calibration split's NLL has not improved for 3 (the best epoch's weights kept):
-# with "none" and copies, at PFN-PIC size, that NLL was still falling at epoch 12-14 on the bins (seed 0) and WRS
-# (seeds 0, 1), where 6 epochs were trained before. Patience 3, not 2: the curve has flat pairs of epochs before a
-# drop. With 2 the bins run (seed 0) missed stopping at epoch 11 by 0.00004 (it would have kept epoch 9, NLL 0.0229,
-# instead of 12, 0.0205), and on the demo-sized data it stopped at 13 with 0.0722 where epoch 14 has 0.0696
-# (bench/RESULTS.md as of 91453fd)
+# 14 epochs, every one (patience 0: nothing stops early, so the whole held-out split calibrates). The held-out
+# log-loss has fallen to epoch 12-14 wherever it was followed: at PFN-PIC size on the bins (seed 0) and WRS (seeds
+# 0, 1); on the demo-sized data (0.0722 at 13, 0.0696 at 14, bench/RESULTS.md as of 91453fd); at 400 images with
+# colour (seed 23: 0.0466 at epoch 4, 0.0451-0.0468 at 5-7, then 0.0393 at 8 and 0.0345 at 14). A patience of 3
+# stopped that run at epoch 7 and kept epoch 4, on a plateau of its half of the split (0.0479 -> 0.0483)
 CTX_TRAIN = TrainConfig(
-    lr=5e-4, betas=(0.9, 0.999), batch_size=256, epochs=14, negatives="all", absent_copies=0.25, patience=3
+    lr=5e-4, betas=(0.9, 0.999), batch_size=256, epochs=14, negatives="all", absent_copies=0.25, patience=0
 )
 
 

@@ -86,11 +86,15 @@ def test_train_cli_writes_safetensors_checkpoint(synth_data, cache, tmp_path, mo
 
 def test_train_cli_turns_the_none_recipe_and_early_stopping_on_and_off(synth_data, cache, tmp_path):
     cli_train(
-        synth_data, tmp_path / "ctx", cache, "--model", "mtcm-ctx", "--absent-copies", "0", "--no-list-none", epochs=1
+        synth_data,
+        tmp_path / "ctx",
+        cache,
+        *("--model", "mtcm-ctx", "--absent-copies", "0", "--no-list-none", "--patience", "2"),
+        epochs=1,
     )
     ck = load_checkpoint(tmp_path / "ctx")
     assert ck.train_config.absent_copies == 0 and not ck.model_config.list_none  # mtcm-ctx's preset has both
-    assert ck.train_config.patience == 3  # the preset's early stopping
+    assert ck.train_config.patience == 2 and ck.train_config.stops_on_own_split  # its preset trains every epoch
     cli_train(synth_data, tmp_path / "mtcm", cache, "--absent-copies", "0.5", "--patience", "0", epochs=1)
     ck = load_checkpoint(tmp_path / "mtcm")
     assert ck.train_config.absent_copies == 0.5 and ck.model_config.list_none  # MTCM's demo preset: 0.25, "none"
