@@ -35,21 +35,29 @@ def _known(model_type: str) -> str:
     return model_type
 
 
+# not in the paper, in both presets and the demo's MTCM: each crop's RGB histogram (8 levels per channel, 512 bins,
+# square-rooted) after its CNN features. The ImageNet encoders confuse near colours: of mtcm-ctx's absent misses on
+# the 400-image grid's seed 23 (trained without it), "the orange ball" went to a brown ball, "the yellow mug" to an
+# orange mug, "the black bottle" to a purple one; a nearest-centroid colour reading of the same histograms names
+# the colour word of 100 % of that split's validation objects (4 levels: 98 %). Chosen on the early-stopping split
+# (carved from training): MTCM there 0.0533 against 0.0566 log-loss without (seed 23, both at epoch 13)
+COLOUR = 8
 # not in the paper: the same small setting in both presets. "None of these" in J_list and a quarter of the
 # instructions also trained as a copy without their target, as MTCM's demo preset: at PFN-PIC size (bins, seed 0,
 # both stopped on the calibration split) the calibration split's NLL 0.0205 against 0.0211 without them, its
 # `ambiguous` ceiling 72.8 against 58.8, and on held-out images absent P / R 84 / 100 against 62 / 70
 # (bench/RESULTS.md as of 91453fd); on the demo-sized data (80 images) NLL 0.0722 against 0.0767, top-1 the same. They were left
 # out while the preset trained a fixed 6 epochs: on the demo data they slowed its training (73 % top-1 without)
-CTX = MTCMCtxConfig(named_source=True, neighbours=3, superlatives=True, superlative_words=True, list_none=True)
-# up to 14 epochs, stopped once the calibration split's NLL has not improved for 3 (the best epoch's weights kept):
-# with "none" and copies, at PFN-PIC size, that NLL was still falling at epoch 12-14 on the bins (seed 0) and WRS
-# (seeds 0, 1), where 6 epochs were trained before. Patience 3, not 2: the curve has flat pairs of epochs before a
-# drop. With 2 the bins run (seed 0) missed stopping at epoch 11 by 0.00004 (it would have kept epoch 9, NLL 0.0229,
-# instead of 12, 0.0205), and on the demo-sized data it stopped at 13 with 0.0722 where epoch 14 has 0.0696
-# (bench/RESULTS.md as of 91453fd)
+CTX = MTCMCtxConfig(
+    named_source=True, neighbours=3, superlatives=True, superlative_words=True, list_none=True, colour_bins=COLOUR
+)
+# 14 epochs, every one (patience 0: nothing stops early, so the whole held-out split calibrates). The held-out
+# log-loss has fallen to epoch 12-14 wherever it was followed: at PFN-PIC size on the bins (seed 0) and WRS (seeds
+# 0, 1); on the demo-sized data (0.0722 at 13, 0.0696 at 14, bench/RESULTS.md as of 91453fd); at 400 images with
+# colour (seed 23: 0.0466 at epoch 4, 0.0451-0.0468 at 5-7, then 0.0393 at 8 and 0.0345 at 14). A patience of 3
+# stopped that run at epoch 7 and kept epoch 4, on a plateau of its half of the split (0.0479 -> 0.0483)
 CTX_TRAIN = TrainConfig(
-    lr=5e-4, betas=(0.9, 0.999), batch_size=256, epochs=14, negatives="all", absent_copies=0.25, patience=3
+    lr=5e-4, betas=(0.9, 0.999), batch_size=256, epochs=14, negatives="all", absent_copies=0.25, patience=0
 )
 
 
@@ -89,6 +97,7 @@ DEMO: Final = _preset(  # small enough to train on 2 CPU cores in a few minutes,
         lambda_list=1.0,  # recipe: J_list
         list_none=True,  # recipe: "none of these" in J_list (absent targets, target-removed copies)
         named_source=True,  # recipe: the source the words name, for triage's wrong_source
+        colour_bins=COLOUR,  # recipe: each crop's colour histogram read with its CNN features
     ),
     # D as small as G and MTCM here; D also sees o_I * o_V (chosen on the calibration split, bench/gan_stability.py:
     # top-1 41.9 vs 37.4 %, seed spread of region-wise gamma = 1 0.8 vs 2.3 points, 10 % of s11, 3 seeds)
