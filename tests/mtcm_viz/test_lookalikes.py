@@ -327,7 +327,7 @@ def test_the_weight_is_fitted_on_the_held_out_relations_and_the_sets_on_what_pre
     counted = [i for i in stop if near[i] is not None and near[i].any() and inf.ds.samples[i].target is not None]
     assert info["split"] == "early-stopping" and info["relations"] == len(counted) >= 20
     # the landmark tells the twins apart where the model cannot: a weight, and the target on top more often
-    assert any(cal.relation_weights) and info["top1_read"] > info["top1_unread"] > 0
+    assert any(cal.relation_weights) and info["top1_read"] > max(info["top1_unread"], 0.5)  # unread: 0 with colour
     assert info["nll_read"] < info["nll_unread"]
     assert cal.landmark_reader == before.landmark_reading()  # predict finds the landmarks the fit saw
     fitted = prepare_inference(run, held, split="train", cache_dir=cache)

@@ -240,10 +240,10 @@ def test_checkpoint_that_does_not_fit_the_data(synth_data, cache, tmp_path):
     out = tmp_path / "run"
     _train(synth_data, out, cache)
     meta = json.loads((out / "config.json").read_text())
-    meta["encoders"]["image_encoder"] = "efficientnet-lite0"  # features would be 1280-d, model wants 128
+    meta["encoders"]["image_encoder"] = "efficientnet-lite0"  # 1280-d + 512 colour bins, the model wants 128 + 512
     (out / "config.json").write_text(json.dumps(meta))
     res = runner.invoke(app, ["evaluate", str(out), str(synth_data), "--cache-dir", str(cache)])
-    assert res.exit_code == 1 and "does not fit" in res.stderr and "1280-d" in res.stderr
+    assert res.exit_code == 1 and "does not fit" in res.stderr and "1792-d, the model expects 640-d" in res.stderr
 
 
 def test_evaluate_states_and_takes_the_absent_test(synth_data, cache, tmp_path):
@@ -338,7 +338,8 @@ def test_training_that_reaches_its_last_epoch_keeps_the_best_one(synth_data, cac
     over = {"epochs": 5, "patience": 9, "lr": 0.05}  # patience 9: it never stops before the cap
     enc = EncoderSpec(image_encoder="tiny")
     # mtcm-ctx: the same curve at 1 and 2 threads (MTCM's LSTM is not), and at this rate it turns up at the end
-    res = train(synth_data, out, TrainOptions(model="mtcm-ctx", train_overrides=over, encoders=enc, cache_dir=cache))
+    opts = dict(model="mtcm-ctx", train_overrides=over, model_overrides={"colour_bins": 0}, encoders=enc)
+    res = train(synth_data, out, TrainOptions(**opts, cache_dir=cache))  # without colour: the curve below
     nll = [h["calibration_nll"] for h in res.history]
     best = 1 + nll.index(min(nll))
     assert best < 5, nll  # (0.2097 at epoch 4, then 0.2113)
@@ -353,8 +354,8 @@ def test_training_that_reaches_its_last_epoch_keeps_the_best_one(synth_data, cac
     steps = {float(v) for k, v in optim.items() if k.endswith(".step")}
     assert steps == {res.steps / 5 * best}, steps  # ... and its optimiser state (Adam's step count), for --resume
     over = {**over, "epochs": 6, "patience": 0}
-    opts = TrainOptions(model="mtcm-ctx", train_overrides=over, encoders=enc, cache_dir=cache, resume=True)
-    res = train(synth_data, out, opts)
+    opts = {**opts, "train_overrides": over}
+    res = train(synth_data, out, TrainOptions(**opts, cache_dir=cache, resume=True))
     assert [h["epoch"] for h in res.history] == [*range(1, best + 1), *range(best + 1, 7)]  # on from the best epoch
 
 
