@@ -9,6 +9,7 @@ from mtcm_model.configuration_utils import (
     MAX_DEPTH,
     ConfigMixin,
     as_tuples,
+    check_int_range,
     check_non_negative,
     check_positive_ints,
     check_widths,
@@ -45,9 +46,7 @@ class InputsConfig(ConfigMixin):
             raise ValueError(f"text_layer must be one of {', '.join(TEXT_LAYERS)}, got {self.text_layer!r}")
         check_positive_ints(self, "text_dim", "img_dim", "n_sources", "word_dim")
         check_non_negative(self, "rel_dim")
-        c = self.colour_bins
-        if isinstance(c, bool) or not isinstance(c, int) or not 0 <= c <= MAX_COLOUR_BINS:
-            raise ValueError(f"colour_bins must be an integer in [0, {MAX_COLOUR_BINS}], got {c!r}")
+        check_int_range(self, "colour_bins", least=0, most=MAX_COLOUR_BINS)
         if self.text_finetune and self.text_mode != "subword":
             raise ValueError("text_finetune needs text_mode 'subword'")
         if self.text_mode == "word" and self.vocab_size < 2:

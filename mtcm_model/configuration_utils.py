@@ -54,12 +54,17 @@ MAX_WIDTH = 1 << 16  # any size field: a config above it describes no model a la
 MAX_DEPTH = 64  # layers of a stack: building 10^4 layers, even on the meta device, takes minutes and gigabytes
 
 
-def check_positive_ints(cfg: Any, *names: str, most: int = MAX_WIDTH) -> None:
-    """ValueError unless each field is an integer in [1, most] (checked before anything is built)."""
+def check_int_range(cfg: Any, *names: str, least: int, most: int) -> None:
+    """ValueError unless each field is an integer in [least, most] (checked before anything is built)."""
     for name in names:
         v = getattr(cfg, name)
-        if not isinstance(v, int) or isinstance(v, bool) or not 1 <= v <= most:
-            raise ValueError(f"{name} must be an integer in [1, {most}], got {v!r}")
+        if not isinstance(v, int) or isinstance(v, bool) or not least <= v <= most:
+            raise ValueError(f"{name} must be an integer in [{least}, {most}], got {v!r}")
+
+
+def check_positive_ints(cfg: Any, *names: str, most: int = MAX_WIDTH) -> None:
+    """ValueError unless each field is an integer in [1, most]."""
+    check_int_range(cfg, *names, least=1, most=most)
 
 
 def check_widths(cfg: Any, *names: str) -> None:

@@ -270,9 +270,9 @@ def check_members(cks: list[Checkpoint]) -> None:
     """Members of an ensemble read the same inputs and hold out the same calibration split, so that the
     ensemble is calibrated on instructions none of them trained on."""
     first = cks[0]
+    reads = lambda c: (c.encoders, c.vocab, c.source_context, c.model_config.backbone_config.colour_bins)
     for ck in cks[1:]:
         pair = f"checkpoints {first.path} and {ck.path}"
-        reads = lambda c: (c.encoders, c.vocab, c.source_context, c.model_config.backbone_config.colour_bins)
         if reads(ck) != reads(first):
             raise UserError(f"{pair} read different inputs (encoders, vocabulary, sources or colour): not one ensemble")
         if ck.info.get("train_hash") != first.info.get("train_hash"):

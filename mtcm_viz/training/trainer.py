@@ -397,9 +397,14 @@ def _load_inputs(data: Path, opts: TrainOptions, model_cfg: ModelConfig, dist: D
     word = opts.encoders.text_encoder == "word"
     vocab = build_vocab([s.instruction for s in train_ds.samples]) if word else None
     finetune = model_cfg.backbone_config.text_finetune
-    colour = model_cfg.backbone_config.colour_bins
-    inputs = dict(vocab=vocab, finetune=finetune, colour_bins=colour, cache_dir=opts.cache_dir, device=dist.device)
-    inputs["progress"] = progress
+    inputs = dict(
+        vocab=vocab,
+        finetune=finetune,
+        colour_bins=model_cfg.backbone_config.colour_bins,
+        cache_dir=opts.cache_dir,
+        device=dist.device,
+        progress=progress,
+    )
     fs, dims = build_inputs(train_ds, opts.encoders, **inputs)
     val_fs, _ = build_inputs(val_ds, opts.encoders, source_context=fs.source_context, **inputs)
     if dist.main:
