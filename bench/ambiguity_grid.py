@@ -172,17 +172,25 @@ def report(entry: dict) -> list[str]:
 
 
 def _stored_minutes(path: Path | None, label: str) -> dict:
-    """Run folder -> the training minutes a stored result measured, for the runs this sitting reuses: ``label``'s
-    rows first, then any other result in the file that trained the same folder."""
+    """Run folder -> the training minutes a stored result measured, for the runs this sitting reuses: any other
+    result in the file that trained the same folder, then ``label``'s own ``train_minutes`` (which outlives a
+    dropped row) and rows."""
     if path is None or not path.is_file():
         return {}
     stored = json.loads(path.read_text())
     out: dict = {}
     for name in sorted(stored, key=lambda n: n == label):  # label's own last: it wins
-        for r in stored[name].get("rows", []) if isinstance(stored[name], dict) else []:
-            if r.get("train_minutes"):
-                out[r["run"]] = r["train_minutes"]
+        entry = stored[name] if isinstance(stored[name], dict) else {}
+        out |= entry.get("train_minutes", {}) if name == label else {}
+        out |= {r["run"]: r["train_minutes"] for r in entry.get("rows", []) if r.get("train_minutes")}
     return out
+
+
+def _own_minutes(path: Path | None, label: str) -> dict:
+    """Run folder -> training minutes of ``label``'s entry: its ``train_minutes`` and its rows, dropped or not."""
+    entry = json.loads(path.read_text()).get(label, {}) if path is not None and path.is_file() else {}
+    rows = {r["run"]: r["train_minutes"] for r in entry.get("rows", []) if r.get("train_minutes")}
+    return entry.get("train_minutes", {}) | rows
 
 
 def main() -> None:
@@ -199,6 +207,7 @@ def main() -> None:
     args = ap.parse_args()
     size, commit = {"scenes": args.scenes, "val_scenes": args.val_scenes}, code_state(MEASURED_BY)
     (rows, notes), before = carried(args.json, args.label, size), _stored_minutes(args.json, args.label)
+    own = _own_minutes(args.json, args.label)  # kept in the entry: a row dropped now keeps its minutes
     for name in args.variations:
         if args.trained_only and not data_root(args.out, name).is_dir():
             continue
@@ -212,10 +221,12 @@ def main() -> None:
                 m = measure(run, data, args.cache_dir) | {"variation": name, "model": model, "seed": seed}
                 m |= size | {"commit": commit}
                 m["train_minutes"] = minutes or before.get(str(run), minutes)  # reused: as measured
+                own[str(run)] = before[str(run)] = m["train_minutes"]
                 rows = [r for r in rows if run_key(r) != run_key(m)] + [m]  # measured again: replaced
                 print(run.name, line(m), flush=True)
                 if args.json:  # after every run: a stopped grid keeps what it measured
-                    write_json(args.json, args.label, {"rows": rows, "summary": summary(rows), "notes": notes})
+                    kept = {"rows": rows, "summary": summary(rows), "notes": notes, "train_minutes": own}
+                    write_json(args.json, args.label, kept)
     print(json.dumps(summary(rows), indent=1))
 
 

@@ -93,3 +93,14 @@ def test_the_grid_keeps_an_earlier_sittings_rows_only_while_their_code_and_data_
     git("commit", "-qam", "two")
     assert not harness.same_code(first, ambiguity_grid.MEASURED_BY)
     assert harness.same_code(harness.code_state(ambiguity_grid.MEASURED_BY), ambiguity_grid.MEASURED_BY)
+
+
+def test_the_grid_keeps_a_dropped_rows_training_minutes_by_run_folder(tmp_path):
+    from bench import ambiguity_grid
+
+    stored = tmp_path / "grid.json"
+    rows = [{"run": "/r/a", "train_minutes": 21.5}, {"run": "/r/b", "train_minutes": 0.0}]
+    stored.write_text(json.dumps({"g": {"rows": rows, "train_minutes": {"/r/c": 36.1}}, "x": {"rows": rows[:1]}}))
+    assert ambiguity_grid._own_minutes(stored, "g") == {"/r/a": 21.5, "/r/c": 36.1}  # a row dropped before: kept
+    stored.write_text(json.dumps({"g": {"rows": [], "train_minutes": {"/r/a": 21.5}}}))  # the row itself dropped
+    assert ambiguity_grid._stored_minutes(stored, "g") == {"/r/a": 21.5}
