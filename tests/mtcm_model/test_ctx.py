@@ -88,7 +88,7 @@ def test_only_the_context_model_finds_the_can_next_to_the_cup():
 
 def test_the_context_model_tells_the_leftmost_can_from_the_rightmost():
     rules = ("leftmost", "rightmost")
-    ctx, g, texts = _train("mtcm-ctx", steps=200, rules=rules)
+    ctx, g, texts = _train("mtcm-ctx", steps=300, rules=rules)  # at 200, one thread's sums left "leftmost" at 0.4
     for text, rule in zip(texts, rules, strict=True):
         test_batch, targets = _scenes(200, g, text, rule)
         assert _top1(ctx, test_batch, targets) >= 0.9, rule
