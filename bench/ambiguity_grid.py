@@ -171,26 +171,23 @@ def report(entry: dict) -> list[str]:
     return [*lines, "Mean (worst run):", "", *table(cols, rows)]
 
 
-def _stored_minutes(path: Path | None, label: str) -> dict:
-    """Run folder -> the training minutes a stored result measured, for the runs this sitting reuses: any other
-    result in the file that trained the same folder, then ``label``'s own ``train_minutes`` (which outlives a
-    dropped row) and rows."""
-    if path is None or not path.is_file():
-        return {}
-    stored = json.loads(path.read_text())
-    out: dict = {}
-    for name in sorted(stored, key=lambda n: n == label):  # label's own last: it wins
-        entry = stored[name] if isinstance(stored[name], dict) else {}
-        out |= entry.get("train_minutes", {}) if name == label else {}
-        out |= {r["run"]: r["train_minutes"] for r in entry.get("rows", []) if r.get("train_minutes")}
-    return out
-
-
-def _own_minutes(path: Path | None, label: str) -> dict:
-    """Run folder -> training minutes of ``label``'s entry: its ``train_minutes`` and its rows, dropped or not."""
-    entry = json.loads(path.read_text()).get(label, {}) if path is not None and path.is_file() else {}
+def _entry_minutes(entry: dict, own: bool) -> dict:
+    """Run folder -> training minutes of one stored result: its rows', and with ``own`` (the grid's own label;
+    other results may hold a number there) its ``train_minutes`` map, which outlives a dropped row."""
     rows = {r["run"]: r["train_minutes"] for r in entry.get("rows", []) if r.get("train_minutes")}
-    return entry.get("train_minutes", {}) | rows
+    return entry.get("train_minutes", {}) | rows if own else rows
+
+
+def _stored_minutes(path: Path | None, label: str) -> tuple[dict, dict]:
+    """Run folder -> the training minutes a stored result measured, for the runs this sitting reuses: every
+    result in the file that trained the folder (``label``'s own win), and ``label``'s own alone (kept in its
+    entry, so that a row dropped now keeps its minutes)."""
+    stored = json.loads(path.read_text()) if path is not None and path.is_file() else {}
+    own = _entry_minutes(stored.get(label, {}), own=True)
+    others: dict = {}
+    for name, entry in stored.items():
+        others |= _entry_minutes(entry, own=False) if name != label and isinstance(entry, dict) else {}
+    return others | own, own
 
 
 def main() -> None:
@@ -206,8 +203,7 @@ def main() -> None:
     ap.add_argument("--trained-only", action="store_true", help="measure the runs already trained, train none")
     args = ap.parse_args()
     size, commit = {"scenes": args.scenes, "val_scenes": args.val_scenes}, code_state(MEASURED_BY)
-    (rows, notes), before = carried(args.json, args.label, size), _stored_minutes(args.json, args.label)
-    own = _own_minutes(args.json, args.label)  # kept in the entry: a row dropped now keeps its minutes
+    (rows, notes), (before, own) = carried(args.json, args.label, size), _stored_minutes(args.json, args.label)
     for name in args.variations:
         if args.trained_only and not data_root(args.out, name).is_dir():
             continue
@@ -221,7 +217,7 @@ def main() -> None:
                 m = measure(run, data, args.cache_dir) | {"variation": name, "model": model, "seed": seed}
                 m |= size | {"commit": commit}
                 m["train_minutes"] = minutes or before.get(str(run), minutes)  # reused: as measured
-                own[str(run)] = before[str(run)] = m["train_minutes"]
+                own[str(run)] = m["train_minutes"]
                 rows = [r for r in rows if run_key(r) != run_key(m)] + [m]  # measured again: replaced
                 print(run.name, line(m), flush=True)
                 if args.json:  # after every run: a stopped grid keeps what it measured

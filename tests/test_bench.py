@@ -101,6 +101,6 @@ def test_the_grid_keeps_a_dropped_rows_training_minutes_by_run_folder(tmp_path):
     stored = tmp_path / "grid.json"
     rows = [{"run": "/r/a", "train_minutes": 21.5}, {"run": "/r/b", "train_minutes": 0.0}]
     stored.write_text(json.dumps({"g": {"rows": rows, "train_minutes": {"/r/c": 36.1}}, "x": {"rows": rows[:1]}}))
-    assert ambiguity_grid._own_minutes(stored, "g") == {"/r/a": 21.5, "/r/c": 36.1}  # a row dropped before: kept
+    assert ambiguity_grid._stored_minutes(stored, "g")[1] == {"/r/a": 21.5, "/r/c": 36.1}  # a row dropped before: kept
     stored.write_text(json.dumps({"g": {"rows": [], "train_minutes": {"/r/a": 21.5}}}))  # the row itself dropped
-    assert ambiguity_grid._stored_minutes(stored, "g") == {"/r/a": 21.5}
+    assert ambiguity_grid._stored_minutes(stored, "g")[0] == {"/r/a": 21.5}
