@@ -103,7 +103,8 @@ def print_table(res: dict) -> None:
     near, nearness = cal.get("relation_weight", 0.0), cal.get("nearness_weight", 0.0)
     if near or nearness:  # the likelihoods above are read: say what the model alone gives
         say(
-            f"relation reading: logit +{near:g} next to the landmark, +{nearness:g} times the nearness to it; "
+            f"relation reading: logit +{near:g} next to the landmark, +{nearness:g} times the nearness to it"
+            f"{' (each by its share of the landmark likelihood)' if cal.get('landmark_weighing') == 'shares' else ''}; "
             f"top-1 {100 * res['top1']:.1f} %, the model alone {100 * res['top1_model']:.1f} %"
         )
     if res.get("frechet_distance") is not None:

@@ -30,7 +30,14 @@ from mtcm_viz.reliability.calibration import (
 )
 from mtcm_viz.reliability.conformal import MIN_NONE, candidates_of, default_coverage, set_members
 from mtcm_viz.reliability.lookalikes import LOOKALIKE_MEASURE, lookalike_cut, lookalike_pairs
-from mtcm_viz.reliability.relations import MIN_RELATIONS, UNREAD, fit_relation_weights, read_all, relation_mask
+from mtcm_viz.reliability.relations import (
+    MIN_RELATIONS,
+    UNREAD,
+    fit_relation_weights,
+    raise_of,
+    read_all,
+    relation_mask,
+)
 from mtcm_viz.reliability.shift import data_checks
 from mtcm_viz.words.facets import landmark_phrase, untold_lookalike
 from mtcm_viz.words.wording import words
@@ -48,6 +55,7 @@ class Inference:
     members: tuple[Checkpoint, ...] = ()  # an ensemble's checkpoints (empty for one model)
     fitted: Calibration | None = None  # an ensemble's calibration, fitted on its members' calibration split
     _options: dict[str, Any] | None = field(default=None, init=False, repr=False, compare=False)
+    _found: tuple[list, list] | None = field(default=None, init=False, repr=False, compare=False)
 
     @property
     def calibration(self) -> Calibration:
@@ -108,25 +116,45 @@ class Inference:
         likely one (calibrated likelihood at least the threshold) and every one its candidate set at the
         checkpoint's coverage holds, unless that set holds them all; None where the words have no such phrase (and
         for samples not among ``rows``, when given)."""
-        rows = range(len(self.ds.samples)) if rows is None else rows
-        todo = [(i, p) for i in rows if (p := landmark_phrase(self.ds.samples[i].instruction)) is not None]
+        return self.found_landmarks(rows)[0]
+
+    def found_landmarks(self, rows: list[int] | None = None) -> tuple[list[list[int] | None], list[np.ndarray | None]]:
+        """(``landmarks``; per sample, the calibrated likelihood of each candidate as what the landmark phrase
+        names, whose shares the relation reading weighs: ``relations.relation_mask``), from one pass of the model
+        over the phrases (kept when every sample is asked for)."""
+        if rows is None and self._found is not None:
+            return self._found
+        asked = range(len(self.ds.samples)) if rows is None else rows
+        todo = [(i, p) for i in asked if (p := landmark_phrase(self.ds.samples[i].instruction)) is not None]
         out: list[list[int] | None] = [None] * len(self.ds.samples)
-        if not todo:
-            return out
-        rows = [i for i, _ in todo]
-        fs = phrase_inputs(
-            self.fs, rows, [p for _, p in todo], self.ck.encoders, vocab=self.ck.vocab, device=self.device
-        )
-        reader = self.calibration.landmark_reading()  # the set at the coverage, without the absent test
-        platt = Calibration(a=reader["a"], b=reader["b"])
-        found = [platt.apply(p) for p in score_all(self.model, fs, device=self.device).likelihood]
-        cut, relative = reader["cut"], reader["relative"]
-        for i, lik in zip(rows, found):
-            in_set = set(candidates_of(set_members(lik, cut, relative=relative))) if cut is not None else set()
-            in_set = in_set if len(in_set) < len(lik) else set()  # a set of every candidate says not where it is
-            likely = {int(k) for k in np.flatnonzero(lik >= reader["threshold"])}
-            out[i] = sorted({int(np.argmax(lik))} | likely | in_set)
-        return out
+        liks: list[np.ndarray | None] = [None] * len(self.ds.samples)
+        if todo:
+            found_rows = [i for i, _ in todo]
+            fs = phrase_inputs(
+                self.fs, found_rows, [p for _, p in todo], self.ck.encoders, vocab=self.ck.vocab, device=self.device
+            )
+            reader = self.calibration.landmark_reading()  # the set at the coverage, without the absent test
+            platt = Calibration(a=reader["a"], b=reader["b"])
+            cut, relative = reader["cut"], reader["relative"]
+            for i, raw in zip(found_rows, score_all(self.model, fs, device=self.device).likelihood):
+                lik = platt.apply(raw)
+                in_set = set(candidates_of(set_members(lik, cut, relative=relative))) if cut is not None else set()
+                in_set = in_set if len(in_set) < len(lik) else set()  # a set of every candidate says not where it is
+                likely = {int(k) for k in np.flatnonzero(lik >= reader["threshold"])}
+                out[i], liks[i] = sorted({int(np.argmax(lik))} | likely | in_set), lik
+        if rows is None:
+            self._found = (out, liks)
+        return out, liks
+
+    def relation_raises(self) -> list[np.ndarray | None]:
+        """Per sample, the logit the calibration's relation reading adds to each candidate (``relations``); None
+        where it reads nothing (no landmark phrase, or weights of 0)."""
+        cal = self.calibration
+        if not any(cal.relation_weights):
+            return [None] * len(self.ds.samples)
+        marks, shares = self.found_landmarks()
+        near = relation_masks(self.ds.samples, marks, shares if cal.landmark_weighing == "shares" else None)
+        return [None if m is None else raise_of(m, cal.relation_weights) for m in near]
 
     def triage_options(self) -> dict[str, Any]:
         """``triage_samples``' keyword arguments: the calibration's source reader, the look-alikes and the
@@ -168,11 +196,15 @@ class Inference:
         if not any(cal.relation_weights):
             return calibrate_scores(raw, cal)
         if rows is None:
-            samples, marks = self.ds.samples, self.triage_options()["landmarks"]
+            samples, (marks, shares) = self.ds.samples, self.found_landmarks()
         else:
-            found = self.landmarks([int(i) for i in rows])
-            samples, marks = [self.ds.samples[i] for i in rows], [found[i] for i in rows]
-        return dataclasses.replace(raw, likelihood=read_scores(raw.likelihood, samples, marks, cal))
+            found, liks = self.found_landmarks([int(i) for i in rows])
+            samples, marks, shares = (
+                [self.ds.samples[i] for i in rows],
+                [found[i] for i in rows],
+                [liks[i] for i in rows],
+            )
+        return dataclasses.replace(raw, likelihood=read_scores(raw.likelihood, samples, marks, cal, shares))
 
 
 def scored_split_checks(
@@ -212,20 +244,34 @@ def untold_groups(
     return out
 
 
-def relation_masks(samples: list, landmarks: list[list[int] | None]) -> list[np.ndarray | None]:
-    """Per sample, the relation mask of its landmarks (``relations.relation_mask``); None where it has none."""
+def relation_masks(
+    samples: list, landmarks: list[list[int] | None], shares: list[np.ndarray | None] | None = None
+) -> list[np.ndarray | None]:
+    """Per sample, the relation mask of its landmarks (``relations.relation_mask``), weighed by ``shares`` (per
+    sample, the landmark phrase's likelihoods: ``Inference.found_landmarks``) where given; None where it has none."""
+    shares = shares if shares is not None else [None] * len(samples)
     return [
-        None if lm is None else relation_mask(lm, [b.as_xywh() for b in s.scene.candidates])
-        for s, lm in zip(samples, landmarks)
+        None if lm is None else relation_mask(lm, [b.as_xywh() for b in s.scene.candidates], q)
+        for s, lm, q in zip(samples, landmarks, shares)
     ]
 
 
 def read_scores(
-    likelihoods: list[np.ndarray], samples: list, landmarks: list[list[int] | None], cal: Calibration
+    likelihoods: list[np.ndarray],
+    samples: list,
+    landmarks: list[list[int] | None],
+    cal: Calibration,
+    shares: list[np.ndarray | None] | None = None,
 ) -> list[np.ndarray]:
     """Raw likelihoods of ``samples`` read as ``cal`` reads them: the relation reading at its weight, on the
-    candidates next to each sample's ``landmarks`` (``relation_masks``), then Platt."""
-    near = relation_masks(samples, landmarks) if any(cal.relation_weights) else [None] * len(likelihoods)
+    candidates next to each sample's ``landmarks`` (``relation_masks``; weighed by their ``shares`` where ``cal``
+    was fitted so), then Platt."""
+    if not any(cal.relation_weights):
+        return [cal.apply(p) for p in likelihoods]
+    weighed = cal.landmark_weighing == "shares"
+    if weighed and shares is None:
+        raise ValueError("this calibration's relation reading weighs the landmarks' shares: pass them")
+    near = relation_masks(samples, landmarks, shares if weighed else None)
     return [cal.apply(p) for p in read_all(likelihoods, near, cal.relation_weights)]
 
 
@@ -370,8 +416,8 @@ def final_calibration(
         return cal
     calib = split.calib if calib is None else calib
     held = np.union1d(split.stop, calib)
-    marks = Inference(ck, ds, fs, model, device, fitted=cal).landmarks([int(i) for i in held])
-    near = relation_masks(ds.samples, marks)
+    marks, shares = Inference(ck, ds, fs, model, device, fitted=cal).found_landmarks([int(i) for i in held])
+    near = relation_masks(ds.samples, marks, shares)
     raw = dict(zip(held.tolist(), score_all(model, fs, device=device, samples=held).likelihood))  # scored once
     fit = lambda rows: fit_relation_weights(
         [raw[i] for i in rows], [ds.samples[i].target for i in rows], [near[i] for i in rows]
@@ -388,23 +434,35 @@ def final_calibration(
         cal = held_out_calibrations(model, fs, split, device, calib=calib, rule=cal.rule, reading=(near, weights))[1]
     info = {"relation_reading": info}
     cal = dataclasses.replace(
-        cal, relation_weight=weights[0], nearness_weight=weights[1], landmark_reader=reader, fit={**cal.fit, **info}
+        cal,
+        relation_weight=weights[0],
+        nearness_weight=weights[1],
+        landmark_weighing="shares",
+        landmark_reader=reader,
+        fit={**cal.fit, **info},
     )
     rows = [int(i) for i in calib]
-    return grouped_sets(cal, Inference(ck, ds, fs, model, device, fitted=cal), rows, [raw[i] for i in rows], marks)
+    found = Inference(ck, ds, fs, model, device, fitted=cal)
+    return grouped_sets(cal, found, rows, [raw[i] for i in rows], marks, shares)
 
 
 def grouped_sets(
-    cal: Calibration, inf: Inference, rows: list[int], raw: list[np.ndarray], marks: list[list[int] | None]
+    cal: Calibration,
+    inf: Inference,
+    rows: list[int],
+    raw: list[np.ndarray],
+    marks: list[list[int] | None],
+    shares: list[np.ndarray | None],
 ) -> Calibration:
     """``cal`` with its candidate sets' calibration instructions (``rows`` of ``inf``'s split, whose raw likelihoods
-    are ``raw``; ``marks``: the landmarks ``cal`` finds, per sample of the split) grouped as predict groups
+    are ``raw``; ``marks`` and ``shares``: the landmarks ``cal`` finds and their likelihoods, per sample of the
+    split: ``Inference.found_landmarks``) grouped as predict groups
     instructions (``untold_groups``), so that each group's sets take its own quantile; ``cal`` unchanged without
     sets or a look-alike cut."""
     if cal.sets is None or cal.lookalike_similarity is None:
         return cal
     ds, las = inf.ds, inf.lookalikes()
-    lik = read_scores(raw, [ds.samples[i] for i in rows], [marks[i] for i in rows], cal)
+    lik = read_scores(raw, [ds.samples[i] for i in rows], [marks[i] for i in rows], cal, [shares[i] for i in rows])
     groups = untold_groups([ds.samples[i] for i in rows], lik, [las[i] for i in rows], [marks[i] for i in rows])
     targets = [ds.samples[i].target for i in rows]
     return dataclasses.replace(cal, conformal=cal.sets.grouped(lik, targets, groups).to_dict())

@@ -111,6 +111,7 @@ def predict(
             calibration=inf.calibration,
             training_words=words,
             progress=progress,
+            raises=inf.relation_raises(),
         )
         return dataclasses.replace(summary, warnings=said, notes=(TOP_ONLY_NOTE,) if top_only else ())
 

@@ -37,6 +37,9 @@ MIN_NAMED_READINGS: Final = 5  # and at least this many of them
 NAMED_WINDOW: Final = 0.05  # ... and so must the last this share of the readings above the cut (the margin)
 NAMED_FLOOR: Final = 0.5  # a reading puts more than half its mass on one source, whatever the split says
 REGION_GAMMAS: Final = (1, 2, 4, 5, 10)  # the paper's Table I
+# how the relation reading counts the landmark phrase's candidates (``relations``): "shares", each by its share of
+# the phrase's likelihood; "set", every one the model finds for it alike, none of them raised (calibrated before)
+LANDMARK_WEIGHINGS: Final = ("shares", "set")
 
 
 def threshold_option(threshold: float) -> float:
@@ -67,6 +70,7 @@ class Calibration:
     # the encoder's cosine alone, for checkpoints calibrated before colour was read
     relation_weight: float = 0.0  # the relation reading's logit next to the landmark (``relations``; 0: none)
     nearness_weight: float = 0.0  # its logit times the candidate's nearness to the landmark (``facets``)
+    landmark_weighing: str = "set"  # how the weights were fitted (``LANDMARK_WEIGHINGS``); "set" before the shares
     # how landmarks are found where the reading was fitted: ``landmark_reading()`` of the calibration the weight was
     # fitted with, so that predict finds the landmarks the fit saw; {}: this calibration's own
     landmark_reader: dict[str, Any] = field(default_factory=dict)
@@ -143,6 +147,11 @@ class Calibration:
         v = d.get("lookalike_similarity")
         if v is not None and not (number(v) and -1 <= v <= 1):
             raise ValueError(f"calibration.lookalike_similarity: expected a similarity in [-1, 1] or null, got {v!r}")
+        if d.get("landmark_weighing", "set") not in LANDMARK_WEIGHINGS:
+            raise ValueError(
+                f"calibration.landmark_weighing: expected one of {', '.join(LANDMARK_WEIGHINGS)}, got "
+                f"{d['landmark_weighing']!r} (written by a newer mtcm-viz?)"
+            )
         if d.get("lookalike_measure", "appearance") not in LOOKALIKE_MEASURES:
             raise ValueError(
                 f"calibration.lookalike_measure: expected one of {', '.join(LOOKALIKE_MEASURES)}, got "

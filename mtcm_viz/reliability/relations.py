@@ -4,18 +4,21 @@ likelihood of the candidates next to what the model finds for that landmark.
 A model of per-candidate likelihoods reads "next to the blue box" only as well as its training taught it
 (the mtcm-ctx preset at 400 training images: the target on top for 57 % of relation instructions, against
 99 % of plain ones). The model itself finds the landmark (``Inference.landmarks``: the landmark phrase read as
-an instruction); the reading adds to the logit of each candidate that is not the landmark itself, before Platt
-scaling, one weight per reading of "next to" (``READINGS``, ``relation_mask``): ``next to`` (the landmark
-within 1.5 times the candidate's nearest neighbour: all or nothing) times 0 or 1, and ``nearness`` times how
-near (1 where the landmark is its nearest neighbour, falling to 0 at that reach; ``facets.landmark_nearness``).
-Graded, not "the nearest one alone": two candidates about equally near the landmark keep about equal raises, so
-the words' ambiguity stays in the sets. How much of each the data's annotators mean is not assumed: both
-weights are fitted on a split carved from training (the early-stopping split; every held-out scene where that
-holds fewer than ``MIN_RELATIONS`` relation instructions with a landmark, or where there is none), the pair of
-``WEIGHTS`` that minimises the negative log-likelihood of the target under a softmax over each relation
-instruction's candidates. (0, 0), the model as it is, whenever reading does not help there or there are fewer than
-``MIN_RELATIONS`` such instructions. Platt, the thresholds and the candidate sets are then fitted on the read
-likelihoods.
+an instruction, a likelihood per candidate); the reading adds to each candidate's logit, before Platt scaling,
+one weight per reading of "next to" (``READINGS``, ``relation_mask``): ``next to`` (a landmark within 1.5 times
+the candidate's nearest neighbour) and ``nearness`` (1 where it is its nearest neighbour, falling to 0 at that
+reach; ``facets.landmark_nearness``). Every other candidate counts as the landmark by its share of the landmark
+phrase's likelihood (``facets.share_nearness``), not all or nothing: the phrase read alone also fits candidates
+that are not the landmark ("the white flask" finds the pink flask the instruction asks for), and a candidate
+the phrase fits may still be the target. Graded, not "the nearest one alone": two candidates about equally near
+the landmark keep about equal raises, so the words' ambiguity stays in the sets. How much of each the data's
+annotators mean is not assumed: both weights are fitted on a split carved from training (the early-stopping
+split; every held-out scene where that holds fewer than ``MIN_RELATIONS`` relation instructions with a landmark,
+or where there is none), the pair of ``WEIGHTS`` that minimises the negative log-likelihood of the target under a
+softmax over each relation instruction's candidates. (0, 0), the model as it is, whenever reading does not help
+there or there are fewer than ``MIN_RELATIONS`` such instructions. Platt, the thresholds and the candidate sets are
+then fitted on the read likelihoods. Checkpoints calibrated before the shares read their landmarks as the set the
+model finds for the phrase, none of them raised (``calibration.LANDMARK_WEIGHINGS`` "set").
 """
 
 from __future__ import annotations
@@ -26,9 +29,9 @@ from typing import Any, Final
 import numpy as np
 
 from mtcm_viz.reliability.calibration import TINY, _logit
-from mtcm_viz.words.facets import Box, landmark_nearness
+from mtcm_viz.words.facets import Box, landmark_nearness, share_nearness
 
-WEIGHTS: Final = tuple(float(w) for w in np.arange(0.0, 8.01, 0.5))  # each reading's logit, the grid fitted over
+WEIGHTS: Final = tuple(float(w) for w in np.arange(0.0, 12.01, 0.5))  # each reading's logit, the grid fitted over
 READINGS: Final = ("next to", "nearness")  # the columns of a relation mask, one weight each
 UNREAD: Final = (0.0, 0.0)  # no reading
 MIN_RELATIONS: Final = 20  # relation instructions with a target and a landmark needed to fit a weight
@@ -44,12 +47,15 @@ def read_relation(p: np.ndarray, near: np.ndarray | None, weights: tuple[float, 
     return (1.0 / (1.0 + np.exp(-x))).astype(np.float32)
 
 
-def relation_mask(landmarks: list[int], boxes: list[Box]) -> np.ndarray:
-    """A scene's relation mask (one row per candidate of ``boxes``, one column per reading of ``READINGS``):
-    whether it lies next to one of ``landmarks`` (0 / 1), and how near, graded (1 where one is its nearest
-    neighbour, down to 0 at the reach of "next to"; ``facets.landmark_nearness``); 0 for the landmarks
-    themselves."""
-    return np.array(landmark_nearness(landmarks, boxes), dtype=np.float32).reshape(-1, len(READINGS))
+def relation_mask(landmarks: list[int], boxes: list[Box], shares: np.ndarray | None = None) -> np.ndarray:
+    """A scene's relation mask (one row per candidate of ``boxes``, one column per reading of ``READINGS``). With
+    ``shares`` (the landmark phrase's likelihood per candidate; ``calibration.LANDMARK_WEIGHINGS`` "shares"): both readings of every
+    other candidate, each weighed by its share of that likelihood (``facets.share_nearness``). Without (checkpoints
+    calibrated before, "set"): whether it lies next to one of ``landmarks`` (0 / 1), and how near, graded (1 where
+    one is its nearest neighbour, down to 0 at the reach of "next to"; ``facets.landmark_nearness``); 0 for the
+    landmarks themselves."""
+    rows = landmark_nearness(landmarks, boxes) if shares is None else share_nearness([float(q) for q in shares], boxes)
+    return np.array(rows, dtype=np.float32).reshape(-1, len(READINGS))
 
 
 def raise_of(near: np.ndarray, weights: tuple[float, float]) -> np.ndarray:

@@ -21,7 +21,6 @@ from mtcm_viz.metrics import RunningMetrics
 from mtcm_viz.reliability.calibration import Calibration
 from mtcm_viz.reliability.conformal import NONE
 from mtcm_viz.reliability.lookalikes import joined
-from mtcm_viz.reliability.relations import UNREAD, raise_of, relation_mask
 from mtcm_viz.triage.samples import (
     CATEGORIES,
     ERROR_CATEGORIES,
@@ -150,10 +149,12 @@ def log_predictions(
     training_words: frozenset[str] | None = None,
     progress: Callable[[str, int | None], Callable[[int], None]] | None = None,
     tabs: dict[str, dict[int, str]] | None = None,
+    raises: list[np.ndarray | None] | None = None,
 ) -> PredictSummary:
     """Write one recording of a split's predictions; ``run`` and ``calibration`` become its properties.
     ``tabs``: more tables after the categories' (name -> {sample index: the line its tab shows}), as ``audit``'s
-    one per kind.
+    one per kind. ``raises``: per sample of ``ds``, the logit the relation reading added to each candidate
+    (``Inference.relation_raises``; None: not read), for the instruction panel.
     ``training_words`` (the checkpoint's) marks each instruction's words outside them (``mtcm_viz.words.wording``).
     ``progress(description, total)`` opens a progress bar (``advance(n)``), once the number of samples is known."""
     import rerun as rr
@@ -169,7 +170,7 @@ def log_predictions(
         rec.send_recording_name(f"{run['model']} on {Path(run['dataset']).name}/{run['split']}")
         rec.log(schema.CANDIDATES, rr.AnnotationContext(CANDIDATE_CLASSES), static=True)
         rec.log(schema.SOURCES, rr.AnnotationContext(SOURCE_CLASSES), static=True)
-        cols = _columns_for(run, fields, calibration, training_words)
+        cols = _columns_for(run, fields, calibration, training_words, raises)
         metrics, scenes = _log_samples(cols, ds, scores, triage, order, threshold, progress)
         cols.triage.update(tab_entries(order, tabs or {}))
         cols.send(rr, rec)
@@ -199,7 +200,9 @@ def log_predictions(
     return PredictSummary(sink.save, len(order), scenes, metrics.values(), counts, sets)
 
 
-def _columns_for(run: dict, fields: tuple[str, ...], calibration: Calibration | None, training_words) -> "_Columns":
+def _columns_for(
+    run: dict, fields: tuple[str, ...], calibration: Calibration | None, training_words, raises
+) -> "_Columns":
     """The run's column gatherer: the set's label in the instruction panel (its coverage), the source reader's
     confidence where the calibration reads sources, the note on data unlike the calibration split."""
     cover = run.get("coverage")
@@ -211,7 +214,7 @@ def _columns_for(run: dict, fields: tuple[str, ...], calibration: Calibration | 
         named_confidence=calibration.named_source_confidence if reads else None,
         note=UNLIKE_NOTE if run.get("warnings", "none") != "none" else "",
         training_words=training_words,
-        relation_weights=calibration.relation_weights if calibration is not None else UNREAD,
+        raises=raises,
     )
 
 
@@ -396,10 +399,10 @@ class _Columns:
         named_confidence: float | None = None,  # the named-source head's calibrated confidence (None: not read)
         note: str = "",  # a line under every instruction panel (the data unlike the calibration split)
         training_words: frozenset[str] | None = None,  # the checkpoint's (None: not stored, nothing marked)
-        relation_weights: tuple[float, float] = UNREAD,  # the calibration's relation reading ((0, 0): none)
+        raises: list[np.ndarray | None] | None = None,  # per sample, the relation reading's logits (None: none)
     ) -> None:
         self.set_label = set_label
-        self.relation_weights = relation_weights
+        self.raises = raises
         self.training_words = training_words
         self.note = note
         self.fields = fields  # the samples table's columns
@@ -471,7 +474,7 @@ class _Columns:
                 self.set_label,
                 self.note,
                 None if self.training_words is None else unseen,
-                self._landmark_words(s, t),
+                self._landmark_words(i, s, t),
             )
         )
         row = _sample_row(i, s, t, scores, src_name, (attended, attention), (landmark, vote), unseen)
@@ -516,16 +519,15 @@ class _Columns:
         self._line(schema.CONTEXT, s.scene, t.top_candidate, attended if attended >= 0 else None)
         return attended, float(scores.attention[i][t.top_candidate])
 
-    def _landmark_words(self, s: Sample, t: SampleTriage) -> str:
+    def _landmark_words(self, i: int, s: Sample, t: SampleTriage) -> str:
         """The instruction panel's line on the landmark its words name: the phrase, what the model finds for it
         and, where the checkpoint reads relations, whose logit the reading raised; "" without one."""
         phrase = landmark_phrase(s.instruction)
         if not t.landmarks or phrase is None:
             return ""
         text = f"“{md_escape(phrase)}”: " + ", ".join(f"#{k}" for k in t.landmarks)
-        if any(self.relation_weights):
-            up = raise_of(relation_mask(t.landmarks, [b.as_xywh() for b in s.scene.candidates]), self.relation_weights)
-            up = np.round(up, 1)
+        if self.raises is not None and self.raises[i] is not None:
+            up = np.round(self.raises[i], 1)
             by = sorted({float(w) for w in up if w > 0}, reverse=True)
             raised = "; ".join(f"+{w:g} on " + ", ".join(f"#{k}" for k, u in enumerate(up) if u == w) for w in by)
             text += f"; read: {raised or 'no logit raised'}"

@@ -184,6 +184,26 @@ def landmark_nearness(landmarks: list[int], boxes: list[Box], reach: float = NEX
     return out
 
 
+def share_nearness(shares: list[float], boxes: list[Box], reach: float = NEXT_TO_REACH) -> list[tuple[float, float]]:
+    """Per candidate of a scene (``boxes``), ``landmark_nearness``'s two readings with every other candidate as the
+    landmark, each weighed by its share of the landmark phrase's likelihood among those others (``shares``, one per
+    candidate): (the share that lies next to it, the shares times how near each is). A candidate the phrase also
+    fits stays a candidate ("the white flask" read alone finds the pink flask the instruction asks for, too), and
+    a landmark the model barely finds counts little; (0, 0) where the others hold no likelihood."""
+    out = []
+    for k in range(len(boxes)):
+        others = [j for j in range(len(boxes)) if j != k and shares[j] > 0]
+        total = sum(shares[j] for j in others)
+        if total <= 0:
+            out.append((0.0, 0.0))
+            continue
+        ratio = {j: landmark_ratio(k, [j], boxes) for j in others}
+        near = sum(shares[j] for j in others if _within(ratio[j], reach)) / total
+        graded = sum(shares[j] * min(1.0, max(0.0, (reach - ratio[j]) / (reach - 1))) for j in others) / total
+        out.append((near, graded))
+    return out
+
+
 def both_next_to(a: int, b: int, landmarks: list[int] | None, boxes: list[Box] | None) -> bool:
     """Whether candidates ``a`` and ``b`` are both next to what a relation's landmark phrase names (``landmarks``:
     the candidates the model finds for it; each of the two may be the other's, as in "the box next to the box"):

@@ -259,20 +259,21 @@ def test_the_relation_reading_raises_what_lies_next_to_the_landmark_and_predict_
     (reads / "config.json").write_text(json.dumps(meta))
     inf = prepare_inference(reads, rel, cache_dir=cache)
     before, after = plain.score().likelihood, inf.score().likelihood
-    marks = inf.landmarks()
+    marks, shares = inf.found_landmarks()
     assert marks == plain.landmarks()  # the stored reader finds the landmarks the fit saw
     assert np.mean([len(m) for m in marks]) < 2 and np.mean([nb in m for nb, m in zip(named, marks)]) >= 0.8
-    near = relation_masks(inf.ds.samples, marks)
+    near = relation_masks(inf.ds.samples, marks, shares)  # each candidate weighs the others by their likelihood
     assert np.mean([m[s.target, 0] for m, s in zip(near, inf.ds.samples)]) >= 0.5  # "next to the box" points there
     logit = lambda q: np.log(q / (1 - q))
     compared = 0
     for b, a, m in zip(before, after, near):
-        rose = m[:, 0] > 0
+        up = m @ [3.0, 1.5]  # the logit each candidate gains
         assert (m[:, 1] <= m[:, 0]).all()  # what has the landmark nearest lies within reach of it
-        assert (a[rose] > b[rose]).all() and a[~rose] == pytest.approx(b[~rose], abs=1e-6)
-        exact = rose & (a < 1 - 1e-4)  # a float32 likelihood raised to 1.0 has no logit left to compare
+        assert (a[up > 0] >= b[up > 0]).all() and a[up == 0] == pytest.approx(b[up == 0], abs=1e-6)
+        exact = (up > 0.01) & (a < 1 - 1e-4)  # a float32 likelihood raised to 1.0 has no logit left to compare
         compared += int(exact.sum())
-        assert logit(a[exact]) - logit(b[exact]) == pytest.approx(cal.a * (3.0 + 1.5 * m[exact, 1]), rel=0.05)
+        assert (a[exact] > b[exact]).all()
+        assert logit(a[exact]) - logit(b[exact]) == pytest.approx(cal.a * up[exact], rel=0.05)
     assert compared >= len(near) // 2  # the raise is measured on many raised candidates, not on none
     rrd, ev = tmp_path / "reads.rrd", tmp_path / "reads.json"
     cli_predict(reads, rel, rrd, cache)
@@ -286,7 +287,8 @@ def test_the_relation_reading_raises_what_lies_next_to_the_landmark_and_predict_
         said = t.split("read: ")[1].split(" |")[0]
         parts = [] if said == "no logit raised" else [part[1:].split(" on ") for part in said.split("; ")]
         shown = {int(k.strip(" #")): float(w) for w, ks in parts for k in ks.split(",")}
-        assert shown == {k: pytest.approx(3.0 + 1.5 * m[k, 1], abs=0.051) for k in np.flatnonzero(m[:, 0])}
+        up = m @ [3.0, 1.5]
+        assert shown == {k: pytest.approx(up[k], abs=0.051) for k in np.flatnonzero(np.round(up, 1) > 0)}
     from typer.testing import CliRunner
 
     from cli.main import app
@@ -323,18 +325,19 @@ def test_the_weight_is_fitted_on_the_held_out_relations_and_the_sets_on_what_pre
     before = inf.calibration
     cal = final_calibration(before, inf.ck, inf.model, inf.ds, inf.fs, split, "cpu")
     info = cal.fit["relation_reading"]
-    near = relation_masks(inf.ds.samples, inf.landmarks())
+    near = relation_masks(inf.ds.samples, *inf.found_landmarks())
     counted = [i for i in stop if near[i] is not None and near[i].any() and inf.ds.samples[i].target is not None]
     assert info["split"] == "early-stopping" and info["relations"] == len(counted) >= 20
     # the landmark tells the twins apart where the model cannot: a weight, and the target on top more often
     assert any(cal.relation_weights) and info["top1_read"] > max(info["top1_unread"], 0.5)  # unread: 0 with colour
     assert info["nll_read"] < info["nll_unread"]
     assert cal.landmark_reader == before.landmark_reading()  # predict finds the landmarks the fit saw
+    assert cal.landmark_weighing == "shares"  # and weighs them as the fit did
     fitted = prepare_inference(run, held, split="train", cache_dir=cache)
     fitted.fitted = cal
     raw = score_all(fitted.model, fitted.fs, samples=calib)
-    marks = fitted.landmarks([int(i) for i in calib])
-    masks = relation_masks([inf.ds.samples[i] for i in calib], [marks[i] for i in calib])
+    marks, shares = fitted.found_landmarks([int(i) for i in calib])
+    masks = relation_masks([inf.ds.samples[i] for i in calib], [marks[i] for i in calib], [shares[i] for i in calib])
     p, y = pairs_of(read_all(raw.likelihood, masks, cal.relation_weights), [inf.ds.samples[i].target for i in calib])
     assert fit_platt(p, y) == pytest.approx((cal.a, cal.b), rel=1e-6)  # Platt is fitted on the read likelihoods
     read = fitted.calibrated(raw, calib).likelihood

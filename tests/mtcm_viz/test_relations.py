@@ -1,6 +1,7 @@
 """The relation reading: the logit of the candidates next to a relation's landmark is raised by weights fitted on a
 split carved from training (one for "within reach of the landmark", one times how near it is: 1 where it is the
-nearest neighbour), 0 wherever a reading does not help there."""
+nearest neighbour), each landmark weighed by its share of the landmark phrase's likelihood, 0 wherever a reading
+does not help there."""
 
 from __future__ import annotations
 
@@ -34,6 +35,34 @@ def test_the_mask_marks_what_lies_next_to_the_landmark_and_how_near():
     twins = [(0, 0, 10, 10), (12, 0, 10, 10), (0, -13, 10, 10), (0, -25, 10, 10)]
     near = relation_mask([0], twins)[:, 1]
     assert near[1] == 1 and near[2] == pytest.approx((1.5 - 13 / 12) / 0.5) and near[3] == 0  # not "#1 alone"
+
+
+def test_the_shares_weigh_each_landmark_by_its_likelihood_and_keep_a_candidate_the_phrase_also_fits():
+    # "the pink flask next to the white flask": the phrase finds the white flask #0 (0.6) and also the pink
+    # flask #1 beside it (0.3), which is the target; #2 lies beside #1 alone, #3 and #4 far from both
+    boxes = [(0, 0, 10, 10), (12, 0, 10, 10), (24, 0, 10, 10), (0, 60, 10, 10), (0, 72, 10, 10)]
+    shares = np.array([0.6, 0.3, 0.0, 0.0, 0.0], dtype=np.float32)
+    mask = relation_mask([0, 1], boxes, shares)
+    assert relation_mask([0, 1], boxes)[1].tolist() == [0, 0]  # the set: a landmark is never raised
+    assert mask[1].tolist() == [1, 1]  # the shares: #1's only other landmark is #0, its nearest neighbour
+    assert mask[0].tolist() == [1, 1]  # the white flask counts #1 alone as its landmark, at #1's small share ...
+    assert mask[2] == pytest.approx([1 / 3, 1 / 3])  # ... #2 lies next to #1, a third of the others' likelihood
+    assert mask[3].tolist() == mask[4].tolist() == [0, 0]
+    weights = (1.0, 2.0)
+    p = np.full(5, 0.5, dtype=np.float32)
+    read = read_relation(p, mask, weights)
+    assert read[1] == read[0] > read[2] > read[3]  # the target rises as far as the landmark, past the far ones
+    assert relation_mask([0], boxes, np.zeros(5, dtype=np.float32)).tolist() == [[0, 0]] * 5  # nothing found
+
+
+def test_a_calibration_says_how_its_weights_read_the_landmarks():
+    assert Calibration.from_dict(Calibration(a=1.1).to_dict()).landmark_weighing == "set"
+    shares = Calibration(a=1.1, relation_weight=1.0, landmark_weighing="shares")
+    assert Calibration.from_dict(shares.to_dict()) == shares
+    older = {k: v for k, v in shares.to_dict().items() if k != "landmark_weighing"}
+    assert Calibration.from_dict(older).landmark_weighing == "set"  # calibrated before the shares
+    with pytest.raises(ValueError, match="landmark_weighing: expected one of shares, set"):
+        Calibration.from_dict({**shares.to_dict(), "landmark_weighing": "soft"})
 
 
 def tables(rng, n, *, points_at_target: bool, nearest: bool = False):
