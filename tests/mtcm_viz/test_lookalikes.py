@@ -272,7 +272,6 @@ def test_the_relation_reading_raises_what_lies_next_to_the_landmark_and_predict_
         assert (a[up > 0] >= b[up > 0]).all() and a[up == 0] == pytest.approx(b[up == 0], abs=1e-6)
         exact = (up > 0.01) & (a < 1 - 1e-4)  # a float32 likelihood raised to 1.0 has no logit left to compare
         compared += int(exact.sum())
-        assert (a[exact] > b[exact]).all()
         assert logit(a[exact]) - logit(b[exact]) == pytest.approx(cal.a * up[exact], rel=0.05)
     assert compared >= len(near) // 2  # the raise is measured on many raised candidates, not on none
     rrd, ev = tmp_path / "reads.rrd", tmp_path / "reads.json"
