@@ -30,7 +30,8 @@ def main() -> None:
     write_text_atomic(config, json.dumps(meta, indent=1))
     read = cal.fit.get("relation_reading", {})
     print(
-        f"wrote {config}: relation weights {cal.relation_weights} ({cal.landmark_weighing}), {read.get('relations')} relation instructions, top-1 {read.get('top1_unread')} -> {read.get('top1_read')}"
+        f"wrote {config}: relation weights {cal.relation_weights} ({cal.landmark_weighing}), "
+        f"{read.get('relations')} relation instructions, top-1 {read.get('top1_unread')} -> {read.get('top1_read')}"
     )
 
 
