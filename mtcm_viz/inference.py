@@ -442,8 +442,8 @@ def final_calibration(
         fit={**cal.fit, **info},
     )
     rows = [int(i) for i in calib]
-    found = Inference(ck, ds, fs, model, device, fitted=cal)
-    return grouped_sets(cal, found, rows, [raw[i] for i in rows], marks, shares)
+    read = Inference(ck, ds, fs, model, device, fitted=cal)
+    return grouped_sets(cal, read, rows, [raw[i] for i in rows], marks, shares)
 
 
 def grouped_sets(

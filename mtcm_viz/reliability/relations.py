@@ -49,9 +49,9 @@ def read_relation(p: np.ndarray, near: np.ndarray | None, weights: tuple[float, 
 
 def relation_mask(landmarks: list[int], boxes: list[Box], shares: np.ndarray | None = None) -> np.ndarray:
     """A scene's relation mask (one row per candidate of ``boxes``, one column per reading of ``READINGS``). With
-    ``shares`` (the landmark phrase's likelihood per candidate; ``calibration.LANDMARK_WEIGHINGS`` "shares"): both readings of every
-    other candidate, each weighed by its share of that likelihood (``facets.share_nearness``). Without (checkpoints
-    calibrated before, "set"): whether it lies next to one of ``landmarks`` (0 / 1), and how near, graded (1 where
+    ``shares`` (the landmark phrase's likelihood per candidate; ``calibration.LANDMARK_WEIGHINGS`` "shares"): both
+    readings of every other candidate, each weighed by its share of that likelihood (``facets.share_nearness``).
+    Without (checkpoints calibrated before, "set"): whether it lies next to one of ``landmarks`` (0 / 1), and how near, graded (1 where
     one is its nearest neighbour, down to 0 at the reach of "next to"; ``facets.landmark_nearness``); 0 for the
     landmarks themselves."""
     rows = landmark_nearness(landmarks, boxes) if shares is None else share_nearness([float(q) for q in shares], boxes)
