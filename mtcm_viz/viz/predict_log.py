@@ -176,12 +176,9 @@ def log_predictions(
         cols.send(rr, rec)
         counts = {c: sum(1 for i in order if triage[i].category == c) for c in CATEGORIES}
         log_plots(rec, counts, [scores.likelihood[i] for i in order], [ds.samples[i].target for i in order], threshold)
-        with_t = [triage[i] for i in order if ds.samples[i].target is not None]
-        sets = {
-            "rule": run.get("set_rule", "threshold"),
-            "target_in_set": float(np.mean([t.target_in_set for t in with_t])) if with_t else float("nan"),
-            "mean_set_size": float(np.mean([len(t.set_candidates) for t in with_t])) if with_t else float("nan"),
-        }
+        sets = _set_summary(
+            run.get("set_rule", "threshold"), [triage[i] for i in order if ds.samples[i].target is not None]
+        )
         rec.send_property(schema.RUN_PROPERTY, rr.AnyValues(**run, start_sample=str(start_step(cols.triage))))
         if calibration is not None:
             rec.send_property(schema.CALIBRATION_PROPERTY, rr.AnyValues(**calibration_properties(calibration)))
@@ -198,6 +195,17 @@ def log_predictions(
             ),
         )
     return PredictSummary(sink.save, len(order), scenes, metrics.values(), counts, sets)
+
+
+def _set_summary(rule: str, with_t: list[SampleTriage]) -> dict:
+    """The run's candidate sets in brief: the rule, the share of targets in their set and the mean set size, over
+    the samples with a target (``with_t``; nan without any)."""
+    nan = float("nan")
+    return {
+        "rule": rule,
+        "target_in_set": float(np.mean([t.target_in_set for t in with_t])) if with_t else nan,
+        "mean_set_size": float(np.mean([len(t.set_candidates) for t in with_t])) if with_t else nan,
+    }
 
 
 def _columns_for(
