@@ -156,10 +156,18 @@ def _centre(b: Box) -> tuple[float, float]:
 def landmark_ratio(k: int, landmarks: list[int], boxes: list[Box]) -> float:
     """How far the nearest of ``landmarks`` lies from candidate ``k``, in units of its nearest neighbour among all
     the candidates ``boxes`` (centre to centre): 1 where a landmark is that neighbour; inf without one."""
+    ratios = neighbour_ratios(k, boxes)
+    near = [ratios[j] for j in landmarks if j != k]
+    return min(near) if near else math.inf
+
+
+def neighbour_ratios(k: int, boxes: list[Box]) -> dict[int, float]:
+    """Every other candidate of ``boxes`` -> how far it lies from candidate ``k``, in units of ``k``'s nearest
+    neighbour (centre to centre): 1 for that neighbour; {} for a scene of one candidate."""
     c = _centre(boxes[k])
     dist = {j: math.dist(c, _centre(b)) for j, b in enumerate(boxes) if j != k}
-    near = [dist[j] for j in landmarks if j != k]
-    return min(near) / max(min(dist.values()), 1e-9) if near else math.inf
+    nearest = max(min(dist.values()), 1e-9) if dist else 1.0
+    return {j: d / nearest for j, d in dist.items()}
 
 
 def next_to(k: int, landmarks: list[int], boxes: list[Box], reach: float = NEXT_TO_REACH) -> bool:
@@ -172,6 +180,11 @@ def _within(ratio: float, reach: float) -> bool:
     return ratio <= reach * (1 + 1e-9)
 
 
+def _graded(ratio: float, reach: float) -> float:
+    """How near at ``ratio`` times the nearest neighbour: 1 at (or within) it, falling linearly to 0 at ``reach``."""
+    return min(1.0, max(0.0, (reach - ratio) / (reach - 1)))
+
+
 def landmark_nearness(landmarks: list[int], boxes: list[Box], reach: float = NEXT_TO_REACH) -> list[tuple[bool, float]]:
     """Per candidate of a scene (``boxes``) that is not one of a relation's ``landmarks``: (whether it is next to
     one, ``next_to``: where the words "the cup next to the box" point; how near, graded: 1 where one is its
@@ -180,7 +193,7 @@ def landmark_nearness(landmarks: list[int], boxes: list[Box], reach: float = NEX
     out = []
     for k in range(len(boxes)):
         r = math.inf if k in landmarks else landmark_ratio(k, landmarks, boxes)
-        out.append((_within(r, reach), min(1.0, max(0.0, (reach - r) / (reach - 1)))))
+        out.append((_within(r, reach), _graded(r, reach)))
     return out
 
 
@@ -197,9 +210,9 @@ def share_nearness(shares: list[float], boxes: list[Box], reach: float = NEXT_TO
         if total <= 0:
             out.append((0.0, 0.0))
             continue
-        ratio = {j: landmark_ratio(k, [j], boxes) for j in others}
+        ratio = neighbour_ratios(k, boxes)  # the distances from k once, not once per landmark
         near = sum(shares[j] for j in others if _within(ratio[j], reach)) / total
-        graded = sum(shares[j] * min(1.0, max(0.0, (reach - ratio[j]) / (reach - 1))) for j in others) / total
+        graded = sum(shares[j] * _graded(ratio[j], reach) for j in others) / total
         out.append((near, graded))
     return out
 
